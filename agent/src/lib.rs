@@ -1,0 +1,1 @@
+//! Episode runner and evaluation harness

@@ -1,0 +1,60 @@
+use crate::camera::Pixel;
+
+/// Errors of the robot abstraction and its geometry.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// A pixel lies outside the image.
+    #[error("pixel ({u:.1}, {v:.1}) is outside the {width}x{height} image")]
+    PixelOutOfBounds {
+        /// Column of the pixel.
+        u: f64,
+        /// Row of the pixel.
+        v: f64,
+        /// Image width in pixels.
+        width: u32,
+        /// Image height in pixels.
+        height: u32,
+    },
+    /// No valid depth was found around a pixel.
+    #[error("no valid depth within {radius_px} px of pixel ({}, {})", .pixel.u, .pixel.v)]
+    NoValidDepth {
+        /// The pixel that was asked for.
+        pixel: Pixel,
+        /// The neighbourhood radius that was searched.
+        radius_px: u32,
+    },
+    /// A point is behind the camera or on its centre plane and cannot be projected.
+    #[error("point at z = {z_m:.4} m is not in front of the camera")]
+    BehindCamera {
+        /// Its z coordinate in the camera frame.
+        z_m: f64,
+    },
+    /// Image buffers and declared sizes disagree.
+    #[error("image buffer has {actual} values, {expected} expected for {width}x{height}")]
+    ImageSize {
+        /// Values the buffer should hold.
+        expected: usize,
+        /// Values it holds.
+        actual: usize,
+        /// Declared width.
+        width: u32,
+        /// Declared height.
+        height: u32,
+    },
+    /// A command was rejected as invalid (non-finite values, out-of-range gripper).
+    #[error("invalid command: {reason}")]
+    InvalidCommand {
+        /// Why it was rejected.
+        reason: String,
+    },
+    /// The robot backend failed.
+    #[error("robot backend error: {0}")]
+    Backend(String),
+    /// The robot was stopped and refuses motion until it is homed.
+    #[error("robot is stopped; home it before commanding motion")]
+    Stopped,
+}
+
+/// Result alias for this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

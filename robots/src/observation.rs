@@ -1,0 +1,100 @@
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::camera::CameraIntrinsics;
+use crate::image::{DepthImage, RgbImage, SegmentationImage};
+
+/// One observation of a robot with a wrist camera.
+///
+/// The unprivileged fields are what a real robot has. Simulator-only data lives in
+/// [`PrivilegedSimData`], reachable only through [`Observation::privileged`], so that code meant to
+/// be unprivileged has to ask for it by name; the skill runner never hands it to an unprivileged
+/// policy at all.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    /// Colour image from the wrist camera.
+    pub rgb: RgbImage,
+    /// Metric depth registered to `rgb`.
+    pub depth: DepthImage,
+    /// Intrinsics of `rgb` and `depth`.
+    pub intrinsics: CameraIntrinsics,
+    /// Camera pose in the world (z up), from the robot's kinematics or odometry.
+    pub world_from_camera: Isometry3<f64>,
+    /// Measured gripper aperture, 0 = closed, 1 = open.
+    pub gripper_aperture: f64,
+    /// Time of capture in seconds since the robot (or simulation) started.
+    pub timestamp_s: f64,
+    privileged: Option<Box<PrivilegedSimData>>,
+}
+
+impl Observation {
+    /// An observation without privileged data.
+    pub fn new(
+        rgb: RgbImage,
+        depth: DepthImage,
+        intrinsics: CameraIntrinsics,
+        world_from_camera: Isometry3<f64>,
+        gripper_aperture: f64,
+        timestamp_s: f64,
+    ) -> Self {
+        Self { rgb, depth, intrinsics, world_from_camera, gripper_aperture, timestamp_s, privileged: None }
+    }
+
+    /// Attaches simulator ground truth.
+    #[must_use]
+    pub fn with_privileged(mut self, data: PrivilegedSimData) -> Self {
+        self.privileged = Some(Box::new(data));
+        self
+    }
+
+    /// Simulator ground truth, if this observation came from a simulator that provides it.
+    /// Only privileged code (experts, oracle pointers, evaluators) may read it.
+    pub fn privileged(&self) -> Option<&PrivilegedSimData> {
+        self.privileged.as_deref()
+    }
+
+    /// A copy with the privileged data removed.
+    #[must_use]
+    pub fn without_privileged(&self) -> Self {
+        Self { privileged: None, ..self.clone() }
+    }
+}
+
+/// Ground truth a simulator attaches to an observation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrivilegedSimData {
+    /// Per-pixel object ids; 0 is background, ids index `objects`.
+    pub segmentation: SegmentationImage,
+    /// Every labelled object in the scene.
+    pub objects: Vec<PrivilegedObject>,
+    /// Id of the task's target, if the task has one.
+    pub target_id: Option<u16>,
+}
+
+impl PrivilegedSimData {
+    /// The object with a given segmentation id.
+    pub fn object(&self, id: u16) -> Option<&PrivilegedObject> {
+        self.objects.iter().find(|o| o.id == id)
+    }
+
+    /// The object with a given name.
+    pub fn object_named(&self, name: &str) -> Option<&PrivilegedObject> {
+        self.objects.iter().find(|o| o.name == name)
+    }
+}
+
+/// Ground truth about one object.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrivilegedObject {
+    /// Segmentation id.
+    pub id: u16,
+    /// Human-readable name, unique in the scene ("red mug").
+    pub name: String,
+    /// Pose of the object's frame in the world.
+    pub world_from_object: Isometry3<f64>,
+    /// Half extents of the object's bounding box in its own frame, metres.
+    pub half_extents_m: Vector3<f64>,
+    /// A good grasp centre in the object frame.
+    pub grasp_center_object: Point3<f64>,
+    /// Direction (object frame, unit) along which the fingers should close.
+    pub grasp_closing_axis_object: Vector3<f64>,
+}

@@ -1,0 +1,1 @@
+//! Physics simulator backend: scenes, gripper, renderer, ground truth

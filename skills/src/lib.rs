@@ -1,0 +1,1 @@
+//! Contact-anchored skills and the skill runner

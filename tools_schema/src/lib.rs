@@ -1,0 +1,1 @@
+//! Typed tool definitions for capstan planners

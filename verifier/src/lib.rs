@@ -1,0 +1,1 @@
+//! Verifiers that judge whether a skill worked

@@ -1,0 +1,1 @@
+//! Pointing models, including the simulator's oracle pointer

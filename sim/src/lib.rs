@@ -1,1 +1,32 @@
-//! Physics simulator backend: scenes, gripper, renderer, ground truth
+//! capstan's built-in simulator: rapier physics, procedural scenes, a software RGB-D and
+//! segmentation renderer, ground truth and EgoGym task semantics.
+//!
+//! Everything physical goes through rapier: the floating CAP gripper is a dynamic body driven by a
+//! force-limited servo, its fingers are prismatic joints with force-limited motors, and objects are
+//! held by friction alone. Nothing is welded and gravity stays on for every object.
+//!
+//! rapier 0.36 uses glam f32 types; conversions to our nalgebra f64 types live in [`util`].
+
+mod error;
+pub mod mesh;
+pub mod objects;
+pub mod pick;
+pub mod render;
+mod robot;
+pub mod scene;
+pub mod util;
+pub mod world;
+
+pub use error::{Error, Result};
+pub use pick::{PickFacts, PickOutcome, classify_pick, pick_facts, pick_reward};
+pub use robot::SimRobot;
+pub use scene::{PickScene, PickSceneConfig, generate_pick_scene};
+pub use world::{ObjectState, SimParams, SimWorld};
+
+/// A ready Pick task: the scene of a seed and a robot in it.
+pub fn pick_task(seed: u64, config: &PickSceneConfig, params: SimParams) -> Result<(PickScene, SimRobot)> {
+    let scene = generate_pick_scene(seed, config)?;
+    let world = SimWorld::new(&scene, params);
+    let target = scene.target().id;
+    Ok((scene, SimRobot::new(world, Some(target))))
+}

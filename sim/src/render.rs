@@ -1,0 +1,418 @@
+//! A software rasteriser for RGB, z-depth and segmentation from the wrist camera.
+//!
+//! Perspective-correct, z-buffered, two-sided Lambert shading with procedural textures evaluated
+//! in each object's own frame (so a texture moves with its object). It runs every control step, so
+//! it allocates nothing per frame once its buffers exist.
+
+use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, RgbImage, SegmentationImage};
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::mesh::Mesh;
+
+/// A procedural surface pattern, in metres of the object's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pattern {
+    /// One colour.
+    Solid,
+    /// A 3D checkerboard of cell size `cell_m`.
+    Checker {
+        /// Cell edge length.
+        cell_m: f32,
+    },
+    /// Stripes across `axis` (0 = x, 1 = y, 2 = z) with period `period_m`.
+    Stripes {
+        /// Stripe period.
+        period_m: f32,
+        /// The axis the stripes vary along.
+        axis: usize,
+    },
+    /// Value noise of feature size `scale_m`.
+    Noise {
+        /// Feature size.
+        scale_m: f32,
+    },
+    /// Wood-like rings: stripes along x bent by noise.
+    Wood {
+        /// Ring period.
+        period_m: f32,
+    },
+}
+
+/// How a surface looks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Material {
+    /// Main colour, linear 0..1.
+    pub base: [f32; 3],
+    /// Second colour of the pattern.
+    pub accent: [f32; 3],
+    /// The pattern mixing the two.
+    pub pattern: Pattern,
+}
+
+impl Material {
+    /// A one-colour material.
+    pub fn solid(base: [f32; 3]) -> Self {
+        Self { base, accent: base, pattern: Pattern::Solid }
+    }
+
+    fn albedo(&self, p: &Point3<f32>) -> [f32; 3] {
+        let t = match self.pattern {
+            Pattern::Solid => return self.base,
+            Pattern::Checker { cell_m } => {
+                let c = (p.x / cell_m).floor() + (p.y / cell_m).floor() + (p.z / cell_m).floor();
+                #[allow(clippy::cast_possible_truncation)]
+                let odd = (c as i64).rem_euclid(2) == 1;
+                if odd { 1.0 } else { 0.0 }
+            }
+            Pattern::Stripes { period_m, axis } => {
+                let x = p[axis.min(2)] / period_m;
+                if x - x.floor() < 0.5 { 1.0 } else { 0.0 }
+            }
+            Pattern::Noise { scale_m } => value_noise(p.coords / scale_m),
+            Pattern::Wood { period_m } => {
+                let n = value_noise(p.coords / (period_m * 3.0));
+                let x = (p.x + 0.6 * period_m * n) / period_m;
+                0.5 + 0.5 * (x * std::f32::consts::TAU).sin()
+            }
+        };
+        let mix = |a: f32, b: f32| a + (b - a) * t;
+        [mix(self.base[0], self.accent[0]), mix(self.base[1], self.accent[1]), mix(self.base[2], self.accent[2])]
+    }
+}
+
+fn hash3(x: i32, y: i32, z: i32) -> f32 {
+    let mut h = (x as u32).wrapping_mul(0x8da6_b343)
+        ^ (y as u32).wrapping_mul(0xd816_3841)
+        ^ (z as u32).wrapping_mul(0xcb1a_b31f);
+    h ^= h >> 13;
+    h = h.wrapping_mul(0x5bd1_e995);
+    h ^= h >> 15;
+    #[allow(clippy::cast_precision_loss)]
+    let v = (h & 0xffff) as f32 / 65535.0;
+    v
+}
+
+/// Trilinear value noise in `[0, 1]`.
+fn value_noise(p: Vector3<f32>) -> f32 {
+    let f = p.map(f32::floor);
+    #[allow(clippy::cast_possible_truncation)]
+    let (x, y, z) = (f.x as i32, f.y as i32, f.z as i32);
+    let t = p - f;
+    let s = t.map(|v| v * v * (3.0 - 2.0 * v));
+    let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
+    let c = |dx, dy, dz| hash3(x + dx, y + dy, z + dz);
+    let x00 = lerp(c(0, 0, 0), c(1, 0, 0), s.x);
+    let x10 = lerp(c(0, 1, 0), c(1, 1, 0), s.x);
+    let x01 = lerp(c(0, 0, 1), c(1, 0, 1), s.x);
+    let x11 = lerp(c(0, 1, 1), c(1, 1, 1), s.x);
+    lerp(lerp(x00, x10, s.y), lerp(x01, x11, s.y), s.z)
+}
+
+/// One mesh to draw.
+#[derive(Debug, Clone, Copy)]
+pub struct RenderItem<'a> {
+    /// The mesh, in its own frame.
+    pub mesh: &'a Mesh,
+    /// Where the mesh is.
+    pub world_from_mesh: Isometry3<f32>,
+    /// Its look.
+    pub material: &'a Material,
+    /// Segmentation id written for its pixels (0 = background).
+    pub segmentation_id: u16,
+}
+
+/// Lighting of a scene.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lighting {
+    /// Unit direction towards the light, world frame.
+    pub towards_light_world: Vector3<f32>,
+    /// Ambient term, 0..1.
+    pub ambient: f32,
+    /// Colour of pixels that hit nothing.
+    pub background: [f32; 3],
+}
+
+impl Default for Lighting {
+    fn default() -> Self {
+        Self {
+            towards_light_world: Vector3::new(0.3, -0.4, 1.0).normalize(),
+            ambient: 0.35,
+            background: [0.55, 0.6, 0.68],
+        }
+    }
+}
+
+/// The images of one render.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Colour.
+    pub rgb: RgbImage,
+    /// Z-depth in metres, 0 where nothing was hit.
+    pub depth: DepthImage,
+    /// Segmentation ids.
+    pub segmentation: SegmentationImage,
+}
+
+/// A vertex after transformation: camera-frame position plus attributes for shading.
+#[derive(Debug, Clone, Copy)]
+struct ClipVertex {
+    cam: Point3<f32>,
+    local: Point3<f32>,
+    normal: Vector3<f32>,
+}
+
+impl ClipVertex {
+    fn lerp(&self, o: &Self, t: f32) -> Self {
+        Self {
+            cam: self.cam + (o.cam - self.cam) * t,
+            local: self.local + (o.local - self.local) * t,
+            normal: self.normal + (o.normal - self.normal) * t,
+        }
+    }
+}
+
+/// Reusable rasteriser state.
+#[derive(Debug, Default)]
+pub struct Renderer {
+    zbuffer: Vec<f32>,
+    rgb: Vec<u8>,
+    seg: Vec<u16>,
+    cam_vertices: Vec<Point3<f32>>,
+}
+
+const NEAR_M: f32 = 0.01;
+
+impl Renderer {
+    /// A renderer; buffers are sized on first use.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Renders the items from a camera at `world_from_camera` (optical frame).
+    pub fn render(
+        &mut self,
+        intrinsics: &CameraIntrinsics,
+        world_from_camera: &Isometry3<f32>,
+        items: &[RenderItem<'_>],
+        lighting: &Lighting,
+    ) -> Frame {
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
+        let n = w * h;
+        self.zbuffer.clear();
+        self.zbuffer.resize(n, f32::INFINITY);
+        self.rgb.clear();
+        let bg = to_srgb8(lighting.background);
+        for _ in 0..n {
+            self.rgb.extend_from_slice(&bg);
+        }
+        self.seg.clear();
+        self.seg.resize(n, 0);
+        let camera_from_world = world_from_camera.inverse();
+        for item in items {
+            self.draw(intrinsics, &camera_from_world, world_from_camera, item, lighting);
+        }
+        #[allow(clippy::cast_possible_truncation)]
+        let (wu, hu) = (w as u32, h as u32);
+        let depth: Vec<f32> = self.zbuffer.iter().map(|z| if z.is_finite() { *z } else { 0.0 }).collect();
+        Frame {
+            rgb: Image::from_vec(wu, hu, self.rgb.clone()).expect("buffer sized to the image"),
+            depth: DepthImage {
+                depth_m: Image::from_vec(wu, hu, depth).expect("buffer sized to the image"),
+                convention: DepthConvention::ZDepth,
+            },
+            segmentation: Image::from_vec(wu, hu, self.seg.clone()).expect("buffer sized to the image"),
+        }
+    }
+
+    fn draw(
+        &mut self,
+        k: &CameraIntrinsics,
+        camera_from_world: &Isometry3<f32>,
+        world_from_camera: &Isometry3<f32>,
+        item: &RenderItem<'_>,
+        lighting: &Lighting,
+    ) {
+        let camera_from_mesh = camera_from_world * item.world_from_mesh;
+        let mesh_from_world = item.world_from_mesh.inverse();
+        let light_local = mesh_from_world.rotation * lighting.towards_light_world;
+        let eye_local = mesh_from_world * Point3::from(world_from_camera.translation.vector);
+        self.cam_vertices.clear();
+        self.cam_vertices.extend(item.mesh.positions.iter().map(|p| camera_from_mesh * p));
+        let shade = Shade { material: item.material, light_local, eye_local, ambient: lighting.ambient };
+        for tri in &item.mesh.triangles {
+            let v = tri.map(|i| ClipVertex {
+                cam: self.cam_vertices[i as usize],
+                local: item.mesh.positions[i as usize],
+                normal: item.mesh.normals[i as usize],
+            });
+            if v.iter().all(|x| x.cam.z < NEAR_M) {
+                continue;
+            }
+            if v.iter().all(|x| x.cam.z >= NEAR_M) {
+                self.raster(k, &v, &shade, item.segmentation_id);
+                continue;
+            }
+            // Clip against the near plane (Sutherland-Hodgman with one plane), then fan.
+            let mut poly: [Option<ClipVertex>; 4] = [None; 4];
+            let mut count = 0;
+            for i in 0..3 {
+                let (a, b) = (v[i], v[(i + 1) % 3]);
+                let (ina, inb) = (a.cam.z >= NEAR_M, b.cam.z >= NEAR_M);
+                if ina {
+                    poly[count] = Some(a);
+                    count += 1;
+                }
+                if ina != inb {
+                    let t = (NEAR_M - a.cam.z) / (b.cam.z - a.cam.z);
+                    poly[count] = Some(a.lerp(&b, t));
+                    count += 1;
+                }
+            }
+            let p: Vec<ClipVertex> = poly.iter().take(count).flatten().copied().collect();
+            for i in 1..p.len().saturating_sub(1) {
+                self.raster(k, &[p[0], p[i], p[i + 1]], &shade, item.segmentation_id);
+            }
+        }
+    }
+
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    fn raster(&mut self, k: &CameraIntrinsics, v: &[ClipVertex; 3], shade: &Shade<'_>, seg_id: u16) {
+        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+        let sx = v.map(|x| fx * x.cam.x / x.cam.z + cx);
+        let sy = v.map(|x| fy * x.cam.y / x.cam.z + cy);
+        let area = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0]);
+        if area.abs() < 1e-9 {
+            return;
+        }
+        let (w, h) = (k.width as usize, k.height as usize);
+        let minx = sx.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
+        let maxx = (sx.iter().copied().fold(f32::MIN, f32::max).ceil().min(w as f32)) as usize;
+        let miny = sy.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
+        let maxy = (sy.iter().copied().fold(f32::MIN, f32::max).ceil().min(h as f32)) as usize;
+        if minx >= maxx || miny >= maxy {
+            return;
+        }
+        let inv_area = 1.0 / area;
+        let iz = v.map(|x| 1.0 / x.cam.z);
+        for py in miny..maxy {
+            let fyp = py as f32 + 0.5;
+            for px in minx..maxx {
+                let fxp = px as f32 + 0.5;
+                let b0 = ((sx[1] - fxp) * (sy[2] - fyp) - (sx[2] - fxp) * (sy[1] - fyp)) * inv_area;
+                let b1 = ((sx[2] - fxp) * (sy[0] - fyp) - (sx[0] - fxp) * (sy[2] - fyp)) * inv_area;
+                let b2 = 1.0 - b0 - b1;
+                if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
+                    continue;
+                }
+                let inv_z = b0 * iz[0] + b1 * iz[1] + b2 * iz[2];
+                let z = 1.0 / inv_z;
+                let i = py * w + px;
+                if z >= self.zbuffer[i] {
+                    continue;
+                }
+                self.zbuffer[i] = z;
+                self.seg[i] = seg_id;
+                let (w0, w1, w2) = (b0 * iz[0] * z, b1 * iz[1] * z, b2 * iz[2] * z);
+                let local = Point3::from(v[0].local.coords * w0 + v[1].local.coords * w1 + v[2].local.coords * w2);
+                let normal = v[0].normal * w0 + v[1].normal * w1 + v[2].normal * w2;
+                let c = shade.color(&local, &normal);
+                self.rgb[3 * i..3 * i + 3].copy_from_slice(&c);
+            }
+        }
+    }
+}
+
+struct Shade<'a> {
+    material: &'a Material,
+    light_local: Vector3<f32>,
+    eye_local: Point3<f32>,
+    ambient: f32,
+}
+
+impl Shade<'_> {
+    fn color(&self, local: &Point3<f32>, normal: &Vector3<f32>) -> [u8; 3] {
+        let mut n = *normal;
+        let len = n.norm();
+        if len > 1e-9 {
+            n /= len;
+        }
+        // Two-sided: light the side that faces the eye.
+        if n.dot(&(self.eye_local - local)) < 0.0 {
+            n = -n;
+        }
+        let diffuse = n.dot(&self.light_local).max(0.0);
+        let light = self.ambient + (1.0 - self.ambient) * diffuse;
+        let a = self.material.albedo(local);
+        to_srgb8([a[0] * light, a[1] * light, a[2] * light])
+    }
+}
+
+#[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+fn to_srgb8(c: [f32; 3]) -> [u8; 3] {
+    c.map(|x| (x.clamp(0.0, 1.0).sqrt() * 255.0 + 0.5) as u8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn look_down(height: f32) -> Isometry3<f32> {
+        // Optical z along world -z, optical x along world x.
+        let rot = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::PI);
+        Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, height), rot)
+    }
+
+    #[test]
+    fn depth_of_a_plane_is_exact_and_segmentation_is_set() {
+        let k = CameraIntrinsics::iphone_resized(64, 64);
+        let quad = Mesh::quad(5.0, 5.0);
+        let mat = Material::solid([0.5, 0.5, 0.5]);
+        let items = [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 7 }];
+        let frame = Renderer::new().render(&k, &look_down(0.8), &items, &Lighting::default());
+        for v in 0..64 {
+            for u in 0..64 {
+                let d = frame.depth.valid_at(u, v).unwrap();
+                assert!((d - 0.8).abs() < 1e-4, "depth {d} at {u},{v}");
+                assert_eq!(frame.segmentation.at(u, v), Some(7));
+            }
+        }
+    }
+
+    #[test]
+    fn nearer_object_occludes_and_projects_where_expected() {
+        let k = CameraIntrinsics::iphone_resized(128, 128);
+        let floor = Mesh::quad(5.0, 5.0);
+        let cube = Mesh::cuboid(Vector3::new(0.05, 0.05, 0.05));
+        let mat = Material::solid([0.8, 0.2, 0.2]);
+        let pose = Isometry3::translation(0.1, 0.0, 0.05);
+        let items = [
+            RenderItem { mesh: &floor, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 1 },
+            RenderItem { mesh: &cube, world_from_mesh: pose, material: &mat, segmentation_id: 2 },
+        ];
+        let cam = look_down(0.6);
+        let frame = Renderer::new().render(&k, &cam, &items, &Lighting::default());
+        // The top face centre at world (0.1, 0, 0.1) is 0.5 m from the camera.
+        let p_cam = cam.inverse() * Point3::new(0.1f32, 0.0, 0.1);
+        let px = k.project(&Point3::new(f64::from(p_cam.x), f64::from(p_cam.y), f64::from(p_cam.z))).unwrap();
+        let (u, v) = px.index().unwrap();
+        assert_eq!(frame.segmentation.at(u, v), Some(2));
+        assert!((frame.depth.valid_at(u, v).unwrap() - 0.5).abs() < 1e-3);
+        assert_eq!(frame.segmentation.at(2, 2), Some(1));
+    }
+
+    #[test]
+    fn geometry_behind_the_camera_is_clipped() {
+        let k = CameraIntrinsics::iphone_resized(32, 32);
+        let quad = Mesh::quad(5.0, 5.0);
+        let mat = Material::solid([0.5, 0.5, 0.5]);
+        // Camera looking along world +x at height 0.3: the floor spans behind and in front of it.
+        let rot = nalgebra::UnitQuaternion::face_towards(&Vector3::x(), &-Vector3::z());
+        let cam = Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, 0.3), rot);
+        let items = [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 1 }];
+        let frame = Renderer::new().render(&k, &cam, &items, &Lighting::default());
+        // Bottom rows see the floor, top rows see the background.
+        assert_eq!(frame.segmentation.at(16, 31), Some(1));
+        assert_eq!(frame.segmentation.at(16, 0), Some(0));
+        assert!(frame.depth.valid_at(16, 0).is_none());
+    }
+}

@@ -1,0 +1,112 @@
+//! [`SimRobot`]: the simulator behind the robot traits.
+
+use capstan_robots::{
+    EndEffector, EndEffectorCommand, Error as RobotError, Gripper, Home, Observation, Observe, Stop,
+};
+use nalgebra::{Isometry3, UnitQuaternion};
+
+use crate::world::SimWorld;
+
+/// The floating CAP gripper in a simulated scene, as a robot.
+#[derive(Debug)]
+pub struct SimRobot {
+    world: SimWorld,
+    world_from_camera_home: Isometry3<f64>,
+    target_id: Option<u16>,
+    stopped: bool,
+    actions: u64,
+}
+
+impl SimRobot {
+    /// A robot over a world; `home` is the start pose, `target_id` the task's target (attached to
+    /// privileged data).
+    pub fn new(world: SimWorld, target_id: Option<u16>) -> Self {
+        let world_from_camera_home = world.world_from_camera();
+        Self { world, world_from_camera_home, target_id, stopped: false, actions: 0 }
+    }
+
+    /// The simulated world, for evaluators and privileged tools.
+    pub fn world(&self) -> &SimWorld {
+        &self.world
+    }
+
+    /// Number of action steps executed (homing included).
+    pub fn actions(&self) -> u64 {
+        self.actions
+    }
+
+    /// Renders and packs an observation; `with_privileged` attaches ground truth.
+    pub fn observation(&mut self, with_privileged: bool) -> Observation {
+        let frame = self.world.render();
+        let obs = Observation::new(
+            frame.rgb,
+            frame.depth,
+            self.world.params().intrinsics,
+            self.world.world_from_camera(),
+            self.world.gripper_aperture(),
+            self.world.time_s(),
+        );
+        if with_privileged { obs.with_privileged(self.world.privileged(frame.segmentation, self.target_id)) } else { obs }
+    }
+}
+
+impl Observe for SimRobot {
+    fn observe(&mut self) -> capstan_robots::Result<Observation> {
+        Ok(self.observation(true))
+    }
+}
+
+impl EndEffector for SimRobot {
+    fn command_end_effector(&mut self, command: &EndEffectorCommand) -> capstan_robots::Result<()> {
+        command.validate()?;
+        if self.stopped {
+            return Err(RobotError::Stopped);
+        }
+        self.world.step_action(command);
+        self.actions += 1;
+        Ok(())
+    }
+}
+
+impl Gripper for SimRobot {
+    fn gripper_aperture(&mut self) -> capstan_robots::Result<f64> {
+        Ok(self.world.gripper_aperture())
+    }
+
+    fn command_gripper(&mut self, gripper: f64) -> capstan_robots::Result<()> {
+        self.command_end_effector(&EndEffectorCommand::hold(gripper))
+    }
+}
+
+/// Largest motion per step while homing: 5 cm and 0.3 rad.
+const HOME_STEP_M: f64 = 0.05;
+const HOME_STEP_RAD: f64 = 0.3;
+
+impl Home for SimRobot {
+    fn home(&mut self) -> capstan_robots::Result<()> {
+        self.stopped = false;
+        for _ in 0..30 {
+            let delta = self.world.world_from_camera().inverse() * self.world_from_camera_home;
+            let dist = delta.translation.vector.norm();
+            let angle = delta.rotation.angle();
+            if dist < 0.003 && angle < 0.01 {
+                break;
+            }
+            let s = (HOME_STEP_M / dist.max(1e-9)).min(HOME_STEP_RAD / angle.max(1e-9)).min(1.0);
+            let step = Isometry3::from_parts(
+                (delta.translation.vector * s).into(),
+                UnitQuaternion::identity().slerp(&delta.rotation, s),
+            );
+            self.world.step_action(&EndEffectorCommand { camera_from_target_camera: step, gripper: 1.0 });
+            self.actions += 1;
+        }
+        Ok(())
+    }
+}
+
+impl Stop for SimRobot {
+    fn stop(&mut self) -> capstan_robots::Result<()> {
+        self.stopped = true;
+        Ok(())
+    }
+}

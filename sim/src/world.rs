@@ -1,0 +1,497 @@
+//! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
+
+use capstan_robots::{CameraIntrinsics, EndEffectorCommand, PrivilegedObject, PrivilegedSimData};
+use nalgebra::{Isometry3, Point3, Vector3};
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, MotorModel, PhysicsWorld, PrismaticJointBuilder,
+    RigidBodyBuilder, RigidBodyHandle,
+};
+
+use crate::mesh::Mesh;
+use crate::render::{Frame, Material, RenderItem, Renderer};
+use crate::scene::{FLOOR_ID, GRIPPER_ID, PickScene, TABLE_ID};
+use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_pose64, to_rapier_vec};
+
+/// Physical parameters of the floating CAP gripper and of the stepping.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimParams {
+    /// Physics substeps per CAP action step (default 40).
+    pub substeps_per_action: usize,
+    /// Duration of one CAP action step, s (default 8/30: CAP's delta spans 8 frames at 30 fps).
+    pub action_duration_s: f64,
+    /// Most force the arm servo may exert on the gripper, N (default 60).
+    pub arm_max_force_n: f32,
+    /// Most force each finger motor exerts, N (default 20).
+    pub finger_max_force_n: f32,
+    /// Finger speed, m/s per finger (default 0.15).
+    pub finger_speed_m_per_s: f64,
+    /// Friction of the finger pads (default 1.0).
+    pub finger_friction: f32,
+    /// Camera intrinsics (default: iPhone field of view at 224 x 224).
+    pub intrinsics: CameraIntrinsics,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            substeps_per_action: 40,
+            action_duration_s: 8.0 / 30.0,
+            arm_max_force_n: 60.0,
+            finger_max_force_n: 20.0,
+            finger_speed_m_per_s: 0.15,
+            finger_friction: 1.0,
+            intrinsics: CameraIntrinsics::iphone_resized(224, 224),
+        }
+    }
+}
+
+/// Gripper geometry, in the camera (optical) frame, which is also the gripper body frame.
+pub mod gripper_geometry {
+    /// Largest gap between the finger pads, m.
+    pub const MAX_GAP_M: f64 = 0.10;
+    /// Half extents of a finger (thickness along x, height along y, length along z), m.
+    pub const FINGER_HALF: [f32; 3] = [0.006, 0.011, 0.035];
+    /// Centre of the fingers in y and z, m: 4 cm below and 15.5 cm in front of the camera.
+    pub const FINGER_CENTER_YZ: [f32; 2] = [0.04, 0.155];
+    /// Half extents of the palm, m.
+    pub const PALM_HALF: [f32; 3] = [0.075, 0.015, 0.02];
+    /// Centre of the palm, m.
+    pub const PALM_CENTER: [f32; 3] = [0.0, 0.065, 0.10];
+    /// The grasp point between the pads, 1.5 cm behind the tips, m.
+    pub const TCP: [f64; 3] = [0.0, 0.04, 0.175];
+}
+
+use gripper_geometry as gg;
+
+const USER_TABLE: u128 = 1;
+const USER_FINGER_LEFT: u128 = 2;
+const USER_FINGER_RIGHT: u128 = 3;
+const USER_PALM: u128 = 4;
+const USER_OBJECT_BASE: u128 = 100;
+
+/// Per-object state the evaluators read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectState {
+    /// Segmentation id.
+    pub id: u16,
+    /// Name.
+    pub name: String,
+    /// Current pose.
+    pub world_from_object: Isometry3<f64>,
+    /// Height of the centre of mass above where it settled, m.
+    pub lift_m: f64,
+    /// Largest lift so far, m.
+    pub max_lift_m: f64,
+    /// Whether a finger has touched it.
+    pub touched_by_fingers: bool,
+    /// Whether a finger touches it now.
+    pub in_finger_contact: bool,
+}
+
+struct SimObject {
+    id: u16,
+    name: String,
+    body: RigidBodyHandle,
+    mesh: Mesh,
+    material: Material,
+    half_extents_m: Vector3<f64>,
+    grasp_center: Point3<f64>,
+    grasp_axis: Vector3<f64>,
+    settled_z: f64,
+    max_lift_m: f64,
+    touched: bool,
+    in_contact: bool,
+}
+
+struct GripperBodies {
+    palm: RigidBodyHandle,
+    fingers: [RigidBodyHandle; 2],
+    joints: [ImpulseJointHandle; 2],
+    finger_colliders: [ColliderHandle; 2],
+    /// The ramped per-finger joint target, m.
+    finger_target_m: f64,
+    /// The commanded per-finger joint position, m.
+    finger_goal_m: f64,
+}
+
+/// The simulated scene with its physics.
+pub struct SimWorld {
+    params: SimParams,
+    physics: PhysicsWorld,
+    objects: Vec<SimObject>,
+    gripper: GripperBodies,
+    table_mesh: Mesh,
+    table_pose: Isometry3<f32>,
+    table_material: Material,
+    floor_mesh: Mesh,
+    floor_material: Material,
+    finger_mesh: Mesh,
+    finger_material: Material,
+    lighting: crate::render::Lighting,
+    renderer: Renderer,
+    time_s: f64,
+    fingers_touched_each_other: bool,
+    physics_steps: u64,
+}
+
+impl std::fmt::Debug for SimWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SimWorld").field("objects", &self.objects.len()).field("time_s", &self.time_s).finish()
+    }
+}
+
+/// Per-finger joint coordinate for a pad gap: each finger centre sits half the gap plus half its
+/// thickness away from the centre line.
+fn finger_q(gap_m: f64) -> f64 {
+    gap_m / 2.0 + f64::from(gg::FINGER_HALF[0])
+}
+
+impl SimWorld {
+    /// Builds the physics of a scene with the gripper at the scene's start pose, open, and lets
+    /// the objects settle.
+    pub fn new(scene: &PickScene, params: SimParams) -> Self {
+        let mut physics = PhysicsWorld::default();
+        physics.gravity = rapier3d::math::Vector::new(0.0, 0.0, -9.81);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
+        {
+            physics.integration_parameters.dt =
+                (params.action_duration_s / params.substeps_per_action as f64) as f32;
+        }
+        // The table top as a fixed cuboid; the floor as a fixed slab.
+        let t = &scene.table;
+        let table_pose = Isometry3::translation(0.0, 0.0, t.top_height_m - t.half_extents_m.z);
+        #[allow(clippy::cast_possible_truncation)]
+        let th = t.half_extents_m.cast::<f32>();
+        physics.insert(
+            RigidBodyBuilder::fixed().pose(to_rapier_pose64(&table_pose)),
+            ColliderBuilder::cuboid(th.x, th.y, th.z).friction(t.friction).user_data(USER_TABLE),
+        );
+        physics.insert(
+            RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.05)),
+            ColliderBuilder::cuboid(5.0, 5.0, 0.05).friction(0.8),
+        );
+        let mut objects = Vec::with_capacity(scene.objects.len());
+        for (i, o) in scene.objects.iter().enumerate() {
+            let shape = crate::objects::collider_shape(&o.model);
+            let mut collider = ColliderBuilder::new(shape)
+                .friction(o.model.friction)
+                .user_data(USER_OBJECT_BASE + i as u128)
+                .build();
+            let unit_mass = collider.mass().max(1e-9);
+            collider.set_density(o.model.mass_kg / unit_mass);
+            let body = physics.insert_body(
+                RigidBodyBuilder::dynamic().pose(to_rapier_pose64(&o.world_from_object)).ccd_enabled(false),
+            );
+            physics.colliders.insert_with_parent(collider, body, &mut physics.bodies);
+            objects.push(SimObject {
+                id: o.id,
+                name: o.name.clone(),
+                body,
+                mesh: o.model.mesh.clone(),
+                material: o.model.material,
+                half_extents_m: o.model.half_extents_m,
+                grasp_center: o.model.grasp_center,
+                grasp_axis: o.model.grasp_axis,
+                settled_z: 0.0,
+                max_lift_m: 0.0,
+                touched: false,
+                in_contact: false,
+            });
+        }
+        let gripper = Self::build_gripper(&mut physics, &scene.world_from_camera_start, &params);
+        let finger_mesh = Mesh::cuboid(Vector3::from(gg::FINGER_HALF));
+        let mut world = Self {
+            params,
+            physics,
+            objects,
+            gripper,
+            table_mesh: Mesh::cuboid(th),
+            table_pose: table_pose.cast::<f32>(),
+            table_material: t.material,
+            floor_mesh: Mesh::quad(6.0, 6.0),
+            floor_material: scene.floor_material,
+            finger_mesh,
+            finger_material: Material::solid([0.15, 0.15, 0.17]),
+            lighting: scene.lighting,
+            renderer: Renderer::new(),
+            time_s: 0.0,
+            fingers_touched_each_other: false,
+            physics_steps: 0,
+        };
+        world.settle();
+        world
+    }
+
+    fn build_gripper(physics: &mut PhysicsWorld, world_from_camera: &Isometry3<f64>, params: &SimParams) -> GripperBodies {
+        let ph = gg::PALM_HALF;
+        let pc = gg::PALM_CENTER;
+        let palm = physics.insert_body(
+            RigidBodyBuilder::dynamic()
+                .pose(to_rapier_pose64(world_from_camera))
+                .gravity_scale(0.0)
+                .can_sleep(false),
+        );
+        let palm_collider = ColliderBuilder::cuboid(ph[0], ph[1], ph[2])
+            .translation(rapier3d::math::Vector::new(pc[0], pc[1], pc[2]))
+            .density(1500.0)
+            .user_data(USER_PALM);
+        physics.colliders.insert_with_parent(palm_collider, palm, &mut physics.bodies);
+        let fh = gg::FINGER_HALF;
+        let [fy, fz] = gg::FINGER_CENTER_YZ;
+        #[allow(clippy::cast_possible_truncation)]
+        let q_open = finger_q(gg::MAX_GAP_M) as f32;
+        let mut fingers = Vec::new();
+        let mut joints = Vec::new();
+        let mut colliders = Vec::new();
+        for (side, user) in [(-1.0f32, USER_FINGER_LEFT), (1.0f32, USER_FINGER_RIGHT)] {
+            let local = Isometry3::translation(side * q_open, fy, fz);
+            let pose = world_from_camera.cast::<f32>() * local;
+            let body = physics.insert_body(
+                RigidBodyBuilder::dynamic().pose(to_rapier_pose(&pose)).gravity_scale(0.0).can_sleep(false),
+            );
+            let c = physics.colliders.insert_with_parent(
+                ColliderBuilder::cuboid(fh[0], fh[1], fh[2])
+                    .density(3500.0)
+                    .friction(params.finger_friction)
+                    .user_data(user),
+                body,
+                &mut physics.bodies,
+            );
+            #[allow(clippy::cast_possible_truncation)]
+            let joint = PrismaticJointBuilder::new(rapier3d::math::Vector::new(side, 0.0, 0.0))
+                .local_anchor1(rapier3d::math::Vector::new(0.0, fy, fz))
+                .local_anchor2(rapier3d::math::Vector::ZERO)
+                .limits([finger_q(-0.004) as f32, q_open])
+                .motor_model(MotorModel::ForceBased)
+                .motor_position(q_open, 800.0, 25.0)
+                .motor_max_force(params.finger_max_force_n)
+                .contacts_enabled(false);
+            joints.push(physics.insert_impulse_joint(palm, body, joint));
+            fingers.push(body);
+            colliders.push(c);
+        }
+        GripperBodies {
+            palm,
+            fingers: [fingers[0], fingers[1]],
+            joints: [joints[0], joints[1]],
+            finger_colliders: [colliders[0], colliders[1]],
+            finger_target_m: f64::from(q_open),
+            finger_goal_m: f64::from(q_open),
+        }
+    }
+
+    fn settle(&mut self) {
+        let hold = self.world_from_camera();
+        for _ in 0..60 {
+            self.substep(&hold);
+        }
+        for o in &mut self.objects {
+            o.settled_z = f64::from(self.physics.bodies[o.body].center_of_mass().z);
+            o.max_lift_m = 0.0;
+            o.touched = false;
+        }
+        self.fingers_touched_each_other = false;
+        self.time_s = 0.0;
+    }
+
+    /// The simulation parameters.
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    /// Simulated time since the episode started, s.
+    pub fn time_s(&self) -> f64 {
+        self.time_s
+    }
+
+    /// Number of physics steps taken, settling included.
+    pub fn physics_steps(&self) -> u64 {
+        self.physics_steps
+    }
+
+    /// The wrist camera pose (the gripper body frame).
+    pub fn world_from_camera(&self) -> Isometry3<f64> {
+        from_rapier_pose(self.physics.bodies[self.gripper.palm].position())
+    }
+
+    /// Measured aperture, 0 = closed, 1 = open, from the finger joint positions.
+    pub fn gripper_aperture(&self) -> f64 {
+        let palm = self.physics.bodies[self.gripper.palm].position();
+        let mut gap = 0.0;
+        for f in self.gripper.fingers {
+            let local = palm.inverse() * *self.physics.bodies[f].position();
+            gap += f64::from(local.translation.x.abs()) - f64::from(gg::FINGER_HALF[0]);
+        }
+        (gap / gg::MAX_GAP_M).clamp(0.0, 1.0)
+    }
+
+    /// Executes one CAP step: moves the camera by `command`'s delta along a straight path over
+    /// [`SimParams::action_duration_s`] while the fingers move towards the commanded aperture.
+    pub fn step_action(&mut self, command: &EndEffectorCommand) {
+        let start = self.world_from_camera();
+        let goal = start * command.camera_from_target_camera;
+        self.gripper.finger_goal_m = finger_q(command.gripper.clamp(0.0, 1.0) * gg::MAX_GAP_M);
+        let n = self.params.substeps_per_action.max(1);
+        for i in 0..n {
+            #[allow(clippy::cast_precision_loss)]
+            let s = (i + 1) as f64 / n as f64;
+            let waypoint = start.lerp_slerp(&goal, s);
+            self.substep(&waypoint);
+        }
+    }
+
+    fn substep(&mut self, waypoint: &Isometry3<f64>) {
+        let dt = f64::from(self.physics.integration_parameters.dt);
+        // Ramp the finger target at a finite speed; the motor force limit does the squeezing.
+        let g = &mut self.gripper;
+        let max_step = self.params.finger_speed_m_per_s * dt;
+        g.finger_target_m += (g.finger_goal_m - g.finger_target_m).clamp(-max_step, max_step);
+        #[allow(clippy::cast_possible_truncation)]
+        let q = g.finger_target_m as f32;
+        for j in g.joints {
+            if let Some(joint) = self.physics.impulse_joints.get_mut(j, true) {
+                joint.data.set_motor_position(JointAxis::LinX, q, 800.0, 25.0);
+            }
+        }
+        // Arm servo: the velocity that reaches the waypoint in one substep, applied as a force
+        // that the arm's force limit caps, so the gripper cannot push through the table.
+        let palm = &mut self.physics.bodies[self.gripper.palm];
+        let current = from_rapier_pose(palm.position());
+        let err_t = waypoint.translation.vector - current.translation.vector;
+        let err_r = (waypoint.rotation * current.rotation.inverse()).scaled_axis();
+        let omega = err_r / dt;
+        let com = from_rapier_vec(palm.center_of_mass());
+        let v_com = err_t / dt + omega.cross(&(com - current.translation.vector));
+        let mass = f64::from(palm.mass());
+        let dv = v_com - from_rapier_vec(palm.linvel());
+        let mut impulse = dv * mass;
+        let cap = f64::from(self.params.arm_max_force_n) * dt;
+        if impulse.norm() > cap {
+            impulse *= cap / impulse.norm();
+        }
+        palm.apply_impulse(to_rapier_vec(&impulse), true);
+        palm.set_angvel(to_rapier_vec(&omega), true);
+        self.physics.step();
+        self.physics_steps += 1;
+        self.time_s += dt;
+        self.update_contacts();
+    }
+
+    fn update_contacts(&mut self) {
+        for o in &mut self.objects {
+            o.in_contact = false;
+        }
+        for (k, fc) in self.gripper.finger_colliders.iter().enumerate() {
+            for pair in self.physics.narrow_phase.contact_pairs_with(*fc) {
+                if !pair.has_any_active_contact() {
+                    continue;
+                }
+                let other = if pair.collider1 == *fc { pair.collider2 } else { pair.collider1 };
+                let Some(collider) = self.physics.colliders.get(other) else { continue };
+                let user = collider.user_data;
+                if user >= USER_OBJECT_BASE {
+                    let i = (user - USER_OBJECT_BASE) as usize;
+                    if let Some(o) = self.objects.get_mut(i) {
+                        o.in_contact = true;
+                        o.touched = true;
+                    }
+                } else if (k == 0 && user == USER_FINGER_RIGHT) || (k == 1 && user == USER_FINGER_LEFT) {
+                    self.fingers_touched_each_other = true;
+                }
+            }
+        }
+        for o in &mut self.objects {
+            let z = f64::from(self.physics.bodies[o.body].center_of_mass().z);
+            o.max_lift_m = o.max_lift_m.max(z - o.settled_z);
+        }
+    }
+
+    /// Whether the two fingers have touched each other this episode.
+    pub fn fingers_touched_each_other(&self) -> bool {
+        self.fingers_touched_each_other
+    }
+
+    /// The state of every object.
+    pub fn object_states(&self) -> Vec<ObjectState> {
+        self.objects
+            .iter()
+            .map(|o| {
+                let body = &self.physics.bodies[o.body];
+                ObjectState {
+                    id: o.id,
+                    name: o.name.clone(),
+                    world_from_object: from_rapier_pose(body.position()),
+                    lift_m: f64::from(body.center_of_mass().z) - o.settled_z,
+                    max_lift_m: o.max_lift_m,
+                    touched_by_fingers: o.touched,
+                    in_finger_contact: o.in_contact,
+                }
+            })
+            .collect()
+    }
+
+    /// The grasp point between the finger pads in the world.
+    pub fn world_tcp(&self) -> Point3<f64> {
+        self.world_from_camera() * Point3::from(gg::TCP)
+    }
+
+    /// Renders the wrist camera: RGB, z-depth and segmentation.
+    pub fn render(&mut self) -> Frame {
+        let camera = self.world_from_camera().cast::<f32>();
+        let poses: Vec<Isometry3<f32>> = self
+            .objects
+            .iter()
+            .map(|o| from_rapier_pose(self.physics.bodies[o.body].position()).cast::<f32>())
+            .collect();
+        let fingers: Vec<Isometry3<f32>> = self
+            .gripper
+            .fingers
+            .iter()
+            .map(|f| from_rapier_pose(self.physics.bodies[*f].position()).cast::<f32>())
+            .collect();
+        let mut items = Vec::with_capacity(self.objects.len() + 4);
+        items.push(RenderItem {
+            mesh: &self.floor_mesh,
+            world_from_mesh: Isometry3::identity(),
+            material: &self.floor_material,
+            segmentation_id: FLOOR_ID,
+        });
+        items.push(RenderItem {
+            mesh: &self.table_mesh,
+            world_from_mesh: self.table_pose,
+            material: &self.table_material,
+            segmentation_id: TABLE_ID,
+        });
+        for (o, pose) in self.objects.iter().zip(&poses) {
+            items.push(RenderItem { mesh: &o.mesh, world_from_mesh: *pose, material: &o.material, segmentation_id: o.id });
+        }
+        for pose in &fingers {
+            items.push(RenderItem {
+                mesh: &self.finger_mesh,
+                world_from_mesh: *pose,
+                material: &self.finger_material,
+                segmentation_id: GRIPPER_ID,
+            });
+        }
+        let intrinsics = self.params.intrinsics;
+        let lighting = self.lighting;
+        self.renderer.render(&intrinsics, &camera, &items, &lighting)
+    }
+
+    /// Ground truth for privileged consumers, with a given segmentation image.
+    pub fn privileged(&self, segmentation: capstan_robots::SegmentationImage, target_id: Option<u16>) -> PrivilegedSimData {
+        let objects = self
+            .objects
+            .iter()
+            .map(|o| PrivilegedObject {
+                id: o.id,
+                name: o.name.clone(),
+                world_from_object: from_rapier_pose(self.physics.bodies[o.body].position()),
+                half_extents_m: o.half_extents_m,
+                grasp_center_object: o.grasp_center,
+                grasp_closing_axis_object: o.grasp_axis,
+            })
+            .collect();
+        PrivilegedSimData { segmentation, objects, target_id }
+    }
+}

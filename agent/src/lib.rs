@@ -1,1 +1,31 @@
-//! Episode runner and evaluation harness
+//! The agent layer: for now the episode runner and the EgoGym-style evaluation harness that runs
+//! seeded skill episodes in parallel and summarises them.
+
+pub mod eval;
+mod stats;
+
+pub use stats::wilson_interval;
+
+/// Errors of the agent layer.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AgentError {
+    /// The simulator rejected a configuration.
+    #[error(transparent)]
+    Sim(#[from] capstan_sim::Error),
+    /// A skill failed.
+    #[error(transparent)]
+    Skill(#[from] capstan_skills::SkillError),
+    /// A robot call failed.
+    #[error(transparent)]
+    Robot(#[from] capstan_robots::Error),
+    /// Pointing failed.
+    #[error(transparent)]
+    Pointing(#[from] capstan_vlm::VlmError),
+    /// An evaluation configuration is invalid.
+    #[error("invalid evaluation configuration: {0}")]
+    InvalidConfig(String),
+}
+
+/// Result alias for this crate.
+pub type Result<T, E = AgentError> = std::result::Result<T, E>;

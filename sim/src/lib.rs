@@ -21,7 +21,7 @@ pub use error::{Error, Result};
 pub use pick::{PickFacts, PickOutcome, classify_pick, pick_facts, pick_reward};
 pub use robot::SimRobot;
 pub use scene::{PickScene, PickSceneConfig, generate_pick_scene};
-pub use world::{ObjectState, SimParams, SimWorld};
+pub use world::{ObjectState, SimParams, SimTiming, SimWorld};
 
 /// A ready Pick task: the scene of a seed and a robot in it.
 pub fn pick_task(seed: u64, config: &PickSceneConfig, params: SimParams) -> Result<(PickScene, SimRobot)> {

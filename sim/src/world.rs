@@ -132,6 +132,20 @@ pub struct SimWorld {
     time_s: f64,
     fingers_touched_each_other: bool,
     physics_steps: u64,
+    timing: SimTiming,
+}
+
+/// Wall-clock time spent in the simulator, for benchmarks (never for assertions).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SimTiming {
+    /// Time in physics (action steps, settling included).
+    pub physics: std::time::Duration,
+    /// Time rendering.
+    pub render: std::time::Duration,
+    /// Frames rendered.
+    pub frames: u64,
+    /// Action steps executed.
+    pub actions: u64,
 }
 
 impl std::fmt::Debug for SimWorld {
@@ -217,6 +231,7 @@ impl SimWorld {
             time_s: 0.0,
             fingers_touched_each_other: false,
             physics_steps: 0,
+            timing: SimTiming::default(),
         };
         world.settle();
         world
@@ -328,6 +343,7 @@ impl SimWorld {
     /// Executes one CAP step: moves the camera by `command`'s delta along a straight path over
     /// [`SimParams::action_duration_s`] while the fingers move towards the commanded aperture.
     pub fn step_action(&mut self, command: &EndEffectorCommand) {
+        let t0 = std::time::Instant::now();
         let start = self.world_from_camera();
         let goal = start * command.camera_from_target_camera;
         self.gripper.finger_goal_m = finger_q(command.gripper.clamp(0.0, 1.0) * gg::MAX_GAP_M);
@@ -338,6 +354,13 @@ impl SimWorld {
             let waypoint = start.lerp_slerp(&goal, s);
             self.substep(&waypoint);
         }
+        self.timing.physics += t0.elapsed();
+        self.timing.actions += 1;
+    }
+
+    /// Wall-clock time spent so far.
+    pub fn timing(&self) -> SimTiming {
+        self.timing
     }
 
     fn substep(&mut self, waypoint: &Isometry3<f64>) {
@@ -437,6 +460,7 @@ impl SimWorld {
 
     /// Renders the wrist camera: RGB, z-depth and segmentation.
     pub fn render(&mut self) -> Frame {
+        let t0 = std::time::Instant::now();
         let camera = self.world_from_camera().cast::<f32>();
         let poses: Vec<Isometry3<f32>> = self
             .objects
@@ -475,7 +499,10 @@ impl SimWorld {
         }
         let intrinsics = self.params.intrinsics;
         let lighting = self.lighting;
-        self.renderer.render(&intrinsics, &camera, &items, &lighting)
+        let frame = self.renderer.render(&intrinsics, &camera, &items, &lighting);
+        self.timing.render += t0.elapsed();
+        self.timing.frames += 1;
+        frame
     }
 
     /// Ground truth for privileged consumers, with a given segmentation image.

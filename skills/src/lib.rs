@@ -1,1 +1,29 @@
-//! Contact-anchored skills and the skill runner
+//! Contact-anchored skills.
+//!
+//! The [`runner`] owns what CAP's controller does around a policy: deproject the contact point,
+//! track the anchor as the camera moves (`p_t = inv(A_t) * A_0 * p0`), freeze it once the gripper
+//! closes, keep the 3-frame window, apply the stop rule and the post-grasp lift, and honour
+//! cancellation. A [`ContactPolicy`] only maps a window to a 7-value CAP action.
+//!
+//! Policies shipped here:
+//! - [`PickExpert`]: privileged, reads the target's true pose; validates the physics.
+//! - [`GeometricPickPolicy`]: unprivileged; uses only the anchor, the depth image and the gripper
+//!   state, like a real CAP with a depth camera.
+
+mod error;
+mod expert;
+mod geometric;
+pub mod grasp;
+mod perception;
+mod policy;
+pub mod runner;
+
+pub use error::{Result, SkillError};
+pub use expert::PickExpert;
+pub use geometric::GeometricPickPolicy;
+pub use perception::{PerceivedObject, SupportPlane, perceive_object};
+pub use policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
+pub use runner::{
+    CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent,
+    run_cap_skill,
+};

@@ -1,0 +1,157 @@
+//! Top-down grasp geometry and the approach / descend / close sequence shared by the Pick
+//! policies. Frames: any frame `F` in which the grasp is described (the world for the expert, the
+//! camera for the geometric policy); the result is a camera pose in `F`.
+
+use capstan_robots::CapAction;
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::runner::clamped_action;
+
+/// The gripper's grasp point (between the finger pads) in the camera frame, m.
+pub const TCP_CAMERA: [f64; 3] = [0.0, 0.04, 0.175];
+/// Distance from the grasp point to the fingertips along the optical axis, m.
+pub const TCP_TO_TIP_M: f64 = 0.015;
+/// Largest translation per action step, m.
+pub const MAX_STEP_M: f64 = 0.05;
+/// Largest rotation per action step, rad.
+pub const MAX_STEP_RAD: f64 = 0.3;
+
+/// The camera pose (in `F`) that puts the grasp point at `grasp_f`, looks along `-up_f` and
+/// closes the fingers along `closing_f`. Of the two closing directions the one nearer to
+/// `camera_x_f` (the camera's current x axis in `F`) is used, so the wrist turns least.
+pub fn top_down_camera_pose(
+    grasp_f: &Point3<f64>,
+    up_f: &Vector3<f64>,
+    closing_f: &Vector3<f64>,
+    camera_x_f: &Vector3<f64>,
+) -> Isometry3<f64> {
+    let z = -up_f.normalize();
+    let mut x = closing_f - z * closing_f.dot(&z);
+    if x.norm() < 1e-6 {
+        x = camera_x_f - z * camera_x_f.dot(&z);
+    }
+    let mut x = x.normalize();
+    if x.dot(camera_x_f) < 0.0 {
+        x = -x;
+    }
+    let y = z.cross(&x);
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_basis_unchecked(&[x, y, z]));
+    let tcp = rot * Vector3::from(TCP_CAMERA);
+    Isometry3::from_parts(Translation3::from(grasp_f.coords - tcp), rot)
+}
+
+/// Phases of a top-down grasp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GraspPhase {
+    /// Moving to the pre-grasp pose above the object.
+    Approach,
+    /// Moving straight down to the grasp pose.
+    Descend,
+    /// Closing the gripper.
+    Close,
+}
+
+/// Tolerances of the phase switches and the step budget per phase.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspTolerances {
+    /// Translation tolerance to leave Approach, m.
+    pub approach_m: f64,
+    /// Rotation tolerance to leave Approach, rad.
+    pub approach_rad: f64,
+    /// Translation tolerance to leave Descend, m.
+    pub descend_m: f64,
+    /// Most steps in Approach and Descend together before closing anyway.
+    pub max_motion_steps: usize,
+}
+
+impl Default for GraspTolerances {
+    fn default() -> Self {
+        Self { approach_m: 0.01, approach_rad: 0.05, descend_m: 0.004, max_motion_steps: 60 }
+    }
+}
+
+/// The grasp sequence: given where the pre-grasp and grasp camera poses are relative to the
+/// current camera, the next action.
+#[derive(Debug, Clone)]
+pub struct GraspSequence {
+    phase: GraspPhase,
+    motion_steps: usize,
+    tolerances: GraspTolerances,
+}
+
+impl Default for GraspSequence {
+    fn default() -> Self {
+        Self::new(GraspTolerances::default())
+    }
+}
+
+impl GraspSequence {
+    /// A sequence at its start.
+    pub fn new(tolerances: GraspTolerances) -> Self {
+        Self { phase: GraspPhase::Approach, motion_steps: 0, tolerances }
+    }
+
+    /// The current phase.
+    pub fn phase(&self) -> GraspPhase {
+        self.phase
+    }
+
+    /// Whether the pre-grasp pose is reached within the approach tolerance.
+    pub fn reached(camera_from_goal: &Isometry3<f64>, tol_m: f64, tol_rad: f64) -> bool {
+        camera_from_goal.translation.vector.norm() < tol_m && camera_from_goal.rotation.angle() < tol_rad
+    }
+
+    /// The next action. Returns the phase the action belongs to.
+    pub fn next(&mut self, camera_from_pregrasp: &Isometry3<f64>, camera_from_grasp: &Isometry3<f64>) -> (CapAction, GraspPhase) {
+        let t = self.tolerances;
+        if self.motion_steps >= t.max_motion_steps {
+            self.phase = GraspPhase::Close;
+        }
+        if self.phase == GraspPhase::Approach && Self::reached(camera_from_pregrasp, t.approach_m, t.approach_rad) {
+            self.phase = GraspPhase::Descend;
+        }
+        if self.phase == GraspPhase::Descend && camera_from_grasp.translation.vector.norm() < t.descend_m {
+            self.phase = GraspPhase::Close;
+        }
+        let phase = self.phase;
+        let action = match phase {
+            GraspPhase::Approach => clamped_action(camera_from_pregrasp, MAX_STEP_M, MAX_STEP_RAD, 1.0),
+            GraspPhase::Descend => clamped_action(camera_from_grasp, MAX_STEP_M, MAX_STEP_RAD, 1.0),
+            GraspPhase::Close => CapAction::from_camera_delta(&Isometry3::identity(), 0.0),
+        };
+        self.motion_steps += 1;
+        (action, phase)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn top_down_pose_puts_tcp_on_the_grasp_point() {
+        let g = Point3::new(0.1, 0.2, 0.75);
+        let pose = top_down_camera_pose(&g, &Vector3::z(), &Vector3::new(1.0, 1.0, 0.0), &Vector3::new(-1.0, 0.0, 0.0));
+        assert!((pose * Point3::from(TCP_CAMERA) - g).norm() < 1e-12);
+        let z = pose.rotation * Vector3::z();
+        assert!((z - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        // The closing axis was flipped towards the current x axis.
+        let x = pose.rotation * Vector3::x();
+        assert!(x.dot(&Vector3::new(-1.0, 0.0, 0.0)) > 0.0);
+        assert!(x.dot(&Vector3::new(1.0, 1.0, 0.0).normalize()).abs() > 0.999);
+    }
+
+    #[test]
+    fn sequence_approaches_descends_then_closes() {
+        let mut s = GraspSequence::default();
+        let far = Isometry3::translation(0.0, 0.0, 0.2);
+        let (a, p) = s.next(&far, &far);
+        assert_eq!(p, GraspPhase::Approach);
+        assert!(a.gripper() > 0.7);
+        let (_, p) = s.next(&Isometry3::identity(), &Isometry3::translation(0.0, 0.0, 0.08));
+        assert_eq!(p, GraspPhase::Descend);
+        let (a, p) = s.next(&Isometry3::identity(), &Isometry3::identity());
+        assert_eq!(p, GraspPhase::Close);
+        assert!(a.gripper() < 0.7);
+    }
+}

@@ -1,0 +1,326 @@
+//! Depth-only object perception around a contact anchor: the supporting plane, the object's
+//! visible points, its height and its footprint axes. Everything is in the optical camera frame
+//! and uses only the depth image, the intrinsics and the anchor.
+
+use capstan_robots::{CameraIntrinsics, DepthImage, Pixel};
+use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
+
+use crate::{Result, SkillError};
+
+/// A plane `normal . p + offset = 0`, normal pointing towards the camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupportPlane {
+    /// Unit normal ("up"), camera frame.
+    pub normal: Vector3<f64>,
+    /// Plane offset, m.
+    pub offset: f64,
+}
+
+impl SupportPlane {
+    /// Signed height of a point above the plane, m.
+    pub fn height(&self, p: &Point3<f64>) -> f64 {
+        self.normal.dot(&p.coords) + self.offset
+    }
+
+    /// The point projected onto the plane.
+    pub fn project(&self, p: &Point3<f64>) -> Point3<f64> {
+        p - self.normal * self.height(p)
+    }
+}
+
+/// What depth perception found around the anchor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceivedObject {
+    /// The surface the object stands on.
+    pub plane: SupportPlane,
+    /// Number of object pixels found.
+    pub pixels: usize,
+    /// Height of the highest visible point above the plane, m.
+    pub top_height_m: f64,
+    /// Centre of the visible footprint, on the plane, camera frame.
+    pub footprint_center: Point3<f64>,
+    /// Footprint direction of largest extent (unit, in the plane).
+    pub major_axis: Vector3<f64>,
+    /// Footprint direction of smallest extent (unit, in the plane).
+    pub minor_axis: Vector3<f64>,
+    /// Extent along the major axis, m.
+    pub major_extent_m: f64,
+    /// Extent along the minor axis, m.
+    pub minor_extent_m: f64,
+}
+
+/// Tuning of [`perceive_object`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PerceptionParams {
+    /// Half size of the image window searched around the anchor, px (default 80).
+    pub window_px: u32,
+    /// Points farther than this from the anchor are ignored for the plane, m (default 0.3).
+    pub plane_radius_m: f64,
+    /// Plane inlier distance, m (default 0.004).
+    pub plane_inlier_m: f64,
+    /// Height above the plane from which a point belongs to an object, m (default 0.005).
+    pub object_min_height_m: f64,
+    /// Largest depth jump between neighbouring pixels of one object, m (default 0.02).
+    pub max_depth_jump_m: f64,
+    /// Largest horizontal distance of an object point from the anchor, m (default 0.1).
+    pub object_radius_m: f64,
+}
+
+impl Default for PerceptionParams {
+    fn default() -> Self {
+        Self {
+            window_px: 80,
+            plane_radius_m: 0.3,
+            plane_inlier_m: 0.004,
+            object_min_height_m: 0.005,
+            max_depth_jump_m: 0.02,
+            object_radius_m: 0.1,
+        }
+    }
+}
+
+fn err(reason: &str) -> SkillError {
+    SkillError::Policy { policy: "geometric".into(), reason: reason.into() }
+}
+
+/// A tiny deterministic generator: perception must not depend on global randomness.
+struct XorShift(u64);
+
+impl XorShift {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        #[allow(clippy::cast_possible_truncation)]
+        let r = (self.0 % n as u64) as usize;
+        r
+    }
+}
+
+fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64) -> Option<SupportPlane> {
+    if points.len() < 30 {
+        return None;
+    }
+    let mut rng = XorShift(0x9e37_79b9_7f4a_7c15);
+    let mut best: Option<(usize, SupportPlane)> = None;
+    for _ in 0..96 {
+        let (a, b, c) = (points[rng.below(points.len())], points[rng.below(points.len())], points[rng.below(points.len())]);
+        let n = (b - a).cross(&(c - a));
+        if n.norm() < 1e-9 {
+            continue;
+        }
+        let mut n = n.normalize();
+        if n.dot(&(-a.coords)) < 0.0 {
+            n = -n;
+        }
+        let plane = SupportPlane { normal: n, offset: -n.dot(&a.coords) };
+        // The support must lie below the anchor (which sits inside the object).
+        if plane.height(anchor) < -0.01 {
+            continue;
+        }
+        let inliers = points.iter().filter(|p| plane.height(p).abs() < inlier_m).count();
+        if best.as_ref().is_none_or(|(k, _)| inliers > *k) {
+            best = Some((inliers, plane));
+        }
+    }
+    let (_, plane) = best?;
+    // Least-squares refinement over the inliers.
+    let inliers: Vec<&Point3<f64>> = points.iter().filter(|p| plane.height(p).abs() < inlier_m).collect();
+    #[allow(clippy::cast_precision_loss)]
+    let n_in = inliers.len() as f64;
+    let mean = inliers.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / n_in;
+    let mut cov = Matrix3::zeros();
+    for p in &inliers {
+        let d = p.coords - mean;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov);
+    let (i_min, _) = eig.eigenvalues.iter().enumerate().fold((0, f64::MAX), |b, (i, v)| if *v < b.1 { (i, *v) } else { b });
+    let mut n = eig.eigenvectors.column(i_min).into_owned();
+    if n.dot(&plane.normal) < 0.0 {
+        n = -n;
+    }
+    Some(SupportPlane { normal: n, offset: -n.dot(&mean) })
+}
+
+/// Finds the object the anchor points at. `is_self` marks pixels that show the robot's own
+/// gripper at a given depth, which are ignored.
+pub fn perceive_object(
+    depth: &DepthImage,
+    k: &CameraIntrinsics,
+    anchor_camera: &Point3<f64>,
+    params: &PerceptionParams,
+    is_self: &dyn Fn(u32, u32, f64) -> bool,
+) -> Result<PerceivedObject> {
+    let px = k.project(anchor_camera).map_err(|_| err("anchor is behind the camera"))?;
+    if !k.contains(px) {
+        return Err(err("anchor is outside the image"));
+    }
+    let (au, av) = px.index().ok_or_else(|| err("anchor pixel invalid"))?;
+    let (w, h) = (k.width, k.height);
+    let win = params.window_px;
+    let (u0, u1) = (au.saturating_sub(win), (au + win).min(w - 1));
+    let (v0, v1) = (av.saturating_sub(win), (av + win).min(h - 1));
+    let point_at = |u: u32, v: u32| -> Option<Point3<f64>> {
+        let d = depth.valid_at(u, v)?;
+        if is_self(u, v, d) {
+            return None;
+        }
+        Some(k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, depth.convention))
+    };
+    let mut samples = Vec::new();
+    for v in (v0..=v1).step_by(3) {
+        for u in (u0..=u1).step_by(3) {
+            if let Some(p) = point_at(u, v).filter(|p| (p - anchor_camera).norm() < params.plane_radius_m) {
+                samples.push(p);
+            }
+        }
+    }
+    let plane = fit_plane_ransac(&samples, anchor_camera, params.plane_inlier_m).ok_or_else(|| err("no support plane found"))?;
+    let anchor_on_plane = plane.project(anchor_camera);
+    // Region growing from the pixels around the anchor.
+    let (ww, wh) = (u1 - u0 + 1, v1 - v0 + 1);
+    let mut visited = vec![false; (ww * wh) as usize];
+    let idx = |u: u32, v: u32| ((v - v0) * ww + (u - u0)) as usize;
+    let is_object = |p: &Point3<f64>| {
+        plane.height(p) > params.object_min_height_m && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
+    };
+    let mut queue = std::collections::VecDeque::new();
+    for r in 0..=8u32 {
+        for v in av.saturating_sub(r)..=(av + r).min(v1) {
+            for u in au.saturating_sub(r)..=(au + r).min(u1) {
+                if u < u0 || v < v0 || visited[idx(u, v)] {
+                    continue;
+                }
+                if let Some(p) = point_at(u, v).filter(|p| is_object(p)) {
+                    visited[idx(u, v)] = true;
+                    queue.push_back((u, v, p));
+                }
+            }
+        }
+        if !queue.is_empty() {
+            break;
+        }
+    }
+    let mut points = Vec::new();
+    while let Some((u, v, p)) = queue.pop_front() {
+        points.push(p);
+        let neighbours = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
+        for (nu, nv) in neighbours {
+            if nu < u0 || nu > u1 || nv < v0 || nv > v1 || visited[idx(nu, nv)] {
+                continue;
+            }
+            if let Some(q) = point_at(nu, nv) {
+                if is_object(&q) && (q.z - p.z).abs() < params.max_depth_jump_m {
+                    visited[idx(nu, nv)] = true;
+                    queue.push_back((nu, nv, q));
+                }
+            }
+        }
+    }
+    if points.len() < 12 {
+        return Err(err("no object found at the anchor"));
+    }
+    let top = points.iter().map(|p| plane.height(p)).fold(f64::MIN, f64::max);
+    // Footprint in plane coordinates (e1 = camera x in the plane).
+    let n = plane.normal;
+    let e1 = {
+        let x = Vector3::x() - n * n.x;
+        if x.norm() > 1e-6 { x.normalize() } else { (Vector3::y() - n * n.y).normalize() }
+    };
+    let e2 = n.cross(&e1);
+    let flat: Vec<(f64, f64)> = points
+        .iter()
+        .map(|p| {
+            let q = plane.project(p) - anchor_on_plane;
+            (q.dot(&e1), q.dot(&e2))
+        })
+        .collect();
+    #[allow(clippy::cast_precision_loss)]
+    let m = flat.len() as f64;
+    let (mx, my) = flat.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x / m, b + y / m));
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for (x, y) in &flat {
+        sxx += (x - mx) * (x - mx);
+        sxy += (x - mx) * (y - my);
+        syy += (y - my) * (y - my);
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let major = e1 * angle.cos() + e2 * angle.sin();
+    let minor = n.cross(&major);
+    let extent = |axis: &Vector3<f64>| {
+        let (lo, hi) = points.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+            let s = (plane.project(p) - anchor_on_plane).dot(axis);
+            (lo.min(s), hi.max(s))
+        });
+        (lo, hi)
+    };
+    let (a_lo, a_hi) = extent(&major);
+    let (b_lo, b_hi) = extent(&minor);
+    let center = anchor_on_plane + major * ((a_lo + a_hi) / 2.0) + minor * ((b_lo + b_hi) / 2.0);
+    let (major, minor, major_extent, minor_extent) = if a_hi - a_lo >= b_hi - b_lo {
+        (major, minor, a_hi - a_lo, b_hi - b_lo)
+    } else {
+        (minor, major, b_hi - b_lo, a_hi - a_lo)
+    };
+    Ok(PerceivedObject {
+        plane,
+        pixels: points.len(),
+        top_height_m: top,
+        footprint_center: center,
+        major_axis: major,
+        minor_axis: minor,
+        major_extent_m: major_extent,
+        minor_extent_m: minor_extent,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstan_robots::{DepthConvention, Image};
+
+    /// Renders the z-depth of a floor at distance `d` with a box of half size `hb` and height
+    /// `hz` under the image centre, seen straight down.
+    fn synthetic(k: &CameraIntrinsics, d: f64, hb: (f64, f64), hz: f64) -> DepthImage {
+        let mut img = Image::filled(k.width, k.height, 0.0f32);
+        for v in 0..k.height {
+            for u in 0..k.width {
+                let ray = k.ray_z1(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5));
+                let top = d - hz;
+                let p = ray * top;
+                let z = if p.x.abs() < hb.0 && p.y.abs() < hb.1 { top } else { d };
+                #[allow(clippy::cast_possible_truncation)]
+                {
+                    img.get_mut(u, v).unwrap()[0] = z as f32;
+                }
+            }
+        }
+        DepthImage { depth_m: img, convention: DepthConvention::ZDepth }
+    }
+
+    #[test]
+    fn finds_plane_height_and_axes_of_a_box() {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let depth = synthetic(&k, 0.5, (0.02, 0.05), 0.04);
+        let anchor = Point3::new(0.0, 0.0, 0.48);
+        let obj = perceive_object(&depth, &k, &anchor, &PerceptionParams::default(), &|_, _, _| false).unwrap();
+        assert!((obj.plane.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3);
+        assert!((obj.top_height_m - 0.04).abs() < 2e-3, "top {}", obj.top_height_m);
+        // The box is long along camera y and narrow along x.
+        assert!(obj.minor_axis.x.abs() > 0.99, "minor {:?}", obj.minor_axis);
+        assert!((obj.minor_extent_m - 0.04).abs() < 0.006, "minor extent {}", obj.minor_extent_m);
+        assert!((obj.major_extent_m - 0.10).abs() < 0.01, "major extent {}", obj.major_extent_m);
+        assert!(obj.footprint_center.x.abs() < 0.004 && obj.footprint_center.y.abs() < 0.004);
+    }
+
+    #[test]
+    fn reports_missing_object_and_offscreen_anchor() {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let flat = synthetic(&k, 0.5, (0.0, 0.0), 0.0);
+        let anchor = Point3::new(0.0, 0.0, 0.5);
+        assert!(perceive_object(&flat, &k, &anchor, &PerceptionParams::default(), &|_, _, _| false).is_err());
+        let off = Point3::new(2.0, 0.0, 0.5);
+        assert!(perceive_object(&flat, &k, &off, &PerceptionParams::default(), &|_, _, _| false).is_err());
+    }
+}

@@ -1,0 +1,341 @@
+//! Argument parsing and the commands.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use capstan_agent::eval::{EvalSummary, PickEvalConfig, PolicyKind, run_pick_eval};
+use capstan_sim::{PickOutcome, PickSceneConfig, SimParams};
+use capstan_skills::CancelToken;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// capstan: long-horizon robot tasks from chained contact-anchored skills.
+///
+/// Runs on the built-in simulator by default; no key, no network, no GPU.
+#[derive(Debug, Parser)]
+#[command(name = "capstan", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
+    Eval {
+        #[command(subcommand)]
+        task: EvalTask,
+    },
+    /// Run one simulated episode and write what the robot saw as PNG frames.
+    Demo {
+        #[command(subcommand)]
+        task: DemoTask,
+    },
+    /// Measure simulator and evaluation speed and print the figures.
+    Bench {
+        #[command(subcommand)]
+        task: BenchTask,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum EvalTask {
+    /// Pick: grasp the named target and lift it more than 3 cm within the horizon.
+    Pick(EvalArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum DemoTask {
+    /// One Pick episode.
+    Pick(DemoArgs),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchTask {
+    /// Pick episodes on one worker with rendering every step.
+    Pick(BenchArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PolicyArg {
+    /// Unprivileged: anchor, depth and gripper state only.
+    Geometric,
+    /// Privileged: reads the target's true pose (validates the physics).
+    Expert,
+}
+
+impl From<PolicyArg> for PolicyKind {
+    fn from(p: PolicyArg) -> Self {
+        match p {
+            PolicyArg::Geometric => PolicyKind::Geometric,
+            PolicyArg::Expert => PolicyKind::Expert,
+        }
+    }
+}
+
+/// A distractor range such as `0-4` or `2`.
+#[derive(Debug, Clone, Copy)]
+struct Range {
+    min: usize,
+    max: usize,
+}
+
+fn parse_range(s: &str) -> Result<Range, String> {
+    let parse = |x: &str| x.trim().parse::<usize>().map_err(|_| format!("{x:?} is not a whole number"));
+    let (min, max) = match s.split_once('-') {
+        Some((a, b)) => (parse(a)?, parse(b)?),
+        None => {
+            let v = parse(s)?;
+            (v, v)
+        }
+    };
+    if min > max {
+        return Err(format!("range {min}-{max} is empty: the minimum is larger than the maximum"));
+    }
+    if max > PickSceneConfig::MAX_DISTRACTORS {
+        return Err(format!("at most {} distractors fit on the table", PickSceneConfig::MAX_DISTRACTORS));
+    }
+    Ok(Range { min, max })
+}
+
+fn parse_positive(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(v) => Ok(v),
+        Err(_) => Err(format!("{s:?} is not a positive whole number")),
+    }
+}
+
+#[derive(Debug, Args)]
+struct SceneArgs {
+    /// Base seed; episode i uses a seed derived from it and i.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Number of distractor objects per scene, as MIN-MAX or N.
+    #[arg(long, default_value = "0-4", value_parser = parse_range)]
+    distractors: Range,
+    /// Policy to run.
+    #[arg(long, value_enum, default_value_t = PolicyArg::Geometric)]
+    policy: PolicyArg,
+    /// Episode horizon in CAP steps (0.27 s each).
+    #[arg(long, default_value = "80", value_parser = parse_positive)]
+    horizon: usize,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// Number of episodes.
+    #[arg(long, default_value = "100", value_parser = parse_positive)]
+    episodes: usize,
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Worker threads; results are identical for any value.
+    #[arg(long, default_value = "1", value_parser = parse_positive)]
+    jobs: usize,
+    /// Write the JSON summary (with every episode) to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Episode index within the seed's sequence (the same index as in `eval`).
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// Output folder for the frames; created if missing.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct BenchArgs {
+    /// Number of episodes.
+    #[arg(long, default_value = "50", value_parser = parse_positive)]
+    episodes: usize,
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Also write the figures as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> PickEvalConfig {
+    PickEvalConfig {
+        episodes,
+        seed: scene.seed,
+        scene: PickSceneConfig {
+            distractors_min: scene.distractors.min,
+            distractors_max: scene.distractors.max,
+            ..PickSceneConfig::default()
+        },
+        policy: scene.policy.into(),
+        jobs,
+        horizon_steps: scene.horizon,
+        sim: SimParams::default(),
+    }
+}
+
+/// Checks that a file can be written before any work is done, so a typo does not cost a run.
+fn check_writable(path: &Path) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("cannot create folder {}", parent.display()))?;
+    }
+    if path.is_dir() {
+        bail!("{} is a folder; give a file name", path.display());
+    }
+    File::options()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+    // Write next to the target and rename, so a crash never leaves half a file.
+    let tmp = path.with_extension("json.partial");
+    let mut f = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    f.write_all(serde_json::to_string_pretty(value)?.as_bytes())?;
+    f.sync_all()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn cancel_on_ctrl_c() -> CancelToken {
+    let cancel = CancelToken::new();
+    let c = cancel.clone();
+    // A second handler cannot be installed in the same process; that only matters in tests.
+    let _ = ctrlc::set_handler(move || {
+        eprintln!("\ninterrupted: finishing up and writing what is done");
+        c.cancel();
+    });
+    cancel
+}
+
+fn progress(total: usize, label: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total as u64);
+    let style = ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes  {per_sec}  eta {eta}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    bar.set_style(style);
+    bar.set_prefix(label.to_string());
+    bar.enable_steady_tick(Duration::from_millis(250));
+    bar
+}
+
+fn print_summary(s: &EvalSummary) {
+    println!(
+        "{} / {}: {} episodes, distractors {}, horizon {} steps{}",
+        s.task,
+        s.policy,
+        s.episodes,
+        s.distractors,
+        s.horizon_steps,
+        if s.interrupted { " (interrupted)" } else { "" }
+    );
+    println!(
+        "success rate {:.1}%  (95% CI {:.1}% .. {:.1}%)",
+        100.0 * s.success_rate,
+        100.0 * s.ci95[0],
+        100.0 * s.ci95[1]
+    );
+    println!("{:<24} {:>7} {:>7}", "outcome", "count", "share");
+    for o in PickOutcome::ALL {
+        let n = s.failure_modes.get(o.label()).copied().unwrap_or(0);
+        #[allow(clippy::cast_precision_loss)]
+        let share = if s.episodes == 0 { 0.0 } else { 100.0 * n as f64 / s.episodes as f64 };
+        println!("{:<24} {:>7} {:>6.1}%", o.label(), n, share);
+    }
+    if s.by_distractors.len() > 1 {
+        let row: Vec<String> = s
+            .by_distractors
+            .iter()
+            .map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes))
+            .collect();
+        println!("by distractors  {}", row.join("  "));
+    }
+    if s.errors > 0 {
+        println!("episodes ended by an error: {}", s.errors);
+    }
+    println!(
+        "mean steps {:.1}  |  {:.2} episodes/s, {:.0} env steps/s on {} worker(s), {:.1} s wall",
+        s.mean_steps, s.episodes_per_s, s.env_steps_per_s, s.jobs, s.wall_s
+    );
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Eval { task: EvalTask::Pick(args) } => eval_pick(&args),
+        Command::Demo { task: DemoTask::Pick(args) } => crate::demo::demo_pick(&args.scene_config(), args.episode, &args.out),
+        Command::Bench { task: BenchTask::Pick(args) } => bench_pick(&args),
+    }
+}
+
+impl DemoArgs {
+    fn scene_config(&self) -> PickEvalConfig {
+        eval_config(&self.scene, self.episode + 1, 1)
+    }
+}
+
+fn eval_pick(args: &EvalArgs) -> Result<ExitCode> {
+    if let Some(p) = &args.json {
+        check_writable(p)?;
+    }
+    let config = eval_config(&args.scene, args.episodes, args.jobs);
+    config.validate()?;
+    let cancel = cancel_on_ctrl_c();
+    let bar = progress(args.episodes, "pick");
+    let (results, summary) = run_pick_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    print_summary(&summary);
+    if let Some(p) = &args.json {
+        let mut value = serde_json::to_value(&summary)?;
+        value["episodes_detail"] = serde_json::to_value(&results)?;
+        write_json(p, &value)?;
+        println!("wrote {}", p.display());
+    }
+    Ok(if summary.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+fn bench_pick(args: &BenchArgs) -> Result<ExitCode> {
+    if let Some(p) = &args.json {
+        check_writable(p)?;
+    }
+    let config = eval_config(&args.scene, args.episodes, 1);
+    let cancel = cancel_on_ctrl_c();
+    let bar = progress(args.episodes, "bench");
+    let (results, summary) = run_pick_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let frames: u64 = results.iter().map(|r| r.frames).sum();
+    let physics_steps: u64 = results.iter().map(|r| r.physics_steps).sum();
+    let render_s: f64 = results.iter().map(|r| r.render_s).sum();
+    let physics_s: f64 = results.iter().map(|r| r.physics_s).sum();
+    let steps: usize = results.iter().map(|r| r.steps).sum();
+    #[allow(clippy::cast_precision_loss)]
+    let figures = serde_json::json!({
+        "episodes": summary.episodes,
+        "policy": summary.policy,
+        "env_steps": steps,
+        "episodes_per_s": summary.episodes_per_s,
+        "env_steps_per_s": summary.env_steps_per_s,
+        "render_ms_per_frame": 1e3 * render_s / frames.max(1) as f64,
+        "physics_ms_per_env_step": 1e3 * physics_s / steps.max(1) as f64,
+        "physics_us_per_substep": 1e6 * physics_s / physics_steps.max(1) as f64,
+        "substeps_per_env_step": config.sim.substeps_per_action,
+        "other_ms_per_env_step": 1e3 * (summary.wall_s - render_s - physics_s).max(0.0) / steps.max(1) as f64,
+        "speedup_vs_authors_mujoco_6_5_steps_per_s": summary.env_steps_per_s / 6.5,
+        "success_rate": summary.success_rate,
+    });
+    println!("{}", serde_json::to_string_pretty(&figures)?);
+    if let Some(p) = &args.json {
+        write_json(p, &figures)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,58 @@
+//! `capstan demo`: one episode written out as frames.
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use capstan_agent::eval::{PickEvalConfig, run_pick_episode};
+use capstan_skills::CancelToken;
+
+use crate::images::{write_depth, write_rgb_with_anchor, write_segmentation};
+
+/// Runs episode `episode` of `config` and writes `rgb_NNN.png` (anchor drawn), `depth_NNN.png`,
+/// `depth_mm_NNN.png`, `seg_NNN.png` and `episode.json` into `out`.
+pub fn demo_pick(config: &PickEvalConfig, episode: usize, out: &Path) -> Result<ExitCode> {
+    config.validate()?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut write_error: Option<anyhow::Error> = None;
+    let mut frames = 0usize;
+    let cancel = CancelToken::new();
+    let result = run_pick_episode(episode, config, &cancel, &mut |ev| {
+        if write_error.is_some() {
+            return;
+        }
+        let n = ev.step;
+        let r = (|| -> Result<()> {
+            let obs = ev.observation;
+            write_rgb_with_anchor(&out.join(format!("rgb_{n:03}.png")), &obs.rgb, ev.anchor_pixel, ev.anchor_frozen)?;
+            write_depth(&out.join(format!("depth_{n:03}.png")), &out.join(format!("depth_mm_{n:03}.png")), &obs.depth)?;
+            if let Some(p) = obs.privileged() {
+                write_segmentation(&out.join(format!("seg_{n:03}.png")), &p.segmentation)?;
+            }
+            Ok(())
+        })();
+        match r {
+            Ok(()) => frames += 1,
+            Err(e) => write_error = Some(e),
+        }
+    })?;
+    if let Some(e) = write_error {
+        return Err(e);
+    }
+    let json = serde_json::to_string_pretty(&result)?;
+    std::fs::write(out.join("episode.json"), json).with_context(|| format!("cannot write {}", out.display()))?;
+    println!(
+        "episode {} (seed {}): target {:?}, outcome {}, max lift {:.3} m, {} steps",
+        result.index,
+        result.seed,
+        result.target,
+        result.outcome.label(),
+        result.max_lift_m,
+        result.steps
+    );
+    if let Some(e) = &result.error {
+        println!("episode ended early: {e}");
+    }
+    println!("wrote {frames} frames to {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -189,11 +189,7 @@ fn check_writable(path: &Path) -> Result<()> {
     if path.is_dir() {
         bail!("{} is a folder; give a file name", path.display());
     }
-    File::options()
-        .create(true)
-        .append(true)
-        .open(path)
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    File::options().create(true).append(true).open(path).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 
@@ -253,11 +249,8 @@ fn print_summary(s: &EvalSummary) {
         println!("{:<24} {:>7} {:>6.1}%", o.label(), n, share);
     }
     if s.by_distractors.len() > 1 {
-        let row: Vec<String> = s
-            .by_distractors
-            .iter()
-            .map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes))
-            .collect();
+        let row: Vec<String> =
+            s.by_distractors.iter().map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes)).collect();
         println!("by distractors  {}", row.join("  "));
     }
     if s.errors > 0 {
@@ -273,7 +266,9 @@ fn print_summary(s: &EvalSummary) {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Eval { task: EvalTask::Pick(args) } => eval_pick(&args),
-        Command::Demo { task: DemoTask::Pick(args) } => crate::demo::demo_pick(&args.scene_config(), args.episode, &args.out),
+        Command::Demo { task: DemoTask::Pick(args) } => {
+            crate::demo::demo_pick(&args.scene_config(), args.episode, &args.out)
+        }
         Command::Bench { task: BenchTask::Pick(args) } => bench_pick(&args),
     }
 }

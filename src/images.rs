@@ -7,7 +7,14 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use capstan_robots::{DepthImage, Pixel, RgbImage, SegmentationImage};
 
-fn write_png(path: &Path, width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Result<()> {
+fn write_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) -> Result<()> {
     let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
     let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
     enc.set_color(color);
@@ -51,7 +58,13 @@ pub fn write_depth(picture: &Path, millimetres: &Path, depth: &DepthImage) -> Re
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
     let gray: Vec<u8> = d
         .iter()
-        .map(|&z| if z > 0.0 && z.is_finite() { (255.0 * (1.0 - ((z - near) / (far - near)).clamp(0.0, 1.0))) as u8 } else { 0 })
+        .map(|&z| {
+            if z > 0.0 && z.is_finite() {
+                (255.0 * (1.0 - ((z - near) / (far - near)).clamp(0.0, 1.0))) as u8
+            } else {
+                0
+            }
+        })
         .collect();
     let (w, h) = (depth.depth_m.width(), depth.depth_m.height());
     write_png(picture, w, h, png::ColorType::Grayscale, png::BitDepth::Eight, &gray)?;

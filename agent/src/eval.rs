@@ -221,7 +221,8 @@ pub struct EvalSummary {
 pub fn summarise(config: &PickEvalConfig, results: &[EpisodeResult], wall: Duration, interrupted: bool) -> EvalSummary {
     let n = results.len();
     let successes = results.iter().filter(|r| r.success()).count();
-    let mut failure_modes: BTreeMap<String, usize> = PickOutcome::ALL.iter().map(|o| (o.label().to_string(), 0)).collect();
+    let mut failure_modes: BTreeMap<String, usize> =
+        PickOutcome::ALL.iter().map(|o| (o.label().to_string(), 0)).collect();
     let mut by_distractors: BTreeMap<usize, Bucket> = BTreeMap::new();
     for r in results {
         *failure_modes.entry(r.outcome.label().to_string()).or_default() += 1;

@@ -25,6 +25,6 @@ mod tests {
         let (lo, hi) = wilson_interval(0, 10);
         assert!(lo == 0.0 && (hi - 0.2775).abs() < 1e-3);
         let (lo, hi) = wilson_interval(10, 10);
-        assert!(hi == 1.0 && (lo - 0.7225).abs() < 1e-3);
+        assert!((hi - 1.0).abs() < 1e-12 && (lo - 0.7225).abs() < 1e-3);
     }
 }

@@ -72,10 +72,7 @@ impl CameraIntrinsics {
 
     /// Whether a pixel position lies inside the image.
     pub fn contains(&self, pixel: Pixel) -> bool {
-        pixel.u >= 0.0
-            && pixel.v >= 0.0
-            && pixel.u < f64::from(self.width)
-            && pixel.v < f64::from(self.height)
+        pixel.u >= 0.0 && pixel.v >= 0.0 && pixel.u < f64::from(self.width) && pixel.v < f64::from(self.height)
     }
 
     /// Checks that a pixel lies inside the image.
@@ -83,12 +80,7 @@ impl CameraIntrinsics {
         if self.contains(pixel) {
             Ok(())
         } else {
-            Err(Error::PixelOutOfBounds {
-                u: pixel.u,
-                v: pixel.v,
-                width: self.width,
-                height: self.height,
-            })
+            Err(Error::PixelOutOfBounds { u: pixel.u, v: pixel.v, width: self.width, height: self.height })
         }
     }
 
@@ -98,10 +90,7 @@ impl CameraIntrinsics {
         if p_camera.z <= 1e-9 || !p_camera.z.is_finite() {
             return Err(Error::BehindCamera { z_m: p_camera.z });
         }
-        Ok(Pixel {
-            u: self.fx * p_camera.x / p_camera.z + self.cx,
-            v: self.fy * p_camera.y / p_camera.z + self.cy,
-        })
+        Ok(Pixel { u: self.fx * p_camera.x / p_camera.z + self.cx, v: self.fy * p_camera.y / p_camera.z + self.cy })
     }
 
     /// The ray through a pixel, scaled so that its z component is 1: `K^-1 [u, v, 1]`.
@@ -134,15 +123,13 @@ mod tests {
     use proptest::prelude::*;
 
     fn intrinsics() -> impl Strategy<Value = CameraIntrinsics> {
-        (16u32..1024, 16u32..1024, 50.0f64..2000.0, 50.0f64..2000.0).prop_map(|(w, h, fx, fy)| {
-            CameraIntrinsics {
-                width: w,
-                height: h,
-                fx,
-                fy,
-                cx: f64::from(w) / 2.0,
-                cy: f64::from(h) / 2.0,
-            }
+        (16u32..1024, 16u32..1024, 50.0f64..2000.0, 50.0f64..2000.0).prop_map(|(w, h, fx, fy)| CameraIntrinsics {
+            width: w,
+            height: h,
+            fx,
+            fy,
+            cx: f64::from(w) / 2.0,
+            cy: f64::from(h) / 2.0,
         })
     }
 

@@ -28,9 +28,7 @@ impl EndEffectorCommand {
             return Err(Error::InvalidCommand { reason: "non-finite delta pose".into() });
         }
         if !(0.0..=1.0).contains(&self.gripper) {
-            return Err(Error::InvalidCommand {
-                reason: format!("gripper command {} outside [0, 1]", self.gripper),
-            });
+            return Err(Error::InvalidCommand { reason: format!("gripper command {} outside [0, 1]", self.gripper) });
         }
         Ok(())
     }
@@ -67,9 +65,6 @@ impl CapAction {
 
     /// The end-effector command this action asks for, with the gripper value clamped to `[0, 1]`.
     pub fn to_command(&self) -> EndEffectorCommand {
-        EndEffectorCommand {
-            camera_from_target_camera: self.camera_delta(),
-            gripper: self.gripper().clamp(0.0, 1.0),
-        }
+        EndEffectorCommand { camera_from_target_camera: self.camera_delta(), gripper: self.gripper().clamp(0.0, 1.0) }
     }
 }

@@ -1,9 +1,9 @@
 //! Capability traits. Each covers one capability, is object-safe and `Send`, so that backends
 //! (simulator, network client, real drivers) and wrappers (safety limits) compose through `Box`.
 
+use crate::Result;
 use crate::command::EndEffectorCommand;
 use crate::observation::Observation;
-use crate::Result;
 
 /// Produces observations from the wrist camera and proprioception.
 pub trait Observe: Send {

@@ -100,10 +100,7 @@ impl Mesh {
 
     /// A closed cylinder about z, centred at the origin.
     pub fn cylinder(radius: f32, half_height: f32, segments: usize) -> Self {
-        Self::lathe(
-            &[(0.0, -half_height), (radius, -half_height), (radius, half_height), (0.0, half_height)],
-            segments,
-        )
+        Self::lathe(&[(0.0, -half_height), (radius, -half_height), (radius, half_height), (0.0, half_height)], segments)
     }
 
     /// A sphere from `rings` latitude bands.
@@ -133,8 +130,8 @@ impl Mesh {
         let pts: Vec<rapier3d::math::Vector> =
             points.iter().map(|p| rapier3d::math::Vector::new(p.x, p.y, p.z)).collect();
         let (verts, tris) = rapier3d::parry::transformation::convex_hull(&pts);
-        let centroid = verts.iter().fold(Vector3::zeros(), |acc, v| acc + Vector3::new(v.x, v.y, v.z))
-            / verts.len().max(1) as f32;
+        let centroid =
+            verts.iter().fold(Vector3::zeros(), |acc, v| acc + Vector3::new(v.x, v.y, v.z)) / verts.len().max(1) as f32;
         let mut m = Self::default();
         for t in tris {
             let p = |i: u32| {

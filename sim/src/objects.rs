@@ -119,7 +119,13 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let hy = rng.random_range(hx..0.06f32);
             let hz = rng.random_range(0.015..0.05f32);
             let mesh = Mesh::cuboid(Vector3::new(hx, hy, hz));
-            (mesh, vec![(at(0.0, 0.0, 0.0), SharedShape::cuboid(hx, hy, hz))], [hx, hy, hz], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+            (
+                mesh,
+                vec![(at(0.0, 0.0, 0.0), SharedShape::cuboid(hx, hy, hz))],
+                [hx, hy, hz],
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+            )
         }
         ObjectFamily::Cylinder => {
             let r = rng.random_range(0.022..0.036f32);
@@ -128,7 +134,13 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
         }
         ObjectFamily::Sphere => {
             let r = rng.random_range(0.025..0.036f32);
-            (Mesh::sphere(r, 8, seg), vec![(at(0.0, 0.0, 0.0), SharedShape::ball(r))], [r, r, r], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+            (
+                Mesh::sphere(r, 8, seg),
+                vec![(at(0.0, 0.0, 0.0), SharedShape::ball(r))],
+                [r, r, r],
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+            )
         }
         ObjectFamily::Capsule => {
             let r = rng.random_range(0.016..0.03f32);
@@ -136,7 +148,13 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let mut mesh = Mesh::default();
             let lie = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f32::consts::FRAC_PI_2);
             mesh.append(&Mesh::capsule(r, hh, 6, seg), &Isometry3::from_parts(Translation3::identity(), lie));
-            (mesh, vec![(at(0.0, 0.0, 0.0), SharedShape::capsule_x(hh, r))], [hh + r, r, r], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+            (
+                mesh,
+                vec![(at(0.0, 0.0, 0.0), SharedShape::capsule_x(hh, r))],
+                [hh + r, r, r],
+                [0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+            )
         }
         ObjectFamily::Bottle => {
             let r = rng.random_range(0.024..0.034f32);
@@ -146,14 +164,8 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let neck = rng.random_range(0.025..0.035f32);
             let h = body + shoulder + neck;
             let z0 = -h / 2.0;
-            let profile = [
-                (0.0, z0),
-                (r, z0),
-                (r, z0 + body),
-                (neck_r, z0 + body + shoulder),
-                (neck_r, z0 + h),
-                (0.0, z0 + h),
-            ];
+            let profile =
+                [(0.0, z0), (r, z0), (r, z0 + body), (neck_r, z0 + body + shoulder), (neck_r, z0 + h), (0.0, z0 + h)];
             let mesh = Mesh::lathe(&profile, seg);
             let shapes = vec![
                 z_up_cylinder(body / 2.0, r, z0 + body / 2.0),
@@ -195,14 +207,8 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let hh = rng.random_range(0.018..0.025f32);
             let wall = 0.004f32;
             let base_r = r * 0.6;
-            let profile = [
-                (0.0, -hh),
-                (base_r, -hh),
-                (r, hh),
-                (r - wall, hh),
-                (base_r - wall, -hh + wall),
-                (0.0, -hh + wall),
-            ];
+            let profile =
+                [(0.0, -hh), (base_r, -hh), (r, hh), (r - wall, hh), (base_r - wall, -hh + wall), (0.0, -hh + wall)];
             let mesh = Mesh::lathe(&profile, seg);
             let mut shapes = vec![z_up_cylinder(wall / 2.0, base_r, -hh + wall / 2.0)];
             let n = 12;
@@ -226,7 +232,11 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let az = rng.random_range(0.018..0.035f32);
             let mut pts = Vec::with_capacity(16);
             for _ in 0..16 {
-                let d = Vector3::new(rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32), rng.random_range(-1.0..1.0f32));
+                let d = Vector3::new(
+                    rng.random_range(-1.0..1.0f32),
+                    rng.random_range(-1.0..1.0f32),
+                    rng.random_range(-1.0..1.0f32),
+                );
                 let d = if d.norm() > 1e-3 { d.normalize() } else { Vector3::x() };
                 let s = rng.random_range(0.75..1.0f32);
                 pts.push(Point3::new(d.x * ax * s, d.y * ay * s, d.z * az * s));

@@ -108,7 +108,13 @@ mod tests {
     use super::*;
 
     fn facts() -> PickFacts {
-        PickFacts { target_max_lift_m: 0.0, touched_target: false, touched_other: false, ended_closed: false, fingers_touched: false }
+        PickFacts {
+            target_max_lift_m: 0.0,
+            touched_target: false,
+            touched_other: false,
+            ended_closed: false,
+            fingers_touched: false,
+        }
     }
 
     #[test]
@@ -120,8 +126,14 @@ mod tests {
             classify_pick(&PickFacts { target_max_lift_m: 0.01, touched_target: true, touched_other: true, ..facts() }),
             PickOutcome::DidNotLiftEnough
         );
-        assert_eq!(classify_pick(&PickFacts { touched_target: true, ended_closed: true, ..facts() }), PickOutcome::TouchedNotGrasped);
-        assert_eq!(classify_pick(&PickFacts { touched_other: true, ended_closed: true, ..facts() }), PickOutcome::PickedWrongObject);
+        assert_eq!(
+            classify_pick(&PickFacts { touched_target: true, ended_closed: true, ..facts() }),
+            PickOutcome::TouchedNotGrasped
+        );
+        assert_eq!(
+            classify_pick(&PickFacts { touched_other: true, ended_closed: true, ..facts() }),
+            PickOutcome::PickedWrongObject
+        );
         assert_eq!(classify_pick(&PickFacts { fingers_touched: true, ..facts() }), PickOutcome::EmptyGrasp);
         assert_eq!(classify_pick(&PickFacts { ended_closed: true, ..facts() }), PickOutcome::EmptyGrasp);
         assert_eq!(classify_pick(&facts()), PickOutcome::DidNotGrasp);

@@ -59,14 +59,15 @@ impl Material {
         let t = match self.pattern {
             Pattern::Solid => return self.base,
             Pattern::Checker { cell_m } => {
-                let c = (p.x / cell_m).floor() + (p.y / cell_m).floor() + (p.z / cell_m).floor();
-                #[allow(clippy::cast_possible_truncation)]
-                let odd = (c as i64).rem_euclid(2) == 1;
-                if odd { 1.0 } else { 0.0 }
+                let inv = 1.0 / cell_m;
+                let c = floor_i32(p.x * inv) + floor_i32(p.y * inv) + floor_i32(p.z * inv);
+                if c & 1 == 1 { 1.0 } else { 0.0 }
             }
             Pattern::Stripes { period_m, axis } => {
                 let x = p[axis.min(2)] / period_m;
-                if x - x.floor() < 0.5 { 1.0 } else { 0.0 }
+                #[allow(clippy::cast_precision_loss)]
+                let frac = x - floor_i32(x) as f32;
+                if frac < 0.5 { 1.0 } else { 0.0 }
             }
             Pattern::Noise { scale_m } => value_noise(p.coords / scale_m),
             Pattern::Wood { period_m } => {
@@ -78,6 +79,23 @@ impl Material {
         let mix = |a: f32, b: f32| a + (b - a) * t;
         [mix(self.base[0], self.accent[0]), mix(self.base[1], self.accent[1]), mix(self.base[2], self.accent[2])]
     }
+}
+
+/// Rounds to the nearest integer (ties to even) for `|x| < 2^22` by the float-bias trick: adding
+/// 1.5 * 2^23 puts the integer in the low mantissa bits. Rust's saturating `as i32` costs several
+/// instructions on baseline x86-64 and ran several times per pixel.
+#[inline]
+#[allow(clippy::cast_possible_wrap)]
+fn round_i32(x: f32) -> i32 {
+    const BIAS: f32 = 12_582_912.0;
+    (x + BIAS).to_bits() as i32 - BIAS.to_bits() as i32
+}
+
+/// `floor` for texture coordinates (`|x| < 2^22`); exact except that values within an ulp of an
+/// integer may land on either side, which no texture can show.
+#[inline]
+fn floor_i32(x: f32) -> i32 {
+    round_i32(x - 0.5)
 }
 
 fn hash3(x: i32, y: i32, z: i32) -> f32 {
@@ -94,10 +112,9 @@ fn hash3(x: i32, y: i32, z: i32) -> f32 {
 
 /// Trilinear value noise in `[0, 1]`.
 fn value_noise(p: Vector3<f32>) -> f32 {
-    let f = p.map(f32::floor);
-    #[allow(clippy::cast_possible_truncation)]
-    let (x, y, z) = (f.x as i32, f.y as i32, f.z as i32);
-    let t = p - f;
+    let (x, y, z) = (floor_i32(p.x), floor_i32(p.y), floor_i32(p.z));
+    #[allow(clippy::cast_precision_loss)]
+    let t = p - Vector3::new(x as f32, y as f32, z as f32);
     let s = t.map(|v| v * v * (3.0 - 2.0 * v));
     let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
     let c = |dx, dy, dz| hash3(x + dx, y + dy, z + dz);
@@ -158,7 +175,8 @@ pub struct Frame {
 struct ClipVertex {
     cam: Point3<f32>,
     local: Point3<f32>,
-    normal: Vector3<f32>,
+    /// Diffuse light at the vertex (Gouraud shading: lighting per vertex, texture per pixel).
+    light: f32,
 }
 
 impl ClipVertex {
@@ -166,7 +184,7 @@ impl ClipVertex {
         Self {
             cam: self.cam + (o.cam - self.cam) * t,
             local: self.local + (o.local - self.local) * t,
-            normal: self.normal + (o.normal - self.normal) * t,
+            light: self.light + (o.light - self.light) * t,
         }
     }
 }
@@ -209,7 +227,7 @@ impl Renderer {
         self.seg.resize(n, 0);
         let camera_from_world = world_from_camera.inverse();
         for item in items {
-            self.draw(intrinsics, &camera_from_world, world_from_camera, item, lighting);
+            self.draw(intrinsics, &camera_from_world, item, lighting);
         }
         #[allow(clippy::cast_possible_truncation)]
         let (wu, hu) = (w as u32, h as u32);
@@ -228,24 +246,28 @@ impl Renderer {
         &mut self,
         k: &CameraIntrinsics,
         camera_from_world: &Isometry3<f32>,
-        world_from_camera: &Isometry3<f32>,
         item: &RenderItem<'_>,
         lighting: &Lighting,
     ) {
         let camera_from_mesh = camera_from_world * item.world_from_mesh;
         let mesh_from_world = item.world_from_mesh.inverse();
         let light_local = mesh_from_world.rotation * lighting.towards_light_world;
-        let eye_local = mesh_from_world * Point3::from(world_from_camera.translation.vector);
         self.cam_vertices.clear();
         self.cam_vertices.extend(item.mesh.positions.iter().map(|p| camera_from_mesh * p));
-        let shade = Shade { material: item.material, light_local, eye_local, ambient: lighting.ambient };
+        let shade = Shade { material: item.material, light_local, ambient: lighting.ambient, gamma: &GAMMA };
         for tri in &item.mesh.triangles {
             let v = tri.map(|i| ClipVertex {
                 cam: self.cam_vertices[i as usize],
                 local: item.mesh.positions[i as usize],
-                normal: item.mesh.normals[i as usize],
+                light: shade.vertex_light(&item.mesh.normals[i as usize]),
             });
             if v.iter().all(|x| x.cam.z < NEAR_M) {
+                continue;
+            }
+            // Every mesh is wound with its visible side outward (open meshes such as a mug's
+            // inside have their own inward-facing triangles), so back faces can be culled.
+            let face = (v[1].cam - v[0].cam).cross(&(v[2].cam - v[0].cam));
+            if face.dot(&v[0].cam.coords) >= 0.0 {
                 continue;
             }
             if v.iter().all(|x| x.cam.z >= NEAR_M) {
@@ -294,28 +316,72 @@ impl Renderer {
         }
         let inv_area = 1.0 / area;
         let iz = v.map(|x| 1.0 / x.cam.z);
-        for py in miny..maxy {
-            let fyp = py as f32 + 0.5;
-            for px in minx..maxx {
-                let fxp = px as f32 + 0.5;
-                let b0 = ((sx[1] - fxp) * (sy[2] - fyp) - (sx[2] - fxp) * (sy[1] - fyp)) * inv_area;
-                let b1 = ((sx[2] - fxp) * (sy[0] - fyp) - (sx[0] - fxp) * (sy[2] - fyp)) * inv_area;
+        // Per vertex: 1/z, then local position and light divided by z (perspective-correct).
+        let attr: [[f32; 5]; 3] = std::array::from_fn(|k| {
+            let (q, l) = (v[k].local, v[k].light);
+            [iz[k], q.x * iz[k], q.y * iz[k], q.z * iz[k], l * iz[k]]
+        });
+        // Barycentrics are affine in the pixel position: step them instead of recomputing.
+        let (db0_dx, db0_dy) = ((sy[1] - sy[2]) * inv_area, (sx[2] - sx[1]) * inv_area);
+        let (db1_dx, db1_dy) = ((sy[2] - sy[0]) * inv_area, (sx[0] - sx[2]) * inv_area);
+        let x0 = minx as f32 + 0.5;
+        let y0 = miny as f32 + 0.5;
+        let b0_origin = ((sx[1] - x0) * (sy[2] - y0) - (sx[2] - x0) * (sy[1] - y0)) * inv_area;
+        let b1_origin = ((sx[2] - x0) * (sy[0] - y0) - (sx[0] - x0) * (sy[2] - y0)) * inv_area;
+        let db2_dx = -(db0_dx + db1_dx);
+        let span = (maxx - minx) as f32;
+        for (row, py) in (miny..maxy).enumerate() {
+            let r = row as f32;
+            let row_b0 = b0_origin + r * db0_dy;
+            let row_b1 = b1_origin + r * db1_dy;
+            // The covered pixels of a row form one interval: intersect the three half-lines
+            // where each barycentric is non-negative, widened by a pixel; the exact test below
+            // decides the borders. This skips the empty part of huge (clipped) triangles.
+            let (mut lo, mut hi) = (0.0f32, span);
+            for (b, db) in [(row_b0, db0_dx), (row_b1, db1_dx), (1.0 - row_b0 - row_b1, db2_dx)] {
+                if db > 1e-12 {
+                    lo = lo.max(-b / db - 1.0);
+                } else if db < -1e-12 {
+                    hi = hi.min(-b / db + 1.0);
+                } else if b < 0.0 {
+                    hi = -1.0;
+                }
+            }
+            if hi < lo {
+                continue;
+            }
+            let k_lo = lo.max(0.0) as usize;
+            let k_hi = (hi.min(span) as usize + 1).min(maxx - minx);
+            let mut b0 = row_b0 + k_lo as f32 * db0_dx;
+            let mut b1 = row_b1 + k_lo as f32 * db1_dx;
+            // 1/z and attribute/z are affine in screen space too: step them along the row.
+            let at = |b0: f32, b1: f32| -> [f32; 5] {
                 let b2 = 1.0 - b0 - b1;
-                if b0 < 0.0 || b1 < 0.0 || b2 < 0.0 {
+                std::array::from_fn(|j| b0 * attr[0][j] + b1 * attr[1][j] + b2 * attr[2][j])
+            };
+            let mut a = at(b0, b1);
+            let a_next = at(b0 + db0_dx, b1 + db1_dx);
+            let da: [f32; 5] = std::array::from_fn(|j| a_next[j] - a[j]);
+            for px in minx + k_lo..minx + k_hi {
+                let (c0, c1) = (b0, b1);
+                let cur = a;
+                b0 += db0_dx;
+                b1 += db1_dx;
+                for j in 0..5 {
+                    a[j] += da[j];
+                }
+                if c0 < 0.0 || c1 < 0.0 || 1.0 - c0 - c1 < 0.0 {
                     continue;
                 }
-                let inv_z = b0 * iz[0] + b1 * iz[1] + b2 * iz[2];
-                let z = 1.0 / inv_z;
+                let z = 1.0 / cur[0];
                 let i = py * w + px;
                 if z >= self.zbuffer[i] {
                     continue;
                 }
                 self.zbuffer[i] = z;
                 self.seg[i] = seg_id;
-                let (w0, w1, w2) = (b0 * iz[0] * z, b1 * iz[1] * z, b2 * iz[2] * z);
-                let local = Point3::from(v[0].local.coords * w0 + v[1].local.coords * w1 + v[2].local.coords * w2);
-                let normal = v[0].normal * w0 + v[1].normal * w1 + v[2].normal * w2;
-                let c = shade.color(&local, &normal);
+                let local = Point3::new(cur[1] * z, cur[2] * z, cur[3] * z);
+                let c = shade.color(&local, cur[4] * z);
                 self.rgb[3 * i..3 * i + 3].copy_from_slice(&c);
             }
         }
@@ -324,32 +390,58 @@ impl Renderer {
 
 struct Shade<'a> {
     material: &'a Material,
+    gamma: &'static GammaTable,
     light_local: Vector3<f32>,
-    eye_local: Point3<f32>,
     ambient: f32,
 }
 
 impl Shade<'_> {
-    fn color(&self, local: &Point3<f32>, normal: &Vector3<f32>) -> [u8; 3] {
-        let mut n = *normal;
-        let len = n.norm();
-        if len > 1e-9 {
-            n /= len;
-        }
-        // Two-sided: light the side that faces the eye.
-        if n.dot(&(self.eye_local - local)) < 0.0 {
-            n = -n;
-        }
-        let diffuse = n.dot(&self.light_local).max(0.0);
-        let light = self.ambient + (1.0 - self.ambient) * diffuse;
+    /// Ambient plus Lambert light for a unit vertex normal.
+    fn vertex_light(&self, normal: &Vector3<f32>) -> f32 {
+        self.ambient + (1.0 - self.ambient) * normal.dot(&self.light_local).max(0.0)
+    }
+
+    fn color(&self, local: &Point3<f32>, light: f32) -> [u8; 3] {
         let a = self.material.albedo(local);
-        to_srgb8([a[0] * light, a[1] * light, a[2] * light])
+        self.gamma.encode([a[0] * light, a[1] * light, a[2] * light])
     }
 }
 
 #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
 fn to_srgb8(c: [f32; 3]) -> [u8; 3] {
-    c.map(|x| (x.clamp(0.0, 1.0).sqrt() * 255.0 + 0.5) as u8)
+    let g = |x: f32| (x.clamp(0.0, 1.0).sqrt() * 255.0 + 0.5) as u8;
+    [g(c[0]), g(c[1]), g(c[2])]
+}
+
+/// A square-root gamma table: three square roots per pixel were a large part of the frame.
+#[derive(Debug)]
+struct GammaTable([u8; GAMMA_STEPS + 1]);
+
+const GAMMA_STEPS: usize = 4096;
+
+/// Built once; each draw call dereferences it once, not per pixel.
+static GAMMA: std::sync::LazyLock<GammaTable> = std::sync::LazyLock::new(GammaTable::default);
+
+impl Default for GammaTable {
+    fn default() -> Self {
+        let mut t = [0u8; GAMMA_STEPS + 1];
+        for (i, v) in t.iter_mut().enumerate() {
+            #[allow(clippy::cast_precision_loss)]
+            let x = i as f32 / GAMMA_STEPS as f32;
+            *v = to_srgb8([x, 0.0, 0.0])[0];
+        }
+        Self(t)
+    }
+}
+
+impl GammaTable {
+    #[inline]
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    fn encode(&self, c: [f32; 3]) -> [u8; 3] {
+        #[allow(clippy::cast_sign_loss)]
+        let i = |x: f32| round_i32(x.clamp(0.0, 1.0) * GAMMA_STEPS as f32) as usize;
+        [self.0[i(c[0])], self.0[i(c[1])], self.0[i(c[2])]]
+    }
 }
 
 #[cfg(test)]
@@ -367,7 +459,8 @@ mod tests {
         let k = CameraIntrinsics::iphone_resized(64, 64);
         let quad = Mesh::quad(5.0, 5.0);
         let mat = Material::solid([0.5, 0.5, 0.5]);
-        let items = [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 7 }];
+        let items =
+            [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 7 }];
         let frame = Renderer::new().render(&k, &look_down(0.8), &items, &Lighting::default());
         for v in 0..64 {
             for u in 0..64 {
@@ -408,7 +501,8 @@ mod tests {
         // Camera looking along world +x at height 0.3: the floor spans behind and in front of it.
         let rot = nalgebra::UnitQuaternion::face_towards(&Vector3::x(), &-Vector3::z());
         let cam = Isometry3::from_parts(nalgebra::Translation3::new(0.0, 0.0, 0.3), rot);
-        let items = [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 1 }];
+        let items =
+            [RenderItem { mesh: &quad, world_from_mesh: Isometry3::identity(), material: &mat, segmentation_id: 1 }];
         let frame = Renderer::new().render(&k, &cam, &items, &Lighting::default());
         // Bottom rows see the floor, top rows see the background.
         assert_eq!(frame.segmentation.at(16, 31), Some(1));

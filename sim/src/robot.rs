@@ -1,8 +1,6 @@
 //! [`SimRobot`]: the simulator behind the robot traits.
 
-use capstan_robots::{
-    EndEffector, EndEffectorCommand, Error as RobotError, Gripper, Home, Observation, Observe, Stop,
-};
+use capstan_robots::{EndEffector, EndEffectorCommand, Error as RobotError, Gripper, Home, Observation, Observe, Stop};
 use nalgebra::{Isometry3, UnitQuaternion};
 
 use crate::world::SimWorld;
@@ -46,7 +44,11 @@ impl SimRobot {
             self.world.gripper_aperture(),
             self.world.time_s(),
         );
-        if with_privileged { obs.with_privileged(self.world.privileged(frame.segmentation, self.target_id)) } else { obs }
+        if with_privileged {
+            obs.with_privileged(self.world.privileged(frame.segmentation, self.target_id))
+        } else {
+            obs
+        }
     }
 }
 

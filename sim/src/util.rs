@@ -22,12 +22,7 @@ pub fn from_rapier_pose(p: &Pose) -> Isometry3<f64> {
     let t = p.translation;
     Isometry3::from_parts(
         Translation3::new(f64::from(t.x), f64::from(t.y), f64::from(t.z)),
-        UnitQuaternion::new_normalize(Quaternion::new(
-            f64::from(q.w),
-            f64::from(q.x),
-            f64::from(q.y),
-            f64::from(q.z),
-        )),
+        UnitQuaternion::new_normalize(Quaternion::new(f64::from(q.w), f64::from(q.x), f64::from(q.y), f64::from(q.z))),
     )
 }
 

@@ -164,12 +164,11 @@ impl SimWorld {
     /// Builds the physics of a scene with the gripper at the scene's start pose, open, and lets
     /// the objects settle.
     pub fn new(scene: &PickScene, params: SimParams) -> Self {
-        let mut physics = PhysicsWorld::default();
-        physics.gravity = rapier3d::math::Vector::new(0.0, 0.0, -9.81);
+        let mut physics =
+            PhysicsWorld { gravity: rapier3d::math::Vector::new(0.0, 0.0, -9.81), ..PhysicsWorld::default() };
         #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
         {
-            physics.integration_parameters.dt =
-                (params.action_duration_s / params.substeps_per_action as f64) as f32;
+            physics.integration_parameters.dt = (params.action_duration_s / params.substeps_per_action as f64) as f32;
         }
         // The table top as a fixed cuboid; the floor as a fixed slab.
         let t = &scene.table;
@@ -187,10 +186,8 @@ impl SimWorld {
         let mut objects = Vec::with_capacity(scene.objects.len());
         for (i, o) in scene.objects.iter().enumerate() {
             let shape = crate::objects::collider_shape(&o.model);
-            let mut collider = ColliderBuilder::new(shape)
-                .friction(o.model.friction)
-                .user_data(USER_OBJECT_BASE + i as u128)
-                .build();
+            let mut collider =
+                ColliderBuilder::new(shape).friction(o.model.friction).user_data(USER_OBJECT_BASE + i as u128).build();
             let unit_mass = collider.mass().max(1e-9);
             collider.set_density(o.model.mass_kg / unit_mass);
             let body = physics.insert_body(
@@ -237,14 +234,15 @@ impl SimWorld {
         world
     }
 
-    fn build_gripper(physics: &mut PhysicsWorld, world_from_camera: &Isometry3<f64>, params: &SimParams) -> GripperBodies {
+    fn build_gripper(
+        physics: &mut PhysicsWorld,
+        world_from_camera: &Isometry3<f64>,
+        params: &SimParams,
+    ) -> GripperBodies {
         let ph = gg::PALM_HALF;
         let pc = gg::PALM_CENTER;
         let palm = physics.insert_body(
-            RigidBodyBuilder::dynamic()
-                .pose(to_rapier_pose64(world_from_camera))
-                .gravity_scale(0.0)
-                .can_sleep(false),
+            RigidBodyBuilder::dynamic().pose(to_rapier_pose64(world_from_camera)).gravity_scale(0.0).can_sleep(false),
         );
         let palm_collider = ColliderBuilder::cuboid(ph[0], ph[1], ph[2])
             .translation(rapier3d::math::Vector::new(pc[0], pc[1], pc[2]))
@@ -453,6 +451,19 @@ impl SimWorld {
             .collect()
     }
 
+    /// The lowest point of the gripper's collision shapes in the world, m.
+    pub fn gripper_lowest_point_z(&self) -> f64 {
+        let mut lowest = f64::MAX;
+        for body in [self.gripper.palm, self.gripper.fingers[0], self.gripper.fingers[1]] {
+            for c in self.physics.bodies[body].colliders() {
+                if let Some(col) = self.physics.colliders.get(*c) {
+                    lowest = lowest.min(f64::from(col.compute_aabb().mins.z));
+                }
+            }
+        }
+        lowest
+    }
+
     /// The grasp point between the finger pads in the world.
     pub fn world_tcp(&self) -> Point3<f64> {
         self.world_from_camera() * Point3::from(gg::TCP)
@@ -473,22 +484,9 @@ impl SimWorld {
             .iter()
             .map(|f| from_rapier_pose(self.physics.bodies[*f].position()).cast::<f32>())
             .collect();
+        // Front to back (fingers, objects, table, floor): the z-test then rejects hidden pixels
+        // before they are shaded, which is most of the table and floor.
         let mut items = Vec::with_capacity(self.objects.len() + 4);
-        items.push(RenderItem {
-            mesh: &self.floor_mesh,
-            world_from_mesh: Isometry3::identity(),
-            material: &self.floor_material,
-            segmentation_id: FLOOR_ID,
-        });
-        items.push(RenderItem {
-            mesh: &self.table_mesh,
-            world_from_mesh: self.table_pose,
-            material: &self.table_material,
-            segmentation_id: TABLE_ID,
-        });
-        for (o, pose) in self.objects.iter().zip(&poses) {
-            items.push(RenderItem { mesh: &o.mesh, world_from_mesh: *pose, material: &o.material, segmentation_id: o.id });
-        }
         for pose in &fingers {
             items.push(RenderItem {
                 mesh: &self.finger_mesh,
@@ -497,6 +495,26 @@ impl SimWorld {
                 segmentation_id: GRIPPER_ID,
             });
         }
+        for (o, pose) in self.objects.iter().zip(&poses) {
+            items.push(RenderItem {
+                mesh: &o.mesh,
+                world_from_mesh: *pose,
+                material: &o.material,
+                segmentation_id: o.id,
+            });
+        }
+        items.push(RenderItem {
+            mesh: &self.table_mesh,
+            world_from_mesh: self.table_pose,
+            material: &self.table_material,
+            segmentation_id: TABLE_ID,
+        });
+        items.push(RenderItem {
+            mesh: &self.floor_mesh,
+            world_from_mesh: Isometry3::identity(),
+            material: &self.floor_material,
+            segmentation_id: FLOOR_ID,
+        });
         let intrinsics = self.params.intrinsics;
         let lighting = self.lighting;
         let frame = self.renderer.render(&intrinsics, &camera, &items, &lighting);
@@ -506,7 +524,11 @@ impl SimWorld {
     }
 
     /// Ground truth for privileged consumers, with a given segmentation image.
-    pub fn privileged(&self, segmentation: capstan_robots::SegmentationImage, target_id: Option<u16>) -> PrivilegedSimData {
+    pub fn privileged(
+        &self,
+        segmentation: capstan_robots::SegmentationImage,
+        target_id: Option<u16>,
+    ) -> PrivilegedSimData {
         let objects = self
             .objects
             .iter()

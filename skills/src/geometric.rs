@@ -9,10 +9,10 @@
 use capstan_robots::{CameraIntrinsics, CapAction, policy_frame};
 use nalgebra::{Isometry3, Point3, Vector3};
 
+use crate::Result;
 use crate::grasp::{GraspPhase, GraspSequence, TCP_TO_TIP_M, top_down_camera_pose};
 use crate::perception::{PerceivedObject, PerceptionParams, perceive_object};
 use crate::policy::{ContactPolicy, PolicyInput};
-use crate::Result;
 
 /// The CAP gripper's fingers in the camera frame: pad inner faces at `±gap/2`, each pad this
 /// thick, spanning these y and z ranges (m). Pixels showing them are ignored by perception.
@@ -91,7 +91,11 @@ impl GeometricPickPolicy {
         let tcp = Vector3::from(crate::grasp::TCP_CAMERA);
         let grasp = Isometry3::translation(anchor.x - tcp.x, anchor.y - tcp.y, anchor.z - tcp.z);
         let back = grasp.translation.vector.normalize() * 0.06;
-        let pre = Isometry3::translation(grasp.translation.x - back.x, grasp.translation.y - back.y, grasp.translation.z - back.z);
+        let pre = Isometry3::translation(
+            grasp.translation.x - back.x,
+            grasp.translation.y - back.y,
+            grasp.translation.z - back.z,
+        );
         Plan { camera_from_pre: pre, camera_from_grasp: grasp }
     }
 
@@ -102,7 +106,9 @@ impl GeometricPickPolicy {
             let (fu, fv) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
             d < FINGER_Z_M.1 + 0.01 && boxes.iter().any(|(a, b, c, e)| fu >= *a && fu <= *b && fv >= *c && fv <= *e)
         };
-        perceive_object(&frame.depth, &frame.intrinsics, anchor, &self.params, &is_self).ok().map(|o| Self::plan_from(&o))
+        perceive_object(&frame.depth, &frame.intrinsics, anchor, &self.params, &is_self)
+            .ok()
+            .map(|o| Self::plan_from(&o))
     }
 }
 
@@ -120,7 +126,8 @@ impl ContactPolicy for GeometricPickPolicy {
         let anchor = policy_frame::point_cap_to_camera(&frame.anchor_cap);
         // Carry the plan through the last commanded motion, then remove translation drift
         // using the anchor, which is tracked with the robot's true camera motion.
-        if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera) {
+        if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera)
+        {
             let inv = cmd.inverse();
             let predicted = inv * last_anchor;
             let drift = anchor - predicted;
@@ -150,4 +157,3 @@ impl ContactPolicy for GeometricPickPolicy {
         Ok(action)
     }
 }
-

@@ -102,7 +102,11 @@ impl GraspSequence {
     }
 
     /// The next action. Returns the phase the action belongs to.
-    pub fn next(&mut self, camera_from_pregrasp: &Isometry3<f64>, camera_from_grasp: &Isometry3<f64>) -> (CapAction, GraspPhase) {
+    pub fn next(
+        &mut self,
+        camera_from_pregrasp: &Isometry3<f64>,
+        camera_from_grasp: &Isometry3<f64>,
+    ) -> (CapAction, GraspPhase) {
         let t = self.tolerances;
         if self.motion_steps >= t.max_motion_steps {
             self.phase = GraspPhase::Close;

@@ -24,6 +24,5 @@ pub use geometric::GeometricPickPolicy;
 pub use perception::{PerceivedObject, SupportPlane, perceive_object};
 pub use policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
 pub use runner::{
-    CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent,
-    run_cap_skill,
+    CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent, run_cap_skill,
 };

@@ -104,7 +104,8 @@ fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64)
     let mut rng = XorShift(0x9e37_79b9_7f4a_7c15);
     let mut best: Option<(usize, SupportPlane)> = None;
     for _ in 0..96 {
-        let (a, b, c) = (points[rng.below(points.len())], points[rng.below(points.len())], points[rng.below(points.len())]);
+        let (a, b, c) =
+            (points[rng.below(points.len())], points[rng.below(points.len())], points[rng.below(points.len())]);
         let n = (b - a).cross(&(c - a));
         if n.norm() < 1e-9 {
             continue;
@@ -135,7 +136,8 @@ fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64)
         cov += d * d.transpose();
     }
     let eig = SymmetricEigen::new(cov);
-    let (i_min, _) = eig.eigenvalues.iter().enumerate().fold((0, f64::MAX), |b, (i, v)| if *v < b.1 { (i, *v) } else { b });
+    let (i_min, _) =
+        eig.eigenvalues.iter().enumerate().fold((0, f64::MAX), |b, (i, v)| if *v < b.1 { (i, *v) } else { b });
     let mut n = eig.eigenvectors.column(i_min).into_owned();
     if n.dot(&plane.normal) < 0.0 {
         n = -n;
@@ -176,14 +178,16 @@ pub fn perceive_object(
             }
         }
     }
-    let plane = fit_plane_ransac(&samples, anchor_camera, params.plane_inlier_m).ok_or_else(|| err("no support plane found"))?;
+    let plane = fit_plane_ransac(&samples, anchor_camera, params.plane_inlier_m)
+        .ok_or_else(|| err("no support plane found"))?;
     let anchor_on_plane = plane.project(anchor_camera);
     // Region growing from the pixels around the anchor.
     let (ww, wh) = (u1 - u0 + 1, v1 - v0 + 1);
     let mut visited = vec![false; (ww * wh) as usize];
     let idx = |u: u32, v: u32| ((v - v0) * ww + (u - u0)) as usize;
     let is_object = |p: &Point3<f64>| {
-        plane.height(p) > params.object_min_height_m && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
+        plane.height(p) > params.object_min_height_m
+            && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
     };
     let mut queue = std::collections::VecDeque::new();
     for r in 0..=8u32 {
@@ -210,11 +214,12 @@ pub fn perceive_object(
             if nu < u0 || nu > u1 || nv < v0 || nv > v1 || visited[idx(nu, nv)] {
                 continue;
             }
-            if let Some(q) = point_at(nu, nv) {
-                if is_object(&q) && (q.z - p.z).abs() < params.max_depth_jump_m {
-                    visited[idx(nu, nv)] = true;
-                    queue.push_back((nu, nv, q));
-                }
+            if let Some(q) = point_at(nu, nv)
+                && is_object(&q)
+                && (q.z - p.z).abs() < params.max_depth_jump_m
+            {
+                visited[idx(nu, nv)] = true;
+                queue.push_back((nu, nv, q));
             }
         }
     }

@@ -6,9 +6,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use capstan_robots::{
-    CapAction, ContactAnchor, EndEffectorCommand, Observation, Pixel, Robot, deproject_pixel_robust,
-};
+use capstan_robots::{CapAction, ContactAnchor, EndEffectorCommand, Observation, Pixel, Robot, deproject_pixel_robust};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -60,10 +58,18 @@ impl GripperRule {
         let output = output.clamp(0.0, 1.0);
         match self {
             GripperRule::Binarise { threshold } => {
-                if output > threshold { (1.0, false) } else { (0.0, true) }
+                if output > threshold {
+                    (1.0, false)
+                } else {
+                    (0.0, true)
+                }
             }
             GripperRule::Continuous { threshold } => {
-                if output < threshold { (0.0, true) } else { (output, false) }
+                if output < threshold {
+                    (0.0, true)
+                } else {
+                    (output, false)
+                }
             }
         }
     }
@@ -323,7 +329,12 @@ fn post_grasp(
 
 /// Turns a wanted relative camera pose into an action no larger than `max_step_m` and
 /// `max_step_rad`, scaling translation and rotation together so the path stays straight.
-pub fn clamped_action(camera_from_goal: &Isometry3<f64>, max_step_m: f64, max_step_rad: f64, gripper: f64) -> CapAction {
+pub fn clamped_action(
+    camera_from_goal: &Isometry3<f64>,
+    max_step_m: f64,
+    max_step_rad: f64,
+    gripper: f64,
+) -> CapAction {
     let dist = camera_from_goal.translation.vector.norm();
     let angle = camera_from_goal.rotation.angle();
     let s = (max_step_m / dist.max(1e-12)).min(max_step_rad / angle.max(1e-12)).min(1.0);

@@ -61,9 +61,7 @@ impl Pointer for OraclePointer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use capstan_robots::{
-        CameraIntrinsics, DepthConvention, DepthImage, Image, PrivilegedObject, PrivilegedSimData,
-    };
+    use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, PrivilegedObject, PrivilegedSimData};
     use nalgebra::{Isometry3, Point3, Vector3};
 
     fn observation(mask: impl Fn(u32, u32) -> bool) -> Observation {

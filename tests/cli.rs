@@ -1,0 +1,94 @@
+//! The command line: help, bad input and the JSON summary.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::Command;
+
+fn capstan(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_capstan")).args(args).output().expect("binary runs")
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn help_explains_the_commands() {
+    let o = capstan(&["--help"]);
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    for word in ["eval", "demo", "bench"] {
+        assert!(text.contains(word), "help lacks {word}: {text}");
+    }
+    let o = capstan(&["eval", "pick", "--help"]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("--distractors") && text.contains("--jobs") && text.contains("--json"));
+}
+
+#[test]
+fn bad_input_gets_a_clear_error_not_a_panic() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["eval", "pick", "--bogus"], "--bogus"),
+        (&["eval", "pick", "--distractors", "4-1"], "empty"),
+        (&["eval", "pick", "--distractors", "0-99"], "at most"),
+        (&["eval", "pick", "--distractors", "a-b"], "not a whole number"),
+        (&["eval", "pick", "--episodes", "0"], "at least 1"),
+        (&["eval", "pick", "--jobs", "0"], "at least 1"),
+        (&["eval", "pick", "--policy", "magic"], "magic"),
+        (&["eval", "pick", "--episodes", "1", "--json", "/proc/no/such/dir/out.json"], "cannot"),
+    ];
+    for (args, needle) in cases {
+        let o = capstan(args);
+        let err = stderr(&o);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+        assert!(err.contains(needle), "{args:?}: {err:?} lacks {needle:?}");
+    }
+}
+
+#[test]
+fn eval_writes_the_json_summary() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-{}", std::process::id()));
+    let path = dir.join("pick.json");
+    let o = capstan(&[
+        "eval",
+        "pick",
+        "--episodes",
+        "3",
+        "--seed",
+        "2",
+        "--distractors",
+        "1-2",
+        "--jobs",
+        "2",
+        "--json",
+        path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("success rate") && stdout.contains("episodes/s"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    for key in
+        ["task", "policy", "episodes", "seed", "success_rate", "ci95", "failure_modes", "episodes_per_s", "mean_steps"]
+    {
+        assert!(v.get(key).is_some(), "summary lacks {key}: {v}");
+    }
+    assert_eq!(v["task"], "pick");
+    assert_eq!(v["episodes"], 3);
+    assert_eq!(v["ci95"].as_array().unwrap().len(), 2);
+    assert_eq!(v["failure_modes"].as_object().unwrap().len(), 6);
+    assert_eq!(v["episodes_detail"].as_array().unwrap().len(), 3);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn demo_writes_frames_with_anchor() {
+    let dir = std::env::temp_dir().join(format!("capstan-demo-{}", std::process::id()));
+    let o = capstan(&["demo", "pick", "--seed", "4", "--out", dir.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    for prefix in ["rgb_000.png", "depth_000.png", "depth_mm_000.png", "seg_000.png", "episode.json"] {
+        assert!(names.iter().any(|n| n == prefix), "{prefix} missing in {names:?}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

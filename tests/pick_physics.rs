@@ -1,0 +1,124 @@
+//! The simulator is honest: grasps hold by friction, the gripper cannot pass through the table,
+//! closing on nothing lifts nothing, and the policies reach their success levels on fixed seeds.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use capstan_agent::eval::{PolicyKind, run_pick_eval};
+use capstan_robots::{CapAction, EndEffector, EndEffectorCommand, Observe};
+use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, classify_pick, pick_facts, pick_task};
+use capstan_skills::{CancelToken, CapSkillConfig, ContactPolicy, PolicyInput, SkillError, run_cap_skill};
+use capstan_vlm::{OraclePointer, Pointer};
+use nalgebra::{Isometry3, Vector3};
+
+#[test]
+fn expert_lifts_objects_by_friction() {
+    let cfg = common::config(PolicyKind::Expert, 16, (0, 0), 21);
+    let (results, summary) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    assert!(summary.success_rate >= 0.9, "expert success {:.2}: {results:?}", summary.success_rate);
+    // The post-grasp lift raises the gripper 12 cm; a firmly held object follows most of it.
+    let mut lifts: Vec<f64> = results.iter().filter(|r| r.success()).map(|r| r.max_lift_m).collect();
+    lifts.sort_by(f64::total_cmp);
+    let median = lifts[lifts.len() / 2];
+    assert!(median > 0.08, "median lift of successful grasps {median} m");
+}
+
+#[test]
+fn geometric_policy_with_oracle_contact_picks_most_targets() {
+    let cfg = common::config(PolicyKind::Geometric, 16, (0, 4), 5);
+    let (_, summary) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    assert!(summary.success_rate >= 0.6, "geometric success {:.2}", summary.success_rate);
+}
+
+/// Closes at once wherever it is, then the runner lifts.
+struct CloseNow;
+
+impl ContactPolicy for CloseNow {
+    fn name(&self) -> &str {
+        "close-now"
+    }
+    fn reset(&mut self) {}
+    fn act(&mut self, input: &PolicyInput<'_>) -> capstan_skills::Result<CapAction> {
+        assert!(input.privileged().is_none(), "an unprivileged policy was handed ground truth");
+        Ok(CapAction::from_camera_delta(&Isometry3::identity(), 0.0))
+    }
+}
+
+#[test]
+fn closing_far_from_the_object_lifts_nothing() {
+    let (scene, mut robot) = pick_task(3, &PickSceneConfig::default(), SimParams::default()).unwrap();
+    let first = robot.observe().unwrap();
+    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
+    let report = run_cap_skill(
+        &mut robot,
+        &mut CloseNow,
+        first,
+        pixel,
+        &CapSkillConfig::pick(),
+        &CancelToken::new(),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(report.closed_at_step, Some(0));
+    let facts = pick_facts(robot.world(), scene.target().id);
+    assert!(facts.target_max_lift_m < 0.005, "the target rose {} m without being grasped", facts.target_max_lift_m);
+    assert_eq!(classify_pick(&facts), PickOutcome::EmptyGrasp);
+}
+
+#[test]
+fn the_gripper_cannot_be_driven_through_the_table() {
+    let (scene, mut robot) =
+        pick_task(9, &PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() }, SimParams::default())
+            .unwrap();
+    let table_top = scene.table.top_height_m;
+    for _ in 0..30 {
+        // Push 5 cm straight down in the world per step, far past the table surface.
+        let wfc = robot.world().world_from_camera();
+        let down = wfc.rotation.inverse() * Vector3::new(0.0, 0.0, -0.05);
+        robot
+            .command_end_effector(&EndEffectorCommand {
+                camera_from_target_camera: Isometry3::translation(down.x, down.y, down.z),
+                gripper: 1.0,
+            })
+            .unwrap();
+    }
+    let lowest = robot.world().gripper_lowest_point_z();
+    assert!(lowest > table_top - 0.01, "gripper reached {lowest} m, table top at {table_top} m");
+}
+
+#[test]
+fn a_privileged_policy_refuses_to_run_without_ground_truth() {
+    let (scene, mut robot) = pick_task(1, &PickSceneConfig::default(), SimParams::default()).unwrap();
+    let first = robot.observe().unwrap();
+    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
+    let mut expert = capstan_skills::PickExpert::new();
+    let err = run_cap_skill(
+        &mut robot,
+        &mut expert,
+        first.without_privileged(),
+        pixel,
+        &CapSkillConfig::pick(),
+        &CancelToken::new(),
+        &mut |_| {},
+    );
+    // The runner attaches the privileged data of later observations, but the first one has none.
+    assert!(matches!(err, Err(SkillError::PrivilegedDataMissing(_))), "{err:?}");
+}
+
+#[test]
+fn a_contact_point_off_the_image_is_a_clear_error() {
+    let (_, mut robot) = pick_task(1, &PickSceneConfig::default(), SimParams::default()).unwrap();
+    let first = robot.observe().unwrap();
+    let err = run_cap_skill(
+        &mut robot,
+        &mut CloseNow,
+        first,
+        capstan_robots::Pixel::new(500.0, 10.0),
+        &CapSkillConfig::pick(),
+        &CancelToken::new(),
+        &mut |_| {},
+    )
+    .unwrap_err();
+    assert_eq!(err.kind(), "bad_contact");
+    assert!(err.to_string().contains("outside"), "{err}");
+}

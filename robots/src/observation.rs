@@ -97,4 +97,8 @@ pub struct PrivilegedObject {
     pub grasp_center_object: Point3<f64>,
     /// Direction (object frame, unit) along which the fingers should close.
     pub grasp_closing_axis_object: Vector3<f64>,
+    /// Lower corner of the object's axis-aligned bounding box in the world, m.
+    pub world_aabb_min_m: Point3<f64>,
+    /// Upper corner of the object's axis-aligned bounding box in the world, m.
+    pub world_aabb_max_m: Point3<f64>,
 }

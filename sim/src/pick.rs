@@ -13,6 +13,7 @@ pub const CLOSED_APERTURE: f64 = 0.1;
 
 /// The outcome of a Pick episode, in the paper's order (first match wins).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 #[non_exhaustive]
 pub enum PickOutcome {
     /// Max lift > 0.03 m.

@@ -532,13 +532,27 @@ impl SimWorld {
         let objects = self
             .objects
             .iter()
-            .map(|o| PrivilegedObject {
-                id: o.id,
-                name: o.name.clone(),
-                world_from_object: from_rapier_pose(self.physics.bodies[o.body].position()),
-                half_extents_m: o.half_extents_m,
-                grasp_center_object: o.grasp_center,
-                grasp_closing_axis_object: o.grasp_axis,
+            .map(|o| {
+                let body = &self.physics.bodies[o.body];
+                let (mut lo, mut hi) =
+                    (Point3::new(f64::MAX, f64::MAX, f64::MAX), Point3::new(f64::MIN, f64::MIN, f64::MIN));
+                for c in body.colliders() {
+                    if let Some(col) = self.physics.colliders.get(*c) {
+                        let aabb = col.compute_aabb();
+                        lo = lo.inf(&Point3::from(from_rapier_vec(aabb.mins)));
+                        hi = hi.sup(&Point3::from(from_rapier_vec(aabb.maxs)));
+                    }
+                }
+                PrivilegedObject {
+                    id: o.id,
+                    name: o.name.clone(),
+                    world_from_object: from_rapier_pose(body.position()),
+                    half_extents_m: o.half_extents_m,
+                    grasp_center_object: o.grasp_center,
+                    grasp_closing_axis_object: o.grasp_axis,
+                    world_aabb_min_m: lo,
+                    world_aabb_max_m: hi,
+                }
             })
             .collect();
         PrivilegedSimData { segmentation, objects, target_id }

@@ -10,7 +10,7 @@ use capstan_robots::{CameraIntrinsics, CapAction, policy_frame};
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use crate::Result;
-use crate::grasp::{GraspPhase, GraspSequence, TCP_TO_TIP_M, top_down_camera_pose};
+use crate::grasp::{GraspPhase, GraspSequence, grasp_heights, top_down_camera_pose};
 use crate::perception::{PerceivedObject, PerceptionParams, perceive_object};
 use crate::policy::{ContactPolicy, PolicyInput};
 
@@ -20,11 +20,6 @@ const FINGER_THICKNESS_M: f64 = 0.012;
 const FINGER_Y_M: (f64, f64) = (0.029, 0.051);
 const FINGER_Z_M: (f64, f64) = (0.12, 0.19);
 const MAX_GAP_M: f64 = 0.10;
-
-/// Clearance of the fingertips above the support when grasping, m.
-const TIP_CLEARANCE_M: f64 = 0.006;
-/// Height of the grasp point above the object's top at pre-grasp, m.
-const PREGRASP_ABOVE_TOP_M: f64 = 0.05;
 
 #[derive(Debug, Clone)]
 struct Plan {
@@ -74,10 +69,9 @@ impl GeometricPickPolicy {
 
     fn plan_from(obj: &PerceivedObject) -> Plan {
         let up = obj.plane.normal;
-        let top = obj.top_height_m;
-        let grasp_h = (0.5 * top).max(TCP_TO_TIP_M + TIP_CLEARANCE_M).min((top - 0.005).max(TCP_TO_TIP_M));
+        let (grasp_h, pre_h) = grasp_heights(obj.top_height_m);
         let grasp = obj.footprint_center + up * grasp_h;
-        let pre = obj.footprint_center + up * (grasp_h + 0.08).max(top + PREGRASP_ABOVE_TOP_M);
+        let pre = obj.footprint_center + up * pre_h;
         let camera_x = Vector3::x();
         Plan {
             camera_from_pre: top_down_camera_pose(&pre, &up, &obj.minor_axis, &camera_x),

@@ -11,6 +11,39 @@ use crate::runner::clamped_action;
 pub const TCP_CAMERA: [f64; 3] = [0.0, 0.04, 0.175];
 /// Distance from the grasp point to the fingertips along the optical axis, m.
 pub const TCP_TO_TIP_M: f64 = 0.015;
+/// Clearance of the fingertips above the support when grasping, m.
+pub const TIP_CLEARANCE_M: f64 = 0.006;
+/// The palm sits 5.5 cm behind the grasp point; grasping at most this far below an object's top
+/// keeps the palm off it, m.
+pub const PALM_CLEARANCE_M: f64 = 0.045;
+/// Height of the grasp point above the object's top at pre-grasp, m.
+pub const PREGRASP_ABOVE_TOP_M: f64 = 0.05;
+/// Rise of the pre-grasp above the grasp, at least, m.
+pub const PREGRASP_RISE_M: f64 = 0.08;
+
+/// Heights above the support of the grasp point and of the pre-grasp point, for an object whose
+/// top is `top_m` above the support: halfway up, but high enough for the fingertips to clear the
+/// support and for the palm to clear the object's top.
+pub fn grasp_heights(top_m: f64) -> (f64, f64) {
+    let lowest = TCP_TO_TIP_M + TIP_CLEARANCE_M;
+    let grasp = (0.5 * top_m).max(lowest).max(top_m - PALM_CLEARANCE_M).min((top_m - 0.005).max(TCP_TO_TIP_M));
+    let pre = (grasp + PREGRASP_RISE_M).max(top_m + PREGRASP_ABOVE_TOP_M);
+    (grasp, pre)
+}
+
+/// Like [`clamped_action`], but the step is limited and made straight for the grasp point
+/// between the fingers, not for the camera: turning the wrist then does not swing the fingertips
+/// 18 cm away through whatever is below them.
+pub fn tcp_clamped_action(camera_from_goal: &Isometry3<f64>, gripper: f64) -> CapAction {
+    let camera_from_tcp = Isometry3::translation(TCP_CAMERA[0], TCP_CAMERA[1], TCP_CAMERA[2]);
+    let tcp_from_goal_tcp = camera_from_tcp.inverse() * camera_from_goal * camera_from_tcp;
+    let step_tcp = clamped_action(&tcp_from_goal_tcp, MAX_STEP_M, MAX_STEP_RAD, gripper).camera_delta();
+    CapAction::from_camera_delta(&(camera_from_tcp * step_tcp * camera_from_tcp.inverse()), gripper)
+}
+
+/// Less progress than this over two descending steps counts as blocked, m.
+pub const STALL_PROGRESS_M: f64 = 0.003;
+
 /// Largest translation per action step, m.
 pub const MAX_STEP_M: f64 = 0.05;
 /// Largest rotation per action step, rad.
@@ -77,6 +110,8 @@ pub struct GraspSequence {
     phase: GraspPhase,
     motion_steps: usize,
     tolerances: GraspTolerances,
+    /// Distance to the grasp pose at the previous descending steps, newest last.
+    descend_history_m: Vec<f64>,
 }
 
 impl Default for GraspSequence {
@@ -88,7 +123,7 @@ impl Default for GraspSequence {
 impl GraspSequence {
     /// A sequence at its start.
     pub fn new(tolerances: GraspTolerances) -> Self {
-        Self { phase: GraspPhase::Approach, motion_steps: 0, tolerances }
+        Self { phase: GraspPhase::Approach, motion_steps: 0, tolerances, descend_history_m: Vec::new() }
     }
 
     /// The current phase.
@@ -114,13 +149,21 @@ impl GraspSequence {
         if self.phase == GraspPhase::Approach && Self::reached(camera_from_pregrasp, t.approach_m, t.approach_rad) {
             self.phase = GraspPhase::Descend;
         }
-        if self.phase == GraspPhase::Descend && camera_from_grasp.translation.vector.norm() < t.descend_m {
-            self.phase = GraspPhase::Close;
+        if self.phase == GraspPhase::Descend {
+            let remaining = camera_from_grasp.translation.vector.norm();
+            // Blocked (fingertips on the support, palm on the object): close where it is rather
+            // than push until the step budget runs out.
+            let stalled = self.descend_history_m.len() >= 2
+                && self.descend_history_m[self.descend_history_m.len() - 2] - remaining < STALL_PROGRESS_M;
+            if remaining < t.descend_m || stalled {
+                self.phase = GraspPhase::Close;
+            }
+            self.descend_history_m.push(remaining);
         }
         let phase = self.phase;
         let action = match phase {
-            GraspPhase::Approach => clamped_action(camera_from_pregrasp, MAX_STEP_M, MAX_STEP_RAD, 1.0),
-            GraspPhase::Descend => clamped_action(camera_from_grasp, MAX_STEP_M, MAX_STEP_RAD, 1.0),
+            GraspPhase::Approach => tcp_clamped_action(camera_from_pregrasp, 1.0),
+            GraspPhase::Descend => tcp_clamped_action(camera_from_grasp, 1.0),
             GraspPhase::Close => CapAction::from_camera_delta(&Isometry3::identity(), 0.0),
         };
         self.motion_steps += 1;
@@ -131,6 +174,28 @@ impl GraspSequence {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn grasp_heights_keep_tips_and_palm_clear() {
+        for top in [0.02, 0.03, 0.05, 0.08, 0.12, 0.18] {
+            let (g, pre) = grasp_heights(top);
+            assert!(g - TCP_TO_TIP_M >= -1e-12, "tips in the table for top {top}");
+            assert!(top - g <= PALM_CLEARANCE_M + 1e-12, "palm on the object for top {top}");
+            assert!(g < top, "grasp above a {top} m object");
+            assert!(pre >= top + PREGRASP_ABOVE_TOP_M && pre >= g + PREGRASP_RISE_M);
+        }
+    }
+
+    #[test]
+    fn tcp_steps_are_straight_for_the_fingers() {
+        // A pure wrist turn about the grasp point must not move the grasp point.
+        let camera_from_tcp = Isometry3::translation(TCP_CAMERA[0], TCP_CAMERA[1], TCP_CAMERA[2]);
+        let turn = camera_from_tcp * Isometry3::rotation(Vector3::new(0.0, 0.0, 1.0)) * camera_from_tcp.inverse();
+        let step = tcp_clamped_action(&turn, 1.0).camera_delta();
+        let tcp = Point3::from(TCP_CAMERA);
+        assert!((step * tcp - tcp).norm() < 1e-12);
+        assert!((step.rotation.angle() - MAX_STEP_RAD).abs() < 1e-9);
+    }
 
     #[test]
     fn top_down_pose_puts_tcp_on_the_grasp_point() {
@@ -152,6 +217,11 @@ mod tests {
         let (a, p) = s.next(&far, &far);
         assert_eq!(p, GraspPhase::Approach);
         assert!(a.gripper() > 0.7);
+        // A blocked descent closes after two steps without progress.
+        let mut blocked = GraspSequence::default();
+        let goal = Isometry3::translation(0.0, 0.0, 0.03);
+        let phases: Vec<GraspPhase> = (0..4).map(|_| blocked.next(&Isometry3::identity(), &goal).1).collect();
+        assert_eq!(phases, [GraspPhase::Descend, GraspPhase::Descend, GraspPhase::Close, GraspPhase::Close]);
         let (_, p) = s.next(&Isometry3::identity(), &Isometry3::translation(0.0, 0.0, 0.08));
         assert_eq!(p, GraspPhase::Descend);
         let (a, p) = s.next(&Isometry3::identity(), &Isometry3::identity());

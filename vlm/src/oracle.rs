@@ -82,6 +82,8 @@ mod tests {
             half_extents_m: Vector3::new(0.04, 0.03, 0.05),
             grasp_center_object: Point3::origin(),
             grasp_closing_axis_object: Vector3::y(),
+            world_aabb_min_m: Point3::new(-0.04, -0.03, 0.0),
+            world_aabb_max_m: Point3::new(0.04, 0.03, 0.1),
         };
         Observation::new(Image::filled(40, 30, 0), depth, k, Isometry3::identity(), 1.0, 0.0)
             .with_privileged(PrivilegedSimData { segmentation: seg, objects: vec![obj], target_id: Some(12) })

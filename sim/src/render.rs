@@ -73,7 +73,10 @@ impl Material {
             Pattern::Wood { period_m } => {
                 let n = value_noise(p.coords / (period_m * 3.0));
                 let x = (p.x + 0.6 * period_m * n) / period_m;
-                0.5 + 0.5 * (x * std::f32::consts::TAU).sin()
+                // A triangle wave: the look of rings without a sine per pixel.
+                #[allow(clippy::cast_precision_loss)]
+                let f = x - floor_i32(x) as f32;
+                1.0 - 2.0 * (f - 0.5).abs()
             }
         };
         let mix = |a: f32, b: f32| a + (b - a) * t;
@@ -98,10 +101,9 @@ fn floor_i32(x: f32) -> i32 {
     round_i32(x - 0.5)
 }
 
-fn hash3(x: i32, y: i32, z: i32) -> f32 {
-    let mut h = (x as u32).wrapping_mul(0x8da6_b343)
-        ^ (y as u32).wrapping_mul(0xd816_3841)
-        ^ (z as u32).wrapping_mul(0xcb1a_b31f);
+#[allow(clippy::cast_sign_loss)]
+fn hash2(x: i32, y: i32) -> f32 {
+    let mut h = (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841);
     h ^= h >> 13;
     h = h.wrapping_mul(0x5bd1_e995);
     h ^= h >> 15;
@@ -110,19 +112,17 @@ fn hash3(x: i32, y: i32, z: i32) -> f32 {
     v
 }
 
-/// Trilinear value noise in `[0, 1]`.
+/// Bilinear value noise in `[0, 1]` over a plane slanted through the three axes, so that every
+/// face of an object gets variation at half the cost of 3D noise (it runs per pixel).
 fn value_noise(p: Vector3<f32>) -> f32 {
-    let (x, y, z) = (floor_i32(p.x), floor_i32(p.y), floor_i32(p.z));
+    let (u, v) = (p.x + 0.62 * p.z, p.y - 0.47 * p.z);
+    let (x, y) = (floor_i32(u), floor_i32(v));
     #[allow(clippy::cast_precision_loss)]
-    let t = p - Vector3::new(x as f32, y as f32, z as f32);
-    let s = t.map(|v| v * v * (3.0 - 2.0 * v));
+    let (tu, tv) = (u - x as f32, v - y as f32);
+    let (su, sv) = (tu * tu * (3.0 - 2.0 * tu), tv * tv * (3.0 - 2.0 * tv));
     let lerp = |a: f32, b: f32, t: f32| a + (b - a) * t;
-    let c = |dx, dy, dz| hash3(x + dx, y + dy, z + dz);
-    let x00 = lerp(c(0, 0, 0), c(1, 0, 0), s.x);
-    let x10 = lerp(c(0, 1, 0), c(1, 1, 0), s.x);
-    let x01 = lerp(c(0, 0, 1), c(1, 0, 1), s.x);
-    let x11 = lerp(c(0, 1, 1), c(1, 1, 1), s.x);
-    lerp(lerp(x00, x10, s.y), lerp(x01, x11, s.y), s.z)
+    let c = |dx, dy| hash2(x + dx, y + dy);
+    lerp(lerp(c(0, 0), c(1, 0), su), lerp(c(0, 1), c(1, 1), su), sv)
 }
 
 /// One mesh to draw.
@@ -362,7 +362,11 @@ impl Renderer {
             let mut a = at(b0, b1);
             let a_next = at(b0 + db0_dx, b1 + db1_dx);
             let da: [f32; 5] = std::array::from_fn(|j| a_next[j] - a[j]);
-            for px in minx + k_lo..minx + k_hi {
+            let (start, end) = (py * w + minx + k_lo, py * w + minx + k_hi);
+            let zrow = &mut self.zbuffer[start..end];
+            let srow = &mut self.seg[start..end];
+            let crow = &mut self.rgb[3 * start..3 * end];
+            for ((zp, sp), cp) in zrow.iter_mut().zip(srow.iter_mut()).zip(crow.chunks_exact_mut(3)) {
                 let (c0, c1) = (b0, b1);
                 let cur = a;
                 b0 += db0_dx;
@@ -374,15 +378,13 @@ impl Renderer {
                     continue;
                 }
                 let z = 1.0 / cur[0];
-                let i = py * w + px;
-                if z >= self.zbuffer[i] {
+                if z >= *zp {
                     continue;
                 }
-                self.zbuffer[i] = z;
-                self.seg[i] = seg_id;
+                *zp = z;
+                *sp = seg_id;
                 let local = Point3::new(cur[1] * z, cur[2] * z, cur[3] * z);
-                let c = shade.color(&local, cur[4] * z);
-                self.rgb[3 * i..3 * i + 3].copy_from_slice(&c);
+                cp.copy_from_slice(&shade.color(&local, cur[4] * z));
             }
         }
     }

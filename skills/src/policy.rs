@@ -35,19 +35,19 @@ pub struct PrivilegedView {
 /// The input of one policy step.
 #[derive(Debug)]
 pub struct PolicyInput<'a> {
-    frames: &'a [PolicyFrame],
+    frames: &'a [&'a PolicyFrame],
     privileged: Option<&'a PrivilegedView>,
     step: usize,
 }
 
 impl<'a> PolicyInput<'a> {
     /// Builds an input; `frames` is the window, oldest first, newest last.
-    pub fn new(frames: &'a [PolicyFrame], privileged: Option<&'a PrivilegedView>, step: usize) -> Self {
+    pub fn new(frames: &'a [&'a PolicyFrame], privileged: Option<&'a PrivilegedView>, step: usize) -> Self {
         Self { frames, privileged, step }
     }
 
     /// The observation window, oldest first (CAP uses 3; a short history repeats the first).
-    pub fn window(&self) -> &'a [PolicyFrame] {
+    pub fn window(&self) -> &'a [&'a PolicyFrame] {
         self.frames
     }
 

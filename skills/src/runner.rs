@@ -251,11 +251,11 @@ pub fn run_cap_skill(
         }
         window.push_back(frame);
         // A short history is padded by repeating the first entry, as CAP does.
-        let mut frames: Vec<PolicyFrame> = Vec::with_capacity(window_len);
+        let mut frames: Vec<&PolicyFrame> = Vec::with_capacity(window_len);
         for _ in window.len()..window_len {
-            frames.push(window[0].clone());
+            frames.push(&window[0]);
         }
-        frames.extend(window.iter().cloned());
+        frames.extend(window.iter());
         let action = policy.act(&PolicyInput::new(&frames, privileged.as_ref(), step))?;
         if !action.0.iter().all(|x| x.is_finite()) {
             return Err(SkillError::NonFiniteAction { policy: policy.name().to_string(), step });

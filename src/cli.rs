@@ -7,9 +7,11 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::eval::{EvalSummary, PickEvalConfig, PolicyKind, run_pick_eval};
-use capstan_sim::{PickOutcome, PickSceneConfig, SimParams};
-use capstan_skills::CancelToken;
+use capstan_agent::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
+use capstan_sim::PickSceneConfig;
+use capstan_sim::articulated::ArticulatedSceneConfig;
+use capstan_sim::furniture::PartFilter;
+use capstan_skills::{CancelToken, CapTask};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -26,38 +28,51 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
-    Eval {
-        #[command(subcommand)]
-        task: EvalTask,
-    },
+    Eval(EvalArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
-    Demo {
-        #[command(subcommand)]
-        task: DemoTask,
-    },
-    /// Measure simulator and evaluation speed and print the figures.
-    Bench {
-        #[command(subcommand)]
-        task: BenchTask,
-    },
+    Demo(DemoArgs),
+    /// Measure simulator and evaluation speed on one worker and print the figures.
+    Bench(BenchArgs),
 }
 
-#[derive(Debug, Subcommand)]
-enum EvalTask {
-    /// Pick: grasp the named target and lift it more than 3 cm within the horizon.
-    Pick(EvalArgs),
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TaskArg {
+    /// Grasp the named object and lift it more than 3 cm within the horizon.
+    Pick,
+    /// Open a door or drawer to at least half its range.
+    Open,
+    /// Close a door or drawer to within 5% of closed.
+    Close,
 }
 
-#[derive(Debug, Subcommand)]
-enum DemoTask {
-    /// One Pick episode.
-    Pick(DemoArgs),
+impl From<TaskArg> for CapTask {
+    fn from(t: TaskArg) -> Self {
+        match t {
+            TaskArg::Pick => CapTask::Pick,
+            TaskArg::Open => CapTask::Open,
+            TaskArg::Close => CapTask::Close,
+        }
+    }
 }
 
-#[derive(Debug, Subcommand)]
-enum BenchTask {
-    /// Pick episodes on one worker with rendering every step.
-    Pick(BenchArgs),
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum KindArg {
+    /// Doors and drawers.
+    Any,
+    /// Only doors (hinged left or right).
+    Door,
+    /// Only drawers.
+    Drawer,
+}
+
+impl From<KindArg> for PartFilter {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::Any => PartFilter::Any,
+            KindArg::Door => PartFilter::Door,
+            KindArg::Drawer => PartFilter::Drawer,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -77,7 +92,7 @@ impl From<PolicyArg> for PolicyKind {
     }
 }
 
-/// A distractor range such as `0-4` or `2`.
+/// A distractor range such as `0-4` or `2`; the task checks the maximum.
 #[derive(Debug, Clone, Copy)]
 struct Range {
     min: usize,
@@ -96,10 +111,15 @@ fn parse_range(s: &str) -> Result<Range, String> {
     if min > max {
         return Err(format!("range {min}-{max} is empty: the minimum is larger than the maximum"));
     }
-    if max > PickSceneConfig::MAX_DISTRACTORS {
-        return Err(format!("at most {} distractors fit on the table", PickSceneConfig::MAX_DISTRACTORS));
-    }
     Ok(Range { min, max })
+}
+
+fn parse_probability(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        Ok(p) => Err(format!("{p} is not a probability between 0 and 1")),
+        Err(_) => Err(format!("{s:?} is not a number")),
+    }
 }
 
 fn parse_positive(s: &str) -> Result<usize, String> {
@@ -112,27 +132,38 @@ fn parse_positive(s: &str) -> Result<usize, String> {
 
 #[derive(Debug, Args)]
 struct SceneArgs {
+    /// The skill.
+    #[arg(value_enum)]
+    task: TaskArg,
     /// Base seed; episode i uses a seed derived from it and i.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Number of distractor objects per scene, as MIN-MAX or N.
-    #[arg(long, default_value = "0-4", value_parser = parse_range)]
-    distractors: Range,
+    /// Distractor objects per scene, as MIN-MAX or N: on the table for pick (default 0-4, at most
+    /// 8), on the cabinet for open and close (default 0-2, at most 3).
+    #[arg(long, value_parser = parse_range)]
+    distractors: Option<Range>,
     /// Policy to run.
     #[arg(long, value_enum, default_value_t = PolicyArg::Geometric)]
     policy: PolicyArg,
     /// Episode horizon in CAP steps (0.27 s each).
     #[arg(long, default_value = "80", value_parser = parse_positive)]
     horizon: usize,
+    /// Open and close: evaluate on doors, drawers or both.
+    #[arg(long, value_enum, default_value_t = KindArg::Any)]
+    kind: KindArg,
+    /// Open and close: probability that the task is already done at the start (reported apart,
+    /// not as a failure).
+    #[arg(long, default_value = "0", value_parser = parse_probability)]
+    already_done: f64,
 }
 
 #[derive(Debug, Args)]
 struct EvalArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
     /// Number of episodes.
     #[arg(long, default_value = "100", value_parser = parse_positive)]
     episodes: usize,
-    #[command(flatten)]
-    scene: SceneArgs,
     /// Worker threads; results are identical for any value.
     #[arg(long, default_value = "1", value_parser = parse_positive)]
     jobs: usize,
@@ -155,30 +186,39 @@ struct DemoArgs {
 
 #[derive(Debug, Args)]
 struct BenchArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
     /// Number of episodes.
     #[arg(long, default_value = "50", value_parser = parse_positive)]
     episodes: usize,
-    #[command(flatten)]
-    scene: SceneArgs,
     /// Also write the figures as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
 }
 
-fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> PickEvalConfig {
-    PickEvalConfig {
+fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalConfig> {
+    let task: CapTask = scene.task.into();
+    let defaults = EvalConfig::new(task);
+    let range = scene.distractors.unwrap_or(Range { min: defaults.distractors_min, max: defaults.distractors_max });
+    let most = if task == CapTask::Pick { PickSceneConfig::MAX_DISTRACTORS } else { ArticulatedSceneConfig::MAX_DISTRACTORS };
+    if range.max > most {
+        bail!("at most {most} distractors fit in a {} scene, {} asked", task.name(), range.max);
+    }
+    if task == CapTask::Pick && (scene.kind != KindArg::Any || scene.already_done > 0.0) {
+        bail!("--kind and --already-done apply to open and close, not to pick");
+    }
+    Ok(EvalConfig {
         episodes,
         seed: scene.seed,
-        scene: PickSceneConfig {
-            distractors_min: scene.distractors.min,
-            distractors_max: scene.distractors.max,
-            ..PickSceneConfig::default()
-        },
+        distractors_min: range.min,
+        distractors_max: range.max,
+        part_filter: scene.kind.into(),
+        already_done_probability: scene.already_done,
         policy: scene.policy.into(),
         jobs,
         horizon_steps: scene.horizon,
-        sim: SimParams::default(),
-    }
+        ..defaults
+    })
 }
 
 /// Checks that a file can be written before any work is done, so a typo does not cost a run.
@@ -241,17 +281,37 @@ fn print_summary(s: &EvalSummary) {
         100.0 * s.ci95[0],
         100.0 * s.ci95[1]
     );
+    if s.already_done > 0 {
+        println!("already done at the start (left out of the rate): {}", s.already_done);
+    }
     println!("{:<24} {:>7} {:>7}", "outcome", "count", "share");
-    for o in PickOutcome::ALL {
-        let n = s.failure_modes.get(o.label()).copied().unwrap_or(0);
+    let task = match s.task.as_str() {
+        "open" => CapTask::Open,
+        "close" => CapTask::Close,
+        _ => CapTask::Pick,
+    };
+    for label in TaskOutcome::labels(task) {
+        let n = s.failure_modes.get(label).copied().unwrap_or(0);
         #[allow(clippy::cast_precision_loss)]
         let share = if s.episodes == 0 { 0.0 } else { 100.0 * n as f64 / s.episodes as f64 };
-        println!("{:<24} {:>7} {:>6.1}%", o.label(), n, share);
+        println!("{label:<24} {n:>7} {share:>6.1}%");
     }
     if s.by_distractors.len() > 1 {
         let row: Vec<String> =
             s.by_distractors.iter().map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes)).collect();
         println!("by distractors  {}", row.join("  "));
+    }
+    if !s.by_kind.is_empty() {
+        let row: Vec<String> = s
+            .by_kind
+            .iter()
+            .map(|(k, b)| {
+                #[allow(clippy::cast_precision_loss)]
+                let rate = if b.episodes == 0 { 0.0 } else { 100.0 * b.successes as f64 / b.episodes as f64 };
+                format!("{k}: {}/{} ({rate:.1}%)", b.successes, b.episodes)
+            })
+            .collect();
+        println!("by kind  {}", row.join("  "));
     }
     if s.errors > 0 {
         println!("episodes ended by an error: {}", s.errors);
@@ -265,29 +325,24 @@ fn print_summary(s: &EvalSummary) {
 /// Runs the parsed command.
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
-        Command::Eval { task: EvalTask::Pick(args) } => eval_pick(&args),
-        Command::Demo { task: DemoTask::Pick(args) } => {
-            crate::demo::demo_pick(&args.scene_config(), args.episode, &args.out)
+        Command::Eval(args) => eval(&args),
+        Command::Demo(args) => {
+            let config = eval_config(&args.scene, args.episode + 1, 1)?;
+            crate::demo::demo(&config, args.episode, &args.out)
         }
-        Command::Bench { task: BenchTask::Pick(args) } => bench_pick(&args),
+        Command::Bench(args) => bench(&args),
     }
 }
 
-impl DemoArgs {
-    fn scene_config(&self) -> PickEvalConfig {
-        eval_config(&self.scene, self.episode + 1, 1)
-    }
-}
-
-fn eval_pick(args: &EvalArgs) -> Result<ExitCode> {
+fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
-    let config = eval_config(&args.scene, args.episodes, args.jobs);
+    let config = eval_config(&args.scene, args.episodes, args.jobs)?;
     config.validate()?;
     let cancel = cancel_on_ctrl_c();
-    let bar = progress(args.episodes, "pick");
-    let (results, summary) = run_pick_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    let bar = progress(args.episodes, config.task.name());
+    let (results, summary) = run_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     print_summary(&summary);
     if let Some(p) = &args.json {
@@ -299,14 +354,15 @@ fn eval_pick(args: &EvalArgs) -> Result<ExitCode> {
     Ok(if summary.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 
-fn bench_pick(args: &BenchArgs) -> Result<ExitCode> {
+fn bench(args: &BenchArgs) -> Result<ExitCode> {
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
-    let config = eval_config(&args.scene, args.episodes, 1);
+    let config = eval_config(&args.scene, args.episodes, 1)?;
+    config.validate()?;
     let cancel = cancel_on_ctrl_c();
     let bar = progress(args.episodes, "bench");
-    let (results, summary) = run_pick_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    let (results, summary) = run_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     let frames: u64 = results.iter().map(|r| r.frames).sum();
     let physics_steps: u64 = results.iter().map(|r| r.physics_steps).sum();
@@ -315,6 +371,7 @@ fn bench_pick(args: &BenchArgs) -> Result<ExitCode> {
     let steps: usize = results.iter().map(|r| r.steps).sum();
     #[allow(clippy::cast_precision_loss)]
     let figures = serde_json::json!({
+        "task": summary.task,
         "episodes": summary.episodes,
         "policy": summary.policy,
         "env_steps": steps,

@@ -4,20 +4,20 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use capstan_agent::eval::{PickEvalConfig, run_pick_episode};
+use capstan_agent::eval::{EvalConfig, run_episode};
 use capstan_skills::CancelToken;
 
 use crate::images::{write_depth, write_rgb_with_anchor, write_segmentation};
 
-/// Runs episode `episode` of `config` and writes `rgb_NNN.png` (anchor drawn), `depth_NNN.png`,
+/// Runs episode `episode` of `config` (any task) and writes `rgb_NNN.png` (anchor drawn), `depth_NNN.png`,
 /// `depth_mm_NNN.png`, `seg_NNN.png` and `episode.json` into `out`.
-pub fn demo_pick(config: &PickEvalConfig, episode: usize, out: &Path) -> Result<ExitCode> {
+pub fn demo(config: &EvalConfig, episode: usize, out: &Path) -> Result<ExitCode> {
     config.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut write_error: Option<anyhow::Error> = None;
     let mut frames = 0usize;
     let cancel = CancelToken::new();
-    let result = run_pick_episode(episode, config, &cancel, &mut |ev| {
+    let result = run_episode(episode, config, &cancel, &mut |ev| {
         if write_error.is_some() {
             return;
         }
@@ -41,13 +41,19 @@ pub fn demo_pick(config: &PickEvalConfig, episode: usize, out: &Path) -> Result<
     }
     let json = serde_json::to_string_pretty(&result)?;
     std::fs::write(out.join("episode.json"), json).with_context(|| format!("cannot write {}", out.display()))?;
+    let measure = match (result.max_lift_m, result.initial_fraction, result.final_fraction) {
+        (Some(lift), _, _) => format!("max lift {lift:.3} m"),
+        (_, Some(a), Some(b)) => format!("opening {:.0}% -> {:.0}%", 100.0 * a, 100.0 * b),
+        _ => String::new(),
+    };
     println!(
-        "episode {} (seed {}): target {:?}, outcome {}, max lift {:.3} m, {} steps",
+        "{} episode {} (seed {}): target {:?}{}, outcome {}, {measure}, {} steps",
+        config.task.name(),
         result.index,
         result.seed,
         result.target,
+        result.kind.as_deref().map(|k| format!(" ({k})")).unwrap_or_default(),
         result.outcome.label(),
-        result.max_lift_m,
         result.steps
     );
     if let Some(e) = &result.error {

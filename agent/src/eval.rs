@@ -1,5 +1,5 @@
-//! Seeded skill evaluation in the EgoGym protocol: episodes in parallel over worker threads,
-//! results identical whatever the number of workers.
+//! Seeded skill evaluation in the EgoGym protocol (Pick, Open, Close): episodes in parallel over
+//! worker threads, results identical whatever the number of workers.
 
 use std::collections::BTreeMap;
 use std::sync::Mutex;
@@ -7,22 +7,27 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use capstan_robots::Observe;
-use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, classify_pick, pick_facts, pick_task};
+use capstan_sim::articulated::{
+    ArticulatedSceneConfig, ArticulatedTask, CloseOutcome, OpenOutcome, articulated_facts, classify_close, classify_open,
+};
+use capstan_sim::furniture::PartFilter;
+use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task};
 use capstan_skills::{
-    CancelToken, CapSkillConfig, ContactPolicy, GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
+    ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricClosePolicy, GeometricOpenPolicy,
+    GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
 };
 use capstan_vlm::{OraclePointer, Pointer};
-use serde::{Deserialize, Serialize};
+use serde::{Serialize, Serializer};
 
 use crate::{AgentError, Result, wilson_interval};
 
-/// Which Pick policy to evaluate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// Which policy to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PolicyKind {
-    /// The unprivileged depth-and-anchor policy.
+    /// The unprivileged depth-and-anchor policy of the task.
     Geometric,
-    /// The privileged expert.
+    /// The privileged expert of the task.
     Expert,
 }
 
@@ -35,24 +40,36 @@ impl PolicyKind {
         }
     }
 
-    /// A fresh policy of this kind.
-    pub fn build(self) -> Box<dyn ContactPolicy> {
-        match self {
-            PolicyKind::Geometric => Box::new(GeometricPickPolicy::new()),
-            PolicyKind::Expert => Box::new(PickExpert::new()),
+    /// A fresh policy of this kind for a task.
+    pub fn build(self, task: CapTask) -> Box<dyn ContactPolicy> {
+        match (self, task) {
+            (PolicyKind::Geometric, CapTask::Pick) => Box::new(GeometricPickPolicy::new()),
+            (PolicyKind::Expert, CapTask::Pick) => Box::new(PickExpert::new()),
+            (PolicyKind::Geometric, CapTask::Open) => Box::new(GeometricOpenPolicy::new()),
+            (PolicyKind::Expert, CapTask::Open) => Box::new(ArticulatedExpert::open()),
+            (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricClosePolicy::new()),
+            (PolicyKind::Expert, CapTask::Close) => Box::new(ArticulatedExpert::close()),
         }
     }
 }
 
 /// An evaluation run.
 #[derive(Debug, Clone)]
-pub struct PickEvalConfig {
+pub struct EvalConfig {
+    /// The skill.
+    pub task: CapTask,
     /// Number of episodes.
     pub episodes: usize,
     /// Base seed; episode `i` uses [`episode_seed`]`(seed, i)`.
     pub seed: u64,
-    /// Scene generation.
-    pub scene: PickSceneConfig,
+    /// Fewest distractors (objects on the table for Pick, on the cabinet for Open/Close).
+    pub distractors_min: usize,
+    /// Most distractors.
+    pub distractors_max: usize,
+    /// Open/Close: doors, drawers or both.
+    pub part_filter: PartFilter,
+    /// Open/Close: probability that the task is already done at the start.
+    pub already_done_probability: f64,
     /// The policy.
     pub policy: PolicyKind,
     /// Worker threads (default 1).
@@ -63,7 +80,43 @@ pub struct PickEvalConfig {
     pub sim: SimParams,
 }
 
-impl PickEvalConfig {
+impl EvalConfig {
+    /// Defaults for a task: 100 episodes, seed 0, 0-4 distractors for Pick and 0-2 for Open and
+    /// Close, the geometric policy, one worker, 80 steps.
+    pub fn new(task: CapTask) -> Self {
+        Self {
+            task,
+            episodes: 100,
+            seed: 0,
+            distractors_min: 0,
+            distractors_max: if task == CapTask::Pick { 4 } else { 2 },
+            part_filter: PartFilter::Any,
+            already_done_probability: 0.0,
+            policy: PolicyKind::Geometric,
+            jobs: 1,
+            horizon_steps: 80,
+            sim: SimParams::default(),
+        }
+    }
+
+    fn pick_scene(&self) -> PickSceneConfig {
+        PickSceneConfig {
+            distractors_min: self.distractors_min,
+            distractors_max: self.distractors_max,
+            ..PickSceneConfig::default()
+        }
+    }
+
+    fn articulated_scene(&self, task: ArticulatedTask) -> ArticulatedSceneConfig {
+        ArticulatedSceneConfig {
+            filter: self.part_filter,
+            distractors_min: self.distractors_min,
+            distractors_max: self.distractors_max,
+            already_done_probability: self.already_done_probability,
+            ..ArticulatedSceneConfig::new(task)
+        }
+    }
+
     /// Checks the configuration before anything runs.
     pub fn validate(&self) -> Result<()> {
         if self.episodes == 0 {
@@ -75,7 +128,11 @@ impl PickEvalConfig {
         if self.horizon_steps == 0 {
             return Err(AgentError::InvalidConfig("the horizon must be at least one step".into()));
         }
-        self.scene.validate()?;
+        match self.task {
+            CapTask::Pick => self.pick_scene().validate()?,
+            CapTask::Open => self.articulated_scene(ArticulatedTask::Open).validate()?,
+            CapTask::Close => self.articulated_scene(ArticulatedTask::Close).validate()?,
+        }
         Ok(())
     }
 }
@@ -90,8 +147,61 @@ pub fn episode_seed(base: u64, index: usize) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The classified outcome of an episode of any task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TaskOutcome {
+    /// A Pick outcome.
+    Pick(PickOutcome),
+    /// An Open outcome.
+    Open(OpenOutcome),
+    /// A Close outcome.
+    Close(CloseOutcome),
+}
+
+impl TaskOutcome {
+    /// The label used in tables and JSON.
+    pub fn label(self) -> &'static str {
+        match self {
+            TaskOutcome::Pick(o) => o.label(),
+            TaskOutcome::Open(o) => o.label(),
+            TaskOutcome::Close(o) => o.label(),
+        }
+    }
+
+    /// Whether the skill succeeded.
+    pub fn is_success(self) -> bool {
+        matches!(
+            self,
+            TaskOutcome::Pick(PickOutcome::Success)
+                | TaskOutcome::Open(OpenOutcome::Success)
+                | TaskOutcome::Close(CloseOutcome::Success)
+        )
+    }
+
+    /// Whether there was nothing to do (already open for Open, already closed for Close). Such
+    /// episodes are reported apart and left out of the success rate.
+    pub fn was_already_done(self) -> bool {
+        matches!(self, TaskOutcome::Open(OpenOutcome::AlreadyOpen) | TaskOutcome::Close(CloseOutcome::AlreadyClosed))
+    }
+
+    /// Every label of a task, in classification order.
+    pub fn labels(task: CapTask) -> Vec<&'static str> {
+        match task {
+            CapTask::Pick => PickOutcome::ALL.iter().map(|o| o.label()).collect(),
+            CapTask::Open => OpenOutcome::ALL.iter().map(|o| o.label()).collect(),
+            CapTask::Close => CloseOutcome::ALL.iter().map(|o| o.label()).collect(),
+        }
+    }
+}
+
+impl Serialize for TaskOutcome {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.label())
+    }
+}
+
 /// The result of one episode.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EpisodeResult {
     /// Episode index in the run.
     pub index: usize,
@@ -99,12 +209,18 @@ pub struct EpisodeResult {
     pub seed: u64,
     /// Distractors in the scene.
     pub distractors: usize,
-    /// Target name.
+    /// The pointing target's name.
     pub target: String,
+    /// Open/Close: "door" or "drawer".
+    pub kind: Option<String>,
     /// The classified outcome.
-    pub outcome: PickOutcome,
-    /// Largest target lift, m.
-    pub max_lift_m: f64,
+    pub outcome: TaskOutcome,
+    /// Pick: largest target lift, m.
+    pub max_lift_m: Option<f64>,
+    /// Open/Close: opening at the start, fraction of the range.
+    pub initial_fraction: Option<f64>,
+    /// Open/Close: opening at the end, fraction of the range.
+    pub final_fraction: Option<f64>,
     /// CAP steps executed.
     pub steps: usize,
     /// How the skill ended, if it ran.
@@ -124,62 +240,124 @@ pub struct EpisodeResult {
 impl EpisodeResult {
     /// Whether the episode succeeded.
     pub fn success(&self) -> bool {
-        self.outcome == PickOutcome::Success
+        self.outcome.is_success()
     }
 }
 
-/// Runs one seeded Pick episode; `observer` sees every step (for demos and recordings).
-pub fn run_pick_episode(
-    index: usize,
-    config: &PickEvalConfig,
+/// Runs the skill of `config.task` on a robot from its first observation; returns the status,
+/// steps and the error that ended it early, if any.
+fn run_skill(
+    robot: &mut SimRobot,
+    config: &EvalConfig,
+    pointing_target: &str,
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
-) -> Result<EpisodeResult> {
-    let seed = episode_seed(config.seed, index);
-    let (scene, mut robot) = pick_task(seed, &config.scene, config.sim.clone())?;
-    let target = scene.target();
-    let first = robot.observe()?;
-    let mut policy = config.policy.build();
-    let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::pick() };
-    let (status, steps, error) = match OraclePointer::new().point(&first, &target.name) {
-        Ok(pixel) => match run_cap_skill(&mut robot, policy.as_mut(), first, pixel, &skill, cancel, observer) {
+) -> (Option<SkillStatus>, usize, Option<String>) {
+    let first = match robot.observe() {
+        Ok(o) => o,
+        Err(e) => return (None, 0, Some(e.to_string())),
+    };
+    let mut policy = config.policy.build(config.task);
+    let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
+    match OraclePointer::new().point(&first, pointing_target) {
+        Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, observer) {
             Ok(report) => (Some(report.status), report.steps, None),
             Err(e) => (None, 0, Some(e.to_string())),
         },
         Err(e) => (None, 0, Some(e.to_string())),
-    };
-    let facts = pick_facts(robot.world(), target.id);
-    let timing = robot.world().timing();
-    Ok(EpisodeResult {
-        index,
-        seed,
-        distractors: scene.num_distractors(),
-        target: target.name.clone(),
-        outcome: classify_pick(&facts),
-        max_lift_m: facts.target_max_lift_m,
-        steps,
-        status,
-        error,
-        physics_s: timing.physics.as_secs_f64(),
-        render_s: timing.render.as_secs_f64(),
-        frames: timing.frames,
-        physics_steps: robot.world().physics_steps(),
-    })
+    }
 }
 
-/// Success counts for one number of distractors.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// Runs one seeded episode; `observer` sees every step (for demos and recordings).
+pub fn run_episode(
+    index: usize,
+    config: &EvalConfig,
+    cancel: &CancelToken,
+    observer: &mut dyn FnMut(&StepEvent<'_>),
+) -> Result<EpisodeResult> {
+    let seed = episode_seed(config.seed, index);
+    let timed = |robot: &SimRobot, partial: EpisodeResult| {
+        let timing = robot.world().timing();
+        EpisodeResult {
+            physics_s: timing.physics.as_secs_f64(),
+            render_s: timing.render.as_secs_f64(),
+            frames: timing.frames,
+            physics_steps: robot.world().physics_steps(),
+            ..partial
+        }
+    };
+    let blank = |target: String, distractors: usize, outcome: TaskOutcome| EpisodeResult {
+        index,
+        seed,
+        distractors,
+        target,
+        kind: None,
+        outcome,
+        max_lift_m: None,
+        initial_fraction: None,
+        final_fraction: None,
+        steps: 0,
+        status: None,
+        error: None,
+        physics_s: 0.0,
+        render_s: 0.0,
+        frames: 0,
+        physics_steps: 0,
+    };
+    match config.task {
+        CapTask::Pick => {
+            let (scene, mut robot) = pick_task(seed, &config.pick_scene(), config.sim.clone())?;
+            let target = scene.target();
+            let (status, steps, error) = run_skill(&mut robot, config, &target.name, cancel, observer);
+            let facts = pick_facts(robot.world(), target.id);
+            let outcome = TaskOutcome::Pick(classify_pick(&facts));
+            let r = EpisodeResult {
+                max_lift_m: Some(facts.target_max_lift_m),
+                steps,
+                status,
+                error,
+                ..blank(target.name.clone(), scene.num_distractors(), outcome)
+            };
+            Ok(timed(&robot, r))
+        }
+        CapTask::Open | CapTask::Close => {
+            let task = if config.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
+            let (scene, mut robot) = articulated_task(seed, &config.articulated_scene(task), config.sim.clone())?;
+            let part = scene.target();
+            let (status, steps, error) = run_skill(&mut robot, config, &part.handle_name(), cancel, observer);
+            let facts = articulated_facts(robot.world(), &part.name)
+                .ok_or_else(|| AgentError::InvalidConfig(format!("the scene lost its target {:?}", part.name)))?;
+            let outcome = match task {
+                ArticulatedTask::Open => TaskOutcome::Open(classify_open(&facts)),
+                ArticulatedTask::Close => TaskOutcome::Close(classify_close(&facts)),
+            };
+            let r = EpisodeResult {
+                kind: Some(facts.kind.to_string()),
+                initial_fraction: Some(facts.initial_fraction),
+                final_fraction: Some(facts.final_fraction),
+                steps,
+                status,
+                error,
+                ..blank(part.name.clone(), scene.objects.len(), outcome)
+            };
+            Ok(timed(&robot, r))
+        }
+    }
+}
+
+/// Success counts for one group of episodes.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Bucket {
-    /// Episodes.
+    /// Episodes that needed the skill (already-done ones excluded).
     pub episodes: usize,
     /// Successes.
     pub successes: usize,
 }
 
 /// The summary of an evaluation, as written by `--json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct EvalSummary {
-    /// "pick".
+    /// "pick", "open" or "close".
     pub task: String,
     /// Policy name.
     pub policy: String,
@@ -193,14 +371,18 @@ pub struct EvalSummary {
     pub distractors: String,
     /// Horizon, steps.
     pub horizon_steps: usize,
-    /// Fraction of successes.
+    /// Successes over the episodes that needed the skill (already-done ones excluded).
     pub success_rate: f64,
     /// Wilson 95% interval of the success rate.
     pub ci95: [f64; 2],
-    /// Count per failure mode (success included), every mode listed.
+    /// Count per outcome (success included), every outcome of the task listed.
     pub failure_modes: BTreeMap<String, usize>,
+    /// Episodes where the task was already done at the start.
+    pub already_done: usize,
     /// Success by number of distractors.
     pub by_distractors: BTreeMap<usize, Bucket>,
+    /// Open/Close: success for doors and for drawers.
+    pub by_kind: BTreeMap<String, Bucket>,
     /// Episodes that ended with an error.
     pub errors: usize,
     /// Mean CAP steps per episode.
@@ -218,34 +400,48 @@ pub struct EvalSummary {
 }
 
 /// Summarises finished episodes.
-pub fn summarise(config: &PickEvalConfig, results: &[EpisodeResult], wall: Duration, interrupted: bool) -> EvalSummary {
-    let n = results.len();
-    let successes = results.iter().filter(|r| r.success()).count();
+pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration, interrupted: bool) -> EvalSummary {
     let mut failure_modes: BTreeMap<String, usize> =
-        PickOutcome::ALL.iter().map(|o| (o.label().to_string(), 0)).collect();
+        TaskOutcome::labels(config.task).into_iter().map(|l| (l.to_string(), 0)).collect();
     let mut by_distractors: BTreeMap<usize, Bucket> = BTreeMap::new();
+    let mut by_kind: BTreeMap<String, Bucket> = BTreeMap::new();
+    let mut already_done = 0;
     for r in results {
         *failure_modes.entry(r.outcome.label().to_string()).or_default() += 1;
+        if r.outcome.was_already_done() {
+            already_done += 1;
+            continue;
+        }
         let b = by_distractors.entry(r.distractors).or_default();
         b.episodes += 1;
         b.successes += usize::from(r.success());
+        if let Some(kind) = &r.kind {
+            let b = by_kind.entry(kind.clone()).or_default();
+            b.episodes += 1;
+            b.successes += usize::from(r.success());
+        }
     }
+    let needed = results.len() - already_done;
+    let successes = results.iter().filter(|r| r.success()).count();
     let steps: usize = results.iter().map(|r| r.steps).sum();
-    let (lo, hi) = wilson_interval(successes, n);
+    let (lo, hi) = wilson_interval(successes, needed);
     let wall_s = wall.as_secs_f64().max(1e-9);
+    let n = results.len();
     #[allow(clippy::cast_precision_loss)]
     EvalSummary {
-        task: "pick".into(),
+        task: config.task.name().into(),
         policy: config.policy.name().into(),
         episodes: n,
         episodes_requested: config.episodes,
         seed: config.seed,
-        distractors: format!("{}-{}", config.scene.distractors_min, config.scene.distractors_max),
+        distractors: format!("{}-{}", config.distractors_min, config.distractors_max),
         horizon_steps: config.horizon_steps,
-        success_rate: if n == 0 { 0.0 } else { successes as f64 / n as f64 },
+        success_rate: if needed == 0 { 0.0 } else { successes as f64 / needed as f64 },
         ci95: [lo, hi],
         failure_modes,
+        already_done,
         by_distractors,
+        by_kind,
         errors: results.iter().filter(|r| r.error.is_some()).count(),
         mean_steps: if n == 0 { 0.0 } else { steps as f64 / n as f64 },
         episodes_per_s: n as f64 / wall_s,
@@ -259,8 +455,8 @@ pub fn summarise(config: &PickEvalConfig, results: &[EpisodeResult], wall: Durat
 /// Runs an evaluation over `config.jobs` threads. `on_done` is called after each episode (from
 /// worker threads) with the number finished so far. Cancelling stops scheduling new episodes and
 /// cancels running ones; the episodes finished before are returned, ordered by index.
-pub fn run_pick_eval(
-    config: &PickEvalConfig,
+pub fn run_eval(
+    config: &EvalConfig,
     cancel: &CancelToken,
     on_done: &(dyn Fn(usize) + Sync),
 ) -> Result<(Vec<EpisodeResult>, EvalSummary)> {
@@ -280,7 +476,7 @@ pub fn run_pick_eval(
                     if i >= config.episodes {
                         break;
                     }
-                    let r = run_pick_episode(i, config, cancel, &mut |_| {});
+                    let r = run_episode(i, config, cancel, &mut |_| {});
                     // A cancelled episode is incomplete: leave it out rather than count it.
                     if cancel.is_cancelled() {
                         break;

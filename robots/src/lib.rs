@@ -25,7 +25,7 @@ pub use camera::{CameraIntrinsics, DepthConvention, Pixel};
 pub use command::{CapAction, EndEffectorCommand};
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
-pub use observation::{Observation, PrivilegedObject, PrivilegedSimData};
+pub use observation::{ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedSimData};
 pub use traits::{EndEffector, Gripper, Home, Observe, Robot, Stop};
 
 /// Re-exported linear algebra types, so that downstream crates agree on one nalgebra.

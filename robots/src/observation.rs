@@ -66,8 +66,10 @@ pub struct PrivilegedSimData {
     pub segmentation: SegmentationImage,
     /// Every labelled object in the scene.
     pub objects: Vec<PrivilegedObject>,
-    /// Id of the task's target, if the task has one.
+    /// Id of the task's target object or door/drawer (its front's id), if the task has one.
     pub target_id: Option<u16>,
+    /// Doors and drawers.
+    pub articulations: Vec<PrivilegedArticulation>,
 }
 
 impl PrivilegedSimData {
@@ -80,6 +82,78 @@ impl PrivilegedSimData {
     pub fn object_named(&self, name: &str) -> Option<&PrivilegedObject> {
         self.objects.iter().find(|o| o.name == name)
     }
+
+    /// The door or drawer whose front has a given id.
+    pub fn articulation(&self, id: u16) -> Option<&PrivilegedArticulation> {
+        self.articulations.iter().find(|a| a.id == id)
+    }
+
+    /// The segmentation id of a named object, door, drawer or handle.
+    pub fn id_named(&self, name: &str) -> Option<u16> {
+        self.object_named(name).map(|o| o.id).or_else(|| {
+            self.articulations.iter().find_map(|a| {
+                if a.name == name {
+                    Some(a.id)
+                } else if a.handle_name == name {
+                    Some(a.handle_id)
+                } else {
+                    None
+                }
+            })
+        })
+    }
+
+    /// Every name an id can be looked up by, for error messages.
+    pub fn names(&self) -> Vec<&str> {
+        let mut names: Vec<&str> = self.objects.iter().map(|o| o.name.as_str()).collect();
+        for a in &self.articulations {
+            names.push(&a.name);
+            names.push(&a.handle_name);
+        }
+        names
+    }
+}
+
+/// How a door or drawer moves, in the world.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArticulationJoint {
+    /// A hinge: a positive rotation about `axis_world` through `hinge_point_world` opens it.
+    Revolute {
+        /// A point on the hinge line, m.
+        hinge_point_world: Point3<f64>,
+        /// Unit opening axis.
+        axis_world: Vector3<f64>,
+    },
+    /// A slide: moving along `axis_world` opens it.
+    Prismatic {
+        /// Unit opening direction.
+        axis_world: Vector3<f64>,
+    },
+}
+
+/// Ground truth about a door or drawer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrivilegedArticulation {
+    /// Segmentation id of the front.
+    pub id: u16,
+    /// Segmentation id of the handle.
+    pub handle_id: u16,
+    /// Name ("left cabinet door").
+    pub name: String,
+    /// Name of its handle ("handle of the left cabinet door").
+    pub handle_name: String,
+    /// How it moves.
+    pub joint: ArticulationJoint,
+    /// Opening as a fraction of the range (0 closed, 1 fully open).
+    pub fraction: f64,
+    /// Range: radians for hinges, metres for slides.
+    pub range: f64,
+    /// Pose of the front's centre (axes: x along the front, y into the cabinet, z up).
+    pub world_from_part: Isometry3<f64>,
+    /// Pose of the grip centre, same axes.
+    pub world_from_handle: Isometry3<f64>,
+    /// Direction (part frame) the fingers close along on the grip.
+    pub handle_closing_axis_part: Vector3<f64>,
 }
 
 /// Ground truth about one object.

@@ -14,6 +14,8 @@ pub const FLOOR_ID: u16 = 1;
 pub const TABLE_ID: u16 = 2;
 /// Segmentation id of the gripper.
 pub const GRIPPER_ID: u16 = 3;
+/// Segmentation id of a cabinet's carcass.
+pub const CARCASS_ID: u16 = 4;
 /// Segmentation id of the first movable object.
 pub const FIRST_OBJECT_ID: u16 = 10;
 
@@ -110,6 +112,18 @@ pub struct PickScene {
 }
 
 impl PickScene {
+    /// The view of this scene the physics world is built from.
+    pub fn world_spec(&self) -> crate::world::WorldSpec<'_> {
+        crate::world::WorldSpec {
+            table: Some(&self.table),
+            floor_material: self.floor_material,
+            objects: &self.objects,
+            cabinet: None,
+            world_from_camera_start: self.world_from_camera_start,
+            lighting: self.lighting,
+        }
+    }
+
     /// The target object.
     pub fn target(&self) -> &PlacedObject {
         &self.objects[self.target_index]

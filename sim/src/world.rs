@@ -1,15 +1,19 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
-use capstan_robots::{CameraIntrinsics, EndEffectorCommand, PrivilegedObject, PrivilegedSimData};
+use capstan_robots::{
+    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject, PrivilegedSimData,
+};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
     ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, MotorModel, PhysicsWorld, PrismaticJointBuilder,
-    RigidBodyBuilder, RigidBodyHandle,
+    RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle, SharedShape,
 };
 
 use crate::mesh::Mesh;
 use crate::render::{Frame, Material, RenderItem, Renderer};
-use crate::scene::{FLOOR_ID, GRIPPER_ID, PickScene, TABLE_ID};
+use crate::furniture::{CabinetSpec, HandleKind, PartJoint, PartSpec};
+use crate::render::Lighting;
+use crate::scene::{CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
 use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_pose64, to_rapier_vec};
 
 /// Physical parameters of the floating CAP gripper and of the stepping.
@@ -67,7 +71,72 @@ const USER_TABLE: u128 = 1;
 const USER_FINGER_LEFT: u128 = 2;
 const USER_FINGER_RIGHT: u128 = 3;
 const USER_PALM: u128 = 4;
+const USER_CARCASS: u128 = 5;
 const USER_OBJECT_BASE: u128 = 100;
+/// Part `i`'s front and box are `USER_PART_BASE + 2i`, its handle `+ 1`.
+const USER_PART_BASE: u128 = 1000;
+
+/// What a world is built from: a borrowed view of any scene.
+#[derive(Debug, Clone, Copy)]
+pub struct WorldSpec<'a> {
+    /// A table, if the scene has one.
+    pub table: Option<&'a TableSpec>,
+    /// Look of the floor.
+    pub floor_material: Material,
+    /// Loose objects.
+    pub objects: &'a [PlacedObject],
+    /// A cabinet, if the scene has one.
+    pub cabinet: Option<&'a CabinetSpec>,
+    /// Start pose of the wrist camera.
+    pub world_from_camera_start: Isometry3<f64>,
+    /// Lighting.
+    pub lighting: Lighting,
+}
+
+/// State of a door or drawer, for evaluators.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartState {
+    /// Name ("top drawer").
+    pub name: String,
+    /// Segmentation id of the front.
+    pub id: u16,
+    /// Segmentation id of the handle.
+    pub handle_id: u16,
+    /// How it moves.
+    pub joint: PartJoint,
+    /// Opening now, fraction of the range (0 closed, 1 fully open).
+    pub fraction: f64,
+    /// Opening when the episode started.
+    pub initial_fraction: f64,
+    /// Largest opening this episode.
+    pub max_fraction: f64,
+    /// Smallest opening this episode.
+    pub min_fraction: f64,
+    /// A finger touched the front or box this episode.
+    pub touched_front: bool,
+    /// A finger touched the handle this episode.
+    pub touched_handle: bool,
+    /// A finger touches the handle now.
+    pub handle_in_contact: bool,
+    /// Current pose of the part frame.
+    pub world_from_part: Isometry3<f64>,
+    /// Current pose of the grip centre (part axes).
+    pub world_from_handle: Isometry3<f64>,
+}
+
+struct SimPart {
+    spec: PartSpec,
+    body: RigidBodyHandle,
+    world_from_part_closed: Isometry3<f64>,
+    front_mesh: Mesh,
+    handle_mesh: Mesh,
+    initial_fraction: f64,
+    max_fraction: f64,
+    min_fraction: f64,
+    touched_front: bool,
+    touched_handle: bool,
+    handle_in_contact: bool,
+}
 
 /// Per-object state the evaluators read.
 #[derive(Debug, Clone, PartialEq)]
@@ -119,10 +188,11 @@ pub struct SimWorld {
     params: SimParams,
     physics: PhysicsWorld,
     objects: Vec<SimObject>,
+    parts: Vec<SimPart>,
     gripper: GripperBodies,
-    table_mesh: Mesh,
-    table_pose: Isometry3<f32>,
-    table_material: Material,
+    /// Fixed scenery drawn every frame: the table, the carcass.
+    statics: Vec<(Mesh, Isometry3<f32>, Material, u16)>,
+    touched_carcass: bool,
     floor_mesh: Mesh,
     floor_material: Material,
     finger_mesh: Mesh,
@@ -163,26 +233,30 @@ fn finger_q(gap_m: f64) -> f64 {
 impl SimWorld {
     /// Builds the physics of a scene with the gripper at the scene's start pose, open, and lets
     /// the objects settle.
-    pub fn new(scene: &PickScene, params: SimParams) -> Self {
+    pub fn new(scene: &WorldSpec<'_>, params: SimParams) -> Self {
         let mut physics =
             PhysicsWorld { gravity: rapier3d::math::Vector::new(0.0, 0.0, -9.81), ..PhysicsWorld::default() };
         #[allow(clippy::cast_possible_truncation, clippy::cast_precision_loss)]
         {
             physics.integration_parameters.dt = (params.action_duration_s / params.substeps_per_action as f64) as f32;
         }
-        // The table top as a fixed cuboid; the floor as a fixed slab.
-        let t = &scene.table;
-        let table_pose = Isometry3::translation(0.0, 0.0, t.top_height_m - t.half_extents_m.z);
-        #[allow(clippy::cast_possible_truncation)]
-        let th = t.half_extents_m.cast::<f32>();
-        physics.insert(
-            RigidBodyBuilder::fixed().pose(to_rapier_pose64(&table_pose)),
-            ColliderBuilder::cuboid(th.x, th.y, th.z).friction(t.friction).user_data(USER_TABLE),
-        );
+        let mut statics = Vec::new();
+        // The floor as a fixed slab; the table top as a fixed cuboid.
         physics.insert(
             RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.05)),
             ColliderBuilder::cuboid(5.0, 5.0, 0.05).friction(0.8),
         );
+        if let Some(t) = scene.table {
+            let table_pose = Isometry3::translation(0.0, 0.0, t.top_height_m - t.half_extents_m.z);
+            #[allow(clippy::cast_possible_truncation)]
+            let th = t.half_extents_m.cast::<f32>();
+            physics.insert(
+                RigidBodyBuilder::fixed().pose(to_rapier_pose64(&table_pose)),
+                ColliderBuilder::cuboid(th.x, th.y, th.z).friction(t.friction).user_data(USER_TABLE),
+            );
+            statics.push((Mesh::cuboid(th), table_pose.cast::<f32>(), t.material, TABLE_ID));
+        }
+        let parts = scene.cabinet.map(|c| Self::build_cabinet(&mut physics, c, &mut statics)).unwrap_or_default();
         let mut objects = Vec::with_capacity(scene.objects.len());
         for (i, o) in scene.objects.iter().enumerate() {
             let shape = crate::objects::collider_shape(&o.model);
@@ -216,9 +290,9 @@ impl SimWorld {
             physics,
             objects,
             gripper,
-            table_mesh: Mesh::cuboid(th),
-            table_pose: table_pose.cast::<f32>(),
-            table_material: t.material,
+            parts,
+            statics,
+            touched_carcass: false,
             floor_mesh: Mesh::quad(6.0, 6.0),
             floor_material: scene.floor_material,
             finger_mesh,
@@ -303,8 +377,167 @@ impl SimWorld {
             o.max_lift_m = 0.0;
             o.touched = false;
         }
+        for i in 0..self.parts.len() {
+            let f = self.part_fraction(i);
+            let p = &mut self.parts[i];
+            (p.initial_fraction, p.max_fraction, p.min_fraction) = (f, f, f);
+            (p.touched_front, p.touched_handle) = (false, false);
+        }
         self.fingers_touched_each_other = false;
+        self.touched_carcass = false;
         self.time_s = 0.0;
+    }
+
+    fn build_cabinet(
+        physics: &mut PhysicsWorld,
+        cabinet: &CabinetSpec,
+        statics: &mut Vec<(Mesh, Isometry3<f32>, Material, u16)>,
+    ) -> Vec<SimPart> {
+        let wfc = cabinet.world_from_cabinet;
+        let carcass = physics.insert_body(RigidBodyBuilder::fixed().pose(to_rapier_pose64(&wfc)));
+        let mut carcass_mesh = Mesh::default();
+        for (c, h) in cabinet.carcass_boxes() {
+            #[allow(clippy::cast_possible_truncation)]
+            let (cf, hf) = (c.cast::<f32>(), h.cast::<f32>());
+            physics.colliders.insert_with_parent(
+                ColliderBuilder::cuboid(hf.x, hf.y, hf.z)
+                    .translation(rapier3d::math::Vector::new(cf.x, cf.y, cf.z))
+                    .friction(0.6)
+                    .user_data(USER_CARCASS),
+                carcass,
+                &mut physics.bodies,
+            );
+            carcass_mesh.append(&Mesh::cuboid(hf), &Isometry3::translation(cf.x, cf.y, cf.z));
+        }
+        statics.push((carcass_mesh, wfc.cast::<f32>(), cabinet.material, CARCASS_ID));
+        let mut parts = Vec::with_capacity(cabinet.parts.len());
+        for (i, spec) in cabinet.parts.iter().enumerate() {
+            let user = USER_PART_BASE + 2 * i as u128;
+            let (front_shapes, handle_shapes) = part_shapes(spec);
+            let world_from_part_closed = wfc * spec.cabinet_from_part_closed;
+            let start = wfc * spec.cabinet_from_part(spec.initial_fraction);
+            let body = physics.insert_body(RigidBodyBuilder::dynamic().pose(to_rapier_pose64(&start)).can_sleep(true));
+            let mut front_mesh = Mesh::default();
+            let mut handle_mesh = Mesh::default();
+            let total_volume: f64 = front_shapes.iter().chain(&handle_shapes).map(|(_, h)| 8.0 * h.x * h.y * h.z).sum();
+            let density = spec.mass_kg / total_volume.max(1e-9);
+            for (shapes, mesh, u) in [(&front_shapes, &mut front_mesh, user), (&handle_shapes, &mut handle_mesh, user + 1)] {
+                for (pose, h) in shapes {
+                    #[allow(clippy::cast_possible_truncation)]
+                    let hf = h.cast::<f32>();
+                    let posef = pose.cast::<f32>();
+                    let shape = if spec.handle.kind == HandleKind::Knob && u == user + 1 && shapes.len() == 1 {
+                        // Knobs are round: a cylinder along y.
+                        SharedShape::cylinder(hf.y, hf.x)
+                    } else {
+                        SharedShape::cuboid(hf.x, hf.y, hf.z)
+                    };
+                    #[allow(clippy::cast_possible_truncation)]
+                    physics.colliders.insert_with_parent(
+                        ColliderBuilder::new(shape)
+                            .position(to_rapier_pose(&posef))
+                            .density(density as f32)
+                            .friction(0.8)
+                            .user_data(u),
+                        body,
+                        &mut physics.bodies,
+                    );
+                    if spec.handle.kind == HandleKind::Knob && u == user + 1 && shapes.len() == 1 {
+                        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2);
+                        mesh.append(&Mesh::cylinder(hf.x, hf.y, 20), &(posef * Isometry3::from_parts(nalgebra::Translation3::identity(), turn)));
+                    } else {
+                        mesh.append(&Mesh::cuboid(hf), &posef);
+                    }
+                }
+            }
+            let anchor_carcass = spec.cabinet_from_part_closed * spec.hinge_point_part();
+            let anchor_part = spec.hinge_point_part();
+            #[allow(clippy::cast_possible_truncation)]
+            let (a1, a2) = (anchor_carcass.coords.cast::<f32>(), anchor_part.coords.cast::<f32>());
+            #[allow(clippy::cast_possible_truncation)]
+            let (range, damping, friction) = (spec.range as f32, spec.damping as f32, spec.friction as f32);
+            match spec.joint {
+                PartJoint::Hinge(side) => {
+                    let axis = spec.hinge_axis_cabinet(side).cast::<f32>();
+                    let joint = RevoluteJointBuilder::new(rapier3d::math::Vector::new(axis.x, axis.y, axis.z))
+                        .local_anchor1(rapier3d::math::Vector::new(a1.x, a1.y, a1.z))
+                        .local_anchor2(rapier3d::math::Vector::new(a2.x, a2.y, a2.z))
+                        .limits([0.0, range])
+                        .motor_model(MotorModel::ForceBased)
+                        .motor_velocity(0.0, damping)
+                        .motor_max_force(friction)
+                        .contacts_enabled(false);
+                    physics.insert_impulse_joint(carcass, body, joint);
+                }
+                PartJoint::Slide => {
+                    let joint = PrismaticJointBuilder::new(rapier3d::math::Vector::new(0.0, -1.0, 0.0))
+                        .local_anchor1(rapier3d::math::Vector::new(a1.x, a1.y, a1.z))
+                        .local_anchor2(rapier3d::math::Vector::new(a2.x, a2.y, a2.z))
+                        .limits([0.0, range])
+                        .motor_model(MotorModel::ForceBased)
+                        .motor_velocity(0.0, damping)
+                        .motor_max_force(friction)
+                        .contacts_enabled(false);
+                    physics.insert_impulse_joint(carcass, body, joint);
+                }
+            }
+            parts.push(SimPart {
+                spec: spec.clone(),
+                body,
+                world_from_part_closed,
+                front_mesh,
+                handle_mesh,
+                initial_fraction: spec.initial_fraction,
+                max_fraction: spec.initial_fraction,
+                min_fraction: spec.initial_fraction,
+                touched_front: false,
+                touched_handle: false,
+                handle_in_contact: false,
+            });
+        }
+        parts
+    }
+
+    /// Opening of part `i` as a fraction of its range, from the body's pose relative to closed.
+    fn part_fraction(&self, i: usize) -> f64 {
+        let p = &self.parts[i];
+        let current = from_rapier_pose(self.physics.bodies[p.body].position());
+        let rel = p.world_from_part_closed.inverse() * current;
+        let q = match p.spec.joint {
+            PartJoint::Hinge(_) => rel.rotation.angle(),
+            PartJoint::Slide => -rel.translation.y,
+        };
+        (q / p.spec.range).clamp(0.0, 1.0)
+    }
+
+    /// The state of every door and drawer.
+    pub fn part_states(&self) -> Vec<PartState> {
+        (0..self.parts.len())
+            .map(|i| {
+                let p = &self.parts[i];
+                let world_from_part = from_rapier_pose(self.physics.bodies[p.body].position());
+                PartState {
+                    name: p.spec.name.clone(),
+                    id: p.spec.id,
+                    handle_id: p.spec.handle_id,
+                    joint: p.spec.joint,
+                    fraction: self.part_fraction(i),
+                    initial_fraction: p.initial_fraction,
+                    max_fraction: p.max_fraction,
+                    min_fraction: p.min_fraction,
+                    touched_front: p.touched_front,
+                    touched_handle: p.touched_handle,
+                    handle_in_contact: p.handle_in_contact,
+                    world_from_part,
+                    world_from_handle: world_from_part * Isometry3::translation(p.spec.handle.center_part.x, p.spec.handle.center_part.y, p.spec.handle.center_part.z),
+                }
+            })
+            .collect()
+    }
+
+    /// Whether a finger touched the fixed carcass this episode.
+    pub fn touched_carcass(&self) -> bool {
+        self.touched_carcass
     }
 
     /// The simulation parameters.
@@ -402,6 +635,9 @@ impl SimWorld {
         for o in &mut self.objects {
             o.in_contact = false;
         }
+        for p in &mut self.parts {
+            p.handle_in_contact = false;
+        }
         for (k, fc) in self.gripper.finger_colliders.iter().enumerate() {
             for pair in self.physics.narrow_phase.contact_pairs_with(*fc) {
                 if !pair.has_any_active_contact() {
@@ -410,7 +646,19 @@ impl SimWorld {
                 let other = if pair.collider1 == *fc { pair.collider2 } else { pair.collider1 };
                 let Some(collider) = self.physics.colliders.get(other) else { continue };
                 let user = collider.user_data;
-                if user >= USER_OBJECT_BASE {
+                if user >= USER_PART_BASE {
+                    let i = ((user - USER_PART_BASE) / 2) as usize;
+                    if let Some(p) = self.parts.get_mut(i) {
+                        if (user - USER_PART_BASE) % 2 == 1 {
+                            p.touched_handle = true;
+                            p.handle_in_contact = true;
+                        } else {
+                            p.touched_front = true;
+                        }
+                    }
+                } else if user == USER_CARCASS {
+                    self.touched_carcass = true;
+                } else if user >= USER_OBJECT_BASE {
                     let i = (user - USER_OBJECT_BASE) as usize;
                     if let Some(o) = self.objects.get_mut(i) {
                         o.in_contact = true;
@@ -424,6 +672,12 @@ impl SimWorld {
         for o in &mut self.objects {
             let z = f64::from(self.physics.bodies[o.body].center_of_mass().z);
             o.max_lift_m = o.max_lift_m.max(z - o.settled_z);
+        }
+        for i in 0..self.parts.len() {
+            let f = self.part_fraction(i);
+            let p = &mut self.parts[i];
+            p.max_fraction = p.max_fraction.max(f);
+            p.min_fraction = p.min_fraction.min(f);
         }
     }
 
@@ -503,12 +757,20 @@ impl SimWorld {
                 segmentation_id: o.id,
             });
         }
-        items.push(RenderItem {
-            mesh: &self.table_mesh,
-            world_from_mesh: self.table_pose,
-            material: &self.table_material,
-            segmentation_id: TABLE_ID,
-        });
+        let part_poses: Vec<Isometry3<f32>> =
+            self.parts.iter().map(|p| from_rapier_pose(self.physics.bodies[p.body].position()).cast::<f32>()).collect();
+        for (p, pose) in self.parts.iter().zip(&part_poses) {
+            items.push(RenderItem {
+                mesh: &p.handle_mesh,
+                world_from_mesh: *pose,
+                material: &p.spec.handle_material,
+                segmentation_id: p.spec.handle_id,
+            });
+            items.push(RenderItem { mesh: &p.front_mesh, world_from_mesh: *pose, material: &p.spec.material, segmentation_id: p.spec.id });
+        }
+        for (mesh, pose, material, id) in &self.statics {
+            items.push(RenderItem { mesh, world_from_mesh: *pose, material, segmentation_id: *id });
+        }
         items.push(RenderItem {
             mesh: &self.floor_mesh,
             world_from_mesh: Isometry3::identity(),
@@ -555,6 +817,89 @@ impl SimWorld {
                 }
             })
             .collect();
-        PrivilegedSimData { segmentation, objects, target_id }
+        let articulations = self
+            .part_states()
+            .into_iter()
+            .zip(&self.parts)
+            .map(|(state, part)| {
+                let spec = &part.spec;
+                let joint = match spec.joint {
+                    PartJoint::Hinge(side) => ArticulationJoint::Revolute {
+                        hinge_point_world: state.world_from_part * spec.hinge_point_part(),
+                        // The hinge axis turns with nothing: it is fixed in the cabinet.
+                        axis_world: part.world_from_part_closed.rotation * spec.hinge_axis_cabinet(side).into_inner(),
+                    },
+                    PartJoint::Slide => ArticulationJoint::Prismatic {
+                        axis_world: part.world_from_part_closed.rotation * -Vector3::y(),
+                    },
+                };
+                PrivilegedArticulation {
+                    id: spec.id,
+                    handle_id: spec.handle_id,
+                    name: spec.name.clone(),
+                    handle_name: spec.handle_name(),
+                    joint,
+                    fraction: state.fraction,
+                    range: spec.range,
+                    world_from_part: state.world_from_part,
+                    world_from_handle: state.world_from_handle,
+                    handle_closing_axis_part: spec.handle.closing_axis_part(),
+                }
+            })
+            .collect();
+        PrivilegedSimData { segmentation, objects, target_id, articulations }
     }
+}
+
+/// Collision boxes (pose in the part frame, half extents) of a part's front (with a drawer's box)
+/// and of its handle.
+type Boxes = Vec<(Isometry3<f64>, Vector3<f64>)>;
+
+fn part_shapes(spec: &PartSpec) -> (Boxes, Boxes) {
+    let h = spec.panel_half_m;
+    let mut front = vec![(Isometry3::identity(), h)];
+    if spec.joint == PartJoint::Slide {
+        // The drawer box behind the front: bottom, two sides, back, each 1 cm thick.
+        let t = 0.005;
+        let d = spec.drawer_depth_m;
+        let (w, hh) = (h.x - 0.03, h.z - 0.02);
+        let y0 = h.y;
+        front.push((Isometry3::translation(0.0, y0 + d / 2.0, -hh + t), Vector3::new(w, d / 2.0, t)));
+        front.push((Isometry3::translation(-w + t, y0 + d / 2.0, 0.0), Vector3::new(t, d / 2.0, hh - 0.01)));
+        front.push((Isometry3::translation(w - t, y0 + d / 2.0, 0.0), Vector3::new(t, d / 2.0, hh - 0.01)));
+        front.push((Isometry3::translation(0.0, y0 + d - t, 0.0), Vector3::new(w, t, hh - 0.01)));
+    }
+    let g = &spec.handle;
+    let c = g.center_part;
+    let face_y = -h.y;
+    let mut handle = Vec::new();
+    match g.kind {
+        HandleKind::Bar => {
+            let (long, thick) = (g.half_length_m, g.half_thickness_m);
+            let grip = if g.vertical { Vector3::new(thick, thick, long) } else { Vector3::new(long, thick, thick) };
+            handle.push((Isometry3::translation(c.x, c.y, c.z), grip));
+            // Two posts from the face to the grip.
+            let post_len = (c.y - face_y).abs() / 2.0;
+            for s in [-1.0, 1.0] {
+                let off = s * (long - 0.008);
+                let (px, pz) = if g.vertical { (c.x, c.z + off) } else { (c.x + off, c.z) };
+                handle.push((Isometry3::translation(px, face_y - post_len, pz), Vector3::new(0.005, post_len, 0.005)));
+            }
+        }
+        HandleKind::Knob => {
+            // A cylinder along -y from the face to just past the grip centre (x: radius, y: half length).
+            let half_len = (c.y - face_y).abs() / 2.0 + g.half_thickness_m / 2.0;
+            handle.push((Isometry3::translation(c.x, face_y - half_len, c.z), Vector3::new(g.half_length_m, half_len, g.half_length_m)));
+        }
+        HandleKind::EdgeGrip => {
+            let depth = (c.y - face_y).abs() + 0.012;
+            let lip = if g.vertical {
+                Vector3::new(g.half_thickness_m, depth / 2.0, g.half_length_m)
+            } else {
+                Vector3::new(g.half_length_m, depth / 2.0, g.half_thickness_m)
+            };
+            handle.push((Isometry3::translation(c.x, face_y - depth / 2.0, c.z), lip));
+        }
+    }
+    (front, handle)
 }

@@ -108,6 +108,8 @@ impl Default for GraspTolerances {
 #[derive(Debug, Clone)]
 pub struct GraspSequence {
     phase: GraspPhase,
+    /// Gripper command once closing (Pick: 0, which ends the skill; Open: a holding value).
+    close_command: f64,
     motion_steps: usize,
     tolerances: GraspTolerances,
     /// Distance to the grasp pose at the previous descending steps, newest last.
@@ -123,7 +125,14 @@ impl Default for GraspSequence {
 impl GraspSequence {
     /// A sequence at its start.
     pub fn new(tolerances: GraspTolerances) -> Self {
-        Self { phase: GraspPhase::Approach, motion_steps: 0, tolerances, descend_history_m: Vec::new() }
+        Self { phase: GraspPhase::Approach, close_command: 0.0, motion_steps: 0, tolerances, descend_history_m: Vec::new() }
+    }
+
+    /// A sequence that commands `close_command` instead of 0 once it closes.
+    #[must_use]
+    pub fn closing_to(mut self, close_command: f64) -> Self {
+        self.close_command = close_command;
+        self
     }
 
     /// The current phase.
@@ -164,7 +173,7 @@ impl GraspSequence {
         let action = match phase {
             GraspPhase::Approach => tcp_clamped_action(camera_from_pregrasp, 1.0),
             GraspPhase::Descend => tcp_clamped_action(camera_from_grasp, 1.0),
-            GraspPhase::Close => CapAction::from_camera_delta(&Isometry3::identity(), 0.0),
+            GraspPhase::Close => CapAction::from_camera_delta(&Isometry3::identity(), self.close_command),
         };
         self.motion_steps += 1;
         (action, phase)

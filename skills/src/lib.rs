@@ -10,18 +10,23 @@
 //! - [`GeometricPickPolicy`]: unprivileged; uses only the anchor, the depth image and the gripper
 //!   state, like a real CAP with a depth camera.
 
+pub mod approach;
+mod articulated_expert;
 mod error;
 mod expert;
 mod geometric;
+mod geometric_articulated;
 pub mod grasp;
 mod perception;
 mod policy;
 pub mod runner;
 
 pub use error::{Result, SkillError};
+pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND};
 pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;
-pub use perception::{PerceivedObject, SupportPlane, perceive_object};
+pub use geometric_articulated::{GeometricClosePolicy, GeometricOpenPolicy};
+pub use perception::{PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object};
 pub use policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
 pub use runner::{
     CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent, run_cap_skill,

@@ -97,7 +97,7 @@ impl XorShift {
     }
 }
 
-fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64) -> Option<SupportPlane> {
+fn fit_plane_ransac(points: &[Point3<f64>], inlier_m: f64, accept: &dyn Fn(&SupportPlane) -> bool) -> Option<SupportPlane> {
     if points.len() < 30 {
         return None;
     }
@@ -115,8 +115,7 @@ fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64)
             n = -n;
         }
         let plane = SupportPlane { normal: n, offset: -n.dot(&a.coords) };
-        // The support must lie below the anchor (which sits inside the object).
-        if plane.height(anchor) < -0.01 {
+        if !accept(&plane) {
             continue;
         }
         let inliers = points.iter().filter(|p| plane.height(p).abs() < inlier_m).count();
@@ -145,6 +144,155 @@ fn fit_plane_ransac(points: &[Point3<f64>], anchor: &Point3<f64>, inlier_m: f64)
     Some(SupportPlane { normal: n, offset: -n.dot(&mean) })
 }
 
+/// The depth pixels in a window around an anchor, as camera-frame points.
+struct DepthView<'a> {
+    depth: &'a DepthImage,
+    k: &'a CameraIntrinsics,
+    is_self: &'a dyn Fn(u32, u32, f64) -> bool,
+    anchor_px: (u32, u32),
+    window: (u32, u32, u32, u32),
+}
+
+impl<'a> DepthView<'a> {
+    fn new(
+        depth: &'a DepthImage,
+        k: &'a CameraIntrinsics,
+        anchor_camera: &Point3<f64>,
+        window_px: u32,
+        is_self: &'a dyn Fn(u32, u32, f64) -> bool,
+    ) -> Result<Self> {
+        let px = k.project(anchor_camera).map_err(|_| err("anchor is behind the camera"))?;
+        if !k.contains(px) {
+            return Err(err("anchor is outside the image"));
+        }
+        let (au, av) = px.index().ok_or_else(|| err("anchor pixel invalid"))?;
+        let (w, h) = (k.width, k.height);
+        let window = (au.saturating_sub(window_px), (au + window_px).min(w - 1), av.saturating_sub(window_px), (av + window_px).min(h - 1));
+        Ok(Self { depth, k, is_self, anchor_px: (au, av), window })
+    }
+
+    fn point_at(&self, u: u32, v: u32) -> Option<Point3<f64>> {
+        let d = self.depth.valid_at(u, v)?;
+        if (self.is_self)(u, v, d) {
+            return None;
+        }
+        Some(self.k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, self.depth.convention))
+    }
+
+    /// Every `stride`-th point of the window that passes `keep`.
+    fn samples(&self, stride: usize, keep: &dyn Fn(&Point3<f64>) -> bool) -> Vec<Point3<f64>> {
+        let (u0, u1, v0, v1) = self.window;
+        let mut out = Vec::new();
+        for v in (v0..=v1).step_by(stride) {
+            for u in (u0..=u1).step_by(stride) {
+                if let Some(p) = self.point_at(u, v).filter(|p| keep(p)) {
+                    out.push(p);
+                }
+            }
+        }
+        out
+    }
+
+    /// Region growing from the member pixels nearest the anchor (within `seed_radius` px), over
+    /// 4-neighbours that are members and within `max_jump_m` in depth of their neighbour.
+    fn grow(&self, seed_radius: u32, is_member: &dyn Fn(&Point3<f64>) -> bool, max_jump_m: f64) -> Vec<Point3<f64>> {
+        let (u0, u1, v0, v1) = self.window;
+        let (au, av) = self.anchor_px;
+        let ww = u1 - u0 + 1;
+        let mut visited = vec![false; (ww * (v1 - v0 + 1)) as usize];
+        let idx = |u: u32, v: u32| ((v - v0) * ww + (u - u0)) as usize;
+        let mut queue = std::collections::VecDeque::new();
+        for r in 0..=seed_radius {
+            for v in av.saturating_sub(r).max(v0)..=(av + r).min(v1) {
+                for u in au.saturating_sub(r).max(u0)..=(au + r).min(u1) {
+                    if visited[idx(u, v)] {
+                        continue;
+                    }
+                    if let Some(p) = self.point_at(u, v).filter(|p| is_member(p)) {
+                        visited[idx(u, v)] = true;
+                        queue.push_back((u, v, p));
+                    }
+                }
+            }
+            if !queue.is_empty() {
+                break;
+            }
+        }
+        let mut points = Vec::new();
+        while let Some((u, v, p)) = queue.pop_front() {
+            points.push(p);
+            let neighbours = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
+            for (nu, nv) in neighbours {
+                if nu < u0 || nu > u1 || nv < v0 || nv > v1 || visited[idx(nu, nv)] {
+                    continue;
+                }
+                if let Some(q) = self.point_at(nu, nv)
+                    && is_member(&q)
+                    && (q.z - p.z).abs() < max_jump_m
+                {
+                    visited[idx(nu, nv)] = true;
+                    queue.push_back((nu, nv, q));
+                }
+            }
+        }
+        points
+    }
+}
+
+/// Principal axes and extents of points projected onto a plane.
+struct Footprint {
+    center: Point3<f64>,
+    major: Vector3<f64>,
+    minor: Vector3<f64>,
+    major_extent_m: f64,
+    minor_extent_m: f64,
+}
+
+impl Footprint {
+    fn of(points: &[Point3<f64>], plane: &SupportPlane, origin: &Point3<f64>) -> Self {
+        // Plane coordinates with e1 = camera x in the plane.
+        let n = plane.normal;
+        let e1 = {
+            let x = Vector3::x() - n * n.x;
+            if x.norm() > 1e-6 { x.normalize() } else { (Vector3::y() - n * n.y).normalize() }
+        };
+        let e2 = n.cross(&e1);
+        let flat: Vec<(f64, f64)> = points
+            .iter()
+            .map(|p| {
+                let q = plane.project(p) - origin;
+                (q.dot(&e1), q.dot(&e2))
+            })
+            .collect();
+        #[allow(clippy::cast_precision_loss)]
+        let m = flat.len().max(1) as f64;
+        let (mx, my) = flat.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x / m, b + y / m));
+        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        for (x, y) in &flat {
+            sxx += (x - mx) * (x - mx);
+            sxy += (x - mx) * (y - my);
+            syy += (y - my) * (y - my);
+        }
+        let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+        let major = e1 * angle.cos() + e2 * angle.sin();
+        let minor = n.cross(&major);
+        let extent = |axis: &Vector3<f64>| {
+            points.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+                let s = (plane.project(p) - origin).dot(axis);
+                (lo.min(s), hi.max(s))
+            })
+        };
+        let (a_lo, a_hi) = extent(&major);
+        let (b_lo, b_hi) = extent(&minor);
+        let center = origin + major * ((a_lo + a_hi) / 2.0) + minor * ((b_lo + b_hi) / 2.0);
+        if a_hi - a_lo >= b_hi - b_lo {
+            Self { center, major, minor, major_extent_m: a_hi - a_lo, minor_extent_m: b_hi - b_lo }
+        } else {
+            Self { center, major: minor, minor: major, major_extent_m: b_hi - b_lo, minor_extent_m: a_hi - a_lo }
+        }
+    }
+}
+
 /// Finds the object the anchor points at. `is_self` marks pixels that show the robot's own
 /// gripper at a given depth, which are ignored.
 pub fn perceive_object(
@@ -154,130 +302,115 @@ pub fn perceive_object(
     params: &PerceptionParams,
     is_self: &dyn Fn(u32, u32, f64) -> bool,
 ) -> Result<PerceivedObject> {
-    let px = k.project(anchor_camera).map_err(|_| err("anchor is behind the camera"))?;
-    if !k.contains(px) {
-        return Err(err("anchor is outside the image"));
-    }
-    let (au, av) = px.index().ok_or_else(|| err("anchor pixel invalid"))?;
-    let (w, h) = (k.width, k.height);
-    let win = params.window_px;
-    let (u0, u1) = (au.saturating_sub(win), (au + win).min(w - 1));
-    let (v0, v1) = (av.saturating_sub(win), (av + win).min(h - 1));
-    let point_at = |u: u32, v: u32| -> Option<Point3<f64>> {
-        let d = depth.valid_at(u, v)?;
-        if is_self(u, v, d) {
-            return None;
-        }
-        Some(k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, depth.convention))
-    };
-    let mut samples = Vec::new();
-    for v in (v0..=v1).step_by(3) {
-        for u in (u0..=u1).step_by(3) {
-            if let Some(p) = point_at(u, v).filter(|p| (p - anchor_camera).norm() < params.plane_radius_m) {
-                samples.push(p);
-            }
-        }
-    }
-    let plane = fit_plane_ransac(&samples, anchor_camera, params.plane_inlier_m)
+    let view = DepthView::new(depth, k, anchor_camera, params.window_px, is_self)?;
+    let samples = view.samples(3, &|p| (p - anchor_camera).norm() < params.plane_radius_m);
+    // The support must lie below the anchor (which sits inside the object).
+    let plane = fit_plane_ransac(&samples, params.plane_inlier_m, &|pl| pl.height(anchor_camera) >= -0.01)
         .ok_or_else(|| err("no support plane found"))?;
     let anchor_on_plane = plane.project(anchor_camera);
-    // Region growing from the pixels around the anchor.
-    let (ww, wh) = (u1 - u0 + 1, v1 - v0 + 1);
-    let mut visited = vec![false; (ww * wh) as usize];
-    let idx = |u: u32, v: u32| ((v - v0) * ww + (u - u0)) as usize;
     let is_object = |p: &Point3<f64>| {
-        plane.height(p) > params.object_min_height_m
-            && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
+        plane.height(p) > params.object_min_height_m && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
     };
-    let mut queue = std::collections::VecDeque::new();
-    for r in 0..=8u32 {
-        for v in av.saturating_sub(r)..=(av + r).min(v1) {
-            for u in au.saturating_sub(r)..=(au + r).min(u1) {
-                if u < u0 || v < v0 || visited[idx(u, v)] {
-                    continue;
-                }
-                if let Some(p) = point_at(u, v).filter(|p| is_object(p)) {
-                    visited[idx(u, v)] = true;
-                    queue.push_back((u, v, p));
-                }
-            }
-        }
-        if !queue.is_empty() {
-            break;
-        }
-    }
-    let mut points = Vec::new();
-    while let Some((u, v, p)) = queue.pop_front() {
-        points.push(p);
-        let neighbours = [(u.wrapping_sub(1), v), (u + 1, v), (u, v.wrapping_sub(1)), (u, v + 1)];
-        for (nu, nv) in neighbours {
-            if nu < u0 || nu > u1 || nv < v0 || nv > v1 || visited[idx(nu, nv)] {
-                continue;
-            }
-            if let Some(q) = point_at(nu, nv)
-                && is_object(&q)
-                && (q.z - p.z).abs() < params.max_depth_jump_m
-            {
-                visited[idx(nu, nv)] = true;
-                queue.push_back((nu, nv, q));
-            }
-        }
-    }
+    let points = view.grow(8, &is_object, params.max_depth_jump_m);
     if points.len() < 12 {
         return Err(err("no object found at the anchor"));
     }
     let top = points.iter().map(|p| plane.height(p)).fold(f64::MIN, f64::max);
-    // Footprint in plane coordinates (e1 = camera x in the plane).
-    let n = plane.normal;
-    let e1 = {
-        let x = Vector3::x() - n * n.x;
-        if x.norm() > 1e-6 { x.normalize() } else { (Vector3::y() - n * n.y).normalize() }
-    };
-    let e2 = n.cross(&e1);
-    let flat: Vec<(f64, f64)> = points
-        .iter()
-        .map(|p| {
-            let q = plane.project(p) - anchor_on_plane;
-            (q.dot(&e1), q.dot(&e2))
-        })
-        .collect();
-    #[allow(clippy::cast_precision_loss)]
-    let m = flat.len() as f64;
-    let (mx, my) = flat.iter().fold((0.0, 0.0), |(a, b), (x, y)| (a + x / m, b + y / m));
-    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
-    for (x, y) in &flat {
-        sxx += (x - mx) * (x - mx);
-        sxy += (x - mx) * (y - my);
-        syy += (y - my) * (y - my);
-    }
-    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
-    let major = e1 * angle.cos() + e2 * angle.sin();
-    let minor = n.cross(&major);
-    let extent = |axis: &Vector3<f64>| {
-        let (lo, hi) = points.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
-            let s = (plane.project(p) - anchor_on_plane).dot(axis);
-            (lo.min(s), hi.max(s))
-        });
-        (lo, hi)
-    };
-    let (a_lo, a_hi) = extent(&major);
-    let (b_lo, b_hi) = extent(&minor);
-    let center = anchor_on_plane + major * ((a_lo + a_hi) / 2.0) + minor * ((b_lo + b_hi) / 2.0);
-    let (major, minor, major_extent, minor_extent) = if a_hi - a_lo >= b_hi - b_lo {
-        (major, minor, a_hi - a_lo, b_hi - b_lo)
-    } else {
-        (minor, major, b_hi - b_lo, a_hi - a_lo)
-    };
+    let fp = Footprint::of(&points, &plane, &anchor_on_plane);
     Ok(PerceivedObject {
         plane,
         pixels: points.len(),
         top_height_m: top,
-        footprint_center: center,
-        major_axis: major,
-        minor_axis: minor,
-        major_extent_m: major_extent,
-        minor_extent_m: minor_extent,
+        footprint_center: fp.center,
+        major_axis: fp.major,
+        minor_axis: fp.minor,
+        major_extent_m: fp.major_extent_m,
+        minor_extent_m: fp.minor_extent_m,
     })
+}
+
+/// A handle found in depth: the front it stands on and its grip.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceivedHandle {
+    /// The front (door or drawer face) behind the handle, normal towards the camera.
+    pub front: SupportPlane,
+    /// Centre of the grip, camera frame.
+    pub grip_center: Point3<f64>,
+    /// The grip's long direction in the front plane (unit).
+    pub long_axis: Vector3<f64>,
+    /// The direction across the grip in the front plane, along which fingers close (unit).
+    pub closing_axis: Vector3<f64>,
+    /// Extent along the long axis, m.
+    pub length_m: f64,
+    /// How far the grip stands out of the front, m.
+    pub standoff_m: f64,
+}
+
+/// Largest distance of a handle's front face from the front, m.
+const HANDLE_MAX_PROTRUSION_M: f64 = 0.07;
+/// Smallest height above the front for a point to belong to the handle, m.
+const HANDLE_MIN_HEIGHT_M: f64 = 0.008;
+
+/// Finds the handle the anchor points at and the front it is mounted on.
+pub fn perceive_handle(
+    depth: &DepthImage,
+    k: &CameraIntrinsics,
+    anchor_camera: &Point3<f64>,
+    is_self: &dyn Fn(u32, u32, f64) -> bool,
+) -> Result<PerceivedHandle> {
+    let view = DepthView::new(depth, k, anchor_camera, 90, is_self)?;
+    let samples = view.samples(3, &|p| (p - anchor_camera).norm() < 0.25);
+    // The front lies just behind the handle: the anchor (on the grip) stands out of it by a
+    // handle's standoff, not by a whole open door's swing.
+    let accept = |pl: &SupportPlane| (0.005..HANDLE_MAX_PROTRUSION_M).contains(&pl.height(anchor_camera));
+    let front = fit_plane_ransac(&samples, 0.004, &accept).ok_or_else(|| err("no front found behind the handle"))?;
+    let anchor_on_front = front.project(anchor_camera);
+    let is_handle = |p: &Point3<f64>| {
+        let h = front.height(p);
+        h > HANDLE_MIN_HEIGHT_M && h < HANDLE_MAX_PROTRUSION_M + 0.02 && (front.project(p) - anchor_on_front).norm() < 0.15
+    };
+    let points = view.grow(6, &is_handle, 0.015);
+    if points.len() < 8 {
+        return Err(err("no handle found at the anchor"));
+    }
+    let top = points.iter().map(|p| front.height(p)).fold(f64::MIN, f64::max);
+    let fp = Footprint::of(&points, &front, &anchor_on_front);
+    // A round knob has no long axis: close the fingers across the camera's x instead.
+    let (long_axis, closing_axis) = if fp.major_extent_m < 1.6 * fp.minor_extent_m {
+        let n = front.normal;
+        let x = Vector3::x() - n * n.x;
+        let x = if x.norm() > 1e-6 { x.normalize() } else { fp.minor };
+        (n.cross(&x), x)
+    } else {
+        (fp.major, fp.minor)
+    };
+    // The visible face of the grip is its top; its centre is about half a grip thickness deeper.
+    let standoff = (top - 0.007).max(HANDLE_MIN_HEIGHT_M);
+    Ok(PerceivedHandle {
+        front,
+        grip_center: fp.center + front.normal * standoff,
+        long_axis,
+        closing_axis,
+        length_m: fp.major_extent_m,
+        standoff_m: standoff,
+    })
+}
+
+/// The front plane in view near `point` (camera frame), which must lie between `min_behind_m` and
+/// `max_behind_m` behind the point, ignoring the robot's own pixels and anything standing out of
+/// the front (a held handle).
+pub fn perceive_front(
+    depth: &DepthImage,
+    k: &CameraIntrinsics,
+    point: &Point3<f64>,
+    min_behind_m: f64,
+    max_behind_m: f64,
+    is_self: &dyn Fn(u32, u32, f64) -> bool,
+) -> Result<SupportPlane> {
+    let view = DepthView::new(depth, k, point, 110, is_self)?;
+    let samples = view.samples(3, &|p| (p - point).norm() < 0.3);
+    let accept = |pl: &SupportPlane| (min_behind_m..max_behind_m).contains(&pl.height(point));
+    fit_plane_ransac(&samples, 0.004, &accept).ok_or_else(|| err("no front in view"))
 }
 
 #[cfg(test)]

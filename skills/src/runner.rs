@@ -107,6 +107,9 @@ pub struct CapSkillConfig {
     pub frozen_anchor_camera: [f64; 3],
     /// Motion after closing, if any.
     pub post_grasp: Option<PostGrasp>,
+    /// The anchor freezes once the gripper command falls below this (the gripper is closing on
+    /// something that will now move with it).
+    pub freeze_below: f64,
 }
 
 impl CapSkillConfig {
@@ -121,6 +124,35 @@ impl CapSkillConfig {
             gripper_rule: GripperRule::Binarise { threshold: 0.7 },
             frozen_anchor_camera: [0.0, 0.04, 0.175],
             post_grasp: Some(PostGrasp { hold_steps: 2, lift_steps: 3, lift_per_step_m: 0.04 }),
+            freeze_below: 0.7,
+        }
+    }
+
+    /// CAP's Open: continuous gripper, a value below 0.1 ends the skill, no depth offset.
+    pub fn open() -> Self {
+        Self {
+            task: CapTask::Open,
+            depth_offset_m: 0.0,
+            gripper_rule: GripperRule::Continuous { threshold: 0.1 },
+            post_grasp: None,
+            freeze_below: 0.5,
+            ..Self::pick()
+        }
+    }
+
+    /// CAP's Close: continuous gripper, a value below 0.2 ends the skill, no depth offset.
+    pub fn close() -> Self {
+        // Close pushes with the fingers loosely round the handle (0.35): the anchor stays a world
+        // point while pushing and only freezes if the gripper really closes.
+        Self { task: CapTask::Close, gripper_rule: GripperRule::Continuous { threshold: 0.2 }, freeze_below: 0.3, ..Self::open() }
+    }
+
+    /// The configuration of a task.
+    pub fn for_task(task: CapTask) -> Self {
+        match task {
+            CapTask::Pick => Self::pick(),
+            CapTask::Open => Self::open(),
+            CapTask::Close => Self::close(),
         }
     }
 }
@@ -272,8 +304,10 @@ pub fn run_cap_skill(
             scripted: false,
         });
         robot.command_end_effector(&command)?;
-        if stop {
+        if (stop || gripper < config.freeze_below) && !anchor.is_frozen() {
             anchor.freeze_at(Point3::from(config.frozen_anchor_camera));
+        }
+        if stop {
             let steps = post_grasp(robot, &anchor, step + 1, config, cancel, observer)?;
             let status = if steps.1 { SkillStatus::Cancelled } else { SkillStatus::Completed };
             return Ok(report(status, steps.0, Some(step)));

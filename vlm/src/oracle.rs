@@ -22,15 +22,14 @@ impl Pointer for OraclePointer {
 
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel> {
         let sim = observation.privileged().ok_or(VlmError::NoGroundTruth)?;
-        let object = sim.object_named(target).ok_or_else(|| VlmError::UnknownObject {
-            name: target.to_string(),
-            known: sim.objects.iter().map(|o| o.name.as_str()).collect::<Vec<_>>().join(", "),
-        })?;
+        let id = sim
+            .id_named(target)
+            .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: sim.names().join(", ") })?;
         let seg = &sim.segmentation;
         let (mut su, mut sv, mut n) = (0.0f64, 0.0f64, 0u64);
         for v in 0..seg.height() {
             for u in 0..seg.width() {
-                if seg.at(u, v) == Some(object.id) && observation.depth.valid_at(u, v).is_some() {
+                if seg.at(u, v) == Some(id) && observation.depth.valid_at(u, v).is_some() {
                     su += f64::from(u) + 0.5;
                     sv += f64::from(v) + 0.5;
                     n += 1;
@@ -45,7 +44,7 @@ impl Pointer for OraclePointer {
         let mut best = (f64::MAX, Pixel::new(cu, cv));
         for v in 0..seg.height() {
             for u in 0..seg.width() {
-                if seg.at(u, v) == Some(object.id) && observation.depth.valid_at(u, v).is_some() {
+                if seg.at(u, v) == Some(id) && observation.depth.valid_at(u, v).is_some() {
                     let p = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
                     let d = (p.u - cu).powi(2) + (p.v - cv).powi(2);
                     if d < best.0 {
@@ -86,7 +85,7 @@ mod tests {
             world_aabb_max_m: Point3::new(0.04, 0.03, 0.1),
         };
         Observation::new(Image::filled(40, 30, 0), depth, k, Isometry3::identity(), 1.0, 0.0)
-            .with_privileged(PrivilegedSimData { segmentation: seg, objects: vec![obj], target_id: Some(12) })
+            .with_privileged(PrivilegedSimData { segmentation: seg, objects: vec![obj], target_id: Some(12), articulations: Vec::new() })
     }
 
     #[test]

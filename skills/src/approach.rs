@@ -1,0 +1,119 @@
+//! What the unprivileged policies share: the robot's own fingers in the image, and an approach
+//! that plans from depth, carries the plan along by its own commanded motions, removes drift with
+//! the tracked anchor and looks again once from the pre-grasp pose.
+
+use capstan_robots::{CameraIntrinsics, CapAction};
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::grasp::{GraspPhase, GraspSequence, TCP_CAMERA};
+
+/// The CAP gripper's fingers in the camera frame: pad inner faces at `±gap/2`, each pad this
+/// thick, spanning these y and z ranges (m).
+const FINGER_THICKNESS_M: f64 = 0.012;
+const FINGER_Y_M: (f64, f64) = (0.029, 0.051);
+const FINGER_Z_M: (f64, f64) = (0.12, 0.19);
+const MAX_GAP_M: f64 = 0.10;
+
+/// A predicate for the pixels that show the robot's own fingers at a given aperture: inside the
+/// fingers' projected rectangles (dilated by 3 px) and no farther than the fingertips.
+pub fn self_mask(k: &CameraIntrinsics, aperture: f64) -> impl Fn(u32, u32, f64) -> bool + use<> {
+    let half_gap = aperture.clamp(0.0, 1.0) * MAX_GAP_M / 2.0;
+    let mut boxes = Vec::with_capacity(2);
+    for side in [-1.0, 1.0] {
+        let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for x in [half_gap, half_gap + FINGER_THICKNESS_M] {
+            for y in [FINGER_Y_M.0, FINGER_Y_M.1] {
+                for z in [FINGER_Z_M.0, FINGER_Z_M.1] {
+                    if let Ok(px) = k.project(&Point3::new(side * x, y, z)) {
+                        u_lo = u_lo.min(px.u);
+                        u_hi = u_hi.max(px.u);
+                        v_lo = v_lo.min(px.v);
+                        v_hi = v_hi.max(px.v);
+                    }
+                }
+            }
+        }
+        boxes.push((u_lo - 3.0, u_hi + 3.0, v_lo - 3.0, v_hi + 3.0));
+    }
+    move |u: u32, v: u32, d: f64| {
+        let (fu, fv) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
+        d < FINGER_Z_M.1 + 0.01 && boxes.iter().any(|(a, b, c, e)| fu >= *a && fu <= *b && fv >= *c && fv <= *e)
+    }
+}
+
+/// Where to go, relative to the current camera.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// The pre-grasp camera pose in the current camera frame.
+    pub camera_from_pre: Isometry3<f64>,
+    /// The grasp camera pose in the current camera frame.
+    pub camera_from_grasp: Isometry3<f64>,
+}
+
+impl Plan {
+    /// A plan that puts the grasp point on `point` with the current orientation, approaching
+    /// along the line of sight: what is left when perception finds nothing.
+    pub fn at_point(point: &Point3<f64>) -> Self {
+        let tcp = Vector3::from(TCP_CAMERA);
+        let grasp = Isometry3::translation(point.x - tcp.x, point.y - tcp.y, point.z - tcp.z);
+        let back = grasp.translation.vector.normalize() * 0.06;
+        let pre = Isometry3::translation(grasp.translation.x - back.x, grasp.translation.y - back.y, grasp.translation.z - back.z);
+        Self { camera_from_pre: pre, camera_from_grasp: grasp }
+    }
+}
+
+/// A planned approach to a grasp.
+#[derive(Debug, Clone, Default)]
+pub struct PlannedApproach {
+    plan: Option<Plan>,
+    refined: bool,
+    sequence: GraspSequence,
+    last_command: Option<Isometry3<f64>>,
+    last_anchor_camera: Option<Point3<f64>>,
+}
+
+impl PlannedApproach {
+    /// An approach driven by `sequence`.
+    pub fn new(sequence: GraspSequence) -> Self {
+        Self { sequence, ..Self::default() }
+    }
+
+    /// The phase of the grasp sequence.
+    pub fn phase(&self) -> GraspPhase {
+        self.sequence.phase()
+    }
+
+    /// The next action. `perceive` plans from the current frame; it is called at the first step
+    /// and once more at the pre-grasp pose. `anchor` is the tracked anchor, camera frame.
+    pub fn next(&mut self, anchor: &Point3<f64>, perceive: &mut dyn FnMut() -> Option<Plan>) -> (CapAction, GraspPhase) {
+        // Carry the plan through the last commanded motion, then remove translation drift using
+        // the anchor, which is tracked with the robot's true camera motion.
+        if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera) {
+            let inv = cmd.inverse();
+            let drift = anchor - inv * last_anchor;
+            for pose in [&mut plan.camera_from_pre, &mut plan.camera_from_grasp] {
+                *pose = inv * *pose;
+                pose.translation.vector += drift;
+            }
+        }
+        if self.plan.is_none() {
+            self.plan = Some(perceive().unwrap_or_else(|| Plan::at_point(anchor)));
+        }
+        // At the pre-grasp pose the target is seen square on: look again, once.
+        if let Some(plan) = &self.plan
+            && !self.refined
+            && self.sequence.phase() == GraspPhase::Approach
+            && GraspSequence::reached(&plan.camera_from_pre, 0.015, 0.08)
+        {
+            self.refined = true;
+            if let Some(better) = perceive() {
+                self.plan = Some(better);
+            }
+        }
+        let plan = self.plan.as_ref().expect("plan set above");
+        let (action, phase) = self.sequence.next(&plan.camera_from_pre, &plan.camera_from_grasp);
+        self.last_command = Some(action.camera_delta());
+        self.last_anchor_camera = Some(*anchor);
+        (action, phase)
+    }
+}

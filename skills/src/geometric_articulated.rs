@@ -1,0 +1,239 @@
+//! Unprivileged Open and Close policies.
+//!
+//! They see the anchor, the depth image and the gripper state, and are not told whether they face
+//! a door (hinged left or right) or a drawer. From depth around the anchor they find the handle
+//! and the front it is mounted on, grasp (Open) or straddle (Close) the handle, and then move it
+//! along the front's normal, re-measuring the front at every step. A hinged front turns as it
+//! moves, and so does its normal: following the normal follows the arc about whichever side the
+//! hinge is on, while a drawer's normal stays put and the motion stays straight. How the front
+//! turned tells the two apart, and how far it has gone.
+
+use capstan_robots::{CapAction, policy_frame};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+
+use crate::approach::{Plan, PlannedApproach, self_mask};
+use crate::grasp::{GraspPhase, GraspSequence, TCP_CAMERA, TCP_TO_TIP_M, top_down_camera_pose};
+use crate::perception::{perceive_front, perceive_handle};
+use crate::policy::{ContactPolicy, PolicyInput};
+use crate::{CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND, Result};
+
+/// Steps spent squeezing the handle before pulling.
+const SQUEEZE_STEPS: usize = 2;
+/// Motion of the grasp point per pulling or pushing step, m.
+const MOVE_STEP_M: f64 = 0.035;
+/// Open stops after the front has turned this much (a door well past half open), rad.
+const OPEN_TURN_RAD: f64 = 1.2;
+/// Open stops after pulling this far in all, m.
+const OPEN_TRAVEL_M: f64 = 0.36;
+/// The front moving this much farther from the grasp point than at the grasp means the handle
+/// was lost, m.
+const LOST_GRIP_M: f64 = 0.03;
+/// Close stops when the camera moved less than this share of the commanded push, twice.
+const STALL_SHARE: f64 = 0.3;
+/// Close gives up after pushing this far in all, m.
+const CLOSE_TRAVEL_M: f64 = 0.7;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Direction {
+    Open,
+    Close,
+}
+
+/// Shared state of the two policies.
+#[derive(Debug)]
+struct FrontPolicy {
+    direction: Direction,
+    approach: PlannedApproach,
+    engaged_steps: usize,
+    turned_rad: f64,
+    travelled_m: f64,
+    grip_to_front_m: Option<f64>,
+    stalls: usize,
+    missing_front: usize,
+    last_command: Option<Isometry3<f64>>,
+    last_anchor_camera: Option<Point3<f64>>,
+    done: bool,
+}
+
+impl FrontPolicy {
+    fn new(direction: Direction) -> Self {
+        let hold = match direction {
+            Direction::Open => OPEN_HOLD_COMMAND,
+            Direction::Close => CLOSE_PUSH_COMMAND,
+        };
+        Self {
+            direction,
+            approach: PlannedApproach::new(GraspSequence::default().closing_to(hold)),
+            engaged_steps: 0,
+            turned_rad: 0.0,
+            travelled_m: 0.0,
+            grip_to_front_m: None,
+            stalls: 0,
+            missing_front: 0,
+            last_command: None,
+            last_anchor_camera: None,
+            done: false,
+        }
+    }
+
+    fn hold(&self) -> f64 {
+        match self.direction {
+            Direction::Open => OPEN_HOLD_COMMAND,
+            Direction::Close => CLOSE_PUSH_COMMAND,
+        }
+    }
+
+    fn plan(input: &PolicyInput<'_>, anchor: &Point3<f64>) -> Option<Plan> {
+        let frame = input.current();
+        let is_self = self_mask(&frame.intrinsics, frame.gripper_aperture);
+        let h = perceive_handle(&frame.depth, &frame.intrinsics, anchor, &is_self).ok()?;
+        let up = h.front.normal;
+        let camera_x = Vector3::x();
+        let grasp = top_down_camera_pose(&h.grip_center, &up, &h.closing_axis, &camera_x);
+        let pre = top_down_camera_pose(&(h.grip_center + up * 0.08), &up, &h.closing_axis, &camera_x);
+        Some(Plan { camera_from_pre: pre, camera_from_grasp: grasp })
+    }
+
+    fn stop() -> CapAction {
+        CapAction::from_camera_delta(&Isometry3::identity(), 0.0)
+    }
+
+    /// One step of moving the handle: turn about the grasp point so that the camera looks square
+    /// onto the front again, and move the grasp point along the front's normal by `along_normal_m`
+    /// (positive: out of the front).
+    fn move_with_front(&mut self, normal: &Vector3<f64>, along_normal_m: f64) -> CapAction {
+        let tcp = Vector3::from(TCP_CAMERA);
+        let square = UnitQuaternion::rotation_between(&Vector3::z(), &-normal).unwrap_or_else(UnitQuaternion::identity);
+        let goal_tcp = tcp + normal * along_normal_m;
+        let camera_from_goal = Isometry3::from_parts(Translation3::from(goal_tcp), square)
+            * Isometry3::from_parts(Translation3::from(-tcp), UnitQuaternion::identity());
+        self.turned_rad += square.angle();
+        self.travelled_m += along_normal_m.abs();
+        CapAction::from_camera_delta(&camera_from_goal, self.hold())
+    }
+
+    fn act(&mut self, input: &PolicyInput<'_>) -> CapAction {
+        if self.done {
+            return Self::stop();
+        }
+        let frame = input.current();
+        let anchor = policy_frame::point_cap_to_camera(&frame.anchor_cap);
+        if self.approach.phase() != GraspPhase::Close {
+            let (action, phase) = self.approach.next(&anchor, &mut || Self::plan(input, &anchor));
+            if phase != GraspPhase::Close {
+                return action;
+            }
+        }
+        self.engaged_steps += 1;
+        if self.direction == Direction::Open && self.engaged_steps <= SQUEEZE_STEPS {
+            return CapAction::from_camera_delta(&Isometry3::identity(), self.hold());
+        }
+        let is_self = self_mask(&frame.intrinsics, frame.gripper_aperture);
+        let tcp = Point3::from(TCP_CAMERA);
+        let Ok(front) = perceive_front(&frame.depth, &frame.intrinsics, &tcp, -0.01, 0.09, &is_self) else {
+            self.missing_front += 1;
+            if self.missing_front >= 3 {
+                self.done = true;
+                return Self::stop();
+            }
+            return CapAction::from_camera_delta(&Isometry3::identity(), self.hold());
+        };
+        self.missing_front = 0;
+        let action = match self.direction {
+            Direction::Open => {
+                let gap = front.height(&tcp);
+                let grip = *self.grip_to_front_m.get_or_insert(gap);
+                if gap > grip + LOST_GRIP_M || self.turned_rad >= OPEN_TURN_RAD || self.travelled_m >= OPEN_TRAVEL_M {
+                    self.done = true;
+                    return Self::stop();
+                }
+                self.move_with_front(&front.normal, MOVE_STEP_M)
+            }
+            Direction::Close => {
+                // The anchor is not frozen while pushing: it is a world point seen from the
+                // moving camera, so it tells how far the last push really moved the camera.
+                if let (Some(cmd), Some(last)) = (self.last_command, self.last_anchor_camera) {
+                    let commanded = (cmd.inverse() * last - last).norm();
+                    let achieved = (anchor - last).norm();
+                    if commanded > 1e-3 && achieved < STALL_SHARE * commanded {
+                        self.stalls += 1;
+                    } else {
+                        self.stalls = 0;
+                    }
+                }
+                if self.stalls >= 2 || self.travelled_m >= CLOSE_TRAVEL_M {
+                    self.done = true;
+                    return Self::stop();
+                }
+                // First bring the fingertips onto the front, then keep pushing along its normal.
+                let reach = if self.travelled_m == 0.0 { (front.height(&tcp) - TCP_TO_TIP_M).max(0.0) } else { 0.0 };
+                self.move_with_front(&front.normal, -(MOVE_STEP_M + reach))
+            }
+        };
+        self.last_command = Some(action.camera_delta());
+        self.last_anchor_camera = Some(anchor);
+        action
+    }
+}
+
+/// The unprivileged Open policy.
+#[derive(Debug)]
+pub struct GeometricOpenPolicy(FrontPolicy);
+
+impl GeometricOpenPolicy {
+    /// A fresh policy.
+    pub fn new() -> Self {
+        Self(FrontPolicy::new(Direction::Open))
+    }
+}
+
+impl Default for GeometricOpenPolicy {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ContactPolicy for GeometricOpenPolicy {
+    fn name(&self) -> &str {
+        "geometric-open"
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new();
+    }
+
+    fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
+        Ok(self.0.act(input))
+    }
+}
+
+/// The unprivileged Close policy.
+#[derive(Debug)]
+pub struct GeometricClosePolicy(FrontPolicy);
+
+impl GeometricClosePolicy {
+    /// A fresh policy.
+    pub fn new() -> Self {
+        Self(FrontPolicy::new(Direction::Close))
+    }
+}
+
+impl Default for GeometricClosePolicy {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ContactPolicy for GeometricClosePolicy {
+    fn name(&self) -> &str {
+        "geometric-close"
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new();
+    }
+
+    fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
+        Ok(self.0.act(input))
+    }
+}

@@ -200,7 +200,8 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
     let task: CapTask = scene.task.into();
     let defaults = EvalConfig::new(task);
     let range = scene.distractors.unwrap_or(Range { min: defaults.distractors_min, max: defaults.distractors_max });
-    let most = if task == CapTask::Pick { PickSceneConfig::MAX_DISTRACTORS } else { ArticulatedSceneConfig::MAX_DISTRACTORS };
+    let most =
+        if task == CapTask::Pick { PickSceneConfig::MAX_DISTRACTORS } else { ArticulatedSceneConfig::MAX_DISTRACTORS };
     if range.max > most {
         bail!("at most {most} distractors fit in a {} scene, {} asked", task.name(), range.max);
     }

@@ -8,10 +8,13 @@ use std::time::{Duration, Instant};
 
 use capstan_robots::Observe;
 use capstan_sim::articulated::{
-    ArticulatedSceneConfig, ArticulatedTask, CloseOutcome, OpenOutcome, articulated_facts, classify_close, classify_open,
+    ArticulatedSceneConfig, ArticulatedTask, CloseOutcome, OpenOutcome, articulated_facts, classify_close,
+    classify_open,
 };
 use capstan_sim::furniture::PartFilter;
-use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task};
+use capstan_sim::{
+    PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task,
+};
 use capstan_skills::{
     ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricClosePolicy, GeometricOpenPolicy,
     GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,

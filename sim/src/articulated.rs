@@ -195,8 +195,12 @@ pub fn generate_articulated_scene(seed: u64, config: &ArticulatedSceneConfig) ->
         + Vector3::z() * (rng.random_range(-0.5..0.5) * config.start_jitter_vertical_m);
     let world_from_camera_start = look_at(&eye, &handle);
     let lighting = Lighting {
-        towards_light_world: nalgebra::Vector3::new(rng.random_range(-0.6..0.6f32), rng.random_range(-0.9..-0.2f32), 1.0)
-            .normalize(),
+        towards_light_world: nalgebra::Vector3::new(
+            rng.random_range(-0.6..0.6f32),
+            rng.random_range(-0.9..-0.2f32),
+            1.0,
+        )
+        .normalize(),
         ambient: rng.random_range(0.3..0.45),
         background: [rng.random_range(0.5..0.9), rng.random_range(0.5..0.9), rng.random_range(0.5..0.9)],
     };
@@ -352,7 +356,8 @@ pub fn classify_close(f: &ArticulatedFacts) -> CloseOutcome {
 pub fn articulated_facts(world: &SimWorld, target: &str) -> Option<ArticulatedFacts> {
     let states = world.part_states();
     let t: &PartState = states.iter().find(|s| s.name == target)?;
-    let touched_other = world.touched_carcass() || states.iter().any(|s| s.name != target && (s.touched_front || s.touched_handle));
+    let touched_other =
+        world.touched_carcass() || states.iter().any(|s| s.name != target && (s.touched_front || s.touched_handle));
     Some(ArticulatedFacts {
         initial_fraction: t.initial_fraction,
         final_fraction: t.fraction,
@@ -397,7 +402,10 @@ mod tests {
         assert_eq!(classify_open(&facts(0.0, 0.2)), OpenOutcome::OpenedPartly);
         let slipped = ArticulatedFacts { max_fraction: 0.06, touched_handle: true, ..facts(0.0, 0.01) };
         assert_eq!(classify_open(&slipped), OpenOutcome::SlippedOff);
-        assert_eq!(classify_open(&ArticulatedFacts { touched_front: true, ..facts(0.0, 0.0) }), OpenOutcome::TouchedNotOpened);
+        assert_eq!(
+            classify_open(&ArticulatedFacts { touched_front: true, ..facts(0.0, 0.0) }),
+            OpenOutcome::TouchedNotOpened
+        );
         assert_eq!(classify_open(&ArticulatedFacts { touched_other: true, ..facts(0.0, 0.0) }), OpenOutcome::WrongPart);
         assert_eq!(classify_open(&facts(0.0, 0.0)), OpenOutcome::NeverReached);
     }
@@ -408,8 +416,14 @@ mod tests {
         assert_eq!(classify_close(&facts(0.6, 0.04)), CloseOutcome::Success);
         assert_eq!(classify_close(&facts(0.6, 0.3)), CloseOutcome::ClosedPartly);
         assert_eq!(classify_close(&facts(0.5, 0.7)), CloseOutcome::OpenedFurther);
-        assert_eq!(classify_close(&ArticulatedFacts { touched_handle: true, ..facts(0.5, 0.5) }), CloseOutcome::TouchedNotClosed);
-        assert_eq!(classify_close(&ArticulatedFacts { touched_other: true, ..facts(0.5, 0.5) }), CloseOutcome::WrongPart);
+        assert_eq!(
+            classify_close(&ArticulatedFacts { touched_handle: true, ..facts(0.5, 0.5) }),
+            CloseOutcome::TouchedNotClosed
+        );
+        assert_eq!(
+            classify_close(&ArticulatedFacts { touched_other: true, ..facts(0.5, 0.5) }),
+            CloseOutcome::WrongPart
+        );
         assert_eq!(classify_close(&facts(0.5, 0.5)), CloseOutcome::NeverReached);
     }
 
@@ -420,8 +434,13 @@ mod tests {
             assert_eq!(open.target().initial_fraction, 0.0);
             let close = generate_articulated_scene(seed, &ArticulatedSceneConfig::new(ArticulatedTask::Close)).unwrap();
             assert!(close.target().initial_fraction >= 0.35);
-            let done = ArticulatedSceneConfig { already_done_probability: 1.0, ..ArticulatedSceneConfig::new(ArticulatedTask::Open) };
-            assert!(generate_articulated_scene(seed, &done).unwrap().target().initial_fraction >= OPEN_SUCCESS_FRACTION);
+            let done = ArticulatedSceneConfig {
+                already_done_probability: 1.0,
+                ..ArticulatedSceneConfig::new(ArticulatedTask::Open)
+            };
+            assert!(
+                generate_articulated_scene(seed, &done).unwrap().target().initial_fraction >= OPEN_SUCCESS_FRACTION
+            );
         }
     }
 

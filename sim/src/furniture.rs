@@ -300,8 +300,18 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
                     HingeSide::Right => -1.0,
                 };
                 let (hx, half_len, half_thick, standoff) = match kind {
-                    HandleKind::Bar => (free * (half_w - rng.random_range(0.035..0.06)), rng.random_range(0.04..0.08), rng.random_range(0.006..0.009), rng.random_range(0.028..0.036)),
-                    HandleKind::Knob => (free * (half_w - rng.random_range(0.035..0.05)), rng.random_range(0.012..0.016), rng.random_range(0.012..0.016), rng.random_range(0.028..0.034)),
+                    HandleKind::Bar => (
+                        free * (half_w - rng.random_range(0.035..0.06)),
+                        rng.random_range(0.04..0.08),
+                        rng.random_range(0.006..0.009),
+                        rng.random_range(0.028..0.036),
+                    ),
+                    HandleKind::Knob => (
+                        free * (half_w - rng.random_range(0.035..0.05)),
+                        rng.random_range(0.012..0.016),
+                        rng.random_range(0.012..0.016),
+                        rng.random_range(0.028..0.034),
+                    ),
                     HandleKind::EdgeGrip => (free * (half_w - 0.006), rng.random_range(0.05..0.09), 0.006, 0.02),
                 };
                 let hz = rng.random_range(-0.25..0.25) * half_h;
@@ -352,8 +362,18 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
             let half_w = width / 2.0 - FRONT_GAP_M;
             let kind = bar_like(rng);
             let (hz, half_len, half_thick, standoff) = match kind {
-                HandleKind::Bar => (rng.random_range(-0.2..0.3) * half_h, rng.random_range(0.05..0.1), rng.random_range(0.006..0.009), rng.random_range(0.028..0.036)),
-                HandleKind::Knob => (rng.random_range(-0.2..0.3) * half_h, rng.random_range(0.012..0.016), rng.random_range(0.012..0.016), rng.random_range(0.028..0.034)),
+                HandleKind::Bar => (
+                    rng.random_range(-0.2..0.3) * half_h,
+                    rng.random_range(0.05..0.1),
+                    rng.random_range(0.006..0.009),
+                    rng.random_range(0.028..0.036),
+                ),
+                HandleKind::Knob => (
+                    rng.random_range(-0.2..0.3) * half_h,
+                    rng.random_range(0.012..0.016),
+                    rng.random_range(0.012..0.016),
+                    rng.random_range(0.028..0.034),
+                ),
                 HandleKind::EdgeGrip => (half_h - 0.006, rng.random_range(0.07..0.12), 0.006, 0.02),
             };
             let box_depth = depth - wall - 0.03;

@@ -1,7 +1,8 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
 use capstan_robots::{
-    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject, PrivilegedSimData,
+    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject,
+    PrivilegedSimData,
 };
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
@@ -9,10 +10,10 @@ use rapier3d::prelude::{
     RevoluteJointBuilder, RigidBodyBuilder, RigidBodyHandle, SharedShape,
 };
 
-use crate::mesh::Mesh;
-use crate::render::{Frame, Material, RenderItem, Renderer};
 use crate::furniture::{CabinetSpec, HandleKind, PartJoint, PartSpec};
+use crate::mesh::Mesh;
 use crate::render::Lighting;
+use crate::render::{Frame, Material, RenderItem, Renderer};
 use crate::scene::{CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
 use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_pose64, to_rapier_vec};
 
@@ -67,6 +68,12 @@ pub mod gripper_geometry {
 
 use gripper_geometry as gg;
 
+/// Finger motor stiffness, N/m: stiff enough that a millimetre short of the commanded aperture
+/// already pushes with the full force limit, like a position-servoed gripper.
+const FINGER_STIFFNESS: f32 = 20_000.0;
+/// Finger motor damping, N s/m.
+const FINGER_DAMPING: f32 = 60.0;
+
 const USER_TABLE: u128 = 1;
 const USER_FINGER_LEFT: u128 = 2;
 const USER_FINGER_RIGHT: u128 = 3;
@@ -75,6 +82,14 @@ const USER_CARCASS: u128 = 5;
 const USER_OBJECT_BASE: u128 = 100;
 /// Part `i`'s front and box are `USER_PART_BASE + 2i`, its handle `+ 1`.
 const USER_PART_BASE: u128 = 1000;
+
+/// Doors and drawers of one cabinet do not collide with each other: their fronts are millimetres
+/// apart, and the joints' small compliance under load would otherwise make them rub.
+const FRONTS: rapier3d::geometry::InteractionGroups = rapier3d::geometry::InteractionGroups::new(
+    rapier3d::geometry::Group::GROUP_2,
+    rapier3d::geometry::Group::ALL.difference(rapier3d::geometry::Group::GROUP_2),
+    rapier3d::geometry::InteractionTestMode::And,
+);
 
 /// What a world is built from: a borrowed view of any scene.
 #[derive(Debug, Clone, Copy)]
@@ -350,7 +365,7 @@ impl SimWorld {
                 .local_anchor2(rapier3d::math::Vector::ZERO)
                 .limits([finger_q(-0.004) as f32, q_open])
                 .motor_model(MotorModel::ForceBased)
-                .motor_position(q_open, 800.0, 25.0)
+                .motor_position(q_open, FINGER_STIFFNESS, FINGER_DAMPING)
                 .motor_max_force(params.finger_max_force_n)
                 .contacts_enabled(false);
             joints.push(physics.insert_impulse_joint(palm, body, joint));
@@ -421,7 +436,9 @@ impl SimWorld {
             let mut handle_mesh = Mesh::default();
             let total_volume: f64 = front_shapes.iter().chain(&handle_shapes).map(|(_, h)| 8.0 * h.x * h.y * h.z).sum();
             let density = spec.mass_kg / total_volume.max(1e-9);
-            for (shapes, mesh, u) in [(&front_shapes, &mut front_mesh, user), (&handle_shapes, &mut handle_mesh, user + 1)] {
+            for (shapes, mesh, u) in
+                [(&front_shapes, &mut front_mesh, user), (&handle_shapes, &mut handle_mesh, user + 1)]
+            {
                 for (pose, h) in shapes {
                     #[allow(clippy::cast_possible_truncation)]
                     let hf = h.cast::<f32>();
@@ -438,13 +455,18 @@ impl SimWorld {
                             .position(to_rapier_pose(&posef))
                             .density(density as f32)
                             .friction(0.8)
+                            .collision_groups(FRONTS)
                             .user_data(u),
                         body,
                         &mut physics.bodies,
                     );
                     if spec.handle.kind == HandleKind::Knob && u == user + 1 && shapes.len() == 1 {
-                        let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2);
-                        mesh.append(&Mesh::cylinder(hf.x, hf.y, 20), &(posef * Isometry3::from_parts(nalgebra::Translation3::identity(), turn)));
+                        let turn =
+                            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f32::consts::FRAC_PI_2);
+                        mesh.append(
+                            &Mesh::cylinder(hf.x, hf.y, 20),
+                            &(posef * Isometry3::from_parts(nalgebra::Translation3::identity(), turn)),
+                        );
                     } else {
                         mesh.append(&Mesh::cuboid(hf), &posef);
                     }
@@ -529,7 +551,12 @@ impl SimWorld {
                     touched_handle: p.touched_handle,
                     handle_in_contact: p.handle_in_contact,
                     world_from_part,
-                    world_from_handle: world_from_part * Isometry3::translation(p.spec.handle.center_part.x, p.spec.handle.center_part.y, p.spec.handle.center_part.z),
+                    world_from_handle: world_from_part
+                        * Isometry3::translation(
+                            p.spec.handle.center_part.x,
+                            p.spec.handle.center_part.y,
+                            p.spec.handle.center_part.z,
+                        ),
                 }
             })
             .collect()
@@ -604,7 +631,7 @@ impl SimWorld {
         let q = g.finger_target_m as f32;
         for j in g.joints {
             if let Some(joint) = self.physics.impulse_joints.get_mut(j, true) {
-                joint.data.set_motor_position(JointAxis::LinX, q, 800.0, 25.0);
+                joint.data.set_motor_position(JointAxis::LinX, q, FINGER_STIFFNESS, FINGER_DAMPING);
             }
         }
         // Arm servo: the velocity that reaches the waypoint in one substep, applied as a force
@@ -766,7 +793,12 @@ impl SimWorld {
                 material: &p.spec.handle_material,
                 segmentation_id: p.spec.handle_id,
             });
-            items.push(RenderItem { mesh: &p.front_mesh, world_from_mesh: *pose, material: &p.spec.material, segmentation_id: p.spec.id });
+            items.push(RenderItem {
+                mesh: &p.front_mesh,
+                world_from_mesh: *pose,
+                material: &p.spec.material,
+                segmentation_id: p.spec.id,
+            });
         }
         for (mesh, pose, material, id) in &self.statics {
             items.push(RenderItem { mesh, world_from_mesh: *pose, material, segmentation_id: *id });
@@ -889,7 +921,10 @@ fn part_shapes(spec: &PartSpec) -> (Boxes, Boxes) {
         HandleKind::Knob => {
             // A cylinder along -y from the face to just past the grip centre (x: radius, y: half length).
             let half_len = (c.y - face_y).abs() / 2.0 + g.half_thickness_m / 2.0;
-            handle.push((Isometry3::translation(c.x, face_y - half_len, c.z), Vector3::new(g.half_length_m, half_len, g.half_length_m)));
+            handle.push((
+                Isometry3::translation(c.x, face_y - half_len, c.z),
+                Vector3::new(g.half_length_m, half_len, g.half_length_m),
+            ));
         }
         HandleKind::EdgeGrip => {
             let depth = (c.y - face_y).abs() + 0.012;

@@ -57,7 +57,11 @@ impl Plan {
         let tcp = Vector3::from(TCP_CAMERA);
         let grasp = Isometry3::translation(point.x - tcp.x, point.y - tcp.y, point.z - tcp.z);
         let back = grasp.translation.vector.normalize() * 0.06;
-        let pre = Isometry3::translation(grasp.translation.x - back.x, grasp.translation.y - back.y, grasp.translation.z - back.z);
+        let pre = Isometry3::translation(
+            grasp.translation.x - back.x,
+            grasp.translation.y - back.y,
+            grasp.translation.z - back.z,
+        );
         Self { camera_from_pre: pre, camera_from_grasp: grasp }
     }
 }
@@ -85,10 +89,15 @@ impl PlannedApproach {
 
     /// The next action. `perceive` plans from the current frame; it is called at the first step
     /// and once more at the pre-grasp pose. `anchor` is the tracked anchor, camera frame.
-    pub fn next(&mut self, anchor: &Point3<f64>, perceive: &mut dyn FnMut() -> Option<Plan>) -> (CapAction, GraspPhase) {
+    pub fn next(
+        &mut self,
+        anchor: &Point3<f64>,
+        perceive: &mut dyn FnMut() -> Option<Plan>,
+    ) -> (CapAction, GraspPhase) {
         // Carry the plan through the last commanded motion, then remove translation drift using
         // the anchor, which is tracked with the robot's true camera motion.
-        if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera) {
+        if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera)
+        {
             let inv = cmd.inverse();
             let drift = anchor - inv * last_anchor;
             for pose in [&mut plan.camera_from_pre, &mut plan.camera_from_grasp] {

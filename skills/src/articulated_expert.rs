@@ -29,10 +29,10 @@ const PUSH_DEPTH_M: f64 = 0.025;
 const LOST_HANDLE_M: f64 = 0.035;
 
 fn target<'a>(view: &'a PrivilegedView, name: &str) -> Result<&'a PrivilegedArticulation> {
-    view.sim
-        .target_id
-        .and_then(|id| view.sim.articulation(id))
-        .ok_or_else(|| SkillError::Policy { policy: name.into(), reason: "the scene has no target door or drawer".into() })
+    view.sim.target_id.and_then(|id| view.sim.articulation(id)).ok_or_else(|| SkillError::Policy {
+        policy: name.into(),
+        reason: "the scene has no target door or drawer".into(),
+    })
 }
 
 /// The camera pose that puts the grasp point on the handle's grip centre, looking into the front
@@ -54,7 +54,9 @@ fn joint_motion(joint: &ArticulationJoint, amount: f64) -> Isometry3<f64> {
             Isometry3::from_parts(Translation3::from(hinge_point_world.coords), rot)
                 * Isometry3::from_parts(Translation3::from(-hinge_point_world.coords), UnitQuaternion::identity())
         }
-        ArticulationJoint::Prismatic { axis_world } => Isometry3::from_parts(Translation3::from(axis_world * amount), UnitQuaternion::identity()),
+        ArticulationJoint::Prismatic { axis_world } => {
+            Isometry3::from_parts(Translation3::from(axis_world * amount), UnitQuaternion::identity())
+        }
     }
 }
 
@@ -156,7 +158,14 @@ impl ContactPolicy for ArticulatedExpert {
                     Direction::Close => (0.0, PUSH_DEPTH_M),
                 };
                 let amount = step_amount(&art, towards);
-                let goal = joint_motion(&art.joint, amount) * handle_grasp_pose(&art, &camera_x, depth);
+                // Holding (Open), move the gripper as it is along the joint's path, so that it
+                // does not fight its own grip; pushing (Close), keep the fingers square on the
+                // handle, which they only straddle.
+                let from = match self.direction {
+                    Direction::Open => wfc,
+                    Direction::Close => handle_grasp_pose(&art, &camera_x, depth),
+                };
+                let goal = joint_motion(&art.joint, amount) * from;
                 return Ok(tcp_clamped_action(&(wfc.inverse() * goal), self.hold()));
             }
         }

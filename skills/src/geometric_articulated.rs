@@ -21,13 +21,24 @@ use crate::{CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND, Result};
 const SQUEEZE_STEPS: usize = 2;
 /// Motion of the grasp point per pulling or pushing step, m.
 const MOVE_STEP_M: f64 = 0.035;
-/// Open stops after the front has turned this much (a door well past half open), rad.
-const OPEN_TURN_RAD: f64 = 1.2;
-/// Open stops after pulling this far in all, m.
+/// Open stops after turning the wrist this much in all to stay square to a hinged front, rad.
+/// The grip lets the handle roll a little, so the wrist turns more than the door: 1.8 rad of
+/// wrist is about 1.2 rad of door (measured in the simulator), well past half open. A door that
+/// reaches its stop first makes the grip slip, which ends the pull as well.
+const OPEN_TURN_RAD: f64 = 1.8;
+/// Open stops after pulling a drawer this far, m.
 const OPEN_TRAVEL_M: f64 = 0.36;
+/// Open gives up on a door after pulling this far in all, m.
+const OPEN_DOOR_TRAVEL_M: f64 = 1.0;
+/// After pulling this far, m ...
+const HINGE_EVIDENCE_M: f64 = 0.08;
+/// ... a front that turned this much is on a hinge, rad.
+const HINGE_EVIDENCE_RAD: f64 = 0.12;
 /// The front moving this much farther from the grasp point than at the grasp means the handle
 /// was lost, m.
 const LOST_GRIP_M: f64 = 0.03;
+/// Extra wrist turn per step, as a share of the measured misalignment.
+const TURN_LEAD: f64 = 1.0;
 /// Close stops when the camera moved less than this share of the commanded push, twice.
 const STALL_SHARE: f64 = 0.3;
 /// Close gives up after pushing this far in all, m.
@@ -104,10 +115,13 @@ impl FrontPolicy {
     fn move_with_front(&mut self, normal: &Vector3<f64>, along_normal_m: f64) -> CapAction {
         let tcp = Vector3::from(TCP_CAMERA);
         let square = UnitQuaternion::rotation_between(&Vector3::z(), &-normal).unwrap_or_else(UnitQuaternion::identity);
+        // A hinged front keeps turning during the step: lead it by as much again, so the pull
+        // stays along the arc instead of straining the grip.
+        let turn = square.powf(1.0 + TURN_LEAD);
         let goal_tcp = tcp + normal * along_normal_m;
-        let camera_from_goal = Isometry3::from_parts(Translation3::from(goal_tcp), square)
+        let camera_from_goal = Isometry3::from_parts(Translation3::from(goal_tcp), turn)
             * Isometry3::from_parts(Translation3::from(-tcp), UnitQuaternion::identity());
-        self.turned_rad += square.angle();
+        self.turned_rad += turn.angle();
         self.travelled_m += along_normal_m.abs();
         CapAction::from_camera_delta(&camera_from_goal, self.hold())
     }
@@ -143,7 +157,15 @@ impl FrontPolicy {
             Direction::Open => {
                 let gap = front.height(&tcp);
                 let grip = *self.grip_to_front_m.get_or_insert(gap);
-                if gap > grip + LOST_GRIP_M || self.turned_rad >= OPEN_TURN_RAD || self.travelled_m >= OPEN_TRAVEL_M {
+                // A front that has turned while being pulled hangs on a hinge: judge it by how
+                // far it turned. One that has not is a drawer: judge it by how far it came out.
+                let hinged = self.travelled_m >= HINGE_EVIDENCE_M && self.turned_rad >= HINGE_EVIDENCE_RAD;
+                let far_enough = if hinged {
+                    self.turned_rad >= OPEN_TURN_RAD || self.travelled_m >= OPEN_DOOR_TRAVEL_M
+                } else {
+                    self.travelled_m >= OPEN_TRAVEL_M
+                };
+                if gap > grip + LOST_GRIP_M || far_enough {
                     self.done = true;
                     return Self::stop();
                 }

@@ -125,7 +125,13 @@ impl Default for GraspSequence {
 impl GraspSequence {
     /// A sequence at its start.
     pub fn new(tolerances: GraspTolerances) -> Self {
-        Self { phase: GraspPhase::Approach, close_command: 0.0, motion_steps: 0, tolerances, descend_history_m: Vec::new() }
+        Self {
+            phase: GraspPhase::Approach,
+            close_command: 0.0,
+            motion_steps: 0,
+            tolerances,
+            descend_history_m: Vec::new(),
+        }
     }
 
     /// A sequence that commands `close_command` instead of 0 once it closes.

@@ -21,12 +21,14 @@ mod perception;
 mod policy;
 pub mod runner;
 
-pub use error::{Result, SkillError};
 pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND};
+pub use error::{Result, SkillError};
 pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;
 pub use geometric_articulated::{GeometricClosePolicy, GeometricOpenPolicy};
-pub use perception::{PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object};
+pub use perception::{
+    PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object,
+};
 pub use policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
 pub use runner::{
     CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent, run_cap_skill,

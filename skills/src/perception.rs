@@ -97,7 +97,11 @@ impl XorShift {
     }
 }
 
-fn fit_plane_ransac(points: &[Point3<f64>], inlier_m: f64, accept: &dyn Fn(&SupportPlane) -> bool) -> Option<SupportPlane> {
+fn fit_plane_ransac(
+    points: &[Point3<f64>],
+    inlier_m: f64,
+    accept: &dyn Fn(&SupportPlane) -> bool,
+) -> Option<SupportPlane> {
     if points.len() < 30 {
         return None;
     }
@@ -167,7 +171,12 @@ impl<'a> DepthView<'a> {
         }
         let (au, av) = px.index().ok_or_else(|| err("anchor pixel invalid"))?;
         let (w, h) = (k.width, k.height);
-        let window = (au.saturating_sub(window_px), (au + window_px).min(w - 1), av.saturating_sub(window_px), (av + window_px).min(h - 1));
+        let window = (
+            au.saturating_sub(window_px),
+            (au + window_px).min(w - 1),
+            av.saturating_sub(window_px),
+            (av + window_px).min(h - 1),
+        );
         Ok(Self { depth, k, is_self, anchor_px: (au, av), window })
     }
 
@@ -309,7 +318,8 @@ pub fn perceive_object(
         .ok_or_else(|| err("no support plane found"))?;
     let anchor_on_plane = plane.project(anchor_camera);
     let is_object = |p: &Point3<f64>| {
-        plane.height(p) > params.object_min_height_m && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
+        plane.height(p) > params.object_min_height_m
+            && (plane.project(p) - anchor_on_plane).norm() < params.object_radius_m
     };
     let points = view.grow(8, &is_object, params.max_depth_jump_m);
     if points.len() < 12 {
@@ -367,7 +377,9 @@ pub fn perceive_handle(
     let anchor_on_front = front.project(anchor_camera);
     let is_handle = |p: &Point3<f64>| {
         let h = front.height(p);
-        h > HANDLE_MIN_HEIGHT_M && h < HANDLE_MAX_PROTRUSION_M + 0.02 && (front.project(p) - anchor_on_front).norm() < 0.15
+        h > HANDLE_MIN_HEIGHT_M
+            && h < HANDLE_MAX_PROTRUSION_M + 0.02
+            && (front.project(p) - anchor_on_front).norm() < 0.15
     };
     let points = view.grow(6, &is_handle, 0.015);
     if points.len() < 8 {

@@ -144,7 +144,12 @@ impl CapSkillConfig {
     pub fn close() -> Self {
         // Close pushes with the fingers loosely round the handle (0.35): the anchor stays a world
         // point while pushing and only freezes if the gripper really closes.
-        Self { task: CapTask::Close, gripper_rule: GripperRule::Continuous { threshold: 0.2 }, freeze_below: 0.3, ..Self::open() }
+        Self {
+            task: CapTask::Close,
+            gripper_rule: GripperRule::Continuous { threshold: 0.2 },
+            freeze_below: 0.3,
+            ..Self::open()
+        }
     }
 
     /// The configuration of a task.

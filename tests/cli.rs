@@ -30,6 +30,10 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         (&["eval", "pick", "--bogus"], "--bogus"),
         (&["eval", "pick", "--distractors", "4-1"], "empty"),
         (&["eval", "pick", "--distractors", "0-99"], "at most"),
+        (&["eval", "open", "--distractors", "0-5"], "at most 3"),
+        (&["eval", "pick", "--kind", "door"], "apply to open and close"),
+        (&["eval", "open", "--already-done", "1.5"], "probability"),
+        (&["eval", "wiggle"], "wiggle"),
         (&["eval", "pick", "--distractors", "a-b"], "not a whole number"),
         (&["eval", "pick", "--episodes", "0"], "at least 1"),
         (&["eval", "pick", "--jobs", "0"], "at least 1"),
@@ -81,9 +85,26 @@ fn eval_writes_the_json_summary() {
 }
 
 #[test]
+fn open_eval_reports_doors_and_drawers_apart() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-open-{}", std::process::id()));
+    let path = dir.join("open.json");
+    let o = capstan(&["eval", "open", "--episodes", "4", "--seed", "1", "--json", path.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("already_open") && stdout.contains("by kind"), "{stdout}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    assert_eq!(v["task"], "open");
+    assert_eq!(v["failure_modes"].as_object().unwrap().len(), 7);
+    let kinds: Vec<&str> =
+        v["episodes_detail"].as_array().unwrap().iter().map(|e| e["kind"].as_str().unwrap()).collect();
+    assert!(kinds.iter().all(|k| *k == "door" || *k == "drawer"), "{kinds:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn demo_writes_frames_with_anchor() {
     let dir = std::env::temp_dir().join(format!("capstan-demo-{}", std::process::id()));
-    let o = capstan(&["demo", "pick", "--seed", "4", "--out", dir.to_str().unwrap()]);
+    let o = capstan(&["demo", "close", "--seed", "4", "--out", dir.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let names: Vec<String> =
         std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();

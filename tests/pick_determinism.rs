@@ -3,13 +3,13 @@
 
 mod common;
 
-use capstan_agent::eval::{PolicyKind, run_pick_episode, run_pick_eval};
+use capstan_agent::eval::{PolicyKind, run_episode, run_eval};
 use capstan_skills::CancelToken;
 
 fn trace(policy: PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_agent::eval::EpisodeResult) {
     let cfg = common::config(policy, index + 1, (0, 4), 7);
     let mut steps = Vec::new();
-    let result = run_pick_episode(index, &cfg, &CancelToken::new(), &mut |ev| {
+    let result = run_episode(index, &cfg, &CancelToken::new(), &mut |ev| {
         let p = ev.observation.world_from_camera;
         let t = p.translation.vector;
         let q = p.rotation.coords;
@@ -46,11 +46,11 @@ fn different_seeds_give_different_episodes() {
 #[test]
 fn results_do_not_depend_on_the_number_of_workers() {
     let mut cfg = common::config(PolicyKind::Geometric, 6, (0, 4), 11);
-    let (one, s1) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (one, s1) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
     cfg.jobs = 2;
-    let (two, s2) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (two, s2) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
     let strip = |v: &[capstan_agent::eval::EpisodeResult]| {
-        v.iter().map(|r| (r.index, r.seed, r.outcome, r.max_lift_m.to_bits(), r.steps)).collect::<Vec<_>>()
+        v.iter().map(|r| (r.index, r.seed, r.outcome, r.max_lift_m.map(f64::to_bits), r.steps)).collect::<Vec<_>>()
     };
     assert_eq!(strip(&one), strip(&two));
     assert_eq!(s1.failure_modes, s2.failure_modes);
@@ -62,7 +62,7 @@ fn a_cancelled_eval_returns_what_finished_and_says_so() {
     let cfg = common::config(PolicyKind::Expert, 50, (0, 0), 1);
     let cancel = CancelToken::new();
     let c = cancel.clone();
-    let (results, summary) = run_pick_eval(&cfg, &cancel, &move |done| {
+    let (results, summary) = run_eval(&cfg, &cancel, &move |done| {
         if done == 2 {
             c.cancel();
         }

@@ -4,7 +4,7 @@
 
 mod common;
 
-use capstan_agent::eval::{PolicyKind, run_pick_eval};
+use capstan_agent::eval::{PolicyKind, run_eval};
 use capstan_robots::{CapAction, EndEffector, EndEffectorCommand, Observe};
 use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, classify_pick, pick_facts, pick_task};
 use capstan_skills::{CancelToken, CapSkillConfig, ContactPolicy, PolicyInput, SkillError, run_cap_skill};
@@ -14,10 +14,10 @@ use nalgebra::{Isometry3, Vector3};
 #[test]
 fn expert_lifts_objects_by_friction() {
     let cfg = common::config(PolicyKind::Expert, 16, (0, 0), 21);
-    let (results, summary) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
     assert!(summary.success_rate >= 0.9, "expert success {:.2}: {results:?}", summary.success_rate);
     // The post-grasp lift raises the gripper 12 cm; a firmly held object follows most of it.
-    let mut lifts: Vec<f64> = results.iter().filter(|r| r.success()).map(|r| r.max_lift_m).collect();
+    let mut lifts: Vec<f64> = results.iter().filter(|r| r.success()).filter_map(|r| r.max_lift_m).collect();
     lifts.sort_by(f64::total_cmp);
     let median = lifts[lifts.len() / 2];
     assert!(median > 0.08, "median lift of successful grasps {median} m");
@@ -26,7 +26,7 @@ fn expert_lifts_objects_by_friction() {
 #[test]
 fn geometric_policy_with_oracle_contact_picks_most_targets() {
     let cfg = common::config(PolicyKind::Geometric, 16, (0, 4), 5);
-    let (_, summary) = run_pick_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (_, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
     assert!(summary.success_rate >= 0.6, "geometric success {:.2}", summary.success_rate);
 }
 

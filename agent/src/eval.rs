@@ -11,7 +11,7 @@ use capstan_sim::articulated::{
     ArticulatedSceneConfig, ArticulatedTask, CloseOutcome, OpenOutcome, articulated_facts, classify_close,
     classify_open,
 };
-use capstan_sim::furniture::PartFilter;
+use capstan_sim::furniture::{HingeSide, PartFilter};
 use capstan_sim::{
     PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task,
 };
@@ -216,6 +216,8 @@ pub struct EpisodeResult {
     pub target: String,
     /// Open/Close: "door" or "drawer".
     pub kind: Option<String>,
+    /// Open/Close: a door's hinge side.
+    pub hinge_side: Option<HingeSide>,
     /// The classified outcome.
     pub outcome: TaskOutcome,
     /// Pick: largest target lift, m.
@@ -295,6 +297,7 @@ pub fn run_episode(
         distractors,
         target,
         kind: None,
+        hinge_side: None,
         outcome,
         max_lift_m: None,
         initial_fraction: None,
@@ -336,6 +339,7 @@ pub fn run_episode(
             };
             let r = EpisodeResult {
                 kind: Some(facts.kind.to_string()),
+                hinge_side: facts.hinge_side,
                 initial_fraction: Some(facts.initial_fraction),
                 final_fraction: Some(facts.final_fraction),
                 steps,

@@ -310,6 +310,8 @@ pub struct ArticulatedFacts {
     pub touched_other: bool,
     /// "door" or "drawer".
     pub kind: &'static str,
+    /// A door's hinge side.
+    pub hinge_side: Option<crate::furniture::HingeSide>,
 }
 
 /// Open's ordered decision tree.
@@ -367,6 +369,10 @@ pub fn articulated_facts(world: &SimWorld, target: &str) -> Option<ArticulatedFa
         touched_front: t.touched_front,
         touched_other,
         kind: t.joint.kind_name(),
+        hinge_side: match t.joint {
+            crate::furniture::PartJoint::Hinge(side) => Some(side),
+            crate::furniture::PartJoint::Slide => None,
+        },
     })
 }
 
@@ -392,6 +398,7 @@ mod tests {
             touched_front: false,
             touched_other: false,
             kind: "door",
+            hinge_side: Some(crate::furniture::HingeSide::Left),
         }
     }
 

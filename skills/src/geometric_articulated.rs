@@ -37,6 +37,12 @@ const HINGE_EVIDENCE_RAD: f64 = 0.12;
 /// The front moving this much farther from the grasp point than at the grasp means the handle
 /// was lost, m.
 const LOST_GRIP_M: f64 = 0.03;
+/// How far from the pointed anchor the handle may show, px.
+const POINTED_SEARCH_PX: u32 = 6;
+/// How far from the fingertips a slipped handle may show, px.
+const REGRASP_SEARCH_PX: u32 = 45;
+/// New grips allowed after the handle slipped out.
+const MAX_REGRASPS: usize = 2;
 /// Extra wrist turn per step, as a share of the measured misalignment.
 const TURN_LEAD: f64 = 1.0;
 /// Close stops when the camera moved less than this share of the commanded push, twice.
@@ -61,6 +67,7 @@ struct FrontPolicy {
     grip_to_front_m: Option<f64>,
     stalls: usize,
     missing_front: usize,
+    regrasps: usize,
     last_command: Option<Isometry3<f64>>,
     last_anchor_camera: Option<Point3<f64>>,
     done: bool,
@@ -81,10 +88,20 @@ impl FrontPolicy {
             grip_to_front_m: None,
             stalls: 0,
             missing_front: 0,
+            regrasps: 0,
             last_command: None,
             last_anchor_camera: None,
             done: false,
         }
+    }
+
+    /// Starts over from the approach, keeping what was pulled so far.
+    fn regrasp(&mut self) {
+        self.regrasps += 1;
+        self.approach = PlannedApproach::new(GraspSequence::default().closing_to(self.hold()));
+        self.engaged_steps = 0;
+        self.grip_to_front_m = None;
+        self.missing_front = 0;
     }
 
     fn hold(&self) -> f64 {
@@ -94,10 +111,10 @@ impl FrontPolicy {
         }
     }
 
-    fn plan(input: &PolicyInput<'_>, anchor: &Point3<f64>) -> Option<Plan> {
+    fn plan(input: &PolicyInput<'_>, anchor: &Point3<f64>, search_px: u32) -> Option<Plan> {
         let frame = input.current();
         let is_self = self_mask(&frame.intrinsics, frame.gripper_aperture);
-        let h = perceive_handle(&frame.depth, &frame.intrinsics, anchor, &is_self).ok()?;
+        let h = perceive_handle(&frame.depth, &frame.intrinsics, anchor, search_px, &is_self).ok()?;
         let up = h.front.normal;
         let camera_x = Vector3::x();
         let grasp = top_down_camera_pose(&h.grip_center, &up, &h.closing_axis, &camera_x);
@@ -133,7 +150,10 @@ impl FrontPolicy {
         let frame = input.current();
         let anchor = policy_frame::point_cap_to_camera(&frame.anchor_cap);
         if self.approach.phase() != GraspPhase::Close {
-            let (action, phase) = self.approach.next(&anchor, &mut || Self::plan(input, &anchor));
+            // After a lost grip the anchor is frozen at the fingertips and the handle is near
+            // it, not on it: search wider.
+            let search = if self.regrasps == 0 { POINTED_SEARCH_PX } else { REGRASP_SEARCH_PX };
+            let (action, phase) = self.approach.next(&anchor, &mut || Self::plan(input, &anchor, search));
             if phase != GraspPhase::Close {
                 return action;
             }
@@ -165,9 +185,18 @@ impl FrontPolicy {
                 } else {
                     self.travelled_m >= OPEN_TRAVEL_M
                 };
-                if gap > grip + LOST_GRIP_M || far_enough {
+                if far_enough {
                     self.done = true;
                     return Self::stop();
+                }
+                if gap > grip + LOST_GRIP_M {
+                    // The handle slipped out: let go, find it again and take a new grip.
+                    if self.regrasps >= MAX_REGRASPS {
+                        self.done = true;
+                        return Self::stop();
+                    }
+                    self.regrasp();
+                    return CapAction::from_camera_delta(&Isometry3::identity(), 1.0);
                 }
                 self.move_with_front(&front.normal, MOVE_STEP_M)
             }

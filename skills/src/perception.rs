@@ -361,18 +361,21 @@ const HANDLE_MAX_PROTRUSION_M: f64 = 0.07;
 /// Smallest height above the front for a point to belong to the handle, m.
 const HANDLE_MIN_HEIGHT_M: f64 = 0.008;
 
-/// Finds the handle the anchor points at and the front it is mounted on.
+/// Finds the handle the anchor points at and the front it is mounted on. The handle must show
+/// within `search_px` pixels of the anchor (a few for a pointed handle, more when looking for a
+/// handle that slipped out of the fingers).
 pub fn perceive_handle(
     depth: &DepthImage,
     k: &CameraIntrinsics,
     anchor_camera: &Point3<f64>,
+    search_px: u32,
     is_self: &dyn Fn(u32, u32, f64) -> bool,
 ) -> Result<PerceivedHandle> {
     let view = DepthView::new(depth, k, anchor_camera, 90, is_self)?;
     let samples = view.samples(3, &|p| (p - anchor_camera).norm() < 0.25);
     // The front lies just behind the handle: the anchor (on the grip) stands out of it by a
     // handle's standoff, not by a whole open door's swing.
-    let accept = |pl: &SupportPlane| (0.005..HANDLE_MAX_PROTRUSION_M).contains(&pl.height(anchor_camera));
+    let accept = |pl: &SupportPlane| (-0.03..HANDLE_MAX_PROTRUSION_M).contains(&pl.height(anchor_camera));
     let front = fit_plane_ransac(&samples, 0.004, &accept).ok_or_else(|| err("no front found behind the handle"))?;
     let anchor_on_front = front.project(anchor_camera);
     let is_handle = |p: &Point3<f64>| {
@@ -381,7 +384,7 @@ pub fn perceive_handle(
             && h < HANDLE_MAX_PROTRUSION_M + 0.02
             && (front.project(p) - anchor_on_front).norm() < 0.15
     };
-    let points = view.grow(6, &is_handle, 0.015);
+    let points = view.grow(search_px, &is_handle, 0.015);
     if points.len() < 8 {
         return Err(err("no handle found at the anchor"));
     }

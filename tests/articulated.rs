@@ -31,6 +31,8 @@ fn geometric_policies_handle_both_hinge_sides_and_drawers() {
         let mut doors = config(task, PolicyKind::Geometric, 16, 8);
         doors.part_filter = PartFilter::Door;
         let (results, _) = run_eval(&doors, &CancelToken::new(), &|_| {}).unwrap();
+        // Regression: a re-grasp at the fingertips once made the approach plan NaN.
+        assert!(results.iter().all(|r| r.error.is_none()), "{:?}", results.iter().find(|r| r.error.is_some()));
         for side in [HingeSide::Left, HingeSide::Right] {
             let on_side: Vec<_> = results.iter().filter(|r| r.hinge_side == Some(side)).collect();
             assert!(!on_side.is_empty(), "no {side:?}-hinged door in the sample");

@@ -56,7 +56,9 @@ impl Plan {
     pub fn at_point(point: &Point3<f64>) -> Self {
         let tcp = Vector3::from(TCP_CAMERA);
         let grasp = Isometry3::translation(point.x - tcp.x, point.y - tcp.y, point.z - tcp.z);
-        let back = grasp.translation.vector.normalize() * 0.06;
+        // Back off along the approach; when the point is already at the fingers (a frozen
+        // anchor), along the optical axis.
+        let back = grasp.translation.vector.try_normalize(1e-9).unwrap_or_else(Vector3::z) * 0.06;
         let pre = Isometry3::translation(
             grasp.translation.x - back.x,
             grasp.translation.y - back.y,
@@ -124,5 +126,32 @@ impl PlannedApproach {
         self.last_command = Some(action.camera_delta());
         self.last_anchor_camera = Some(*anchor);
         (action, phase)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plan_at_the_fingertips_is_finite() {
+        let plan = Plan::at_point(&Point3::from(TCP_CAMERA));
+        for pose in [plan.camera_from_pre, plan.camera_from_grasp] {
+            assert!(pose.translation.vector.iter().all(|x| x.is_finite()));
+        }
+        assert!((plan.camera_from_pre.translation.vector - Vector3::new(0.0, 0.0, -0.06)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_self_mask_covers_the_fingers_only_up_close() {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let mask = self_mask(&k, 1.0);
+        // The right finger at the open aperture, seen at its own depth, is masked...
+        let px = k.project(&Point3::new(0.056, 0.04, 0.155)).unwrap();
+        let (u, v) = px.index().unwrap();
+        assert!(mask(u, v, 0.155));
+        // ... but the same pixel showing something far away is not, nor is the image centre.
+        assert!(!mask(u, v, 0.6));
+        assert!(!mask(112, 112, 0.15));
     }
 }

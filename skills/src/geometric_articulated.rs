@@ -134,7 +134,9 @@ impl FrontPolicy {
         let square = UnitQuaternion::rotation_between(&Vector3::z(), &-normal).unwrap_or_else(UnitQuaternion::identity);
         // A hinged front keeps turning during the step: lead it by as much again, so the pull
         // stays along the arc instead of straining the grip.
-        let turn = square.powf(1.0 + TURN_LEAD);
+        // Scale the rotation vector, not the quaternion: `powf` is NaN for no rotation at all,
+        // which is exactly what a drawer gives.
+        let turn = UnitQuaternion::from_scaled_axis(square.scaled_axis() * (1.0 + TURN_LEAD));
         let goal_tcp = tcp + normal * along_normal_m;
         let camera_from_goal = Isometry3::from_parts(Translation3::from(goal_tcp), turn)
             * Isometry3::from_parts(Translation3::from(-tcp), UnitQuaternion::identity());
@@ -286,5 +288,35 @@ impl ContactPolicy for GeometricClosePolicy {
 
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
         Ok(self.0.act(input))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moving_with_a_square_front_is_finite_and_straight() {
+        // A drawer's front stays square to the camera: no turn at all.
+        let mut p = FrontPolicy::new(Direction::Open);
+        let a = p.move_with_front(&Vector3::new(0.0, 0.0, -1.0), MOVE_STEP_M);
+        assert!(a.0.iter().all(|x| x.is_finite()), "{a:?}");
+        let d = a.camera_delta();
+        assert!(d.rotation.angle() < 1e-12);
+        // The grasp point moves out of the front, towards the camera.
+        assert!((d.translation.vector - Vector3::new(0.0, 0.0, -MOVE_STEP_M)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn moving_with_a_turned_front_turns_the_wrist_about_the_grasp_point() {
+        let mut p = FrontPolicy::new(Direction::Open);
+        let n = Vector3::new(-0.1, 0.0, -1.0).normalize();
+        let a = p.move_with_front(&n, 0.0);
+        let d = a.camera_delta();
+        let tcp = Point3::from(TCP_CAMERA);
+        assert!((d * tcp - tcp).norm() < 1e-9, "the grasp point moved");
+        // Turned towards the front by the measured angle plus the lead.
+        let measured = Vector3::z().angle(&-n);
+        assert!((d.rotation.angle() - measured * (1.0 + TURN_LEAD)).abs() < 1e-9);
     }
 }

@@ -16,7 +16,7 @@ use capstan_sim::{
     PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task,
 };
 use capstan_skills::{
-    ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricClosePolicy, GeometricOpenPolicy,
+    ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricArticulatedPolicy,
     GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
 };
 use capstan_vlm::{OraclePointer, Pointer};
@@ -48,9 +48,9 @@ impl PolicyKind {
         match (self, task) {
             (PolicyKind::Geometric, CapTask::Pick) => Box::new(GeometricPickPolicy::new()),
             (PolicyKind::Expert, CapTask::Pick) => Box::new(PickExpert::new()),
-            (PolicyKind::Geometric, CapTask::Open) => Box::new(GeometricOpenPolicy::new()),
+            (PolicyKind::Geometric, CapTask::Open) => Box::new(GeometricArticulatedPolicy::open()),
             (PolicyKind::Expert, CapTask::Open) => Box::new(ArticulatedExpert::open()),
-            (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricClosePolicy::new()),
+            (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricArticulatedPolicy::close()),
             (PolicyKind::Expert, CapTask::Close) => Box::new(ArticulatedExpert::close()),
         }
     }

@@ -478,31 +478,27 @@ impl SimWorld {
             let (a1, a2) = (anchor_carcass.coords.cast::<f32>(), anchor_part.coords.cast::<f32>());
             #[allow(clippy::cast_possible_truncation)]
             let (range, damping, friction) = (spec.range as f32, spec.damping as f32, spec.friction as f32);
-            match spec.joint {
+            // The joint type fixes the free axis; anchors, range, damping and friction are common.
+            let (mut joint, free) = match spec.joint {
                 PartJoint::Hinge(side) => {
                     let axis = spec.hinge_axis_cabinet(side).cast::<f32>();
-                    let joint = RevoluteJointBuilder::new(rapier3d::math::Vector::new(axis.x, axis.y, axis.z))
-                        .local_anchor1(rapier3d::math::Vector::new(a1.x, a1.y, a1.z))
-                        .local_anchor2(rapier3d::math::Vector::new(a2.x, a2.y, a2.z))
-                        .limits([0.0, range])
-                        .motor_model(MotorModel::ForceBased)
-                        .motor_velocity(0.0, damping)
-                        .motor_max_force(friction)
-                        .contacts_enabled(false);
-                    physics.insert_impulse_joint(carcass, body, joint);
+                    let v = rapier3d::math::Vector::new(axis.x, axis.y, axis.z);
+                    (RevoluteJointBuilder::new(v).build().data, JointAxis::AngX)
                 }
                 PartJoint::Slide => {
-                    let joint = PrismaticJointBuilder::new(rapier3d::math::Vector::new(0.0, -1.0, 0.0))
-                        .local_anchor1(rapier3d::math::Vector::new(a1.x, a1.y, a1.z))
-                        .local_anchor2(rapier3d::math::Vector::new(a2.x, a2.y, a2.z))
-                        .limits([0.0, range])
-                        .motor_model(MotorModel::ForceBased)
-                        .motor_velocity(0.0, damping)
-                        .motor_max_force(friction)
-                        .contacts_enabled(false);
-                    physics.insert_impulse_joint(carcass, body, joint);
+                    let v = rapier3d::math::Vector::new(0.0, -1.0, 0.0);
+                    (PrismaticJointBuilder::new(v).build().data, JointAxis::LinX)
                 }
-            }
+            };
+            joint
+                .set_local_anchor1(rapier3d::math::Vector::new(a1.x, a1.y, a1.z))
+                .set_local_anchor2(rapier3d::math::Vector::new(a2.x, a2.y, a2.z))
+                .set_limits(free, [0.0, range])
+                .set_motor_model(free, MotorModel::ForceBased)
+                .set_motor_velocity(free, 0.0, damping)
+                .set_motor_max_force(free, friction)
+                .set_contacts_enabled(false);
+            physics.insert_impulse_joint(carcass, body, joint);
             parts.push(SimPart {
                 spec: spec.clone(),
                 body,

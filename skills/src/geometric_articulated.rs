@@ -229,61 +229,32 @@ impl FrontPolicy {
     }
 }
 
-/// The unprivileged Open policy.
+/// The unprivileged Open or Close policy.
 #[derive(Debug)]
-pub struct GeometricOpenPolicy(FrontPolicy);
+pub struct GeometricArticulatedPolicy(FrontPolicy);
 
-impl GeometricOpenPolicy {
-    /// A fresh policy.
-    pub fn new() -> Self {
+impl GeometricArticulatedPolicy {
+    /// A policy that opens.
+    pub fn open() -> Self {
         Self(FrontPolicy::new(Direction::Open))
     }
-}
 
-impl Default for GeometricOpenPolicy {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl ContactPolicy for GeometricOpenPolicy {
-    fn name(&self) -> &str {
-        "geometric-open"
-    }
-
-    fn reset(&mut self) {
-        *self = Self::new();
-    }
-
-    fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
-        Ok(self.0.act(input))
-    }
-}
-
-/// The unprivileged Close policy.
-#[derive(Debug)]
-pub struct GeometricClosePolicy(FrontPolicy);
-
-impl GeometricClosePolicy {
-    /// A fresh policy.
-    pub fn new() -> Self {
+    /// A policy that closes.
+    pub fn close() -> Self {
         Self(FrontPolicy::new(Direction::Close))
     }
 }
 
-impl Default for GeometricClosePolicy {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl ContactPolicy for GeometricClosePolicy {
+impl ContactPolicy for GeometricArticulatedPolicy {
     fn name(&self) -> &str {
-        "geometric-close"
+        match self.0.direction {
+            Direction::Open => "geometric-open",
+            Direction::Close => "geometric-close",
+        }
     }
 
     fn reset(&mut self) {
-        *self = Self::new();
+        self.0 = FrontPolicy::new(self.0.direction);
     }
 
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {

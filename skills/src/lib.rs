@@ -9,6 +9,7 @@
 //! - [`PickExpert`]: privileged, reads the target's true pose; validates the physics.
 //! - [`GeometricPickPolicy`]: unprivileged; uses only the anchor, the depth image and the gripper
 //!   state, like a real CAP with a depth camera.
+//! - [`ArticulatedExpert`] and [`GeometricArticulatedPolicy`]: the same pair for Open and Close.
 
 pub mod approach;
 mod articulated_expert;
@@ -25,7 +26,7 @@ pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_CO
 pub use error::{Result, SkillError};
 pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;
-pub use geometric_articulated::{GeometricClosePolicy, GeometricOpenPolicy};
+pub use geometric_articulated::GeometricArticulatedPolicy;
 pub use perception::{
     PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object,
 };

@@ -33,6 +33,37 @@ enum Command {
     Demo(DemoArgs),
     /// Measure simulator and evaluation speed on one worker and print the figures.
     Bench(BenchArgs),
+    /// The planner's tools: their schemas, and checking a tool call by hand.
+    Tools {
+        #[command(subcommand)]
+        command: ToolsCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ToolsCommand {
+    /// Print every tool's JSON Schema in a provider's function-calling form.
+    Schema {
+        /// Provider form: OpenAI strict (also vLLM, llama.cpp, Ollama, ...) or Gemini.
+        #[arg(long, value_enum, default_value_t = SchemaFormat::Openai)]
+        format: SchemaFormat,
+    },
+    /// Validate a tool call as a model would send it, and print the parsed call or the errors the
+    /// model would get back.
+    Check {
+        /// Tool name, e.g. pick.
+        name: String,
+        /// Arguments as a JSON object, e.g. '{"target": "red mug"}'.
+        arguments: String,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SchemaFormat {
+    /// OpenAI Chat Completions tools, strict mode.
+    Openai,
+    /// Gemini functionDeclarations.
+    Gemini,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -332,6 +363,32 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             crate::demo::demo(&config, args.episode, &args.out)
         }
         Command::Bench(args) => bench(&args),
+        Command::Tools { command } => tools(&command),
+    }
+}
+
+fn tools(command: &ToolsCommand) -> Result<ExitCode> {
+    use capstan_tools_schema::{parse_tool_call, render_gemini, render_openai, tool_definitions};
+    match command {
+        ToolsCommand::Schema { format } => {
+            let defs = tool_definitions();
+            let value = match format {
+                SchemaFormat::Openai => render_openai(&defs),
+                SchemaFormat::Gemini => render_gemini(&defs),
+            };
+            println!("{}", serde_json::to_string_pretty(&value)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        ToolsCommand::Check { name, arguments } => match parse_tool_call(name, arguments) {
+            Ok(call) => {
+                println!("{}", serde_json::to_string_pretty(&call)?);
+                Ok(ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                println!("{}", e.model_message());
+                Ok(ExitCode::from(1))
+            }
+        },
     }
 }
 

@@ -113,3 +113,19 @@ fn demo_writes_frames_with_anchor() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn tools_schema_prints_both_forms_and_check_reports_field_errors() {
+    for (format, marker) in [("openai", "\"strict\": true"), ("gemini", "functionDeclarations")] {
+        let o = capstan(&["tools", "schema", "--format", format]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert!(v.is_array() && out.contains(marker), "{out}");
+    }
+    let ok = capstan(&["tools", "check", "pick", r#"{"target": "red mug"}"#]);
+    assert!(ok.status.success());
+    let bad = capstan(&["tools", "check", "pick", r#"{"target": 7}"#]);
+    assert_eq!(bad.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&bad.stdout).contains("pick.target: expected a string"));
+}

@@ -7,11 +7,13 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
+use capstan_agent::eval::{EvalConfig, EvalSummary, PointerKind, PolicyKind, TaskOutcome, VerifierKind, run_eval};
 use capstan_sim::PickSceneConfig;
 use capstan_sim::articulated::ArticulatedSceneConfig;
 use capstan_sim::furniture::PartFilter;
 use capstan_skills::{CancelToken, CapTask};
+use capstan_verifier::RetryPolicy;
+use capstan_vlm::PointingNoise;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -186,6 +188,39 @@ struct SceneArgs {
     /// not as a failure).
     #[arg(long, default_value = "0", value_parser = parse_probability)]
     already_done: f64,
+    /// Attempts per episode: after a failed verdict the robot returns to a perturbed start, points
+    /// again and retries (1 = EgoGym's single try; the paper allows 10).
+    #[arg(long, default_value = "1", value_parser = parse_positive)]
+    attempts: usize,
+    /// Verifier deciding whether to retry.
+    #[arg(long, value_enum, default_value_t = VerifierArg::GroundTruth)]
+    verifier: VerifierArg,
+    /// Noisy verifier: probability of calling a failure a success.
+    #[arg(long = "fp", default_value = "0.1", value_parser = parse_probability)]
+    false_positive_rate: f64,
+    /// Noisy verifier: probability of calling a success a failure.
+    #[arg(long = "fn", default_value = "0.1", value_parser = parse_probability)]
+    false_negative_rate: f64,
+    /// Pointer choosing the contact point: the oracle, or the oracle with a VLM's mistakes.
+    #[arg(long, value_enum, default_value_t = PointerArg::Oracle)]
+    pointer: PointerArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum VerifierArg {
+    /// The simulator's ground truth.
+    GroundTruth,
+    /// Ground truth flipped at the --fp and --fn rates.
+    Noisy,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PointerArg {
+    /// Centre of the target's visible segmentation.
+    Oracle,
+    /// The oracle with 4 px noise and a chance of pointing at a distractor that grows with the
+    /// number of distractors in view.
+    Noisy,
 }
 
 #[derive(Debug, Args)]
@@ -249,6 +284,18 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         policy: scene.policy.into(),
         jobs,
         horizon_steps: scene.horizon,
+        retry: RetryPolicy { max_attempts: scene.attempts, ..RetryPolicy::default() },
+        verifier: match scene.verifier {
+            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
+            VerifierArg::Noisy => VerifierKind::Noisy {
+                false_positive_rate: scene.false_positive_rate,
+                false_negative_rate: scene.false_negative_rate,
+            },
+        },
+        pointer: match scene.pointer {
+            PointerArg::Oracle => PointerKind::Oracle,
+            PointerArg::Noisy => PointerKind::Noisy(PointingNoise::default()),
+        },
         ..defaults
     })
 }
@@ -344,6 +391,16 @@ fn print_summary(s: &EvalSummary) {
             })
             .collect();
         println!("by kind  {}", row.join("  "));
+    }
+    if s.max_attempts > 1 || s.verifier_false_positives + s.verifier_false_negatives > 0 {
+        println!(
+            "attempts: up to {}, mean {:.2}  |  verifier: {} false positives, {} false negatives; {} failed episodes ended on a false positive",
+            s.max_attempts,
+            s.mean_attempts,
+            s.verifier_false_positives,
+            s.verifier_false_negatives,
+            s.failures_from_false_positives
+        );
     }
     if s.errors > 0 {
         println!("episodes ended by an error: {}", s.errors);

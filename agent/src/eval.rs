@@ -6,20 +6,24 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use capstan_robots::Observe;
+use capstan_robots::{Home, Observe};
 use capstan_sim::articulated::{
-    ArticulatedSceneConfig, ArticulatedTask, CloseOutcome, OpenOutcome, articulated_facts, classify_close,
-    classify_open,
+    ArticulatedSceneConfig, ArticulatedTask, CLOSE_SUCCESS_FRACTION, CloseOutcome, OPEN_SUCCESS_FRACTION, OpenOutcome,
+    articulated_facts, classify_close, classify_open,
 };
 use capstan_sim::furniture::{HingeSide, PartFilter};
+use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
 use capstan_sim::{
-    PickOutcome, PickSceneConfig, SimParams, SimRobot, articulated_task, classify_pick, pick_facts, pick_task,
+    PickOutcome, PickSceneConfig, SimParams, SimRobot, SimWorld, articulated_task, classify_pick, pick_facts, pick_task,
 };
 use capstan_skills::{
     ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricArticulatedPolicy,
     GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
 };
-use capstan_vlm::{OraclePointer, Pointer};
+use capstan_verifier::{
+    BetweenAttempts, Check, Evidence, GroundTruthVerifier, Judgement, NoisyVerifier, RetryPolicy, Verdict, Verifier,
+};
+use capstan_vlm::{NoisyOraclePointer, OraclePointer, Pointer, PointingNoise};
 use serde::{Serialize, Serializer};
 
 use crate::{AgentError, Result, wilson_interval};
@@ -56,6 +60,30 @@ impl PolicyKind {
     }
 }
 
+/// Which verifier judges each attempt.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VerifierKind {
+    /// The simulator's ground truth.
+    GroundTruth,
+    /// Ground truth flipped at these rates.
+    Noisy {
+        /// Probability of calling a failure a success.
+        false_positive_rate: f64,
+        /// Probability of calling a success a failure.
+        false_negative_rate: f64,
+    },
+}
+
+/// Which pointer picks the contact point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PointerKind {
+    /// The centre of the target's visible segmentation.
+    Oracle,
+    /// The oracle with a VLM's mistakes.
+    Noisy(PointingNoise),
+}
+
 /// An evaluation run.
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
@@ -81,6 +109,13 @@ pub struct EvalConfig {
     pub horizon_steps: usize,
     /// Simulator parameters.
     pub sim: SimParams,
+    /// Attempts per episode and what happens between them (default: 1 attempt, EgoGym's single
+    /// try).
+    pub retry: RetryPolicy,
+    /// The verifier that decides whether to retry (default: ground truth).
+    pub verifier: VerifierKind,
+    /// The pointer (default: the oracle).
+    pub pointer: PointerKind,
 }
 
 impl EvalConfig {
@@ -99,6 +134,9 @@ impl EvalConfig {
             jobs: 1,
             horizon_steps: 80,
             sim: SimParams::default(),
+            retry: RetryPolicy { max_attempts: 1, between: BetweenAttempts::PerturbStart },
+            verifier: VerifierKind::GroundTruth,
+            pointer: PointerKind::Oracle,
         }
     }
 
@@ -130,6 +168,12 @@ impl EvalConfig {
         }
         if self.horizon_steps == 0 {
             return Err(AgentError::InvalidConfig("the horizon must be at least one step".into()));
+        }
+        if self.retry.max_attempts == 0 {
+            return Err(AgentError::InvalidConfig("at least one attempt is needed".into()));
+        }
+        if let VerifierKind::Noisy { false_positive_rate, false_negative_rate } = self.verifier {
+            NoisyVerifier::new(GroundTruthVerifier, false_positive_rate, false_negative_rate, 0)?;
         }
         match self.task {
             CapTask::Pick => self.pick_scene().validate()?,
@@ -226,8 +270,12 @@ pub struct EpisodeResult {
     pub initial_fraction: Option<f64>,
     /// Open/Close: opening at the end, fraction of the range.
     pub final_fraction: Option<f64>,
-    /// CAP steps executed.
+    /// CAP steps executed, all attempts together.
     pub steps: usize,
+    /// Attempts made.
+    pub attempts: usize,
+    /// The verifier's judgement of each attempt, with the ground truth beside it.
+    pub judgements: Vec<Judgement>,
     /// How the skill ended, if it ran.
     pub status: Option<SkillStatus>,
     /// An error that ended the episode early (pointing or skill), if any.
@@ -249,28 +297,84 @@ impl EpisodeResult {
     }
 }
 
-/// Runs the skill of `config.task` on a robot from its first observation; returns the status,
-/// steps and the error that ended it early, if any.
-fn run_skill(
+/// What the attempts of one episode did.
+#[derive(Debug, Default)]
+struct Attempts {
+    status: Option<SkillStatus>,
+    steps: usize,
+    error: Option<String>,
+    judgements: Vec<Judgement>,
+    attempts: usize,
+}
+
+/// Whether the task holds now, from the simulator: what the ground-truth verifier reports.
+fn task_holds(task: CapTask, world: &SimWorld, target: &str, target_id: u16) -> bool {
+    match task {
+        CapTask::Pick => world.object_states().iter().any(|s| s.id == target_id && s.lift_m > PICK_SUCCESS_LIFT_M),
+        CapTask::Open => world.part_states().iter().any(|s| s.name == target && s.fraction >= OPEN_SUCCESS_FRACTION),
+        CapTask::Close => world.part_states().iter().any(|s| s.name == target && s.fraction <= CLOSE_SUCCESS_FRACTION),
+    }
+}
+
+/// Runs up to `config.retry.max_attempts` attempts of the skill: point, run, verify, and on a
+/// failed verdict go back to a (perturbed) start and try again.
+fn run_attempts(
     robot: &mut SimRobot,
     config: &EvalConfig,
-    pointing_target: &str,
+    seed: u64,
+    (pointing_target, truth_target, target_id): (&str, &str, u16),
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
-) -> (Option<SkillStatus>, usize, Option<String>) {
-    let first = match robot.observe() {
-        Ok(o) => o,
-        Err(e) => return (None, 0, Some(e.to_string())),
+) -> Result<Attempts> {
+    let mut pointer: Box<dyn Pointer> = match config.pointer {
+        PointerKind::Oracle => Box::new(OraclePointer::new()),
+        PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
     };
-    let mut policy = config.policy.build(config.task);
+    let mut verifier: Box<dyn Verifier> = match config.verifier {
+        VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
+        VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
+            GroundTruthVerifier,
+            false_positive_rate,
+            false_negative_rate,
+            seed ^ 0x5eed_0002,
+        )?),
+    };
+    let check = Check::new(config.task.name(), truth_target);
     let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
-    match OraclePointer::new().point(&first, pointing_target) {
-        Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, observer) {
-            Ok(report) => (Some(report.status), report.steps, None),
+    let mut policy = config.policy.build(config.task);
+    let mut out = Attempts::default();
+    for attempt in 1..=config.retry.max_attempts {
+        if cancel.is_cancelled() {
+            break;
+        }
+        out.attempts = attempt;
+        if attempt > 1 {
+            let (side, up) = config.retry.start_offset_m(attempt);
+            robot.set_home_offset(side, up);
+            robot.home()?;
+        }
+        let first = robot.observe()?;
+        let before = first.clone();
+        let (status, steps, error) = match pointer.point(&first, pointing_target) {
+            Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, observer) {
+                Ok(report) => (Some(report.status), report.steps, None),
+                Err(e) => (None, 0, Some(e.to_string())),
+            },
             Err(e) => (None, 0, Some(e.to_string())),
-        },
-        Err(e) => (None, 0, Some(e.to_string())),
+        };
+        (out.status, out.error) = (status, error);
+        out.steps += steps;
+        let after = robot.observe()?;
+        let truth = task_holds(config.task, robot.world(), truth_target, target_id);
+        let judgement =
+            verifier.verify(&check, &Evidence { before: Some(&before), after: &after, ground_truth: Some(truth) })?;
+        let verdict = judgement.verdict;
+        out.judgements.push(judgement);
+        if !config.retry.should_retry(attempt, verdict) {
+            break;
+        }
     }
+    Ok(out)
 }
 
 /// Runs one seeded episode; `observer` sees every step (for demos and recordings).
@@ -303,6 +407,8 @@ pub fn run_episode(
         initial_fraction: None,
         final_fraction: None,
         steps: 0,
+        attempts: 0,
+        judgements: Vec::new(),
         status: None,
         error: None,
         physics_s: 0.0,
@@ -314,14 +420,16 @@ pub fn run_episode(
         CapTask::Pick => {
             let (scene, mut robot) = pick_task(seed, &config.pick_scene(), config.sim.clone())?;
             let target = scene.target();
-            let (status, steps, error) = run_skill(&mut robot, config, &target.name, cancel, observer);
+            let a = run_attempts(&mut robot, config, seed, (&target.name, &target.name, target.id), cancel, observer)?;
             let facts = pick_facts(robot.world(), target.id);
             let outcome = TaskOutcome::Pick(classify_pick(&facts));
             let r = EpisodeResult {
                 max_lift_m: Some(facts.target_max_lift_m),
-                steps,
-                status,
-                error,
+                steps: a.steps,
+                attempts: a.attempts,
+                judgements: a.judgements,
+                status: a.status,
+                error: a.error,
                 ..blank(target.name.clone(), scene.num_distractors(), outcome)
             };
             Ok(timed(&robot, r))
@@ -330,7 +438,8 @@ pub fn run_episode(
             let task = if config.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
             let (scene, mut robot) = articulated_task(seed, &config.articulated_scene(task), config.sim.clone())?;
             let part = scene.target();
-            let (status, steps, error) = run_skill(&mut robot, config, &part.handle_name(), cancel, observer);
+            let a =
+                run_attempts(&mut robot, config, seed, (&part.handle_name(), &part.name, part.id), cancel, observer)?;
             let facts = articulated_facts(robot.world(), &part.name)
                 .ok_or_else(|| AgentError::InvalidConfig(format!("the scene lost its target {:?}", part.name)))?;
             let outcome = match task {
@@ -342,9 +451,11 @@ pub fn run_episode(
                 hinge_side: facts.hinge_side,
                 initial_fraction: Some(facts.initial_fraction),
                 final_fraction: Some(facts.final_fraction),
-                steps,
-                status,
-                error,
+                steps: a.steps,
+                attempts: a.attempts,
+                judgements: a.judgements,
+                status: a.status,
+                error: a.error,
                 ..blank(part.name.clone(), scene.objects.len(), outcome)
             };
             Ok(timed(&robot, r))
@@ -394,6 +505,16 @@ pub struct EvalSummary {
     pub errors: usize,
     /// Mean CAP steps per episode.
     pub mean_steps: f64,
+    /// Attempts allowed per episode.
+    pub max_attempts: usize,
+    /// Mean attempts per episode.
+    pub mean_attempts: f64,
+    /// Verdicts that called a failed attempt a success.
+    pub verifier_false_positives: usize,
+    /// Verdicts that called a successful attempt a failure.
+    pub verifier_false_negatives: usize,
+    /// Failed episodes that stopped because the verifier wrongly said the task was done.
+    pub failures_from_false_positives: usize,
     /// Episodes per wall-clock second.
     pub episodes_per_s: f64,
     /// CAP environment steps per wall-clock second.
@@ -431,6 +552,19 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
     let needed = results.len() - already_done;
     let successes = results.iter().filter(|r| r.success()).count();
     let steps: usize = results.iter().map(|r| r.steps).sum();
+    let attempts: usize = results.iter().map(|r| r.attempts).sum();
+    let wrong = |truth: bool| {
+        results
+            .iter()
+            .flat_map(|r| &r.judgements)
+            .filter(|j| j.is_wrong() == Some(true) && j.ground_truth == Some(truth))
+            .count()
+    };
+    let failures_from_false_positives = results
+        .iter()
+        .filter(|r| !r.success() && !r.outcome.was_already_done())
+        .filter(|r| r.judgements.last().is_some_and(|j| j.verdict == Verdict::Pass && j.ground_truth == Some(false)))
+        .count();
     let (lo, hi) = wilson_interval(successes, needed);
     let wall_s = wall.as_secs_f64().max(1e-9);
     let n = results.len();
@@ -451,6 +585,11 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         by_kind,
         errors: results.iter().filter(|r| r.error.is_some()).count(),
         mean_steps: if n == 0 { 0.0 } else { steps as f64 / n as f64 },
+        max_attempts: config.retry.max_attempts,
+        mean_attempts: if n == 0 { 0.0 } else { attempts as f64 / n as f64 },
+        verifier_false_positives: wrong(false),
+        verifier_false_negatives: wrong(true),
+        failures_from_false_positives,
         episodes_per_s: n as f64 / wall_s,
         env_steps_per_s: steps as f64 / wall_s,
         jobs: config.jobs,

@@ -22,6 +22,9 @@ pub enum AgentError {
     /// Pointing failed.
     #[error(transparent)]
     Pointing(#[from] capstan_vlm::VlmError),
+    /// A verifier failed or was misconfigured.
+    #[error(transparent)]
+    Verifier(#[from] capstan_verifier::VerifierError),
     /// An evaluation configuration is invalid.
     #[error("invalid evaluation configuration: {0}")]
     InvalidConfig(String),

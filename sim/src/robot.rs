@@ -10,6 +10,7 @@ use crate::world::SimWorld;
 pub struct SimRobot {
     world: SimWorld,
     world_from_camera_home: Isometry3<f64>,
+    world_from_camera_start: Isometry3<f64>,
     target_id: Option<u16>,
     stopped: bool,
     actions: u64,
@@ -20,7 +21,25 @@ impl SimRobot {
     /// privileged data).
     pub fn new(world: SimWorld, target_id: Option<u16>) -> Self {
         let world_from_camera_home = world.world_from_camera();
-        Self { world, world_from_camera_home, target_id, stopped: false, actions: 0 }
+        Self {
+            world,
+            world_from_camera_home,
+            world_from_camera_start: world_from_camera_home,
+            target_id,
+            stopped: false,
+            actions: 0,
+        }
+    }
+
+    /// Moves the home pose away from the start pose: `sideways_m` along the start camera's
+    /// horizontal right, `up_m` up in the world (retries start from a perturbed pose, like RUM).
+    pub fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) {
+        let start = self.world_from_camera_start;
+        let right = start.rotation * nalgebra::Vector3::x();
+        let right =
+            nalgebra::Vector3::new(right.x, right.y, 0.0).try_normalize(1e-9).unwrap_or_else(nalgebra::Vector3::x);
+        let shift = right * sideways_m + nalgebra::Vector3::z() * up_m;
+        self.world_from_camera_home = Isometry3::from_parts((start.translation.vector + shift).into(), start.rotation);
     }
 
     /// The simulated world, for evaluators and privileged tools.

@@ -1,5 +1,311 @@
-//! Verifiers that judge whether a skill worked.
+//! Verifiers judge whether a skill did what it was asked, and the retry policy says what to do
+//! when they say no.
 //!
-//! Not built yet: the `Verifier` contract, the ground-truth and noisy verifiers and the retry
-//! policy arrive with the agent. Until then skill success in evaluations is judged by the
-//! simulator's task semantics (`capstan_sim::pick`). This crate exports nothing.
+//! - [`Verifier`]: the contract. A verifier gets the [`Check`] (what should now be true) and the
+//!   [`Evidence`] (observations before and after, and in simulation the ground truth).
+//! - [`GroundTruthVerifier`]: the simulator's answer.
+//! - [`NoisyVerifier`]: wraps another verifier and flips its answers with configured false-positive
+//!   and false-negative rates, to study how a real VLM verifier's mistakes propagate (the paper
+//!   names verifier false positives as the main remaining failure of long-horizon runs).
+//! - [`RetryPolicy`]: a plain value: how many attempts, and what happens between them.
+
+use capstan_robots::Observation;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+/// Errors of verification.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum VerifierError {
+    /// A ground-truth verifier was asked without ground truth (for example on a real robot).
+    #[error("verifier {0} needs simulator ground truth, which this run does not provide")]
+    NoGroundTruth(String),
+    /// A rate or limit is outside its range.
+    #[error("invalid verifier configuration: {0}")]
+    InvalidConfig(String),
+}
+
+/// Result alias for this crate.
+pub type Result<T, E = VerifierError> = std::result::Result<T, E>;
+
+/// What a skill was asked to achieve.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Check {
+    /// The skill ("pick", "open", "close", "drop", "move_base").
+    pub skill: String,
+    /// Its target, by name.
+    pub target: String,
+    /// The question, in words ("is the red mug held and lifted off the table?").
+    pub question: String,
+}
+
+impl Check {
+    /// The check of a skill on a target, with the question a VLM verifier would be asked in the
+    /// style of RUM: did the robot do it, and is it still true in the last frame.
+    pub fn new(skill: &str, target: &str) -> Self {
+        let question = match skill {
+            "pick" => format!("Is the {target} held by the gripper and lifted, in the last frame?"),
+            "open" => format!("Has the robot opened the {target}, and is it open in the last frame?"),
+            "close" => format!("Has the robot closed the {target}, and is it closed in the last frame?"),
+            "drop" => {
+                format!("Has the robot released the object over the {target}, and is it there in the last frame?")
+            }
+            other => format!("Did the robot {other} {target}, and is that true in the last frame?"),
+        };
+        Self { skill: skill.to_string(), target: target.to_string(), question }
+    }
+}
+
+/// What a verifier may look at.
+#[derive(Debug, Clone, Copy)]
+pub struct Evidence<'a> {
+    /// The observation before the skill ran.
+    pub before: Option<&'a Observation>,
+    /// The observation after.
+    pub after: &'a Observation,
+    /// Simulator ground truth of the check, when the run is simulated.
+    pub ground_truth: Option<bool>,
+}
+
+/// A verifier's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[non_exhaustive]
+pub enum Verdict {
+    /// It worked.
+    Pass,
+    /// It did not.
+    Fail,
+    /// The verifier cannot tell.
+    Uncertain,
+}
+
+/// A verdict with its reasons, and the ground truth beside it where there is one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Judgement {
+    /// The answer.
+    pub verdict: Verdict,
+    /// Confidence in it, 0..1.
+    pub confidence: f64,
+    /// Why, in words.
+    pub rationale: String,
+    /// The model's raw answer, if a model gave it.
+    pub raw: Option<String>,
+    /// The simulator's truth, recorded side by side for analytics.
+    pub ground_truth: Option<bool>,
+}
+
+impl Judgement {
+    /// Whether the verdict disagrees with the ground truth (a false positive or negative).
+    pub fn is_wrong(&self) -> Option<bool> {
+        let said = match self.verdict {
+            Verdict::Pass => true,
+            Verdict::Fail => false,
+            Verdict::Uncertain => return None,
+        };
+        self.ground_truth.map(|t| t != said)
+    }
+}
+
+/// Judges whether a check holds.
+pub trait Verifier: Send {
+    /// A short name.
+    fn name(&self) -> &str;
+    /// The judgement of `check` on `evidence`.
+    fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement>;
+}
+
+/// The simulator's ground truth as a verifier.
+#[derive(Debug, Default, Clone)]
+pub struct GroundTruthVerifier;
+
+impl Verifier for GroundTruthVerifier {
+    fn name(&self) -> &str {
+        "ground-truth"
+    }
+
+    fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement> {
+        let truth = evidence.ground_truth.ok_or_else(|| VerifierError::NoGroundTruth(self.name().into()))?;
+        Ok(Judgement {
+            verdict: if truth { Verdict::Pass } else { Verdict::Fail },
+            confidence: 1.0,
+            rationale: format!(
+                "simulator state says the {} {} {}",
+                check.skill,
+                check.target,
+                if truth { "succeeded" } else { "failed" }
+            ),
+            raw: None,
+            ground_truth: Some(truth),
+        })
+    }
+}
+
+/// Flips another verifier's pass/fail answers: a failure is reported as a pass with probability
+/// `false_positive_rate`, a success as a failure with `false_negative_rate`. Seeded.
+#[derive(Debug)]
+pub struct NoisyVerifier<V> {
+    inner: V,
+    false_positive_rate: f64,
+    false_negative_rate: f64,
+    rng: ChaCha8Rng,
+}
+
+impl<V: Verifier> NoisyVerifier<V> {
+    /// Wraps `inner`; rates must be in `[0, 1]`.
+    pub fn new(inner: V, false_positive_rate: f64, false_negative_rate: f64, seed: u64) -> Result<Self> {
+        for (name, r) in [("false-positive", false_positive_rate), ("false-negative", false_negative_rate)] {
+            if !(0.0..=1.0).contains(&r) {
+                return Err(VerifierError::InvalidConfig(format!("{name} rate {r} outside 0..1")));
+            }
+        }
+        Ok(Self { inner, false_positive_rate, false_negative_rate, rng: ChaCha8Rng::seed_from_u64(seed) })
+    }
+}
+
+impl<V: Verifier> Verifier for NoisyVerifier<V> {
+    fn name(&self) -> &str {
+        "noisy"
+    }
+
+    fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement> {
+        let mut j = self.inner.verify(check, evidence)?;
+        // Draw every time, so that the sequence of draws does not depend on the answers.
+        let draw: f64 = self.rng.random();
+        let flipped = match j.verdict {
+            Verdict::Pass if draw < self.false_negative_rate => Some(Verdict::Fail),
+            Verdict::Fail if draw < self.false_positive_rate => Some(Verdict::Pass),
+            _ => None,
+        };
+        if let Some(v) = flipped {
+            j.rationale = format!("{} (flipped by the noise model)", j.rationale);
+            j.verdict = v;
+        }
+        Ok(j)
+    }
+}
+
+/// What happens between two attempts of a skill.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BetweenAttempts {
+    /// Go back to the start pose and point again.
+    ReturnToStart,
+    /// Go back to the start pose moved by the next entry of RUM's schedule (base offsets up to
+    /// ±8 cm, lift ±6 cm), and point again.
+    PerturbStart,
+}
+
+/// The retry policy: a value, not a trait.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RetryPolicy {
+    /// Attempts in all, the first included (default 10, as in the paper).
+    pub max_attempts: usize,
+    /// What happens between attempts (default: perturb the start, like RUM).
+    pub between: BetweenAttempts,
+}
+
+impl Default for RetryPolicy {
+    fn default() -> Self {
+        Self { max_attempts: 10, between: BetweenAttempts::PerturbStart }
+    }
+}
+
+/// RUM's schedule of start offsets (sideways m, up m) for retries, cycled.
+pub const PERTURBATION_SCHEDULE_M: [(f64, f64); 10] = [
+    (0.0, 0.0),
+    (0.04, 0.0),
+    (-0.04, 0.0),
+    (0.0, 0.03),
+    (0.0, -0.03),
+    (0.08, 0.03),
+    (-0.08, 0.03),
+    (0.08, -0.03),
+    (-0.08, -0.03),
+    (0.0, 0.06),
+];
+
+impl RetryPolicy {
+    /// A policy of `max_attempts`, which must be at least 1.
+    pub fn new(max_attempts: usize, between: BetweenAttempts) -> Result<Self> {
+        if max_attempts == 0 {
+            return Err(VerifierError::InvalidConfig("at least one attempt is needed".into()));
+        }
+        Ok(Self { max_attempts, between })
+    }
+
+    /// Whether another attempt follows attempt `attempt` (1-based) judged `verdict`.
+    pub fn should_retry(&self, attempt: usize, verdict: Verdict) -> bool {
+        verdict != Verdict::Pass && attempt < self.max_attempts
+    }
+
+    /// The start offset (sideways, up) in metres for attempt `attempt` (1-based).
+    pub fn start_offset_m(&self, attempt: usize) -> (f64, f64) {
+        match self.between {
+            BetweenAttempts::ReturnToStart => (0.0, 0.0),
+            BetweenAttempts::PerturbStart => {
+                PERTURBATION_SCHEDULE_M[attempt.saturating_sub(1) % PERTURBATION_SCHEDULE_M.len()]
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image};
+
+    fn obs() -> Observation {
+        let k = CameraIntrinsics::iphone_resized(8, 8);
+        let depth = DepthImage { depth_m: Image::filled(8, 8, 1.0), convention: DepthConvention::ZDepth };
+        Observation::new(Image::filled(8, 8, 0), depth, k, nalgebra::Isometry3::identity(), 1.0, 0.0)
+    }
+
+    #[test]
+    fn ground_truth_verifier_reports_the_truth_or_refuses() {
+        let o = obs();
+        let check = Check::new("pick", "red mug");
+        let mut v = GroundTruthVerifier;
+        let j = v.verify(&check, &Evidence { before: None, after: &o, ground_truth: Some(true) }).unwrap();
+        assert_eq!((j.verdict, j.is_wrong()), (Verdict::Pass, Some(false)));
+        assert!(matches!(
+            v.verify(&check, &Evidence { before: None, after: &o, ground_truth: None }),
+            Err(VerifierError::NoGroundTruth(_))
+        ));
+        assert!(check.question.contains("red mug"));
+    }
+
+    #[test]
+    fn noisy_verifier_flips_at_the_configured_rates() {
+        let o = obs();
+        let check = Check::new("open", "top drawer");
+        let mut v = NoisyVerifier::new(GroundTruthVerifier, 0.1, 0.3, 7).unwrap();
+        let n = 20_000;
+        let mut false_pos = 0;
+        let mut false_neg = 0;
+        for i in 0..n {
+            let truth = i % 2 == 0;
+            let j = v.verify(&check, &Evidence { before: None, after: &o, ground_truth: Some(truth) }).unwrap();
+            if j.is_wrong() == Some(true) {
+                if truth { false_neg += 1 } else { false_pos += 1 }
+            }
+        }
+        let fp = f64::from(false_pos) / f64::from(n / 2);
+        let fnr = f64::from(false_neg) / f64::from(n / 2);
+        assert!((fp - 0.1).abs() < 0.015 && (fnr - 0.3).abs() < 0.015, "fp {fp} fn {fnr}");
+        assert!(NoisyVerifier::new(GroundTruthVerifier, 1.5, 0.0, 0).is_err());
+    }
+
+    #[test]
+    fn retry_policy_counts_attempts_and_cycles_the_schedule() {
+        let p = RetryPolicy::default();
+        assert!(p.should_retry(1, Verdict::Fail) && p.should_retry(9, Verdict::Uncertain));
+        assert!(!p.should_retry(10, Verdict::Fail) && !p.should_retry(1, Verdict::Pass));
+        assert_eq!(p.start_offset_m(1), (0.0, 0.0));
+        assert_eq!(p.start_offset_m(11), p.start_offset_m(1));
+        let back = RetryPolicy::new(3, BetweenAttempts::ReturnToStart).unwrap();
+        assert_eq!(back.start_offset_m(2), (0.0, 0.0));
+        assert!(RetryPolicy::new(0, BetweenAttempts::ReturnToStart).is_err());
+    }
+}

@@ -1,10 +1,14 @@
 //! Pointing: turning "where should the robot make contact with X" into a pixel.
 //!
 //! This crate will hold the pointers of each VLM family. For now it ships the simulator's oracle
-//! pointer, the paper's "oracle contact prompt": the centre of the target's visible segmentation.
+//! pointer, the paper's "oracle contact prompt": the centre of the target's visible segmentation,
+//! and a noisy variant that errs like a VLM (pixel noise, the wrong object more often among more
+//! distractors).
 
+mod noisy;
 mod oracle;
 
+pub use noisy::{NoisyOraclePointer, PointingNoise};
 pub use oracle::OraclePointer;
 
 use capstan_robots::{Observation, Pixel};

@@ -1,4 +1,4 @@
-use capstan_robots::{Observation, Pixel};
+use capstan_robots::{Observation, Pixel, SegmentationImage};
 
 use crate::{Pointer, Result, VlmError};
 
@@ -25,36 +25,43 @@ impl Pointer for OraclePointer {
         let id = sim
             .id_named(target)
             .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: sim.names().join(", ") })?;
-        let seg = &sim.segmentation;
-        let (mut su, mut sv, mut n) = (0.0f64, 0.0f64, 0u64);
-        for v in 0..seg.height() {
-            for u in 0..seg.width() {
-                if seg.at(u, v) == Some(id) && observation.depth.valid_at(u, v).is_some() {
-                    su += f64::from(u) + 0.5;
-                    sv += f64::from(v) + 0.5;
-                    n += 1;
-                }
-            }
-        }
-        if n == 0 {
-            return Err(VlmError::NotVisible { name: target.to_string() });
-        }
-        #[allow(clippy::cast_precision_loss)]
-        let (cu, cv) = (su / n as f64, sv / n as f64);
-        let mut best = (f64::MAX, Pixel::new(cu, cv));
-        for v in 0..seg.height() {
-            for u in 0..seg.width() {
-                if seg.at(u, v) == Some(id) && observation.depth.valid_at(u, v).is_some() {
-                    let p = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
-                    let d = (p.u - cu).powi(2) + (p.v - cv).powi(2);
-                    if d < best.0 {
-                        best = (d, p);
-                    }
-                }
-            }
-        }
-        Ok(best.1)
+        visible_centre(observation, &sim.segmentation, id)
+            .ok_or_else(|| VlmError::NotVisible { name: target.to_string() })
     }
+}
+
+/// The centre of an id's visible pixels with valid depth, moved onto the nearest such pixel when
+/// the centre itself falls off the object.
+pub(crate) fn visible_centre(observation: &Observation, seg: &SegmentationImage, id: u16) -> Option<Pixel> {
+    let on = |u: u32, v: u32| seg.at(u, v) == Some(id) && observation.depth.valid_at(u, v).is_some();
+    let (mut su, mut sv, mut n) = (0.0f64, 0.0f64, 0u64);
+    for v in 0..seg.height() {
+        for u in 0..seg.width() {
+            if on(u, v) {
+                su += f64::from(u) + 0.5;
+                sv += f64::from(v) + 0.5;
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    #[allow(clippy::cast_precision_loss)]
+    let (cu, cv) = (su / n as f64, sv / n as f64);
+    let mut best = (f64::MAX, Pixel::new(cu, cv));
+    for v in 0..seg.height() {
+        for u in 0..seg.width() {
+            if on(u, v) {
+                let p = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
+                let d = (p.u - cu).powi(2) + (p.v - cv).powi(2);
+                if d < best.0 {
+                    best = (d, p);
+                }
+            }
+        }
+    }
+    Some(best.1)
 }
 
 #[cfg(test)]

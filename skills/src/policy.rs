@@ -42,7 +42,11 @@ pub struct PolicyInput<'a> {
 
 impl<'a> PolicyInput<'a> {
     /// Builds an input; `frames` is the window, oldest first, newest last.
+    ///
+    /// # Panics
+    /// If `frames` is empty: a policy always sees at least the current frame.
     pub fn new(frames: &'a [&'a PolicyFrame], privileged: Option<&'a PrivilegedView>, step: usize) -> Self {
+        assert!(!frames.is_empty(), "a policy window holds at least the current frame");
         Self { frames, privileged, step }
     }
 

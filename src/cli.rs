@@ -35,11 +35,36 @@ enum Command {
     Demo(DemoArgs),
     /// Measure simulator and evaluation speed on one worker and print the figures.
     Bench(BenchArgs),
+    /// Show the plan the offline planner makes for a request, without moving anything.
+    Plan(PlanArgs),
     /// The planner's tools: their schemas, and checking a tool call by hand.
     Tools {
         #[command(subcommand)]
         command: ToolsCommand,
     },
+}
+
+#[derive(Debug, Args)]
+struct PlanArgs {
+    /// The request, in plain words ("put the red mug on the table").
+    request: String,
+    /// Which generated scene's names to plan against.
+    #[arg(long, value_enum, default_value_t = SceneKindArg::Table)]
+    scene: SceneKindArg,
+    /// Seed of the scene (as in `eval`'s episode 0 of this seed).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write the plan as JSON tool calls.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum SceneKindArg {
+    /// A Pick tabletop: its objects and the table.
+    Table,
+    /// An Open/Close cabinet: its doors, drawers and the objects on it.
+    Cabinet,
 }
 
 #[derive(Debug, Subcommand)]
@@ -421,6 +446,51 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Command::Bench(args) => bench(&args),
         Command::Tools { command } => tools(&command),
+        Command::Plan(args) => plan(&args),
+    }
+}
+
+fn plan(args: &PlanArgs) -> Result<ExitCode> {
+    use capstan_agent::eval::episode_seed;
+    use capstan_agent::planner::{SceneVocabulary, plan};
+    if let Some(p) = &args.json {
+        check_writable(p)?;
+    }
+    let seed = episode_seed(args.seed, 0);
+    let vocab = match args.scene {
+        SceneKindArg::Table => {
+            let scene = capstan_sim::generate_pick_scene(seed, &PickSceneConfig::default())?;
+            SceneVocabulary {
+                objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
+                articulated: Vec::new(),
+                places: vec!["table".into()],
+            }
+        }
+        SceneKindArg::Cabinet => {
+            let config = ArticulatedSceneConfig::new(capstan_sim::articulated::ArticulatedTask::Open);
+            let scene = capstan_sim::articulated::generate_articulated_scene(seed, &config)?;
+            SceneVocabulary {
+                objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
+                articulated: scene.cabinet.parts.iter().map(|p| p.name.clone()).collect(),
+                places: Vec::new(),
+            }
+        }
+    };
+    match plan(&args.request, &vocab) {
+        Ok(calls) => {
+            for (i, c) in calls.iter().enumerate() {
+                let v = serde_json::to_value(c)?;
+                println!("{:>2}. {} {}", i + 1, c.name(), v["arguments"]);
+            }
+            if let Some(p) = &args.json {
+                write_json(p, &serde_json::to_value(&calls)?)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Err(e) => {
+            println!("cannot plan: {e}");
+            Ok(ExitCode::from(1))
+        }
     }
 }
 

@@ -129,3 +129,15 @@ fn tools_schema_prints_both_forms_and_check_reports_field_errors() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stdout).contains("pick.target: expected a string"));
 }
+
+#[test]
+fn plan_shows_steps_or_refuses_naming_the_scene() {
+    let o = capstan(&["plan", "pick up the elephant", "--seed", "3"]);
+    assert_eq!(o.status.code(), Some(1));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("elephant") && out.contains("table"), "{out}");
+    let o = capstan(&["plan", "put everything on the table", "--scene", "table", "--seed", "3"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("1. pick") && out.contains("done"), "{out}");
+}

@@ -1,7 +1,8 @@
-//! The agent layer: for now the episode runner and the EgoGym-style evaluation harness that runs
-//! seeded skill episodes in parallel and summarises them.
+//! The agent layer: the EgoGym-style evaluation harness that runs seeded skill episodes in
+//! parallel (with verifier-driven retries) and summarises them, and the offline planner.
 
 pub mod eval;
+pub mod planner;
 mod stats;
 
 pub use stats::wilson_interval;

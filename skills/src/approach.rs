@@ -72,6 +72,9 @@ impl Plan {
 #[derive(Debug, Clone, Default)]
 pub struct PlannedApproach {
     plan: Option<Plan>,
+    /// Whether the anchor is a world point (tracked) rather than frozen to the gripper: only a
+    /// tracked anchor tells how far the camera really moved.
+    frozen_anchor: bool,
     refined: bool,
     sequence: GraspSequence,
     last_command: Option<Isometry3<f64>>,
@@ -82,6 +85,24 @@ impl PlannedApproach {
     /// An approach driven by `sequence`.
     pub fn new(sequence: GraspSequence) -> Self {
         Self { sequence, ..Self::default() }
+    }
+
+    /// An approach whose anchor is frozen to the gripper (a re-grasp after the gripper closed):
+    /// the plan is carried by the commanded motions alone.
+    #[must_use]
+    pub fn with_frozen_anchor(mut self) -> Self {
+        self.frozen_anchor = true;
+        self
+    }
+
+    /// Starts from a plan made by the caller.
+    pub fn set_plan(&mut self, plan: Plan) {
+        self.plan = Some(plan);
+    }
+
+    /// Whether a plan exists yet.
+    pub fn has_plan(&self) -> bool {
+        self.plan.is_some()
     }
 
     /// The phase of the grasp sequence.
@@ -101,7 +122,7 @@ impl PlannedApproach {
         if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera)
         {
             let inv = cmd.inverse();
-            let drift = anchor - inv * last_anchor;
+            let drift = if self.frozen_anchor { nalgebra::Vector3::zeros() } else { anchor - inv * last_anchor };
             for pose in [&mut plan.camera_from_pre, &mut plan.camera_from_grasp] {
                 *pose = inv * *pose;
                 pose.translation.vector += drift;

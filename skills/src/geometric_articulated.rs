@@ -41,6 +41,15 @@ const LOST_GRIP_M: f64 = 0.03;
 const POINTED_SEARCH_PX: u32 = 6;
 /// How far from the fingertips a slipped handle may show, px.
 const REGRASP_SEARCH_PX: u32 = 45;
+/// A drawer that slips out of the grip after coming out this far has reached its end stop, m.
+const DRAWER_STOP_EVIDENCE_M: f64 = 0.1;
+/// Only a front that has clearly turned (a door) is grasped again after a slip; a drawer's
+/// slip is its end stop, and re-grasping a fully open drawer tends to push it back in, rad.
+const REGRASP_HINGE_EVIDENCE_RAD: f64 = 0.4;
+/// Back-off steps allowed to find a slipped handle again.
+const MAX_REGRASP_SEARCHES: usize = 3;
+/// Back-off per search step, m.
+const REGRASP_BACK_OFF_M: f64 = 0.04;
 /// New grips allowed after the handle slipped out.
 const MAX_REGRASPS: usize = 2;
 /// Extra wrist turn per step, as a share of the measured misalignment.
@@ -68,6 +77,8 @@ struct FrontPolicy {
     stalls: usize,
     missing_front: usize,
     regrasps: usize,
+    /// Back-off steps spent looking for a slipped handle.
+    searches: usize,
     last_command: Option<Isometry3<f64>>,
     last_anchor_camera: Option<Point3<f64>>,
     done: bool,
@@ -89,6 +100,7 @@ impl FrontPolicy {
             stalls: 0,
             missing_front: 0,
             regrasps: 0,
+            searches: 0,
             last_command: None,
             last_anchor_camera: None,
             done: false,
@@ -98,7 +110,8 @@ impl FrontPolicy {
     /// Starts over from the approach, keeping what was pulled so far.
     fn regrasp(&mut self) {
         self.regrasps += 1;
-        self.approach = PlannedApproach::new(GraspSequence::default().closing_to(self.hold()));
+        self.searches = 0;
+        self.approach = PlannedApproach::new(GraspSequence::default().closing_to(self.hold())).with_frozen_anchor();
         self.engaged_steps = 0;
         self.grip_to_front_m = None;
         self.missing_front = 0;
@@ -153,8 +166,24 @@ impl FrontPolicy {
         let anchor = policy_frame::point_cap_to_camera(&frame.anchor_cap);
         if self.approach.phase() != GraspPhase::Close {
             // After a lost grip the anchor is frozen at the fingertips and the handle is near
-            // it, not on it: search wider.
+            // it, not on it: search wider, and back off to see it if the fingers hide it.
             let search = if self.regrasps == 0 { POINTED_SEARCH_PX } else { REGRASP_SEARCH_PX };
+            if self.regrasps > 0 && !self.approach.has_plan() {
+                match Self::plan(input, &anchor, search) {
+                    Some(plan) => self.approach.set_plan(plan),
+                    None if self.searches < MAX_REGRASP_SEARCHES => {
+                        self.searches += 1;
+                        return CapAction::from_camera_delta(
+                            &Isometry3::translation(0.0, 0.0, -REGRASP_BACK_OFF_M),
+                            1.0,
+                        );
+                    }
+                    None => {
+                        self.done = true;
+                        return Self::stop();
+                    }
+                }
+            }
             let (action, phase) = self.approach.next(&anchor, &mut || Self::plan(input, &anchor, search));
             if phase != GraspPhase::Close {
                 return action;
@@ -192,8 +221,11 @@ impl FrontPolicy {
                     return Self::stop();
                 }
                 if gap > grip + LOST_GRIP_M {
-                    // The handle slipped out: let go, find it again and take a new grip.
-                    if self.regrasps >= MAX_REGRASPS {
+                    // The handle slipped out. A drawer pulled this far has hit its end stop:
+                    // done. Otherwise let go, find the handle again and take a new grip.
+                    let clearly_hinged = self.turned_rad >= REGRASP_HINGE_EVIDENCE_RAD;
+                    if self.regrasps >= MAX_REGRASPS || (!clearly_hinged && self.travelled_m >= DRAWER_STOP_EVIDENCE_M)
+                    {
                         self.done = true;
                         return Self::stop();
                     }

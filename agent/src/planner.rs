@@ -496,6 +496,19 @@ mod tests {
         names(&plan(request, &kitchen()).unwrap_or_else(|e| panic!("{request:?}: {e}")))
     }
 
+    /// Every object of the kitchen, one after the other, into the bin.
+    const ALL_INTO_BIN: &[&str] = &[
+        "pick yellow bag of coffee beans",
+        "drop bin",
+        "pick red mug",
+        "drop bin",
+        "pick blue box",
+        "drop bin",
+        "pick green ball",
+        "drop bin",
+        "done",
+    ];
+
     #[test]
     fn at_least_twenty_five_phrasings() {
         let cases: &[(&str, &[&str])] = &[
@@ -536,34 +549,8 @@ mod tests {
                     "done",
                 ],
             ),
-            (
-                "put all the objects on the table into the bin",
-                &[
-                    "pick yellow bag of coffee beans",
-                    "drop bin",
-                    "pick red mug",
-                    "drop bin",
-                    "pick blue box",
-                    "drop bin",
-                    "pick green ball",
-                    "drop bin",
-                    "done",
-                ],
-            ),
-            (
-                "clear the table into the bin",
-                &[
-                    "pick yellow bag of coffee beans",
-                    "drop bin",
-                    "pick red mug",
-                    "drop bin",
-                    "pick blue box",
-                    "drop bin",
-                    "pick green ball",
-                    "drop bin",
-                    "done",
-                ],
-            ),
+            ("put all the objects on the table into the bin", ALL_INTO_BIN),
+            ("clear the table into the bin", ALL_INTO_BIN),
             ("go to the kitchen counter", &["move_base kitchen counter", "done"]),
             ("turn left and then look", &["move_base turn 1.57", "look", "done"]),
             ("move forward 0.5 m", &["move_base forward 0.5", "done"]),

@@ -2,7 +2,7 @@ use capstan_robots::{Observation, Pixel};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::oracle::visible_centre;
+use crate::oracle::{ground_truth_id, visible_centre};
 use crate::{Pointer, Result, VlmError};
 
 /// How a simulated VLM errs when pointing.
@@ -63,10 +63,7 @@ impl Pointer for NoisyOraclePointer {
     }
 
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel> {
-        let sim = observation.privileged().ok_or(VlmError::NoGroundTruth)?;
-        let target_id = sim
-            .id_named(target)
-            .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: sim.names().join(", ") })?;
+        let (sim, target_id) = ground_truth_id(observation, target)?;
         // Distractors: other loose objects in view.
         let visible: Vec<u16> = sim
             .objects

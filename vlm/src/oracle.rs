@@ -1,4 +1,4 @@
-use capstan_robots::{Observation, Pixel, SegmentationImage};
+use capstan_robots::{Observation, Pixel, PrivilegedSimData, SegmentationImage};
 
 use crate::{Pointer, Result, VlmError};
 
@@ -21,13 +21,19 @@ impl Pointer for OraclePointer {
     }
 
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel> {
-        let sim = observation.privileged().ok_or(VlmError::NoGroundTruth)?;
-        let id = sim
-            .id_named(target)
-            .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: sim.names().join(", ") })?;
+        let (sim, id) = ground_truth_id(observation, target)?;
         visible_centre(observation, &sim.segmentation, id)
             .ok_or_else(|| VlmError::NotVisible { name: target.to_string() })
     }
+}
+
+/// The simulator ground truth of an observation and the segmentation id of a named target.
+pub(crate) fn ground_truth_id<'a>(observation: &'a Observation, target: &str) -> Result<(&'a PrivilegedSimData, u16)> {
+    let sim = observation.privileged().ok_or(VlmError::NoGroundTruth)?;
+    let id = sim
+        .id_named(target)
+        .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: sim.names().join(", ") })?;
+    Ok((sim, id))
 }
 
 /// The centre of an id's visible pixels with valid depth, moved onto the nearest such pixel when

@@ -51,6 +51,20 @@ pub enum Error {
     /// The robot backend failed.
     #[error("robot backend error: {0}")]
     Backend(String),
+    /// A URDF could not be read or does not hold the asked chain.
+    #[error("URDF: {0}")]
+    Urdf(String),
+    /// A kinematics call was given inconsistent input.
+    #[error("kinematics: {0}")]
+    Kinematics(String),
+    /// IK did not reach the target: out of reach, or beyond the joint limits.
+    #[error("target unreachable: {position_error_m:.4} m and {rotation_error_rad:.4} rad left after IK")]
+    Unreachable {
+        /// Remaining position error, m.
+        position_error_m: f64,
+        /// Remaining orientation error, rad.
+        rotation_error_rad: f64,
+    },
     /// The robot was stopped and refuses motion until it is homed.
     #[error("robot is stopped; home it before commanding motion")]
     Stopped,

@@ -7,6 +7,7 @@
 //! - [`CameraIntrinsics`]: pinhole projection and deprojection with an explicit [`DepthConvention`].
 //! - [`ContactAnchor`]: the contact point, deprojected once and tracked as the camera moves.
 //! - [`policy_frame`]: CAP's policy frame (x left, y forward, z down) and its conversions.
+//! - [`kinematics`]: serial chains from URDF with FK, Jacobian and damped least-squares IK.
 //!
 //! Frames follow `a_from_b` naming (`p_a = a_from_b * p_b`); the world is z-up and the camera frame
 //! is OpenCV optical (x right, y down, z forward). Gripper aperture: 0 = closed, 1 = open.
@@ -16,6 +17,7 @@ mod camera;
 mod command;
 mod error;
 mod image;
+pub mod kinematics;
 mod observation;
 pub mod policy_frame;
 mod traits;

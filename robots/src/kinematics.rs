@@ -1,0 +1,300 @@
+//! Serial-chain kinematics from URDF: forward kinematics, the geometric Jacobian and a damped
+//! least-squares IK with joint limits.
+//!
+//! Written on nalgebra rather than taken from `k`: `k` 0.32 pins nalgebra 0.30 and urdf-rs 0.9,
+//! which would put two nalgebras in the graph (see DEPENDENCIES.md).
+//!
+//! URDF semantics: `T_joint = Trans(xyz) * Rz(yaw) * Ry(pitch) * Rx(roll) * Motion(axis, q)`.
+
+use nalgebra::{DMatrix, DVector, Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+
+use crate::{Error, Result};
+
+/// How a joint moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum JointKind {
+    /// Rigid.
+    Fixed,
+    /// Rotation about the axis, within limits (radians).
+    Revolute,
+    /// Rotation about the axis, unlimited.
+    Continuous,
+    /// Translation along the axis, within limits (metres).
+    Prismatic,
+}
+
+/// One joint of a chain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainJoint {
+    /// Joint name from the URDF.
+    pub name: String,
+    /// How it moves.
+    pub kind: JointKind,
+    /// Pose of the joint frame in the parent link frame.
+    pub parent_from_joint: Isometry3<f64>,
+    /// Unit axis in the joint frame.
+    pub axis: Unit<Vector3<f64>>,
+    /// Lower and upper limit (radians or metres); infinite for continuous joints.
+    pub limits: (f64, f64),
+}
+
+impl ChainJoint {
+    fn motion(&self, q: f64) -> Isometry3<f64> {
+        match self.kind {
+            JointKind::Fixed => Isometry3::identity(),
+            JointKind::Revolute | JointKind::Continuous => {
+                Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&self.axis, q))
+            }
+            JointKind::Prismatic => {
+                Isometry3::from_parts(Translation3::from(self.axis.into_inner() * q), UnitQuaternion::identity())
+            }
+        }
+    }
+
+    /// Whether the joint moves.
+    pub fn is_movable(&self) -> bool {
+        self.kind != JointKind::Fixed
+    }
+}
+
+/// A serial chain from a base link to a tip link.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chain {
+    /// Base link name.
+    pub base_link: String,
+    /// Tip link name.
+    pub tip_link: String,
+    /// Joints from the base to the tip, fixed ones included.
+    pub joints: Vec<ChainJoint>,
+}
+
+fn origin(pose: &urdf_rs::Pose) -> Isometry3<f64> {
+    let (x, y, z) = (pose.xyz[0], pose.xyz[1], pose.xyz[2]);
+    let (roll, pitch, yaw) = (pose.rpy[0], pose.rpy[1], pose.rpy[2]);
+    // nalgebra's from_euler_angles(roll, pitch, yaw) is Rz(yaw) * Ry(pitch) * Rx(roll), as URDF.
+    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
+}
+
+impl Chain {
+    /// Parses URDF text and extracts the chain from `base_link` to `tip_link`.
+    pub fn from_urdf_str(urdf: &str, base_link: &str, tip_link: &str) -> Result<Self> {
+        let robot = urdf_rs::read_from_string(urdf).map_err(|e| Error::Urdf(e.to_string()))?;
+        Self::from_robot(&robot, base_link, tip_link)
+    }
+
+    /// Reads a URDF file and extracts the chain from `base_link` to `tip_link`.
+    pub fn from_urdf_file(path: &std::path::Path, base_link: &str, tip_link: &str) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| Error::Urdf(format!("cannot read {}: {e}", path.display())))?;
+        Self::from_urdf_str(&text, base_link, tip_link)
+    }
+
+    fn from_robot(robot: &urdf_rs::Robot, base_link: &str, tip_link: &str) -> Result<Self> {
+        let known = |l: &str| robot.links.iter().any(|k| k.name == l);
+        for l in [base_link, tip_link] {
+            if !known(l) {
+                return Err(Error::Urdf(format!("no link named {l:?} in robot {:?}", robot.name)));
+            }
+        }
+        let mut joints = Vec::new();
+        let mut link = tip_link.to_string();
+        while link != base_link {
+            let j = robot.joints.iter().find(|j| j.child.link == link).ok_or_else(|| {
+                Error::Urdf(format!("{tip_link:?} does not descend from {base_link:?}: {link:?} has no parent joint"))
+            })?;
+            if joints.len() > robot.joints.len() {
+                return Err(Error::Urdf("the joint tree has a cycle".into()));
+            }
+            let kind = match j.joint_type {
+                urdf_rs::JointType::Fixed => JointKind::Fixed,
+                urdf_rs::JointType::Revolute => JointKind::Revolute,
+                urdf_rs::JointType::Continuous => JointKind::Continuous,
+                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+                ref other => {
+                    return Err(Error::Urdf(format!(
+                        "joint {:?} is {other:?}, which a serial chain cannot use",
+                        j.name
+                    )));
+                }
+            };
+            let axis = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
+            let axis =
+                Unit::try_new(axis, 1e-12).ok_or_else(|| Error::Urdf(format!("joint {:?} has a zero axis", j.name)))?;
+            let limits = match kind {
+                JointKind::Continuous | JointKind::Fixed => (f64::NEG_INFINITY, f64::INFINITY),
+                _ => (j.limit.lower, j.limit.upper),
+            };
+            joints.push(ChainJoint { name: j.name.clone(), kind, parent_from_joint: origin(&j.origin), axis, limits });
+            link.clone_from(&j.parent.link);
+        }
+        joints.reverse();
+        Ok(Self { base_link: base_link.into(), tip_link: tip_link.into(), joints })
+    }
+
+    /// Names of the movable joints, base to tip: the order of joint vectors.
+    pub fn joint_names(&self) -> Vec<&str> {
+        self.joints.iter().filter(|j| j.is_movable()).map(|j| j.name.as_str()).collect()
+    }
+
+    /// Number of movable joints.
+    pub fn dof(&self) -> usize {
+        self.joints.iter().filter(|j| j.is_movable()).count()
+    }
+
+    fn check_len(&self, q: &[f64]) -> Result<()> {
+        if q.len() == self.dof() {
+            Ok(())
+        } else {
+            Err(Error::Kinematics(format!("{} joint values given, the chain has {}", q.len(), self.dof())))
+        }
+    }
+
+    /// The tip pose in the base frame for movable-joint values `q` (base to tip).
+    pub fn forward(&self, q: &[f64]) -> Result<Isometry3<f64>> {
+        self.check_len(q)?;
+        Ok(self.frames(q).last().map_or_else(Isometry3::identity, |(t, _)| *t))
+    }
+
+    /// After each joint: the pose of the joint's child frame in the base, and whether it moves.
+    fn frames(&self, q: &[f64]) -> Vec<(Isometry3<f64>, bool)> {
+        let mut t = Isometry3::identity();
+        let mut qi = q.iter();
+        self.joints
+            .iter()
+            .map(|j| {
+                let v = if j.is_movable() { *qi.next().unwrap_or(&0.0) } else { 0.0 };
+                t *= j.parent_from_joint * j.motion(v);
+                (t, j.is_movable())
+            })
+            .collect()
+    }
+
+    /// The 6 x n geometric Jacobian of the tip (rows: linear velocity, angular velocity, base frame).
+    pub fn jacobian(&self, q: &[f64]) -> Result<DMatrix<f64>> {
+        self.check_len(q)?;
+        let frames = self.frames(q);
+        let tip = frames.last().map_or_else(Isometry3::identity, |(t, _)| *t).translation.vector;
+        let mut jac = DMatrix::zeros(6, self.dof());
+        let mut col = 0;
+        for (joint, (frame, movable)) in self.joints.iter().zip(&frames) {
+            if !movable {
+                continue;
+            }
+            let axis = frame.rotation * joint.axis.into_inner();
+            let (lin, ang) = match joint.kind {
+                JointKind::Prismatic => (axis, Vector3::zeros()),
+                _ => (axis.cross(&(tip - frame.translation.vector)), axis),
+            };
+            jac.fixed_view_mut::<3, 1>(0, col).copy_from(&lin);
+            jac.fixed_view_mut::<3, 1>(3, col).copy_from(&ang);
+            col += 1;
+        }
+        Ok(jac)
+    }
+
+    /// Limits of the movable joints.
+    pub fn limits(&self) -> Vec<(f64, f64)> {
+        self.joints.iter().filter(|j| j.is_movable()).map(|j| j.limits).collect()
+    }
+}
+
+/// Settings of [`solve_ik`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IkParams {
+    /// Position tolerance, m (default 1e-4).
+    pub tolerance_m: f64,
+    /// Orientation tolerance, rad (default 1e-3).
+    pub tolerance_rad: f64,
+    /// Iterations (default 200).
+    pub max_iterations: usize,
+    /// Damping of the least-squares step (default 0.05).
+    pub damping: f64,
+}
+
+impl Default for IkParams {
+    fn default() -> Self {
+        Self { tolerance_m: 1e-4, tolerance_rad: 1e-3, max_iterations: 200, damping: 0.05 }
+    }
+}
+
+/// Damped least-squares IK from `seed`, clamping every step to the joint limits. Returns the
+/// joint values, or [`Error::Unreachable`] with the remaining error when it does not converge
+/// (the target is out of reach or needs joints beyond their limits).
+pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &IkParams) -> Result<Vec<f64>> {
+    chain.check_len(seed)?;
+    let limits = chain.limits();
+    let mut q: Vec<f64> = seed.iter().zip(&limits).map(|(v, (lo, hi))| v.clamp(*lo, *hi)).collect();
+    let (mut pos_err, mut rot_err) = (f64::MAX, f64::MAX);
+    for _ in 0..params.max_iterations {
+        let current = chain.forward(&q)?;
+        let dp = target.translation.vector - current.translation.vector;
+        let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
+        (pos_err, rot_err) = (dp.norm(), dr.norm());
+        if pos_err < params.tolerance_m && rot_err < params.tolerance_rad {
+            return Ok(q);
+        }
+        let e = DVector::from_column_slice(&[dp.x, dp.y, dp.z, dr.x, dr.y, dr.z]);
+        let j = chain.jacobian(&q)?;
+        let lambda2 = params.damping * params.damping;
+        let jjt = &j * j.transpose() + DMatrix::identity(6, 6) * lambda2;
+        let Some(step) = jjt.lu().solve(&e).map(|y| j.transpose() * y) else {
+            return Err(Error::Kinematics("singular step in IK".into()));
+        };
+        for (i, v) in q.iter_mut().enumerate() {
+            let (lo, hi) = limits[i];
+            *v = (*v + step[i]).clamp(lo, hi);
+        }
+    }
+    Err(Error::Unreachable { position_error_m: pos_err, rotation_error_rad: rot_err })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_LINK: &str = r#"<robot name="planar">
+      <link name="base"/><link name="l1"/><link name="l2"/><link name="tip"/>
+      <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+        <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+      <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="1 0 0"/><axis xyz="0 0 1"/>
+        <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+      <joint name="fixed_tip" type="fixed"><parent link="l2"/><child link="tip"/><origin xyz="1 0 0"/></joint>
+    </robot>"#;
+
+    #[test]
+    fn planar_arm_forward_and_jacobian() {
+        let c = Chain::from_urdf_str(TWO_LINK, "base", "tip").unwrap();
+        assert_eq!(c.joint_names(), ["j1", "j2"]);
+        let t = c.forward(&[std::f64::consts::FRAC_PI_2, 0.0]).unwrap();
+        assert!((t.translation.vector - Vector3::new(0.0, 2.0, 0.0)).norm() < 1e-12);
+        // Jacobian against finite differences.
+        let q = [0.3, -0.7];
+        let j = c.jacobian(&q).unwrap();
+        for k in 0..2 {
+            let mut qp = q;
+            qp[k] += 1e-7;
+            let d = (c.forward(&qp).unwrap().translation.vector - c.forward(&q).unwrap().translation.vector) / 1e-7;
+            assert!((d - j.fixed_view::<3, 1>(0, k).into_owned()).norm() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn ik_reaches_a_reachable_target_and_reports_an_unreachable_one() {
+        let c = Chain::from_urdf_str(TWO_LINK, "base", "tip").unwrap();
+        let target = c.forward(&[0.4, 0.9]).unwrap();
+        let q = solve_ik(&c, &target, &[0.0, 0.1], &IkParams::default()).unwrap();
+        let reached = c.forward(&q).unwrap();
+        assert!((reached.translation.vector - target.translation.vector).norm() < 1e-4);
+        let far = Isometry3::translation(5.0, 0.0, 0.0);
+        assert!(matches!(solve_ik(&c, &far, &[0.0, 0.0], &IkParams::default()), Err(Error::Unreachable { .. })));
+    }
+
+    #[test]
+    fn broken_urdf_and_wrong_links_are_clear_errors() {
+        assert!(matches!(Chain::from_urdf_str("<robot", "a", "b"), Err(Error::Urdf(_))));
+        let e = Chain::from_urdf_str(TWO_LINK, "base", "nowhere").unwrap_err();
+        assert!(e.to_string().contains("nowhere"));
+        let c = Chain::from_urdf_str(TWO_LINK, "base", "tip").unwrap();
+        assert!(matches!(c.forward(&[0.0]), Err(Error::Kinematics(_))));
+    }
+}

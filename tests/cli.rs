@@ -141,3 +141,25 @@ fn plan_shows_steps_or_refuses_naming_the_scene() {
     assert!(o.status.success(), "{out}");
     assert!(out.contains("1. pick") && out.contains("done"), "{out}");
 }
+
+#[test]
+fn robots_fk_and_ik_on_a_reference_urdf() {
+    let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/robots/xarm6.urdf");
+    let o =
+        capstan(&["robots", "fk", urdf, "--base", "link_base", "--link", "link_eef", "--joints", "0,0.2,-0.3,0,0.5,0"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let fk: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let p: Vec<f64> = fk["pose"]["position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let q: Vec<f64> = fk["pose"]["quaternion_xyzw"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let pose = format!("{},{},{},{},{},{},{}", p[0], p[1], p[2], q[0], q[1], q[2], q[3]);
+    let o = capstan(&["robots", "ik", urdf, "--base", "link_base", "--link", "link_eef", "--pose", &pose]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    // Bad input: wrong joint count, a missing file, an unreachable pose.
+    let o = capstan(&["robots", "fk", urdf, "--base", "link_base", "--link", "link_eef", "--joints", "0,0"]);
+    assert!(!o.status.success() && stderr(&o).contains("joint values given"), "{}", stderr(&o));
+    let o = capstan(&["robots", "fk", "/no/such.urdf", "--base", "a", "--link", "b"]);
+    assert!(!o.status.success() && stderr(&o).contains("cannot read"), "{}", stderr(&o));
+    let o = capstan(&["robots", "ik", urdf, "--base", "link_base", "--link", "link_eef", "--pose", "5,0,0,0,0,0,1"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("unreachable"));
+}

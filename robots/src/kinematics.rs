@@ -201,6 +201,9 @@ impl Chain {
 /// Settings of [`solve_ik`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IkParams {
+    /// Extra attempts from pseudo-random starts within the limits when the seed does not
+    /// converge (default 8). The starts are derived from the target, so results are repeatable.
+    pub restarts: usize,
     /// Position tolerance, m (default 1e-4).
     pub tolerance_m: f64,
     /// Orientation tolerance, rad (default 1e-3).
@@ -213,17 +216,67 @@ pub struct IkParams {
 
 impl Default for IkParams {
     fn default() -> Self {
-        Self { tolerance_m: 1e-4, tolerance_rad: 1e-3, max_iterations: 200, damping: 0.05 }
+        Self { restarts: 8, tolerance_m: 1e-4, tolerance_rad: 1e-3, max_iterations: 200, damping: 0.05 }
     }
 }
 
-/// Damped least-squares IK from `seed`, clamping every step to the joint limits. Returns the
-/// joint values, or [`Error::Unreachable`] with the remaining error when it does not converge
-/// (the target is out of reach or needs joints beyond their limits).
+/// Damped least-squares IK from `seed`, clamping every step to the joint limits, with
+/// [`IkParams::restarts`] further tries from other starts. Returns the joint values, or
+/// [`Error::Unreachable`] with the smallest remaining error when no try converges (the target is
+/// out of reach or needs joints beyond their limits).
 pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &IkParams) -> Result<Vec<f64>> {
     chain.check_len(seed)?;
     let limits = chain.limits();
-    let mut q: Vec<f64> = seed.iter().zip(&limits).map(|(v, (lo, hi))| v.clamp(*lo, *hi)).collect();
+    // Starts for the restarts: a tiny generator seeded by the target, so a call is repeatable.
+    let t = target.translation.vector;
+    let mut state = (t.x.to_bits() ^ t.y.to_bits().rotate_left(21) ^ t.z.to_bits().rotate_left(42)) | 1;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        #[allow(clippy::cast_precision_loss)]
+        let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+        u
+    };
+    let mut best = Error::Unreachable { position_error_m: f64::MAX, rotation_error_rad: f64::MAX };
+    for attempt in 0..=params.restarts {
+        let start: Vec<f64> = if attempt == 0 {
+            seed.to_vec()
+        } else {
+            limits
+                .iter()
+                .map(|(lo, hi)| {
+                    let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
+                    lo + (hi - lo) * uniform()
+                })
+                .collect()
+        };
+        match solve_from(chain, target, &start, &limits, params) {
+            Ok(q) => return Ok(q),
+            Err(Error::Unreachable { position_error_m, rotation_error_rad }) => {
+                if let Error::Unreachable { position_error_m: p, .. } = best
+                    && position_error_m < p
+                {
+                    best = Error::Unreachable { position_error_m, rotation_error_rad };
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Err(best)
+}
+
+/// Step limit of one IK iteration per joint (radians or metres): large steps overshoot.
+const MAX_IK_STEP: f64 = 0.4;
+
+fn solve_from(
+    chain: &Chain,
+    target: &Isometry3<f64>,
+    seed: &[f64],
+    limits: &[(f64, f64)],
+    params: &IkParams,
+) -> Result<Vec<f64>> {
+    let mut q: Vec<f64> = seed.iter().zip(limits).map(|(v, (lo, hi))| v.clamp(*lo, *hi)).collect();
     let (mut pos_err, mut rot_err) = (f64::MAX, f64::MAX);
     for _ in 0..params.max_iterations {
         let current = chain.forward(&q)?;
@@ -240,9 +293,11 @@ pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &I
         let Some(step) = jjt.lu().solve(&e).map(|y| j.transpose() * y) else {
             return Err(Error::Kinematics("singular step in IK".into()));
         };
+        let largest = step.amax();
+        let scale = if largest > MAX_IK_STEP { MAX_IK_STEP / largest } else { 1.0 };
         for (i, v) in q.iter_mut().enumerate() {
             let (lo, hi) = limits[i];
-            *v = (*v + step[i]).clamp(lo, hi);
+            *v = (*v + scale * step[i]).clamp(lo, hi);
         }
     }
     Err(Error::Unreachable { position_error_m: pos_err, rotation_error_rad: rot_err })

@@ -7,6 +7,8 @@
 //! - [`CameraIntrinsics`]: pinhole projection and deprojection with an explicit [`DepthConvention`].
 //! - [`ContactAnchor`]: the contact point, deprojected once and tracked as the camera moves.
 //! - [`policy_frame`]: CAP's policy frame (x left, y forward, z down) and its conversions.
+//! - [`safety`]: a workspace box, Cartesian speed limits and a latching e-stop, as a wrapper.
+//! - [`DummyRobot`]: a test double that records commands.
 //! - [`kinematics`]: serial chains from URDF with FK, Jacobian and damped least-squares IK.
 //!
 //! Frames follow `a_from_b` naming (`p_a = a_from_b * p_b`); the world is z-up and the camera frame
@@ -15,16 +17,19 @@
 mod anchor;
 mod camera;
 mod command;
+mod dummy;
 mod error;
 mod image;
 pub mod kinematics;
 mod observation;
 pub mod policy_frame;
+pub mod safety;
 mod traits;
 
 pub use anchor::{ContactAnchor, DepthSample, deproject_pixel_robust};
 pub use camera::{CameraIntrinsics, DepthConvention, Pixel};
 pub use command::{CapAction, EndEffectorCommand};
+pub use dummy::DummyRobot;
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
 pub use observation::{ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedSimData};

@@ -579,7 +579,24 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
     config.validate()?;
     let cancel = cancel_on_ctrl_c();
     let bar = progress(args.episodes, config.task.name());
-    let (results, summary) = run_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    // Episodes are appended to FILE.episodes.jsonl as they finish, so a crash loses none of them.
+    let stream = match &args.json {
+        Some(p) => Some(std::sync::Mutex::new(
+            File::create(p.with_extension("episodes.jsonl"))
+                .with_context(|| format!("cannot write next to {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let on_done = |done: usize, episode: Option<&capstan_agent::eval::EpisodeResult>| {
+        bar.set_position(done as u64);
+        if let (Some(stream), Some(e)) = (&stream, episode)
+            && let (Ok(mut f), Ok(line)) = (stream.lock(), serde_json::to_string(e))
+        {
+            // A failed write only costs the stream; the summary is still written at the end.
+            let _ = writeln!(f, "{line}").and_then(|()| f.flush());
+        }
+    };
+    let (results, summary) = run_eval(&config, &cancel, &on_done)?;
     bar.finish_and_clear();
     print_summary(&summary);
     if let Some(p) = &args.json {
@@ -599,7 +616,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     config.validate()?;
     let cancel = cancel_on_ctrl_c();
     let bar = progress(args.episodes, "bench");
-    let (results, summary) = run_eval(&config, &cancel, &|done| bar.set_position(done as u64))?;
+    let (results, summary) = run_eval(&config, &cancel, &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     let frames: u64 = results.iter().map(|r| r.frames).sum();
     let physics_steps: u64 = results.iter().map(|r| r.physics_steps).sum();

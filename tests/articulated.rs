@@ -15,7 +15,7 @@ fn config(task: CapTask, policy: PolicyKind, episodes: usize, seed: u64) -> Eval
 fn experts_open_and_close_doors_and_drawers() {
     for task in [CapTask::Open, CapTask::Close] {
         let (results, summary) =
-            run_eval(&config(task, PolicyKind::Expert, 12, 3), &CancelToken::new(), &|_| {}).unwrap();
+            run_eval(&config(task, PolicyKind::Expert, 12, 3), &CancelToken::new(), &|_, _| {}).unwrap();
         assert!(summary.success_rate >= 0.9, "{task:?} expert {:.2}: {results:?}", summary.success_rate);
         assert!(
             summary.by_kind.contains_key("door") && summary.by_kind.contains_key("drawer"),
@@ -30,7 +30,7 @@ fn geometric_policies_handle_both_hinge_sides_and_drawers() {
     for task in [CapTask::Open, CapTask::Close] {
         let mut doors = config(task, PolicyKind::Geometric, 16, 8);
         doors.part_filter = PartFilter::Door;
-        let (results, _) = run_eval(&doors, &CancelToken::new(), &|_| {}).unwrap();
+        let (results, _) = run_eval(&doors, &CancelToken::new(), &|_, _| {}).unwrap();
         // Regression: a re-grasp at the fingertips once made the approach plan NaN.
         assert!(results.iter().all(|r| r.error.is_none()), "{:?}", results.iter().find(|r| r.error.is_some()));
         for side in [HingeSide::Left, HingeSide::Right] {
@@ -41,7 +41,7 @@ fn geometric_policies_handle_both_hinge_sides_and_drawers() {
         }
         let mut drawers = config(task, PolicyKind::Geometric, 8, 9);
         drawers.part_filter = PartFilter::Drawer;
-        let (_, summary) = run_eval(&drawers, &CancelToken::new(), &|_| {}).unwrap();
+        let (_, summary) = run_eval(&drawers, &CancelToken::new(), &|_, _| {}).unwrap();
         assert!(summary.success_rate >= 0.75, "{task:?} drawers {:.2}", summary.success_rate);
     }
 }
@@ -51,7 +51,7 @@ fn an_already_done_task_is_reported_as_such_not_as_a_failure() {
     for (task, label) in [(CapTask::Open, "already_open"), (CapTask::Close, "already_closed")] {
         let mut cfg = config(task, PolicyKind::Geometric, 4, 5);
         cfg.already_done_probability = 1.0;
-        let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+        let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
         assert!(results.iter().all(|r| r.outcome.label() == label), "{results:?}");
         assert_eq!(summary.already_done, 4);
         assert_eq!(summary.failure_modes[label], 4);

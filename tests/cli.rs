@@ -81,6 +81,13 @@ fn eval_writes_the_json_summary() {
     assert_eq!(v["ci95"].as_array().unwrap().len(), 2);
     assert_eq!(v["failure_modes"].as_object().unwrap().len(), 6);
     assert_eq!(v["episodes_detail"].as_array().unwrap().len(), 3);
+    // Every episode was also streamed as it finished.
+    let stream = std::fs::read_to_string(dir.join("pick.episodes.jsonl")).unwrap();
+    assert_eq!(stream.lines().count(), 3);
+    for line in stream.lines() {
+        let e: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert!(e["outcome"].is_string());
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -46,9 +46,9 @@ fn different_seeds_give_different_episodes() {
 #[test]
 fn results_do_not_depend_on_the_number_of_workers() {
     let mut cfg = common::config(PolicyKind::Geometric, 6, (0, 4), 11);
-    let (one, s1) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (one, s1) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     cfg.jobs = 2;
-    let (two, s2) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (two, s2) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     let strip = |v: &[capstan_agent::eval::EpisodeResult]| {
         v.iter().map(|r| (r.index, r.seed, r.outcome, r.max_lift_m.map(f64::to_bits), r.steps)).collect::<Vec<_>>()
     };
@@ -62,7 +62,7 @@ fn a_cancelled_eval_returns_what_finished_and_says_so() {
     let cfg = common::config(PolicyKind::Expert, 50, (0, 0), 1);
     let cancel = CancelToken::new();
     let c = cancel.clone();
-    let (results, summary) = run_eval(&cfg, &cancel, &move |done| {
+    let (results, summary) = run_eval(&cfg, &cancel, &move |done, _| {
         if done == 2 {
             c.cancel();
         }

@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Vector3};
 #[test]
 fn expert_lifts_objects_by_friction() {
     let cfg = common::config(PolicyKind::Expert, 16, (0, 0), 21);
-    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(summary.success_rate >= 0.9, "expert success {:.2}: {results:?}", summary.success_rate);
     // The post-grasp lift raises the gripper 12 cm; a firmly held object follows most of it.
     let mut lifts: Vec<f64> = results.iter().filter(|r| r.success()).filter_map(|r| r.max_lift_m).collect();
@@ -26,7 +26,7 @@ fn expert_lifts_objects_by_friction() {
 #[test]
 fn geometric_policy_with_oracle_contact_picks_most_targets() {
     let cfg = common::config(PolicyKind::Geometric, 16, (0, 4), 5);
-    let (_, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (_, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(summary.success_rate >= 0.6, "geometric success {:.2}", summary.success_rate);
 }
 

@@ -23,8 +23,8 @@ fn noisy_pointer(attempts: usize) -> capstan_agent::eval::EvalConfig {
 
 #[test]
 fn retries_recover_from_bad_contact_points() {
-    let (_, one) = run_eval(&noisy_pointer(1), &CancelToken::new(), &|_| {}).unwrap();
-    let (results, five) = run_eval(&noisy_pointer(5), &CancelToken::new(), &|_| {}).unwrap();
+    let (_, one) = run_eval(&noisy_pointer(1), &CancelToken::new(), &|_, _| {}).unwrap();
+    let (results, five) = run_eval(&noisy_pointer(5), &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(five.success_rate > one.success_rate, "retries {:.2} vs single {:.2}", five.success_rate, one.success_rate);
     assert!(five.mean_attempts > 1.0);
     for r in &results {
@@ -39,7 +39,7 @@ fn retries_recover_from_bad_contact_points() {
 fn a_verifier_that_always_says_yes_stops_retries_and_is_blamed() {
     let mut cfg = noisy_pointer(5);
     cfg.verifier = VerifierKind::Noisy { false_positive_rate: 1.0, false_negative_rate: 0.0 };
-    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(results.iter().all(|r| r.attempts == 1));
     let failed = results.iter().filter(|r| !r.success()).count();
     assert_eq!(summary.failures_from_false_positives, failed);
@@ -51,7 +51,7 @@ fn a_verifier_that_always_says_no_uses_every_attempt() {
     let mut cfg = noisy_pointer(3);
     cfg.episodes = 3;
     cfg.verifier = VerifierKind::Noisy { false_positive_rate: 0.0, false_negative_rate: 1.0 };
-    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_| {}).unwrap();
+    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(results.iter().all(|r| r.attempts == 3), "{results:?}");
     assert_eq!(summary.failures_from_false_positives, 0);
 }

@@ -599,12 +599,14 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
 }
 
 /// Runs an evaluation over `config.jobs` threads. `on_done` is called after each episode (from
-/// worker threads) with the number finished so far. Cancelling stops scheduling new episodes and
-/// cancels running ones; the episodes finished before are returned, ordered by index.
+/// worker threads, in completion order) with the number finished so far and the episode's result
+/// (`None` if it failed to run), so callers can show progress and save results as they come.
+/// Cancelling stops scheduling new episodes and cancels running ones; the episodes finished
+/// before are returned, ordered by index.
 pub fn run_eval(
     config: &EvalConfig,
     cancel: &CancelToken,
-    on_done: &(dyn Fn(usize) + Sync),
+    on_done: &(dyn Fn(usize, Option<&EpisodeResult>) + Sync),
 ) -> Result<(Vec<EpisodeResult>, EvalSummary)> {
     config.validate()?;
     let start = Instant::now();
@@ -627,8 +629,8 @@ pub fn run_eval(
                     if cancel.is_cancelled() {
                         break;
                     }
+                    on_done(finished.fetch_add(1, Ordering::SeqCst) + 1, r.as_ref().ok());
                     slots.lock().expect("no worker panics while holding the lock")[i] = Some(r);
-                    on_done(finished.fetch_add(1, Ordering::SeqCst) + 1);
                 }
             });
         }

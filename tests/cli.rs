@@ -151,7 +151,16 @@ fn plan_shows_steps_or_refuses_naming_the_scene() {
 
 #[test]
 fn robots_fk_and_ik_on_a_reference_urdf() {
-    let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/robots/xarm6.urdf");
+    let dir = std::env::var("CAPSTAN_REFERENCE_DIR")
+        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/robots").to_string());
+    let urdf_path = format!("{dir}/xarm6.urdf");
+    if !std::path::Path::new(&urdf_path).exists() {
+        // CI always has the reference files beside the checkout.
+        assert!(std::env::var_os("CI").is_none(), "reference URDF missing at {urdf_path}");
+        eprintln!("SKIPPED: reference URDF not found at {urdf_path}; set CAPSTAN_REFERENCE_DIR");
+        return;
+    }
+    let urdf = urdf_path.as_str();
     let o =
         capstan(&["robots", "fk", urdf, "--base", "link_base", "--link", "link_eef", "--joints", "0,0.2,-0.3,0,0.5,0"]);
     assert!(o.status.success(), "{}", stderr(&o));

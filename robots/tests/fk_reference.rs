@@ -10,10 +10,18 @@ use capstan_robots::kinematics::Chain;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde_json::Value;
 
-fn reference_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/robots");
-    assert!(dir.join("fk_cases.json").exists(), "reference kinematics missing at {}", dir.display());
-    dir
+/// The reference kinematics: `$CAPSTAN_REFERENCE_DIR`, or `shared/reference/robots` beside the
+/// checkout. Missing is a failure under CI (which always has them) and a loud skip elsewhere.
+fn reference_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("CAPSTAN_REFERENCE_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/robots"));
+    if dir.join("fk_cases.json").exists() {
+        return Some(dir);
+    }
+    assert!(std::env::var_os("CI").is_none(), "reference kinematics missing at {}", dir.display());
+    eprintln!("SKIPPED: reference kinematics not found at {}; set CAPSTAN_REFERENCE_DIR", dir.display());
+    None
 }
 
 fn pose(v: &Value) -> Isometry3<f64> {
@@ -49,7 +57,7 @@ fn root_link(urdf: &str) -> String {
 
 #[test]
 fn forward_kinematics_matches_the_reference_cases() {
-    let dir = reference_dir();
+    let Some(dir) = reference_dir() else { return };
     let cases: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("fk_cases.json")).unwrap()).unwrap();
     let mut checked = 0;
     let (mut worst_m, mut worst_rad) = (0.0f64, 0.0f64);
@@ -83,7 +91,7 @@ fn forward_kinematics_matches_the_reference_cases() {
 
 #[test]
 fn stretch_arm_segments_add_up() {
-    let dir = reference_dir();
+    let Some(dir) = reference_dir() else { return };
     let urdf = std::fs::read_to_string(dir.join("stretch3.urdf")).unwrap();
     let c = Chain::from_urdf_str(&urdf, "virtual_base", "link_grasp_center").unwrap();
     let names = c.joint_names();

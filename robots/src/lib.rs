@@ -32,7 +32,9 @@ pub use command::{CapAction, EndEffectorCommand};
 pub use dummy::DummyRobot;
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
-pub use observation::{ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedSimData};
+pub use observation::{
+    ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace, PrivilegedSimData,
+};
 pub use traits::{EndEffector, Gripper, Home, Observe, Robot, Stop};
 
 /// Re-exported linear algebra types, so that downstream crates agree on one nalgebra.

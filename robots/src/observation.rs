@@ -70,6 +70,21 @@ pub struct PrivilegedSimData {
     pub target_id: Option<u16>,
     /// Doors and drawers.
     pub articulations: Vec<PrivilegedArticulation>,
+    /// Fixed places things can be put ("bin").
+    pub places: Vec<PrivilegedPlace>,
+}
+
+/// Ground truth about a fixed place.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrivilegedPlace {
+    /// Segmentation id.
+    pub id: u16,
+    /// Name ("bin").
+    pub name: String,
+    /// Lower corner of its bounding box, world, m.
+    pub world_aabb_min_m: Point3<f64>,
+    /// Upper corner, m.
+    pub world_aabb_max_m: Point3<f64>,
 }
 
 impl PrivilegedSimData {
@@ -90,6 +105,9 @@ impl PrivilegedSimData {
 
     /// The segmentation id of a named object, door, drawer or handle.
     pub fn id_named(&self, name: &str) -> Option<u16> {
+        if let Some(p) = self.places.iter().find(|p| p.name == name) {
+            return Some(p.id);
+        }
         self.object_named(name).map(|o| o.id).or_else(|| {
             self.articulations.iter().find_map(|a| {
                 if a.name == name {
@@ -110,6 +128,7 @@ impl PrivilegedSimData {
             names.push(&a.name);
             names.push(&a.handle_name);
         }
+        names.extend(self.places.iter().map(|p| p.name.as_str()));
         names
     }
 }

@@ -123,6 +123,7 @@ impl ArticulatedScene {
             floor_material: self.floor_material,
             objects: &self.objects,
             cabinet: Some(&self.cabinet),
+            bin: None,
             world_from_camera_start: self.world_from_camera_start,
             lighting: self.lighting,
         }

@@ -16,6 +16,8 @@ pub const TABLE_ID: u16 = 2;
 pub const GRIPPER_ID: u16 = 3;
 /// Segmentation id of a cabinet's carcass.
 pub const CARCASS_ID: u16 = 4;
+/// Segmentation id of the bin.
+pub const BIN_ID: u16 = 5;
 /// Segmentation id of the first movable object.
 pub const FIRST_OBJECT_ID: u16 = 10;
 
@@ -30,11 +32,56 @@ pub struct PickSceneConfig {
     pub start_jitter_horizontal_m: f64,
     /// Range of the start height, metres (default 0.11, as in the paper).
     pub start_jitter_vertical_m: f64,
+    /// Whether a bin stands on the floor next to the table (default false).
+    pub with_bin: bool,
 }
 
 impl Default for PickSceneConfig {
     fn default() -> Self {
-        Self { distractors_min: 0, distractors_max: 4, start_jitter_horizontal_m: 0.16, start_jitter_vertical_m: 0.11 }
+        Self {
+            distractors_min: 0,
+            distractors_max: 4,
+            start_jitter_horizontal_m: 0.16,
+            start_jitter_vertical_m: 0.11,
+            with_bin: false,
+        }
+    }
+}
+
+/// An open-topped bin standing on the floor, named "bin".
+#[derive(Debug, Clone)]
+pub struct BinSpec {
+    /// Centre of its bottom, on the floor, m.
+    pub bottom_center_m: Point3<f64>,
+    /// Half the inner width (x) and depth (y), m.
+    pub inner_half_m: (f64, f64),
+    /// Height of the walls, m.
+    pub height_m: f64,
+    /// Wall thickness, m.
+    pub wall_m: f64,
+    /// Look.
+    pub material: Material,
+}
+
+impl BinSpec {
+    /// The bin's walls and bottom as boxes (centre, half extents), world frame.
+    pub fn boxes(&self) -> Vec<(Point3<f64>, Vector3<f64>)> {
+        let c = self.bottom_center_m;
+        let (hx, hy) = self.inner_half_m;
+        let (h, t) = (self.height_m, self.wall_m);
+        vec![
+            (c + Vector3::new(0.0, 0.0, t / 2.0), Vector3::new(hx + t, hy + t, t / 2.0)),
+            (c + Vector3::new(hx + t / 2.0, 0.0, h / 2.0), Vector3::new(t / 2.0, hy + t, h / 2.0)),
+            (c + Vector3::new(-hx - t / 2.0, 0.0, h / 2.0), Vector3::new(t / 2.0, hy + t, h / 2.0)),
+            (c + Vector3::new(0.0, hy + t / 2.0, h / 2.0), Vector3::new(hx, t / 2.0, h / 2.0)),
+            (c + Vector3::new(0.0, -hy - t / 2.0, h / 2.0), Vector3::new(hx, t / 2.0, h / 2.0)),
+        ]
+    }
+
+    /// Whether a point is inside the bin (within its walls, below its rim), world frame.
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        let d = p - self.bottom_center_m;
+        d.x.abs() < self.inner_half_m.0 && d.y.abs() < self.inner_half_m.1 && d.z > 0.0 && d.z < self.height_m
     }
 }
 
@@ -109,6 +156,8 @@ pub struct PickScene {
     pub world_from_camera_start: Isometry3<f64>,
     /// Lighting.
     pub lighting: Lighting,
+    /// A bin next to the table, if asked for.
+    pub bin: Option<BinSpec>,
 }
 
 impl PickScene {
@@ -119,6 +168,7 @@ impl PickScene {
             floor_material: self.floor_material,
             objects: &self.objects,
             cabinet: None,
+            bin: self.bin.as_ref(),
             world_from_camera_start: self.world_from_camera_start,
             lighting: self.lighting,
         }
@@ -231,7 +281,23 @@ pub fn generate_pick_scene(seed: u64, config: &PickSceneConfig) -> Result<PickSc
         ambient: rng.random_range(0.25..0.45),
         background: random_color(&mut rng),
     };
-    Ok(PickScene { seed, table, floor_material, objects, target_index: 0, world_from_camera_start, lighting })
+    // The bin draws from its own generator, so that asking for one changes nothing else.
+    let bin = config.with_bin.then(|| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xb1_0000_0000);
+        let inner = (rng.random_range(0.11..0.15), rng.random_range(0.11..0.15));
+        BinSpec {
+            bottom_center_m: Point3::new(
+                table.half_extents_m.x + inner.0 + 0.08,
+                target_xy.1 + rng.random_range(-0.08..0.08),
+                0.0,
+            ),
+            inner_half_m: inner,
+            height_m: rng.random_range(0.28..0.38),
+            wall_m: 0.012,
+            material: surface_material(&mut rng),
+        }
+    });
+    Ok(PickScene { seed, table, floor_material, objects, target_index: 0, world_from_camera_start, lighting, bin })
 }
 
 #[cfg(test)]

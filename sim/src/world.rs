@@ -1,7 +1,7 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
 use capstan_robots::{
-    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject,
+    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
     PrivilegedSimData,
 };
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -14,7 +14,7 @@ use crate::furniture::{CabinetSpec, HandleKind, PartJoint, PartSpec};
 use crate::mesh::Mesh;
 use crate::render::Lighting;
 use crate::render::{Frame, Material, RenderItem, Renderer};
-use crate::scene::{CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
+use crate::scene::{BIN_ID, BinSpec, CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
 use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_pose64, to_rapier_vec};
 
 /// Physical parameters of the floating CAP gripper and of the stepping.
@@ -79,6 +79,7 @@ const USER_FINGER_LEFT: u128 = 2;
 const USER_FINGER_RIGHT: u128 = 3;
 const USER_PALM: u128 = 4;
 const USER_CARCASS: u128 = 5;
+const USER_BIN: u128 = 6;
 const USER_OBJECT_BASE: u128 = 100;
 /// Part `i`'s front and box are `USER_PART_BASE + 2i`, its handle `+ 1`.
 const USER_PART_BASE: u128 = 1000;
@@ -102,6 +103,8 @@ pub struct WorldSpec<'a> {
     pub objects: &'a [PlacedObject],
     /// A cabinet, if the scene has one.
     pub cabinet: Option<&'a CabinetSpec>,
+    /// A bin, if the scene has one.
+    pub bin: Option<&'a BinSpec>,
     /// Start pose of the wrist camera.
     pub world_from_camera_start: Isometry3<f64>,
     /// Lighting.
@@ -204,6 +207,7 @@ pub struct SimWorld {
     physics: PhysicsWorld,
     objects: Vec<SimObject>,
     parts: Vec<SimPart>,
+    bin: Option<BinSpec>,
     gripper: GripperBodies,
     /// Fixed scenery drawn every frame: the table, the carcass.
     statics: Vec<(Mesh, Isometry3<f32>, Material, u16)>,
@@ -272,6 +276,24 @@ impl SimWorld {
             statics.push((Mesh::cuboid(th), table_pose.cast::<f32>(), t.material, TABLE_ID));
         }
         let parts = scene.cabinet.map(|c| Self::build_cabinet(&mut physics, c, &mut statics)).unwrap_or_default();
+        if let Some(bin) = scene.bin {
+            let body = physics.insert_body(RigidBodyBuilder::fixed());
+            let mut mesh = Mesh::default();
+            for (c, h) in bin.boxes() {
+                #[allow(clippy::cast_possible_truncation)]
+                let (cf, hf) = (c.cast::<f32>(), h.cast::<f32>());
+                physics.colliders.insert_with_parent(
+                    ColliderBuilder::cuboid(hf.x, hf.y, hf.z)
+                        .translation(rapier3d::math::Vector::new(cf.x, cf.y, cf.z))
+                        .friction(0.6)
+                        .user_data(USER_BIN),
+                    body,
+                    &mut physics.bodies,
+                );
+                mesh.append(&Mesh::cuboid(hf), &Isometry3::translation(cf.x, cf.y, cf.z));
+            }
+            statics.push((mesh, Isometry3::identity(), bin.material, BIN_ID));
+        }
         let mut objects = Vec::with_capacity(scene.objects.len());
         for (i, o) in scene.objects.iter().enumerate() {
             let shape = crate::objects::collider_shape(&o.model);
@@ -306,6 +328,7 @@ impl SimWorld {
             objects,
             gripper,
             parts,
+            bin: scene.bin.cloned(),
             statics,
             touched_carcass: false,
             floor_mesh: Mesh::quad(6.0, 6.0),
@@ -556,6 +579,15 @@ impl SimWorld {
                 }
             })
             .collect()
+    }
+
+    /// Whether the object with segmentation id `id` is inside the bin now.
+    pub fn object_in_bin(&self, id: u16) -> bool {
+        let Some(bin) = &self.bin else { return false };
+        self.objects
+            .iter()
+            .find(|o| o.id == id)
+            .is_some_and(|o| bin.contains(&Point3::from(from_rapier_vec(self.physics.bodies[o.body].center_of_mass()))))
     }
 
     /// Whether a finger touched the fixed carcass this episode.
@@ -875,7 +907,17 @@ impl SimWorld {
                 }
             })
             .collect();
-        PrivilegedSimData { segmentation, objects, target_id, articulations }
+        let places = self
+            .bin
+            .iter()
+            .map(|b| {
+                let boxes = b.boxes();
+                let lo = boxes.iter().fold(Point3::new(f64::MAX, f64::MAX, f64::MAX), |acc, (c, h)| acc.inf(&(c - h)));
+                let hi = boxes.iter().fold(Point3::new(f64::MIN, f64::MIN, f64::MIN), |acc, (c, h)| acc.sup(&(c + h)));
+                PrivilegedPlace { id: BIN_ID, name: "bin".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
+            })
+            .collect();
+        PrivilegedSimData { segmentation, objects, target_id, articulations, places }
     }
 }
 

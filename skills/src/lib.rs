@@ -10,9 +10,11 @@
 //! - [`GeometricPickPolicy`]: unprivileged; uses only the anchor, the depth image and the gripper
 //!   state, like a real CAP with a depth camera.
 //! - [`ArticulatedExpert`] and [`GeometricArticulatedPolicy`]: the same pair for Open and Close.
+//! - [`run_drop`]: the scripted Drop (carry over a pointed place, open, retract).
 
 pub mod approach;
 mod articulated_expert;
+mod drop;
 mod error;
 mod expert;
 mod geometric;
@@ -23,6 +25,7 @@ mod policy;
 pub mod runner;
 
 pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND};
+pub use drop::{DropConfig, DropReport, release_point, run_drop};
 pub use error::{Result, SkillError};
 pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;

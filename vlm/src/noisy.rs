@@ -120,7 +120,13 @@ mod tests {
         let depth = DepthImage { depth_m: Image::filled(64, 48, 0.5), convention: DepthConvention::ZDepth };
         let k = CameraIntrinsics::iphone_resized(64, 48);
         Observation::new(Image::filled(64, 48, 0), depth, k, Isometry3::identity(), 1.0, 0.0).with_privileged(
-            PrivilegedSimData { segmentation: seg, objects, target_id: Some(10), articulations: vec![] },
+            PrivilegedSimData {
+                segmentation: seg,
+                objects,
+                target_id: Some(10),
+                articulations: vec![],
+                places: vec![],
+            },
         )
     }
 

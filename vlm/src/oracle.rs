@@ -98,7 +98,13 @@ mod tests {
             world_aabb_max_m: Point3::new(0.04, 0.03, 0.1),
         };
         Observation::new(Image::filled(40, 30, 0), depth, k, Isometry3::identity(), 1.0, 0.0).with_privileged(
-            PrivilegedSimData { segmentation: seg, objects: vec![obj], target_id: Some(12), articulations: Vec::new() },
+            PrivilegedSimData {
+                segmentation: seg,
+                objects: vec![obj],
+                target_id: Some(12),
+                articulations: Vec::new(),
+                places: Vec::new(),
+            },
         )
     }
 

@@ -1,0 +1,132 @@
+//! The scripted Drop skill: carry the held object over a place, open, and move back up.
+//!
+//! Scripted skills are not contact-anchored policies: they may use the robot's own camera pose
+//! (kinematics), as the paper's scripted Drop does. The place comes from a pointed pixel.
+
+use capstan_robots::{CameraIntrinsics, EndEffectorCommand, Observation, Pixel, Robot, deproject_pixel_robust};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::grasp::{TCP_CAMERA, tcp_clamped_action};
+use crate::runner::CancelToken;
+use crate::{Result, SkillError};
+
+/// Height above the higher of start and goal at which the object is carried across, m.
+const TRAVEL_CLEARANCE_M: f64 = 0.05;
+/// Largest carrying motion per step, m.
+const CARRY_STEP_M: f64 = 0.035;
+
+/// Settings of [`run_drop`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DropConfig {
+    /// Release height of the grasp point above the highest surface near the place, m (default 0.12).
+    pub release_above_m: f64,
+    /// Most steps to reach the release pose (default 60).
+    pub max_motion_steps: usize,
+    /// Steps spent opening (default 2).
+    pub open_steps: usize,
+    /// Height to move back up after releasing, m (default 0.1).
+    pub retract_m: f64,
+}
+
+impl Default for DropConfig {
+    fn default() -> Self {
+        Self { release_above_m: 0.12, max_motion_steps: 60, open_steps: 2, retract_m: 0.1 }
+    }
+}
+
+/// What a Drop did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[non_exhaustive]
+pub struct DropReport {
+    /// Steps executed.
+    pub steps: usize,
+    /// Whether the release pose was reached before opening.
+    pub reached_release_pose: bool,
+    /// Where the object was released (grasp point), world frame.
+    pub released_at_m: [f64; 3],
+}
+
+/// The release point for a pointed pixel: the highest surface within `radius_m` (horizontally) of
+/// the deprojected point, so that a bin's rim and not its bottom sets the height.
+pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> Result<Point3<f64>> {
+    let k: &CameraIntrinsics = &observation.intrinsics;
+    let (p_camera, _) = deproject_pixel_robust(k, &observation.depth, pixel, 6, 0.0)
+        .map_err(|e| SkillError::BadContact(e.to_string()))?;
+    let wfc = observation.world_from_camera;
+    let centre = wfc * p_camera;
+    let mut top = centre.z;
+    for v in (0..k.height).step_by(2) {
+        for u in (0..k.width).step_by(2) {
+            if let Some(d) = observation.depth.valid_at(u, v) {
+                let p = wfc
+                    * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
+                if (p.xy() - centre.xy()).norm() < radius_m {
+                    top = top.max(p.z);
+                }
+            }
+        }
+    }
+    Ok(Point3::new(centre.x, centre.y, top))
+}
+
+/// Carries the held object so that the grasp point is `release_above_m` over `place_world` (or
+/// releases where it is, if `None`), opens and moves back up.
+pub fn run_drop(
+    robot: &mut dyn Robot,
+    place_world: Option<Point3<f64>>,
+    config: &DropConfig,
+    cancel: &CancelToken,
+) -> Result<DropReport> {
+    let mut steps = 0;
+    let mut reached = place_world.is_none();
+    if let Some(place) = place_world {
+        let goal_tcp = place + Vector3::z() * config.release_above_m;
+        // Up, across, then down: a straight line from a table to a bin beside it goes through the
+        // table's edge.
+        let start_tcp = robot.observe()?.world_from_camera * Point3::from(TCP_CAMERA);
+        let travel_z = start_tcp.z.max(goal_tcp.z) + TRAVEL_CLEARANCE_M;
+        let waypoints =
+            [Point3::new(start_tcp.x, start_tcp.y, travel_z), Point3::new(goal_tcp.x, goal_tcp.y, travel_z), goal_tcp];
+        let mut next = 0;
+        for _ in 0..config.max_motion_steps {
+            if cancel.is_cancelled() {
+                robot.stop()?;
+                break;
+            }
+            let wfc = robot.observe()?.world_from_camera;
+            let tcp = wfc * Point3::from(TCP_CAMERA);
+            while next < waypoints.len() && (waypoints[next] - tcp).norm() < 0.01 {
+                next += 1;
+            }
+            if next == waypoints.len() {
+                reached = true;
+                break;
+            }
+            // Keep the orientation; put the grasp point on the waypoint, slowly enough that the
+            // object stays in the fingers.
+            let offset = waypoints[next] - tcp;
+            let offset = if offset.norm() > CARRY_STEP_M { offset * (CARRY_STEP_M / offset.norm()) } else { offset };
+            let goal = Isometry3::from_parts(Translation3::from(wfc.translation.vector + offset), wfc.rotation);
+            let action = tcp_clamped_action(&(wfc.inverse() * goal), 0.0);
+            robot.command_end_effector(&action.to_command())?;
+            steps += 1;
+        }
+    }
+    let released_at = robot.observe()?.world_from_camera * Point3::from(TCP_CAMERA);
+    for _ in 0..config.open_steps {
+        robot.command_end_effector(&EndEffectorCommand::hold(1.0))?;
+        steps += 1;
+    }
+    let up = robot.observe()?.world_from_camera.rotation.inverse() * Vector3::new(0.0, 0.0, config.retract_m);
+    robot.command_end_effector(&EndEffectorCommand {
+        camera_from_target_camera: Isometry3::from_parts(Translation3::from(up), nalgebra::UnitQuaternion::identity()),
+        gripper: 1.0,
+    })?;
+    steps += 1;
+    Ok(DropReport {
+        steps,
+        reached_release_pose: reached,
+        released_at_m: [released_at.x, released_at.y, released_at.z],
+    })
+}

@@ -70,7 +70,6 @@ pub fn run(command: &RobotsCommand) -> Result<ExitCode> {
         }
         RobotsCommand::IkBench { chain: args, targets, seed } => {
             let c = chain(args)?;
-            let limits = c.limits();
             // A small deterministic generator keeps the benchmark free of extra dependencies.
             let mut state = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
             let mut uniform = || {
@@ -79,15 +78,7 @@ pub fn run(command: &RobotsCommand) -> Result<ExitCode> {
                 let u = (state >> 11) as f64 / (1u64 << 53) as f64;
                 u
             };
-            let mut sample = || -> Vec<f64> {
-                limits
-                    .iter()
-                    .map(|(lo, hi)| {
-                        let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
-                        lo + (hi - lo) * uniform()
-                    })
-                    .collect()
-            };
+            let mut sample = || c.sample_configuration(&mut uniform);
             let mut times_us = Vec::with_capacity(*targets);
             let mut ok = 0usize;
             for _ in 0..*targets {

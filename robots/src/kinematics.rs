@@ -196,6 +196,19 @@ impl Chain {
     pub fn limits(&self) -> Vec<(f64, f64)> {
         self.joints.iter().filter(|j| j.is_movable()).map(|j| j.limits).collect()
     }
+
+    /// A configuration drawn within the limits (unlimited joints within ±π), one `uniform()`
+    /// draw in `[0, 1)` per movable joint, base to tip.
+    pub fn sample_configuration(&self, uniform: &mut dyn FnMut() -> f64) -> Vec<f64> {
+        self.joints
+            .iter()
+            .filter(|j| j.is_movable())
+            .map(|j| {
+                let (lo, hi) = (j.limits.0.max(-std::f64::consts::PI), j.limits.1.min(std::f64::consts::PI));
+                lo + (hi - lo) * uniform()
+            })
+            .collect()
+    }
 }
 
 /// Settings of [`solve_ik`].
@@ -240,17 +253,7 @@ pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &I
     };
     let mut best = Error::Unreachable { position_error_m: f64::MAX, rotation_error_rad: f64::MAX };
     for attempt in 0..=params.restarts {
-        let start: Vec<f64> = if attempt == 0 {
-            seed.to_vec()
-        } else {
-            limits
-                .iter()
-                .map(|(lo, hi)| {
-                    let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
-                    lo + (hi - lo) * uniform()
-                })
-                .collect()
-        };
+        let start: Vec<f64> = if attempt == 0 { seed.to_vec() } else { chain.sample_configuration(&mut uniform) };
         match solve_from(chain, target, &start, &limits, params) {
             Ok(q) => return Ok(q),
             Err(Error::Unreachable { position_error_m, rotation_error_rad }) => {

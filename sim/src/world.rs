@@ -278,20 +278,7 @@ impl SimWorld {
         let parts = scene.cabinet.map(|c| Self::build_cabinet(&mut physics, c, &mut statics)).unwrap_or_default();
         if let Some(bin) = scene.bin {
             let body = physics.insert_body(RigidBodyBuilder::fixed());
-            let mut mesh = Mesh::default();
-            for (c, h) in bin.boxes() {
-                #[allow(clippy::cast_possible_truncation)]
-                let (cf, hf) = (c.cast::<f32>(), h.cast::<f32>());
-                physics.colliders.insert_with_parent(
-                    ColliderBuilder::cuboid(hf.x, hf.y, hf.z)
-                        .translation(rapier3d::math::Vector::new(cf.x, cf.y, cf.z))
-                        .friction(0.6)
-                        .user_data(USER_BIN),
-                    body,
-                    &mut physics.bodies,
-                );
-                mesh.append(&Mesh::cuboid(hf), &Isometry3::translation(cf.x, cf.y, cf.z));
-            }
+            let mesh = add_fixed_boxes(&mut physics, body, &bin.boxes(), USER_BIN);
             statics.push((mesh, Isometry3::identity(), bin.material, BIN_ID));
         }
         let mut objects = Vec::with_capacity(scene.objects.len());
@@ -433,20 +420,7 @@ impl SimWorld {
     ) -> Vec<SimPart> {
         let wfc = cabinet.world_from_cabinet;
         let carcass = physics.insert_body(RigidBodyBuilder::fixed().pose(to_rapier_pose64(&wfc)));
-        let mut carcass_mesh = Mesh::default();
-        for (c, h) in cabinet.carcass_boxes() {
-            #[allow(clippy::cast_possible_truncation)]
-            let (cf, hf) = (c.cast::<f32>(), h.cast::<f32>());
-            physics.colliders.insert_with_parent(
-                ColliderBuilder::cuboid(hf.x, hf.y, hf.z)
-                    .translation(rapier3d::math::Vector::new(cf.x, cf.y, cf.z))
-                    .friction(0.6)
-                    .user_data(USER_CARCASS),
-                carcass,
-                &mut physics.bodies,
-            );
-            carcass_mesh.append(&Mesh::cuboid(hf), &Isometry3::translation(cf.x, cf.y, cf.z));
-        }
+        let carcass_mesh = add_fixed_boxes(physics, carcass, &cabinet.carcass_boxes(), USER_CARCASS);
         statics.push((carcass_mesh, wfc.cast::<f32>(), cabinet.material, CARCASS_ID));
         let mut parts = Vec::with_capacity(cabinet.parts.len());
         for (i, spec) in cabinet.parts.iter().enumerate() {
@@ -919,6 +893,31 @@ impl SimWorld {
             .collect();
         PrivilegedSimData { segmentation, objects, target_id, articulations, places }
     }
+}
+
+/// Adds boxes (centre, half extents, in `body`'s frame) as colliders of a fixed body, and returns
+/// their render mesh in the same frame.
+fn add_fixed_boxes(
+    physics: &mut PhysicsWorld,
+    body: RigidBodyHandle,
+    boxes: &[(Point3<f64>, Vector3<f64>)],
+    user: u128,
+) -> Mesh {
+    let mut mesh = Mesh::default();
+    for (c, h) in boxes {
+        #[allow(clippy::cast_possible_truncation)]
+        let (cf, hf) = (c.cast::<f32>(), h.cast::<f32>());
+        physics.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(hf.x, hf.y, hf.z)
+                .translation(rapier3d::math::Vector::new(cf.x, cf.y, cf.z))
+                .friction(0.6)
+                .user_data(user),
+            body,
+            &mut physics.bodies,
+        );
+        mesh.append(&Mesh::cuboid(hf), &Isometry3::translation(cf.x, cf.y, cf.z));
+    }
+    mesh
 }
 
 /// Collision boxes (pose in the part frame, half extents) of a part's front (with a drawer's box)

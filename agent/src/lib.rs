@@ -2,6 +2,7 @@
 //! parallel (with verifier-driven retries) and summarises them, and the offline planner.
 
 pub mod eval;
+pub mod executor;
 pub mod planner;
 mod stats;
 

@@ -10,6 +10,7 @@
 //! - [`safety`]: a workspace box, Cartesian speed limits and a latching e-stop, as a wrapper.
 //! - [`DummyRobot`]: a test double that records commands.
 //! - [`kinematics`]: serial chains from URDF with FK, Jacobian and damped least-squares IK.
+//! - [`embodiment`]: the shipped robot descriptions with their camera mounts and home poses.
 //!
 //! Frames follow `a_from_b` naming (`p_a = a_from_b * p_b`); the world is z-up and the camera frame
 //! is OpenCV optical (x right, y down, z forward). Gripper aperture: 0 = closed, 1 = open.
@@ -18,9 +19,11 @@ mod anchor;
 mod camera;
 mod command;
 mod dummy;
+pub mod embodiment;
 mod error;
 mod image;
 pub mod kinematics;
+pub mod map;
 mod observation;
 pub mod policy_frame;
 pub mod safety;
@@ -35,7 +38,7 @@ pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
 pub use observation::{
     ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace, PrivilegedSimData,
 };
-pub use traits::{EndEffector, Gripper, Home, Observe, Robot, Stop};
+pub use traits::{EndEffector, Gripper, Home, MobileBase, MobileManipulator, Observe, Robot, StartPose, Stop};
 
 /// Re-exported linear algebra types, so that downstream crates agree on one nalgebra.
 pub mod math {

@@ -117,3 +117,25 @@ fn stretch_arm_segments_add_up() {
     let reach: Vector3<f64> = a.translation.vector - retracted.translation.vector;
     assert!((reach.norm() - 0.1).abs() < 1e-12);
 }
+
+#[test]
+fn the_shipped_stretch_description_matches_the_reference() {
+    let Some(dir) = reference_dir() else { return };
+    let cases: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("fk_cases.json")).unwrap()).unwrap();
+    let urdf = capstan_robots::embodiment::STRETCH3_URDF;
+    let mut checked = 0;
+    for case in cases["robots"]["stretch3"]["cases"].as_array().unwrap() {
+        let q: HashMap<String, f64> =
+            case["q"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_f64().unwrap())).collect();
+        let mut frames = vec![("link_grasp_center", case)];
+        frames.push(("link_gripper_s3_body", &case["extra_frames"]["link_gripper_s3_body"]));
+        for (link, expected) in frames {
+            let got = fk(urdf, "virtual_base", "virtual_base", link, &q);
+            let want = pose(expected);
+            assert!((got.translation.vector - want.translation.vector).norm() < 1e-9, "{link}");
+            assert!(got.rotation.angle_to(&want.rotation) < 1e-9, "{link}");
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10);
+}

@@ -238,13 +238,34 @@ pub enum PartFilter {
     Drawer,
 }
 
-/// Generates a cabinet with 1 to 3 rows of fronts (at most one row of doors) and returns it with
-/// the index of a part of the kind `filter` asks for.
-pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) -> (CabinetSpec, usize) {
+/// The shape and look of a cabinet before its fronts are generated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CabinetLayout {
+    /// Outer width, m.
+    pub width_m: f64,
+    /// Outer depth, m.
+    pub depth_m: f64,
+    /// Plinth height, m.
+    pub base_m: f64,
+    /// Height of each row of fronts, bottom first, m.
+    pub row_heights_m: Vec<f64>,
+    /// The row of doors, if any.
+    pub door_row: Option<usize>,
+    /// Whether the door row has two doors; `None` draws it (only wide cabinets get two).
+    pub double_door: Option<bool>,
+    /// Look of the carcass.
+    pub carcass: Material,
+    /// Look of the fronts.
+    pub fronts: Material,
+    /// Look of the handles.
+    pub handles: Material,
+}
+
+/// Samples the layout of an evaluation cabinet: 1 to 3 rows of fronts, at most one row of doors.
+pub fn sample_layout<R: Rng>(rng: &mut R, filter: PartFilter) -> CabinetLayout {
     let width = rng.random_range(0.4..0.75);
     let depth = rng.random_range(0.4..0.55);
     let base = rng.random_range(0.08..0.35);
-    let wall = 0.018;
     let n_rows = rng.random_range(1..=3usize);
     let door_row = match filter {
         PartFilter::Drawer => None,
@@ -254,15 +275,63 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
     let heights: Vec<f64> = (0..n_rows)
         .map(|r| if Some(r) == door_row { rng.random_range(0.35..0.55) } else { rng.random_range(0.14..0.24) })
         .collect();
-    let height: f64 = heights.iter().sum::<f64>() + 2.0 * wall;
     let light_carcass = rng.random_bool(0.5);
-    let material = wood_material(rng, light_carcass);
+    let carcass = wood_material(rng, light_carcass);
     let light_front = rng.random_bool(0.6);
-    let front_material = wood_material(rng, light_front);
-    let handle_mat = handle_material(rng);
+    let fronts = wood_material(rng, light_front);
+    let handles = handle_material(rng);
+    CabinetLayout {
+        width_m: width,
+        depth_m: depth,
+        base_m: base,
+        row_heights_m: heights,
+        door_row,
+        double_door: None,
+        carcass,
+        fronts,
+        handles,
+    }
+}
+
+/// A white painted look (kitchen cabinets), with a little variation.
+pub fn white_material<R: Rng>(rng: &mut R) -> Material {
+    let v = rng.random_range(0.88..0.96f32);
+    Material { base: [v, v, v * rng.random_range(0.97..1.0)], accent: [v * 0.93; 3], pattern: Pattern::Solid }
+}
+
+/// Generates a cabinet with 1 to 3 rows of fronts (at most one row of doors) and returns it with
+/// the index of a part of the kind `filter` asks for.
+pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) -> (CabinetSpec, usize) {
+    let layout = sample_layout(rng, filter);
+    let cabinet = build_cabinet(rng, &layout, first_id);
+    let candidates: Vec<usize> = cabinet
+        .parts
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| match filter {
+            PartFilter::Any => true,
+            PartFilter::Door => matches!(p.joint, PartJoint::Hinge(_)),
+            PartFilter::Drawer => p.joint == PartJoint::Slide,
+        })
+        .map(|(i, _)| i)
+        .collect();
+    let target = candidates[rng.random_range(0..candidates.len())];
+    (cabinet, target)
+}
+
+/// Builds a cabinet's carcass and fronts (with their handles, sizes and joint properties drawn
+/// from `rng`) from a layout.
+pub fn build_cabinet<R: Rng>(rng: &mut R, layout: &CabinetLayout, first_id: u16) -> CabinetSpec {
+    let (width, depth, base) = (layout.width_m, layout.depth_m, layout.base_m);
+    let wall = 0.018;
+    let n_rows = layout.row_heights_m.len();
+    let door_row = layout.door_row;
+    let heights = &layout.row_heights_m;
+    let height: f64 = heights.iter().sum::<f64>() + 2.0 * wall;
+    let (material, front_material, handle_mat) = (layout.carcass, layout.fronts, layout.handles);
     let mut rows = Vec::with_capacity(n_rows);
     let mut z = base + wall;
-    for h in &heights {
+    for h in heights {
         rows.push((z, z + h));
         z += h;
     }
@@ -280,7 +349,7 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
         let zc = (z0 + z1) / 2.0;
         let half_h = (z1 - z0) / 2.0 - FRONT_GAP_M;
         if Some(r) == door_row {
-            let double = width > 0.55 && rng.random_bool(0.5);
+            let double = layout.double_door.unwrap_or_else(|| width > 0.55 && rng.random_bool(0.5));
             let sides: Vec<(HingeSide, f64, f64)> = if double {
                 vec![(HingeSide::Left, -width / 2.0, 0.0), (HingeSide::Right, 0.0, width / 2.0)]
             } else {
@@ -404,18 +473,7 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
             id += 2;
         }
     }
-    let candidates: Vec<usize> = parts
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| match filter {
-            PartFilter::Any => true,
-            PartFilter::Door => matches!(p.joint, PartJoint::Hinge(_)),
-            PartFilter::Drawer => p.joint == PartJoint::Slide,
-        })
-        .map(|(i, _)| i)
-        .collect();
-    let target = candidates[rng.random_range(0..candidates.len())];
-    let cabinet = CabinetSpec {
+    CabinetSpec {
         world_from_cabinet: Isometry3::identity(),
         width_m: width,
         depth_m: depth,
@@ -425,8 +483,7 @@ pub fn generate_cabinet<R: Rng>(rng: &mut R, filter: PartFilter, first_id: u16) 
         rows,
         material,
         parts,
-    };
-    (cabinet, target)
+    }
 }
 
 #[cfg(test)]

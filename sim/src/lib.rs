@@ -11,11 +11,13 @@ pub mod articulated;
 mod error;
 pub mod furniture;
 pub mod mesh;
+pub mod mission;
 pub mod objects;
 pub mod pick;
 pub mod render;
 mod robot;
 pub mod scene;
+pub mod stretch;
 pub mod util;
 pub mod world;
 

@@ -28,6 +28,9 @@ pub enum ObjectFamily {
     Bowl,
     /// An irregular convex rock-like shape.
     Irregular,
+    /// A standing bag with a sealed top, like a bag of coffee beans (only when a scene asks for
+    /// it: not among the random families).
+    Bag,
 }
 
 impl ObjectFamily {
@@ -54,6 +57,7 @@ impl ObjectFamily {
             ObjectFamily::Mug => "mug",
             ObjectFamily::Bowl => "bowl",
             ObjectFamily::Irregular => "rock",
+            ObjectFamily::Bag => "bag",
         }
     }
 }
@@ -226,6 +230,26 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             }
             (mesh, shapes, [r, r, hh], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
         }
+        ObjectFamily::Bag => {
+            // A 250 g coffee bag: narrow across, tall, with a crimped seal along the top.
+            let hx = rng.random_range(0.028..0.036f32);
+            let hy = rng.random_range(0.05..0.065f32);
+            let hz = rng.random_range(0.07..0.09f32);
+            let seal = Vector3::new(0.006, hy * 0.95, 0.008);
+            let mut mesh = Mesh::default();
+            mesh.append(&Mesh::cuboid(Vector3::new(hx, hy, hz - seal.z)), &at(0.0, 0.0, -seal.z));
+            mesh.append(&Mesh::cuboid(seal), &at(0.0, 0.0, hz - seal.z));
+            (
+                mesh,
+                vec![
+                    (at(0.0, 0.0, -seal.z), SharedShape::cuboid(hx, hy, hz - seal.z)),
+                    (at(0.0, 0.0, hz - seal.z), SharedShape::cuboid(seal.x, seal.y, seal.z)),
+                ],
+                [hx, hy, hz],
+                [0.0, 0.0, 0.2 * hz],
+                [1.0, 0.0, 0.0],
+            )
+        }
         ObjectFamily::Irregular => {
             let ax = rng.random_range(0.02..0.032f32);
             let ay = rng.random_range(ax..0.045f32);
@@ -292,7 +316,7 @@ mod tests {
     fn every_family_fits_the_gripper_and_has_a_horizontal_grasp_axis() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         for _ in 0..50 {
-            for family in ObjectFamily::ALL {
+            for &family in ObjectFamily::ALL.iter().chain(&[ObjectFamily::Bag]) {
                 let m = sample_object(family, 0, &mut rng);
                 let width = 2.0 * m.grasp_axis.abs().dot(&m.half_extents_m);
                 assert!(width < 0.085, "{family:?} is {width} m across its grasp axis");

@@ -124,6 +124,30 @@ pub struct TableSpec {
     pub material: Material,
     /// Friction coefficient of the top.
     pub friction: f32,
+    /// Where the centre of the top is in the world's x and y, m.
+    pub center_xy_m: [f64; 2],
+    /// Turn of the table about the world z axis, rad.
+    pub yaw_rad: f64,
+}
+
+impl TableSpec {
+    /// The frame at the centre of the top surface, x and y along the table's edges, z up.
+    pub fn world_from_top(&self) -> Isometry3<f64> {
+        Isometry3::new(
+            Vector3::new(self.center_xy_m[0], self.center_xy_m[1], self.top_height_m),
+            Vector3::z() * self.yaw_rad,
+        )
+    }
+
+    /// Whether a world point lies over the top (within `margin_m` of its edges, inward) and at
+    /// most `above_m` above it.
+    pub fn holds(&self, p: &Point3<f64>, margin_m: f64, above_m: f64) -> bool {
+        let local = self.world_from_top().inverse() * p;
+        local.x.abs() < self.half_extents_m.x - margin_m
+            && local.y.abs() < self.half_extents_m.y - margin_m
+            && local.z > -0.01
+            && local.z < above_m
+    }
 }
 
 /// An object placed in a scene.
@@ -220,6 +244,8 @@ pub fn generate_pick_scene(seed: u64, config: &PickSceneConfig) -> Result<PickSc
         top_height_m: rng.random_range(0.7..0.8),
         material: surface_material(&mut rng),
         friction: rng.random_range(0.5..0.9),
+        center_xy_m: [0.0, 0.0],
+        yaw_rad: 0.0,
     };
     let floor_material = surface_material(&mut rng);
     let distractors = rng.random_range(config.distractors_min..=config.distractors_max);

@@ -1,5 +1,6 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
+use capstan_robots::map::Obstacle2d;
 use capstan_robots::{
     ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
     PrivilegedSimData,
@@ -199,6 +200,8 @@ struct GripperBodies {
     finger_target_m: f64,
     /// The commanded per-finger joint position, m.
     finger_goal_m: f64,
+    /// The commanded aperture, 0 closed .. 1 open.
+    commanded: f64,
 }
 
 /// The simulated scene with its physics.
@@ -208,6 +211,7 @@ pub struct SimWorld {
     objects: Vec<SimObject>,
     parts: Vec<SimPart>,
     bin: Option<BinSpec>,
+    table: Option<TableSpec>,
     gripper: GripperBodies,
     /// Fixed scenery drawn every frame: the table, the carcass.
     statics: Vec<(Mesh, Isometry3<f32>, Material, u16)>,
@@ -266,7 +270,7 @@ impl SimWorld {
             ColliderBuilder::cuboid(5.0, 5.0, 0.05).friction(0.8),
         );
         if let Some(t) = scene.table {
-            let table_pose = Isometry3::translation(0.0, 0.0, t.top_height_m - t.half_extents_m.z);
+            let table_pose = t.world_from_top() * Isometry3::translation(0.0, 0.0, -t.half_extents_m.z);
             #[allow(clippy::cast_possible_truncation)]
             let th = t.half_extents_m.cast::<f32>();
             physics.insert(
@@ -316,6 +320,7 @@ impl SimWorld {
             gripper,
             parts,
             bin: scene.bin.cloned(),
+            table: scene.table.cloned(),
             statics,
             touched_carcass: false,
             floor_mesh: Mesh::quad(6.0, 6.0),
@@ -389,6 +394,7 @@ impl SimWorld {
             finger_colliders: [colliders[0], colliders[1]],
             finger_target_m: f64::from(q_open),
             finger_goal_m: f64::from(q_open),
+            commanded: 1.0,
         }
     }
 
@@ -603,19 +609,66 @@ impl SimWorld {
     /// Executes one CAP step: moves the camera by `command`'s delta along a straight path over
     /// [`SimParams::action_duration_s`] while the fingers move towards the commanded aperture.
     pub fn step_action(&mut self, command: &EndEffectorCommand) {
+        let goal = self.world_from_camera() * command.camera_from_target_camera;
+        self.step_to(&goal, command.gripper);
+    }
+
+    /// Executes one step towards a camera pose in the world: a straight path from where the
+    /// gripper is over [`SimParams::action_duration_s`], with the fingers moving towards
+    /// `gripper` (0 closed, 1 open). The arm servo's force limit still applies.
+    pub fn step_to(&mut self, world_from_camera_goal: &Isometry3<f64>, gripper: f64) {
         let t0 = std::time::Instant::now();
         let start = self.world_from_camera();
-        let goal = start * command.camera_from_target_camera;
-        self.gripper.finger_goal_m = finger_q(command.gripper.clamp(0.0, 1.0) * gg::MAX_GAP_M);
+        self.gripper.commanded = gripper.clamp(0.0, 1.0);
+        self.gripper.finger_goal_m = finger_q(self.gripper.commanded * gg::MAX_GAP_M);
         let n = self.params.substeps_per_action.max(1);
         for i in 0..n {
             #[allow(clippy::cast_precision_loss)]
             let s = (i + 1) as f64 / n as f64;
-            let waypoint = start.lerp_slerp(&goal, s);
+            let waypoint = start.lerp_slerp(world_from_camera_goal, s);
             self.substep(&waypoint);
         }
         self.timing.physics += t0.elapsed();
         self.timing.actions += 1;
+    }
+
+    /// The last commanded aperture (0 closed, 1 open).
+    pub fn commanded_gripper(&self) -> f64 {
+        self.gripper.commanded
+    }
+
+    /// The table, if the scene has one.
+    pub fn table(&self) -> Option<&TableSpec> {
+        self.table.as_ref()
+    }
+
+    /// What a mobile base must keep clear of, seen from above: the world-aligned bounding
+    /// rectangle of every fixed collider (table, cabinet, bin) and of every front as it is now
+    /// whose bottom is below `base_height_m` (higher fronts swing over the base), named.
+    pub fn obstacle_footprints(&self, base_height_m: f64) -> Vec<Obstacle2d> {
+        let mut out: Vec<Obstacle2d> = Vec::new();
+        for (_, c) in self.physics.colliders.iter() {
+            let name = match c.user_data {
+                USER_TABLE => "table",
+                USER_CARCASS => "cabinet",
+                USER_BIN => "bin",
+                u if u >= USER_PART_BASE => "cabinet front",
+                _ => continue,
+            };
+            let aabb = c.compute_aabb();
+            let (lo, hi) = (from_rapier_vec(aabb.mins), from_rapier_vec(aabb.maxs));
+            if name == "cabinet front" && lo.z > base_height_m {
+                continue;
+            }
+            match out.iter_mut().find(|o| o.name == name && name != "cabinet front") {
+                Some(o) => {
+                    o.min_xy_m = [o.min_xy_m[0].min(lo.x), o.min_xy_m[1].min(lo.y)];
+                    o.max_xy_m = [o.max_xy_m[0].max(hi.x), o.max_xy_m[1].max(hi.y)];
+                }
+                None => out.push(Obstacle2d { name: name.into(), min_xy_m: [lo.x, lo.y], max_xy_m: [hi.x, hi.y] }),
+            }
+        }
+        out
     }
 
     /// Wall-clock time spent so far.
@@ -881,6 +934,21 @@ impl SimWorld {
                 }
             })
             .collect();
+        let table = self.table.iter().map(|t| {
+            let top = t.world_from_top();
+            let (mut lo, mut hi) =
+                (Point3::new(f64::MAX, f64::MAX, f64::MAX), Point3::new(f64::MIN, f64::MIN, f64::MIN));
+            for sx in [-1.0, 1.0] {
+                for sy in [-1.0, 1.0] {
+                    for z in [-2.0 * t.half_extents_m.z, 0.0] {
+                        let p = top * Point3::new(sx * t.half_extents_m.x, sy * t.half_extents_m.y, z);
+                        lo = lo.inf(&p);
+                        hi = hi.sup(&p);
+                    }
+                }
+            }
+            PrivilegedPlace { id: TABLE_ID, name: "table".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
+        });
         let places = self
             .bin
             .iter()
@@ -890,6 +958,7 @@ impl SimWorld {
                 let hi = boxes.iter().fold(Point3::new(f64::MIN, f64::MIN, f64::MIN), |acc, (c, h)| acc.sup(&(c + h)));
                 PrivilegedPlace { id: BIN_ID, name: "bin".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
             })
+            .chain(table)
             .collect();
         PrivilegedSimData { segmentation, objects, target_id, articulations, places }
     }

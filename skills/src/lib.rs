@@ -20,6 +20,8 @@ mod expert;
 mod geometric;
 mod geometric_articulated;
 pub mod grasp;
+pub mod motion;
+pub mod move_base;
 mod perception;
 mod policy;
 pub mod runner;

@@ -1,0 +1,812 @@
+//! The executor: validate a tool call, go where its target is, point, run the skill, verify, and
+//! retry per the retry policy; return a typed result to the planner. Motions run strictly one at a
+//! time (a call returns only when the robot is still).
+//!
+//! It drives a simulated Stretch ([`StretchSimRobot`]) in a [`MissionScene`]: the map (named
+//! places with their base stations) comes from the scene; where each object is comes from the
+//! scene at the start and from the executor's own drops afterwards. Skills see only the camera;
+//! ground truth is used by the ground-truth verifier and recorded beside every verdict.
+
+use std::time::Duration;
+
+use capstan_robots::map::BaseFootprint;
+use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
+use capstan_sim::mission::{ARM_SIDEWAYS_M, MapPlace, MissionScene, PlaceKind};
+use capstan_sim::scene::look_at;
+use capstan_sim::stretch::StretchSimRobot;
+use capstan_skills::motion::move_camera_to;
+use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, run_move_base};
+use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
+use capstan_skills::{DropConfig, release_point, run_drop};
+use capstan_tools_schema::{ToolCall, parse_tool_call_value};
+use capstan_verifier::{
+    Check, Evidence, GroundTruthVerifier, Judgement, NoisyVerifier, RetryPolicy, Verdict, Verifier,
+};
+use capstan_vlm::{NoisyOraclePointer, OraclePointer, Pointer};
+use nalgebra::{Isometry3, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::Result;
+use crate::eval::{PointerKind, PolicyKind, VerifierKind};
+
+/// Lift above which a picked object counts as held, m (the Pick success threshold).
+const HELD_LIFT_M: f64 = 0.03;
+
+/// Settings of an executor.
+#[derive(Debug, Clone)]
+pub struct ExecutorConfig {
+    /// Which policy runs the CAP skills.
+    pub policy: PolicyKind,
+    /// Which verifier judges them.
+    pub verifier: VerifierKind,
+    /// Which pointer gives contact points.
+    pub pointer: PointerKind,
+    /// Attempts per skill and what happens between them.
+    pub retry: RetryPolicy,
+    /// Most tool calls per task (the step budget).
+    pub max_calls: usize,
+    /// Wall-clock budget per task.
+    pub wall_budget: Duration,
+}
+
+impl Default for ExecutorConfig {
+    fn default() -> Self {
+        Self {
+            policy: PolicyKind::Geometric,
+            verifier: VerifierKind::GroundTruth,
+            pointer: PointerKind::Oracle,
+            retry: RetryPolicy::default(),
+            max_calls: 40,
+            wall_budget: Duration::from_secs(600),
+        }
+    }
+}
+
+/// Why a call failed, as a short code a planner or an analysis can branch on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReasonCode {
+    /// The call did not validate (unknown tool, missing or mistyped field).
+    InvalidCall,
+    /// The target or place is not in the scene.
+    UnknownTarget,
+    /// Drop with nothing held, or Pick with something held.
+    WrongHandState,
+    /// The target could not be seen or pointed at.
+    NotVisible,
+    /// The arm could not reach the pose the skill needed.
+    Unreachable,
+    /// The base could not get there without a collision.
+    Blocked,
+    /// Every attempt was judged a failure.
+    AttemptsExhausted,
+    /// The skill ran but the result is not what was asked (Drop: not where it should be).
+    NotAchieved,
+    /// Stopped by Ctrl-C or a budget.
+    Stopped,
+    /// The robot or simulator failed.
+    RobotError,
+}
+
+/// The result of one tool call, as returned to the planner and recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ToolResult {
+    /// Tool name as called.
+    pub tool: String,
+    /// Arguments as called.
+    pub arguments: serde_json::Value,
+    /// Whether the verifier (or, for scripted skills, the check) says it worked.
+    pub success: bool,
+    /// Why not, if not.
+    pub reason: Option<ReasonCode>,
+    /// What happened, in words (for the planner).
+    pub message: String,
+    /// Attempts made (0 when nothing ran).
+    pub attempts: usize,
+    /// Every verdict, with its ground truth.
+    pub judgements: Vec<Judgement>,
+    /// What the simulator says at the end of the call, where a check applies.
+    pub ground_truth: Option<bool>,
+    /// Robot steps the call took (driving included).
+    pub steps: u64,
+}
+
+impl ToolResult {
+    fn new(call: &ToolCall) -> Self {
+        Self {
+            tool: call.name().to_string(),
+            arguments: call_arguments(call),
+            success: false,
+            reason: None,
+            message: String::new(),
+            attempts: 0,
+            judgements: Vec::new(),
+            ground_truth: None,
+            steps: 0,
+        }
+    }
+
+    fn failed(mut self, reason: ReasonCode, message: impl Into<String>) -> Self {
+        self.success = false;
+        self.reason = Some(reason);
+        self.message = message.into();
+        self
+    }
+
+    /// A result for a call that did not validate: the error goes back to the planner.
+    pub fn invalid(tool: &str, arguments: serde_json::Value, message: String) -> Self {
+        Self {
+            tool: tool.to_string(),
+            arguments,
+            success: false,
+            reason: Some(ReasonCode::InvalidCall),
+            message,
+            attempts: 0,
+            judgements: Vec::new(),
+            ground_truth: None,
+            steps: 0,
+        }
+    }
+}
+
+/// A tool call's arguments as JSON, as a model would have sent them.
+pub fn call_arguments(call: &ToolCall) -> serde_json::Value {
+    serde_json::to_value(call)
+        .ok()
+        .and_then(|v| v.as_object().and_then(|o| o.values().next().cloned()))
+        .unwrap_or(serde_json::Value::Null)
+}
+
+/// Runs tool calls on a simulated Stretch in a mission scene.
+pub struct Executor {
+    robot: StretchSimRobot,
+    scene: MissionScene,
+    config: ExecutorConfig,
+    pointer: Box<dyn Pointer>,
+    verifier: Box<dyn Verifier>,
+    /// The place the base stands at, if at one.
+    at_place: Option<String>,
+    /// Where each object is now, by the executor's own account.
+    object_places: Vec<(String, String)>,
+    holding: Option<String>,
+    /// Where each door's handle was seen before it was opened, m along its place's front.
+    closed_handles: Vec<(String, f64)>,
+    cancel: CancelToken,
+    seed: u64,
+}
+
+impl std::fmt::Debug for Executor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Executor").field("scene", &self.scene.name).field("at_place", &self.at_place).finish()
+    }
+}
+
+impl Executor {
+    /// An executor over a freshly built scene; `seed` drives the noisy pointer and verifier.
+    pub fn new(scene: MissionScene, config: ExecutorConfig, seed: u64, cancel: CancelToken) -> Result<Self> {
+        let mut robot = scene.build_stretch(capstan_sim::SimParams::default())?;
+        robot.set_target(None);
+        let pointer: Box<dyn Pointer> = match config.pointer {
+            PointerKind::Oracle => Box::new(OraclePointer::new()),
+            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
+        };
+        let verifier: Box<dyn Verifier> = match config.verifier {
+            VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
+            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
+                GroundTruthVerifier,
+                false_positive_rate,
+                false_negative_rate,
+                seed ^ 0x5eed_0002,
+            )?),
+        };
+        Ok(Self {
+            at_place: Some(scene.start_place.clone()),
+            object_places: scene.object_places.clone(),
+            robot,
+            scene,
+            config,
+            pointer,
+            verifier,
+            holding: None,
+            closed_handles: Vec::new(),
+            cancel,
+            seed,
+        })
+    }
+
+    /// The simulated robot.
+    pub fn robot(&self) -> &StretchSimRobot {
+        &self.robot
+    }
+
+    /// The scene.
+    pub fn scene(&self) -> &MissionScene {
+        &self.scene
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &ExecutorConfig {
+        &self.config
+    }
+
+    /// The seed.
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    /// The object held, by the executor's account.
+    pub fn holding(&self) -> Option<&str> {
+        self.holding.as_deref()
+    }
+
+    /// Where an object is now, by the executor's account.
+    pub fn place_of(&self, object: &str) -> Option<&str> {
+        self.object_places.iter().find(|(o, _)| o == object).map(|(_, p)| p.as_str())
+    }
+
+    /// Validates a raw call (as a model sends it) and runs it.
+    pub fn execute_raw(&mut self, name: &str, arguments: &serde_json::Value) -> ToolResult {
+        match parse_tool_call_value(name, arguments) {
+            Ok(call) => self.execute(&call),
+            Err(e) => ToolResult::invalid(name, arguments.clone(), e.model_message()),
+        }
+    }
+
+    /// Runs one validated call to its end.
+    pub fn execute(&mut self, call: &ToolCall) -> ToolResult {
+        let before = self.robot.actions();
+        let mut result = match call {
+            ToolCall::Pick(a) => self.pick(call, &a.target),
+            ToolCall::Open(a) => self.articulated(call, CapTask::Open, &a.target),
+            ToolCall::Close(a) => self.articulated(call, CapTask::Close, &a.target),
+            ToolCall::Drop(a) => self.drop_at(call, a.place.as_deref()),
+            ToolCall::MoveBase(a) => self.move_base(call, a.to.as_deref(), a.forward_m, a.turn_rad),
+            ToolCall::Look(_) => self.look(call),
+            ToolCall::Done(a) => {
+                let mut r = ToolResult::new(call);
+                r.success = true;
+                r.message = a.summary.clone();
+                r
+            }
+            _ => ToolResult::new(call).failed(ReasonCode::InvalidCall, "this tool is not supported by this executor"),
+        };
+        result.steps = self.robot.actions() - before;
+        result
+    }
+
+    fn look(&mut self, call: &ToolCall) -> ToolResult {
+        let mut r = ToolResult::new(call);
+        let mut seen: Vec<String> = Vec::new();
+        if let Ok(obs) = self.robot.observe()
+            && let Some(p) = obs.privileged()
+        {
+            // What is visible: the names of the segments in view (the oracle stands in for a VLM).
+            let ids: std::collections::BTreeSet<u16> = p.segmentation.as_slice().iter().copied().collect();
+            for id in ids {
+                if let Some(o) = p.objects.iter().find(|o| o.id == id) {
+                    seen.push(o.name.clone());
+                }
+                if let Some(a) = p.articulations.iter().find(|a| a.id == id) {
+                    seen.push(a.name.clone());
+                }
+                if let Some(pl) = p.places.iter().find(|pl| pl.id == id) {
+                    seen.push(pl.name.clone());
+                }
+            }
+        }
+        r.success = true;
+        r.message =
+            if seen.is_empty() { "nothing recognisable in view".into() } else { format!("I see: {}", seen.join(", ")) };
+        r
+    }
+
+    fn place(&self, name: &str) -> Option<MapPlace> {
+        self.scene.place(name).cloned()
+    }
+
+    fn known_names(&self) -> String {
+        let mut names: Vec<String> = self.scene.objects.iter().map(|o| o.name.clone()).collect();
+        if let Some(c) = &self.scene.cabinet {
+            names.extend(c.parts.iter().map(|p| p.name.clone()));
+        }
+        names.extend(self.scene.places.iter().map(|p| p.name.clone()));
+        names.join(", ")
+    }
+
+    /// Ground truth of a skill's check, from the simulator.
+    fn truth(&self, task: CapTask, target: &str) -> bool {
+        let world = self.robot.world();
+        match task {
+            CapTask::Pick => world.object_states().iter().any(|s| s.name == target && s.lift_m > HELD_LIFT_M),
+            CapTask::Open => world
+                .part_states()
+                .iter()
+                .any(|s| s.name == target && s.fraction >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION),
+            CapTask::Close => world
+                .part_states()
+                .iter()
+                .any(|s| s.name == target && s.fraction <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION),
+        }
+    }
+
+    /// Drives to a place's station if the base is not there: first the arm pulls back out of
+    /// whatever it reached into and rises, holding the gripper as it is.
+    fn go_to(&mut self, place: &MapPlace) -> std::result::Result<(), (ReasonCode, String)> {
+        if self.at_place.as_deref() == Some(place.name.as_str()) {
+            return Ok(());
+        }
+        self.drive_to(place, &place.world_from_station)
+    }
+
+    /// Drives to a base pose at a place (arm pulled back and raised first), unless already there.
+    fn drive_to(&mut self, place: &MapPlace, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
+        if let Ok(here) = self.robot.world_from_base()
+            && (here.translation.vector - goal.translation.vector).norm() < 0.03
+            && here.rotation.angle_to(&goal.rotation) < 0.05
+        {
+            self.at_place = Some(place.name.clone());
+            return Ok(());
+        }
+        let gripper = self.robot.world().commanded_gripper();
+        let here = self.robot.world().world_from_camera();
+        let back = self
+            .at_place
+            .as_deref()
+            .and_then(|p| self.scene.place(p))
+            .map(|p| p.towards_robot)
+            .unwrap_or_else(Vector3::zeros);
+        let mut carry = here;
+        carry.translation.vector += back * 0.2;
+        let _ = move_camera_to(&mut self.robot, &carry, gripper, 12, &self.cancel);
+        let mut raised = self.robot.world().world_from_camera();
+        raised.translation.vector.z += 0.1;
+        let _ = move_camera_to(&mut self.robot, &raised, gripper, 8, &self.cancel);
+        let obstacles = self.robot.world().obstacle_footprints(BASE_HEIGHT_M);
+        let report = run_move_base(
+            &mut self.robot,
+            goal,
+            &BaseFootprint::stretch3(),
+            &obstacles,
+            &MoveBaseConfig::default(),
+            &self.cancel,
+        )
+        .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+        match report.outcome {
+            MoveBaseOutcome::Reached => {
+                self.at_place = Some(place.name.clone());
+                Ok(())
+            }
+            MoveBaseOutcome::Cancelled => Err((ReasonCode::Stopped, "stopped while driving".into())),
+            MoveBaseOutcome::Blocked { obstacle } | MoveBaseOutcome::GoalInCollision { obstacle } => {
+                self.at_place = None;
+                Err((ReasonCode::Blocked, format!("the way to the {} is blocked by the {obstacle}", place.name)))
+            }
+            other => {
+                self.at_place = None;
+                Err((ReasonCode::Blocked, format!("could not drive to the {}: {other:?}", place.name)))
+            }
+        }
+    }
+
+    /// Camera poses from which to look for things at a place: straight at it, then turned to
+    /// either side (an open door swings out of the straight view).
+    fn views(place: &MapPlace, look_at_world: &Point3<f64>) -> Vec<Isometry3<f64>> {
+        let (dist, up) = match place.kind {
+            PlaceKind::Cabinet => (0.5, 0.12),
+            PlaceKind::Surface => (0.42, 0.42),
+            PlaceKind::Container => (0.42, 0.45),
+        };
+        let side = Vector3::z().cross(&place.towards_robot);
+        [0.0, 0.3, -0.3]
+            .iter()
+            .map(|s: &f64| {
+                let eye = look_at_world + place.towards_robot * dist + Vector3::z() * up;
+                look_at(&eye, &(look_at_world + side * *s))
+            })
+            .collect()
+    }
+
+    /// Goes to the place and looks for `target` from its views; returns the pixel and the
+    /// observation it was found in.
+    /// `work_span` gives, for the point found, the span along the front the arm will work over
+    /// (start, end, in metres along the front): the base then stands so that the span is centred
+    /// in the arm's reach.
+    fn find(
+        &mut self,
+        place: &MapPlace,
+        target: &str,
+        gripper: f64,
+        work_span: &dyn Fn(f64) -> (f64, f64),
+    ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
+        self.go_to(place)?;
+        let (obs, px) = self.look_for(place, &place.look_at_world, target, gripper)?;
+        // Stand where the arm works best for what was found, and look again from there.
+        let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
+        let (a, b) = work_span(place.along_m(&p));
+        let mid = (a + b) / 2.0;
+        self.drive_to(place, &place.work_station(mid, ARM_SIDEWAYS_M))?;
+        self.look_for(place, &p, target, gripper)
+    }
+
+    fn look_for(
+        &mut self,
+        place: &MapPlace,
+        look_at_world: &Point3<f64>,
+        target: &str,
+        gripper: f64,
+    ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
+        let mut last_error = String::new();
+        for view in Self::views(place, look_at_world) {
+            if self.robot.set_start_pose(&view).is_err() {
+                last_error = "the viewing pose is out of the arm's reach".into();
+                continue;
+            }
+            let goal = self.robot.start_pose();
+            let _ = move_camera_to(&mut self.robot, &goal, gripper, 20, &self.cancel);
+            let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+            match self.pointer.point(&obs, target) {
+                Ok(px) => return Ok((obs, px)),
+                Err(e) => last_error = e.to_string(),
+            }
+        }
+        Err((ReasonCode::NotVisible, format!("could not see the {target} at the {}: {last_error}", place.name)))
+    }
+
+    fn point_world(obs: &capstan_robots::Observation, px: Pixel) -> Option<Point3<f64>> {
+        capstan_robots::deproject_pixel_robust(&obs.intrinsics, &obs.depth, px, 6, 0.0)
+            .ok()
+            .map(|(p, _)| obs.world_from_camera * p)
+    }
+
+    fn pick(&mut self, call: &ToolCall, target: &str) -> ToolResult {
+        let r = ToolResult::new(call);
+        if self.holding.is_some() {
+            return r.failed(
+                ReasonCode::WrongHandState,
+                format!("already holding the {}; drop it first", self.holding.as_deref().unwrap_or("")),
+            );
+        }
+        let Some(place) = self.place_of(target).and_then(|p| self.place(p)) else {
+            return r.failed(
+                ReasonCode::UnknownTarget,
+                format!("there is no {target:?} here; known: {}", self.known_names()),
+            );
+        };
+        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a)) {
+            Ok(x) => x,
+            Err((code, msg)) => return r.failed(code, msg),
+        };
+        let Some(p) = Self::point_world(&obs, px) else {
+            return r.failed(ReasonCode::NotVisible, format!("no depth where the {target} was pointed at"));
+        };
+        // Start like the Pick evaluation: behind and above the object, looking at it.
+        let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
+        let start = look_at(&(p + place.towards_robot * back + Vector3::z() * up), &p);
+        let mut r = self.attempts(r, CapTask::Pick, target, target, start);
+        if r.success {
+            self.holding = Some(target.to_string());
+            self.object_places.retain(|(o, _)| o != target);
+        } else if self.truth(CapTask::Pick, target) {
+            // The verifier said no but the object is in the hand: the executor's account follows
+            // the verifier (it knows nothing better), and the ground truth is recorded beside it.
+            r.message.push_str(" (the simulator says it is held)");
+        }
+        r
+    }
+
+    fn articulated(&mut self, call: &ToolCall, task: CapTask, target: &str) -> ToolResult {
+        let r = ToolResult::new(call);
+        let part = self.scene.cabinet.as_ref().and_then(|c| c.parts.iter().find(|p| p.name == target)).cloned();
+        let (Some(part), Some(place)) = (part, self.place("cabinet")) else {
+            return r.failed(
+                ReasonCode::UnknownTarget,
+                format!("there is no {target:?} here; known: {}", self.known_names()),
+            );
+        };
+        if self.holding.is_some() {
+            return r.failed(ReasonCode::WrongHandState, "the gripper is holding something; drop it first");
+        }
+        let handle = part.handle_name();
+        // Handles sit near a door's free edge, so a handle right of the front's centre swings
+        // left as the door opens; closing, it goes back to where it was seen closed.
+        let closed_at = self.closed_handles.iter().find(|(n, _)| *n == target).map(|(_, a)| *a);
+        let span = move |a: f64| match (task, closed_at) {
+            (CapTask::Close, Some(c)) => (a, c),
+            (CapTask::Close, None) => (a, a),
+            _ => (a, a - a.signum() * 0.25),
+        };
+        let (obs, px) = match self.find(&place, &handle, 1.0, &span) {
+            Ok(x) => x,
+            Err((code, msg)) => return r.failed(code, msg),
+        };
+        let Some(h) = Self::point_world(&obs, px) else {
+            return r.failed(ReasonCode::NotVisible, format!("no depth where the {handle} was pointed at"));
+        };
+        if task == CapTask::Open {
+            let a = place.along_m(&h);
+            self.closed_handles.retain(|(n, _)| n != target);
+            self.closed_handles.push((target.to_string(), a));
+        }
+        // In front of the handle, looking at it, as in the Open and Close evaluations.
+        let start = look_at(&(h + place.towards_robot * 0.37 + Vector3::z() * 0.05), &h);
+        self.attempts(r, task, &handle, target, start)
+    }
+
+    /// Point, run, verify, retry: the core loop of every CAP call.
+    fn attempts(
+        &mut self,
+        mut r: ToolResult,
+        task: CapTask,
+        pointing_target: &str,
+        truth_target: &str,
+        start: Isometry3<f64>,
+    ) -> ToolResult {
+        let check = Check::new(task.name(), truth_target);
+        let skill = CapSkillConfig::for_task(task);
+        let mut policy = self.config.policy.build(task);
+        let side = start.rotation * Vector3::x();
+        let side = Vector3::new(side.x, side.y, 0.0).try_normalize(1e-9).unwrap_or_else(Vector3::x);
+        let mut last_error = String::new();
+        for attempt in 1..=self.config.retry.max_attempts {
+            if self.cancel.is_cancelled() {
+                return r.failed(ReasonCode::Stopped, "stopped");
+            }
+            r.attempts = attempt;
+            let (s, u) = self.config.retry.start_offset_m(attempt);
+            let mut pose = start;
+            pose.translation.vector += side * s + Vector3::z() * u;
+            if let Err(e) = self.robot.set_start_pose(&pose).and_then(|()| self.robot.home()) {
+                last_error = e.to_string();
+                if attempt == 1 {
+                    return r.failed(ReasonCode::Unreachable, format!("the start pose is out of reach: {e}"));
+                }
+                continue;
+            }
+            let before = match self.robot.observe() {
+                Ok(o) => o,
+                Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+            };
+            let ran = match self.pointer.point(&before, pointing_target) {
+                Ok(px) => run_cap_skill(
+                    &mut self.robot,
+                    policy.as_mut(),
+                    before.clone(),
+                    px,
+                    &skill,
+                    &self.cancel,
+                    &mut |_: &StepEvent<'_>| {},
+                )
+                .map(|_| ())
+                .map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            };
+            if let Err(e) = ran {
+                last_error = e;
+            }
+            let after = match self.robot.observe() {
+                Ok(o) => o,
+                Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+            };
+            let truth = self.truth(task, truth_target);
+            let judgement = match self
+                .verifier
+                .verify(&check, &Evidence { before: Some(&before), after: &after, ground_truth: Some(truth) })
+            {
+                Ok(j) => j,
+                Err(e) => return r.failed(ReasonCode::RobotError, format!("verifier failed: {e}")),
+            };
+            let verdict = judgement.verdict;
+            r.judgements.push(judgement);
+            r.ground_truth = Some(truth);
+            if verdict == Verdict::Pass {
+                r.success = true;
+                r.message = format!("{} {truth_target}: done in {attempt} attempt(s)", task.name());
+                return r;
+            }
+            if !self.config.retry.should_retry(attempt, verdict) {
+                break;
+            }
+        }
+        let detail = if last_error.is_empty() { String::new() } else { format!(" (last error: {last_error})") };
+        let message = format!("{} {truth_target} failed after {} attempts{detail}", task.name(), r.attempts);
+        r.failed(ReasonCode::AttemptsExhausted, message)
+    }
+
+    fn drop_at(&mut self, call: &ToolCall, place_name: Option<&str>) -> ToolResult {
+        let r = ToolResult::new(call);
+        let Some(object) = self.holding.clone() else {
+            return r.failed(ReasonCode::WrongHandState, "nothing is held; pick something up first");
+        };
+        let mut r = r;
+        let place = match place_name {
+            None => None,
+            Some(name) => match self.place(name) {
+                Some(p) => Some(p),
+                None => {
+                    return r.failed(
+                        ReasonCode::UnknownTarget,
+                        format!(
+                            "there is no place {name:?}; places: {}",
+                            self.scene.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+                        ),
+                    );
+                }
+            },
+        };
+        let release = match &place {
+            None => None,
+            Some(p) => {
+                let (obs, px) = match self.find(p, &p.name, 0.0, &|a| (a, a)) {
+                    Ok(x) => x,
+                    Err((code, msg)) => return r.failed(code, msg),
+                };
+                match release_point(&obs, px, 0.1) {
+                    Ok(pt) => Some(pt),
+                    Err(e) => return r.failed(ReasonCode::NotVisible, e.to_string()),
+                }
+            }
+        };
+        r.attempts = 1;
+        if let Err(e) = run_drop(&mut self.robot, release, &DropConfig::default(), &self.cancel) {
+            let code = if matches!(e, capstan_skills::SkillError::Robot(capstan_robots::Error::Unreachable { .. })) {
+                ReasonCode::Unreachable
+            } else {
+                ReasonCode::RobotError
+            };
+            return r.failed(code, format!("drop failed: {e}"));
+        }
+        // Let it land.
+        for _ in 0..4 {
+            let _ = capstan_robots::Gripper::command_gripper(&mut self.robot, 1.0);
+        }
+        self.holding = None;
+        let landed = place.as_ref().map(|p| self.object_at_place(&object, p));
+        if let Some(p) = &place {
+            self.object_places.push((object.clone(), p.name.clone()));
+        }
+        r.ground_truth = landed;
+        match (landed, &place) {
+            (Some(false), Some(p)) => r.failed(
+                ReasonCode::NotAchieved,
+                format!(
+                    "released the {object}, but it is not {} the {}",
+                    if p.kind == PlaceKind::Container { "in" } else { "on" },
+                    p.name
+                ),
+            ),
+            (_, p) => {
+                r.success = true;
+                r.message = match p {
+                    Some(p) => format!(
+                        "released the {object} {} the {}",
+                        if p.kind == PlaceKind::Container { "into" } else { "onto" },
+                        p.name
+                    ),
+                    None => format!("released the {object}"),
+                };
+                r
+            }
+        }
+    }
+
+    /// Whether an object is at a place now (simulator truth).
+    pub fn object_at_place(&self, object: &str, place: &MapPlace) -> bool {
+        let world = self.robot.world();
+        let Some(state) = world.object_states().into_iter().find(|s| s.name == object) else { return false };
+        match place.kind {
+            PlaceKind::Container => world.object_in_bin(state.id),
+            PlaceKind::Surface => world.table().is_some_and(|t| {
+                t.holds(&Point3::from(state.world_from_object.translation.vector), 0.0, 0.25)
+                    && !state.in_finger_contact
+            }),
+            PlaceKind::Cabinet => false,
+        }
+    }
+
+    fn move_base(
+        &mut self,
+        call: &ToolCall,
+        to: Option<&str>,
+        forward_m: Option<f64>,
+        turn_rad: Option<f64>,
+    ) -> ToolResult {
+        let mut r = ToolResult::new(call);
+        r.attempts = 1;
+        if let Some(name) = to {
+            let Some(place) = self.place(name) else {
+                return r.failed(
+                    ReasonCode::UnknownTarget,
+                    format!(
+                        "there is no place {name:?}; places: {}",
+                        self.scene.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+                    ),
+                );
+            };
+            return match self.go_to(&place) {
+                Ok(()) => {
+                    r.success = true;
+                    r.message = format!("at the {name}");
+                    r
+                }
+                Err((code, msg)) => r.failed(code, msg),
+            };
+        }
+        let here = match self.robot.world_from_base() {
+            Ok(h) => h,
+            Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+        };
+        let turn = turn_rad.unwrap_or(0.0);
+        let mut goal = here;
+        goal.translation.vector += here.rotation * Vector3::x() * forward_m.unwrap_or(0.0);
+        goal.rotation = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn) * here.rotation;
+        let obstacles = self.robot.world().obstacle_footprints(BASE_HEIGHT_M);
+        match run_move_base(
+            &mut self.robot,
+            &goal,
+            &BaseFootprint::stretch3(),
+            &obstacles,
+            &MoveBaseConfig::default(),
+            &self.cancel,
+        ) {
+            Ok(rep) if rep.outcome == MoveBaseOutcome::Reached => {
+                self.at_place = None;
+                r.success = true;
+                r.message = format!("drove {:.2} m and turned {:.2} rad", rep.driven_m, rep.turned_rad);
+                r
+            }
+            Ok(rep) => r.failed(ReasonCode::Blocked, format!("{:?}", rep.outcome)),
+            Err(e) => r.failed(ReasonCode::RobotError, e.to_string()),
+        }
+    }
+}
+
+/// Height of the Stretch base, m: fronts whose bottom is above it swing over the base.
+pub const BASE_HEIGHT_M: f64 = 0.25;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use capstan_sim::mission::{SceneFile, generate_mission_scene};
+
+    fn executor() -> Executor {
+        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
+        Executor::new(scene, ExecutorConfig::default(), 0, CancelToken::new()).unwrap()
+    }
+
+    #[test]
+    fn bad_calls_come_back_as_typed_results_and_move_nothing() {
+        let mut ex = executor();
+        let r = ex.execute_raw("fly", &serde_json::json!({}));
+        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
+        assert!(r.message.contains("fly"), "{}", r.message);
+        let r = ex.execute_raw("pick", &serde_json::json!({"target": 3}));
+        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
+        assert!(r.message.contains("target"), "{}", r.message);
+        let r = ex.execute(&ToolCall::Pick(capstan_tools_schema::PickArgs { target: "elephant".into() }));
+        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
+        assert!(r.message.contains("yellow bag of coffee beans"), "{}", r.message);
+        let r = ex.execute(&ToolCall::Drop(capstan_tools_schema::DropArgs { place: Some("table".into()) }));
+        assert_eq!(r.reason, Some(ReasonCode::WrongHandState));
+        let r = ex.execute(&ToolCall::MoveBase(capstan_tools_schema::MoveBaseArgs {
+            to: Some("garage".into()),
+            forward_m: None,
+            turn_rad: None,
+        }));
+        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
+        assert_eq!(ex.robot().actions(), 0);
+    }
+
+    #[test]
+    fn move_base_drives_to_a_named_place() {
+        let mut ex = executor();
+        let r = ex.execute(&ToolCall::MoveBase(capstan_tools_schema::MoveBaseArgs {
+            to: Some("table".into()),
+            forward_m: None,
+            turn_rad: None,
+        }));
+        assert!(r.success, "{r:?}");
+        let table = ex.scene().place("table").unwrap().world_from_station;
+        let here = capstan_robots::MobileBase::world_from_base(&mut ex.robot).unwrap();
+        assert!((here.translation.vector - table.translation.vector).norm() < 0.06);
+    }
+}

@@ -1,0 +1,687 @@
+//! Scenes for long-horizon missions, described in TOML and filled in from a seed.
+//!
+//! A scene file names what is in the room (a cabinet, a table, a bin, objects by name or
+//! "random") and may fix or bound any size or position: a number fixes it, a `[low, high]` pair
+//! draws it per seed. Everything left out is drawn from defaults. The generator also places the
+//! robot's stations: where the base stands to work at each place.
+//!
+//! ```toml
+//! name = "kitchen"
+//! start = "cabinet"            # the place the robot starts at
+//!
+//! [cabinet]
+//! color = "white"
+//! door_height_m = [0.55, 0.65]
+//! inside = ["yellow bag of coffee beans"]
+//!
+//! [table]
+//! center_m = [[1.3, 1.5], [-0.7, -0.5]]
+//! objects = []
+//! ```
+
+use std::collections::BTreeSet;
+
+use capstan_robots::embodiment::Embodiment;
+use nalgebra::{Isometry3, Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::furniture::{CabinetLayout, CabinetSpec, PartJoint, build_cabinet, white_material};
+use crate::objects::{COLORS, ObjectFamily, sample_object};
+use crate::render::{Lighting, Material, Pattern};
+use crate::scene::{BinSpec, FIRST_OBJECT_ID, PlacedObject, TableSpec};
+use crate::stretch::StretchSimRobot;
+use crate::world::{SimParams, SimWorld, WorldSpec};
+use crate::{Error, Result};
+
+/// A number, or a `[low, high]` range drawn per seed.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Range {
+    /// Always this value.
+    Fixed(f64),
+    /// Drawn uniformly from `[low, high]`.
+    Between([f64; 2]),
+}
+
+impl Range {
+    fn draw(self, rng: &mut impl Rng, what: &str) -> Result<f64> {
+        match self {
+            Range::Fixed(v) if v.is_finite() => Ok(v),
+            Range::Between([lo, hi]) if lo.is_finite() && hi.is_finite() && lo <= hi => {
+                Ok(if lo == hi { lo } else { rng.random_range(lo..hi) })
+            }
+            _ => Err(Error::InvalidConfig(format!("{what}: {self:?} is not a number or a [low, high] range"))),
+        }
+    }
+}
+
+/// The cabinet of a scene file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CabinetFile {
+    /// Centre of the front at the floor, x and y, m (default `[0, 0]`).
+    #[serde(default = "zero_xy")]
+    pub front_center_m: [Range; 2],
+    /// Width, m (default 0.5..0.6).
+    #[serde(default = "cabinet_width")]
+    pub width_m: Range,
+    /// Depth, m (default 0.42..0.5).
+    #[serde(default = "cabinet_depth")]
+    pub depth_m: Range,
+    /// Plinth height under the door, m (default 0.3..0.4).
+    #[serde(default = "cabinet_plinth")]
+    pub plinth_m: Range,
+    /// Height of the door, m (default 0.55..0.65).
+    #[serde(default = "cabinet_door")]
+    pub door_height_m: Range,
+    /// A drawer row above the door (default true).
+    #[serde(default = "yes")]
+    pub top_drawer: bool,
+    /// "white" (default) or "wood".
+    #[serde(default = "white")]
+    pub color: String,
+    /// Objects standing inside, behind the door (names like "yellow bag of coffee beans").
+    #[serde(default)]
+    pub inside: Vec<String>,
+}
+
+/// The table of a scene file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TableFile {
+    /// Centre of the top, x and y, m (default `[0, 0]`).
+    #[serde(default = "zero_xy")]
+    pub center_m: [Range; 2],
+    /// Length (x) and width (y) of the top, m (default 0.8..1.0 by 0.6..0.75).
+    #[serde(default = "table_size")]
+    pub size_m: [Range; 2],
+    /// Height of the top, m (default 0.72..0.78).
+    #[serde(default = "table_height")]
+    pub height_m: Range,
+    /// Objects on the top: names ("red mug") or "random".
+    #[serde(default)]
+    pub objects: Vec<String>,
+}
+
+/// The bin of a scene file: it stands beside the table's right end, on the robot's side.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinFile {
+    /// Wall height, m (default 0.28..0.36).
+    #[serde(default = "bin_height")]
+    pub height_m: Range,
+    /// Inner width and depth, m (default 0.24..0.3 each).
+    #[serde(default = "bin_size")]
+    pub inner_m: [Range; 2],
+}
+
+/// A scene file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    /// Name of the scene.
+    pub name: String,
+    /// Where the robot starts: a place name (default: the first of cabinet, table).
+    #[serde(default)]
+    pub start: Option<String>,
+    /// A cabinet.
+    #[serde(default)]
+    pub cabinet: Option<CabinetFile>,
+    /// A table.
+    #[serde(default)]
+    pub table: Option<TableFile>,
+    /// A bin beside the table.
+    #[serde(default)]
+    pub bin: Option<BinFile>,
+}
+
+fn zero_xy() -> [Range; 2] {
+    [Range::Fixed(0.0), Range::Fixed(0.0)]
+}
+fn cabinet_width() -> Range {
+    Range::Between([0.5, 0.6])
+}
+fn cabinet_depth() -> Range {
+    Range::Between([0.42, 0.5])
+}
+fn cabinet_plinth() -> Range {
+    Range::Between([0.3, 0.4])
+}
+fn cabinet_door() -> Range {
+    Range::Between([0.55, 0.65])
+}
+fn table_size() -> [Range; 2] {
+    [Range::Between([0.8, 1.0]), Range::Between([0.6, 0.75])]
+}
+fn table_height() -> Range {
+    Range::Between([0.72, 0.78])
+}
+fn bin_height() -> Range {
+    Range::Between([0.28, 0.36])
+}
+fn bin_size() -> [Range; 2] {
+    [Range::Between([0.24, 0.3]), Range::Between([0.24, 0.3])]
+}
+fn yes() -> bool {
+    true
+}
+fn white() -> String {
+    "white".into()
+}
+
+/// The scene of the paper's coffee mission: a white kitchen cabinet whose door hides a yellow bag
+/// of coffee beans, and a table beside it.
+pub const KITCHEN_TOML: &str = include_str!("../scenes/kitchen.toml");
+/// The scene of the paper's clear-table mission: five assorted objects on a table, a bin beside it.
+pub const CLEAR_TABLE_TOML: &str = include_str!("../scenes/clear_table.toml");
+
+impl SceneFile {
+    /// Parses a scene file, with the line and column of any mistake.
+    pub fn from_toml(text: &str) -> Result<Self> {
+        let file: Self = toml::from_str(text).map_err(|e| Error::InvalidConfig(format!("scene file: {e}")))?;
+        file.validate()?;
+        Ok(file)
+    }
+
+    /// A built-in scene by name ("kitchen", "clear_table").
+    pub fn builtin(name: &str) -> Result<Self> {
+        match name {
+            "kitchen" => Self::from_toml(KITCHEN_TOML),
+            "clear_table" | "clear-table" | "table" => Self::from_toml(CLEAR_TABLE_TOML),
+            other => Err(Error::InvalidConfig(format!(
+                "no built-in scene {other:?}; the built-in scenes are kitchen and clear_table, or give a .toml file"
+            ))),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if self.cabinet.is_none() && self.table.is_none() {
+            return Err(Error::InvalidConfig(format!("scene {:?} has neither a cabinet nor a table", self.name)));
+        }
+        if self.bin.is_some() && self.table.is_none() {
+            return Err(Error::InvalidConfig("a bin stands beside the table, so the scene needs a table".into()));
+        }
+        if let Some(c) = &self.cabinet
+            && !matches!(c.color.as_str(), "white" | "wood")
+        {
+            return Err(Error::InvalidConfig(format!("cabinet color {:?}: use \"white\" or \"wood\"", c.color)));
+        }
+        let places = self.place_names();
+        if let Some(s) = &self.start
+            && !places.contains(&s.as_str())
+        {
+            return Err(Error::InvalidConfig(format!(
+                "start {s:?} is not a place of this scene ({})",
+                places.join(", ")
+            )));
+        }
+        for name in self.cabinet.iter().flat_map(|c| &c.inside).chain(self.table.iter().flat_map(|t| &t.objects)) {
+            if name != "random" {
+                parse_object_name(name)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn place_names(&self) -> Vec<&'static str> {
+        let mut out = Vec::new();
+        if self.cabinet.is_some() {
+            out.push("cabinet");
+        }
+        if self.table.is_some() {
+            out.push("table");
+        }
+        if self.bin.is_some() {
+            out.push("bin");
+        }
+        out
+    }
+}
+
+/// Splits "yellow bag of coffee beans" into a colour index and a family.
+fn parse_object_name(name: &str) -> Result<(usize, ObjectFamily)> {
+    let words: Vec<&str> = name.split_whitespace().collect();
+    let color = words.first().and_then(|w| COLORS.iter().position(|(c, _)| c == w));
+    let family = words
+        .get(1)
+        .and_then(|w| ObjectFamily::ALL.iter().chain(&[ObjectFamily::Bag]).copied().find(|f| f.noun() == *w));
+    match (color, family) {
+        (Some(c), Some(f)) => Ok((c, f)),
+        _ => {
+            let colors: Vec<&str> = COLORS.iter().map(|(c, _)| *c).collect();
+            let nouns: Vec<&str> = ObjectFamily::ALL.iter().chain(&[ObjectFamily::Bag]).map(|f| f.noun()).collect();
+            Err(Error::InvalidConfig(format!(
+                "object {name:?}: name it colour then kind, then anything (\"yellow bag of coffee beans\"); colours: {}; kinds: {}",
+                colors.join(", "),
+                nouns.join(", ")
+            )))
+        }
+    }
+}
+
+/// What kind of place a station serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlaceKind {
+    /// Furniture with doors and drawers.
+    Cabinet,
+    /// A surface things are put on.
+    Surface,
+    /// A container things are dropped into.
+    Container,
+}
+
+/// A named place of the map with the base pose to work at it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapPlace {
+    /// Name ("table").
+    pub name: String,
+    /// What it is.
+    pub kind: PlaceKind,
+    /// Where the base stands to work there.
+    pub world_from_station: Isometry3<f64>,
+    /// The point to look at to see it (its working area), world frame.
+    pub look_at_world: Point3<f64>,
+    /// Horizontal unit vector from the place towards where the robot stands.
+    pub towards_robot: Vector3<f64>,
+    /// A point of the place's front edge, at the floor.
+    pub front_world: Point3<f64>,
+    /// How far from the front the base stands, m.
+    pub standoff_m: f64,
+}
+
+impl MapPlace {
+    /// The horizontal direction along the front in which the arm reaches from a station.
+    pub fn along(&self) -> Vector3<f64> {
+        Vector3::z().cross(&self.towards_robot)
+    }
+
+    /// Where the base stands to work `along_m` along the front from [`Self::front_world`]:
+    /// facing the place at the standoff, with that point `sideways_m` to the arm's side.
+    pub fn work_station(&self, along_m: f64, sideways_m: f64) -> Isometry3<f64> {
+        let front = self.front_world + self.along() * along_m;
+        let x = -self.towards_robot;
+        let y = Vector3::z().cross(&x);
+        let p = Point3::new(front.x, front.y, 0.0) + self.towards_robot * self.standoff_m + y * sideways_m;
+        Isometry3::new(Vector3::new(p.x, p.y, 0.0), Vector3::z() * x.y.atan2(x.x))
+    }
+
+    /// How far along the front a world point is, m.
+    pub fn along_m(&self, point: &Point3<f64>) -> f64 {
+        (point - self.front_world).dot(&self.along())
+    }
+}
+
+/// A generated mission scene.
+#[derive(Debug, Clone)]
+pub struct MissionScene {
+    /// Seed it was generated from.
+    pub seed: u64,
+    /// Name from the file.
+    pub name: String,
+    /// The table.
+    pub table: Option<TableSpec>,
+    /// The cabinet.
+    pub cabinet: Option<CabinetSpec>,
+    /// The bin.
+    pub bin: Option<BinSpec>,
+    /// Loose objects.
+    pub objects: Vec<PlacedObject>,
+    /// Where each object starts: object name and place name.
+    pub object_places: Vec<(String, String)>,
+    /// Look of the floor.
+    pub floor_material: Material,
+    /// Lighting.
+    pub lighting: Lighting,
+    /// The map: places with their stations.
+    pub places: Vec<MapPlace>,
+    /// The place the robot starts at.
+    pub start_place: String,
+}
+
+/// Distance from a place's front to the base origin, m. The base faces the place and the arm
+/// reaches along the front with the wrist turned to look ahead, so that the base's forward
+/// translation (the IK's first joint, +-0.5 m) moves the camera towards and away from the place:
+/// an opening door swings 40 cm and more towards the robot, more than the telescoping arm's range.
+const CABINET_STANDOFF_M: f64 = 0.6;
+const TABLE_STANDOFF_M: f64 = 0.5;
+const BIN_STANDOFF_M: f64 = 0.45;
+/// How far the base stands to the side of the point it works at by default, m: the arm reaches
+/// sideways, 0.18 to 0.7 m from the base with the wrist turned ahead.
+pub const ARM_SIDEWAYS_M: f64 = 0.42;
+
+/// A station facing `front`, with the arm (base -y) reaching towards it along the front.
+fn station(front: &Point3<f64>, towards_robot: &Vector3<f64>, standoff_m: f64) -> Isometry3<f64> {
+    let x = -towards_robot;
+    let y = Vector3::z().cross(&x);
+    let yaw = x.y.atan2(x.x);
+    let p = front + towards_robot * standoff_m + y * ARM_SIDEWAYS_M;
+    Isometry3::new(Vector3::new(p.x, p.y, 0.0), Vector3::z() * yaw)
+}
+
+fn object_at(
+    name: &str,
+    rng: &mut ChaCha8Rng,
+    used: &mut BTreeSet<String>,
+) -> Result<(String, crate::objects::ObjectModel)> {
+    if name == "random" {
+        for _ in 0..100 {
+            let family = ObjectFamily::ALL[rng.random_range(0..ObjectFamily::ALL.len())];
+            let color = rng.random_range(0..COLORS.len());
+            let n = format!("{} {}", COLORS[color].0, family.noun());
+            if used.insert(n.clone()) {
+                return Ok((n, sample_object(family, color, rng)));
+            }
+        }
+        return Err(Error::InvalidConfig("could not find an unused random object name".into()));
+    }
+    let (color, family) = parse_object_name(name)?;
+    if !used.insert(name.to_string()) {
+        return Err(Error::InvalidConfig(format!("object {name:?} appears twice")));
+    }
+    Ok((name.to_string(), sample_object(family, color, rng)))
+}
+
+/// Generates a scene from a file and a seed.
+pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScene> {
+    file.validate()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d15_5100_0000_0000);
+    let mut objects: Vec<PlacedObject> = Vec::new();
+    let mut object_places = Vec::new();
+    let mut used = BTreeSet::new();
+    let mut places = Vec::new();
+    let next_id = |objects: &Vec<PlacedObject>| -> u16 { FIRST_OBJECT_ID + u16::try_from(objects.len()).unwrap_or(0) };
+
+    let cabinet = match &file.cabinet {
+        None => None,
+        Some(c) => {
+            let (fx, fy) = (
+                c.front_center_m[0].draw(&mut rng, "cabinet front_center_m")?,
+                c.front_center_m[1].draw(&mut rng, "cabinet front_center_m")?,
+            );
+            let door_h = c.door_height_m.draw(&mut rng, "cabinet door_height_m")?;
+            let mut rows = vec![door_h];
+            if c.top_drawer {
+                rows.push(rng.random_range(0.15..0.2));
+            }
+            let (carcass, fronts) = if c.color == "white" {
+                (white_material(&mut rng), white_material(&mut rng))
+            } else {
+                let m = Material {
+                    base: [rng.random_range(0.4..0.7), rng.random_range(0.3..0.5), rng.random_range(0.2..0.35)],
+                    accent: [0.3, 0.2, 0.12],
+                    pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.03) },
+                };
+                (m, m)
+            };
+            let v = rng.random_range(0.15..0.6f32);
+            let layout = CabinetLayout {
+                width_m: c.width_m.draw(&mut rng, "cabinet width_m")?,
+                depth_m: c.depth_m.draw(&mut rng, "cabinet depth_m")?,
+                base_m: c.plinth_m.draw(&mut rng, "cabinet plinth_m")?,
+                row_heights_m: rows,
+                door_row: Some(0),
+                double_door: Some(false),
+                carcass,
+                fronts,
+                handles: Material::solid([v, v, v]),
+            };
+            if layout.width_m < 0.3 || layout.depth_m < 0.3 || door_h < 0.4 {
+                return Err(Error::InvalidConfig(
+                    "the cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m".into(),
+                ));
+            }
+            let first_part_id = FIRST_OBJECT_ID + 40;
+            let mut spec = build_cabinet(&mut rng, &layout, first_part_id);
+            spec.world_from_cabinet = Isometry3::translation(fx, fy, 0.0);
+            // Inside, on the floor of the door's compartment, towards the handle's side so that
+            // the open door does not hide it.
+            let door = &spec.parts[0];
+            let free_side = match door.joint {
+                PartJoint::Hinge(crate::furniture::HingeSide::Left) => 1.0,
+                _ => -1.0,
+            };
+            let floor_z = spec.rows[0].0;
+            for (k, name) in c.inside.iter().enumerate() {
+                let (name, model) = object_at(name, &mut rng, &mut used)?;
+                #[allow(clippy::cast_precision_loss)]
+                let x = fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02);
+                let y = fy + rng.random_range(0.16..0.22);
+                let z = floor_z + model.half_extents_m.z + 0.002;
+                let yaw = rng.random_range(-0.3..0.3);
+                objects.push(PlacedObject {
+                    id: next_id(&objects),
+                    name: name.clone(),
+                    model,
+                    world_from_object: Isometry3::new(Vector3::new(x, y, z), Vector3::z() * yaw),
+                });
+                object_places.push((name, "cabinet".to_string()));
+            }
+            let towards_robot = -Vector3::y();
+            let front = Point3::new(fx, fy, 0.0);
+            places.push(MapPlace {
+                name: "cabinet".into(),
+                kind: PlaceKind::Cabinet,
+                world_from_station: station(&front, &towards_robot, CABINET_STANDOFF_M),
+                look_at_world: Point3::new(fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0),
+                towards_robot,
+                front_world: front,
+                standoff_m: CABINET_STANDOFF_M,
+            });
+            Some(spec)
+        }
+    };
+
+    let table = match &file.table {
+        None => None,
+        Some(t) => {
+            let spec = TableSpec {
+                half_extents_m: Vector3::new(
+                    t.size_m[0].draw(&mut rng, "table size_m")? / 2.0,
+                    t.size_m[1].draw(&mut rng, "table size_m")? / 2.0,
+                    0.02,
+                ),
+                top_height_m: t.height_m.draw(&mut rng, "table height_m")?,
+                material: Material {
+                    base: [rng.random_range(0.4..0.8), rng.random_range(0.3..0.6), rng.random_range(0.2..0.45)],
+                    accent: [0.3, 0.2, 0.12],
+                    pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.04) },
+                },
+                friction: rng.random_range(0.6..0.9),
+                center_xy_m: [
+                    t.center_m[0].draw(&mut rng, "table center_m")?,
+                    t.center_m[1].draw(&mut rng, "table center_m")?,
+                ],
+                yaw_rad: 0.0,
+            };
+            if spec.half_extents_m.x < 0.25 || spec.half_extents_m.y < 0.2 || !(0.4..1.2).contains(&spec.top_height_m) {
+                return Err(Error::InvalidConfig(
+                    "the table must be at least 0.5 x 0.4 m and 0.4 to 1.2 m high".into(),
+                ));
+            }
+            // Objects stand in the half of the top nearest the robot, where the arm reaches.
+            let (hx, hy) = (spec.half_extents_m.x, spec.half_extents_m.y);
+            let mut discs: Vec<(f64, f64, f64)> = Vec::new();
+            for name in &t.objects {
+                let (name, model) = object_at(name, &mut rng, &mut used)?;
+                let r = model.half_extents_m.xy().norm() + 0.02;
+                let mut placed = None;
+                for _ in 0..200 {
+                    let x = rng.random_range(-(hx - 0.12).min(0.28)..(hx - 0.12).min(0.28));
+                    let y = rng.random_range(-hy + 0.1..(-hy + 0.1 + 0.22).min(hy - r));
+                    if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
+                        placed = Some((x, y));
+                        break;
+                    }
+                }
+                let (x, y) =
+                    placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the table for {name:?}")))?;
+                discs.push((x, y, r));
+                let z = spec.top_height_m + model.half_extents_m.z + 0.002;
+                let p = spec.world_from_top() * Point3::new(x, y, 0.0);
+                objects.push(PlacedObject {
+                    id: next_id(&objects),
+                    name: name.clone(),
+                    model,
+                    world_from_object: Isometry3::new(
+                        Vector3::new(p.x, p.y, z),
+                        Vector3::z() * rng.random_range(-3.1..3.1),
+                    ),
+                });
+                object_places.push((name, "table".to_string()));
+            }
+            let towards_robot = -Vector3::y();
+            let c = spec.world_from_top();
+            let front = c * Point3::new(0.0, -hy, 0.0);
+            places.push(MapPlace {
+                name: "table".into(),
+                kind: PlaceKind::Surface,
+                world_from_station: station(&Point3::new(front.x, front.y, 0.0), &towards_robot, TABLE_STANDOFF_M),
+                look_at_world: c * Point3::new(0.0, -hy + 0.2, 0.0),
+                towards_robot,
+                front_world: Point3::new(front.x, front.y, 0.0),
+                standoff_m: TABLE_STANDOFF_M,
+            });
+            Some(spec)
+        }
+    };
+
+    let bin = match (&file.bin, &table) {
+        (Some(b), Some(t)) => {
+            let inner =
+                (b.inner_m[0].draw(&mut rng, "bin inner_m")? / 2.0, b.inner_m[1].draw(&mut rng, "bin inner_m")? / 2.0);
+            let height = b.height_m.draw(&mut rng, "bin height_m")?;
+            let top = t.world_from_top();
+            let c = top * Point3::new(t.half_extents_m.x + inner.0 + 0.1, -t.half_extents_m.y + inner.1 + 0.02, 0.0);
+            let spec = BinSpec {
+                bottom_center_m: Point3::new(c.x, c.y, 0.0),
+                inner_half_m: inner,
+                height_m: height,
+                wall_m: 0.012,
+                material: Material::solid([
+                    rng.random_range(0.1..0.5),
+                    rng.random_range(0.1..0.5),
+                    rng.random_range(0.2..0.6),
+                ]),
+            };
+            let towards_robot = -Vector3::y();
+            let front = Point3::new(c.x, c.y - inner.1, 0.0);
+            places.push(MapPlace {
+                name: "bin".into(),
+                kind: PlaceKind::Container,
+                world_from_station: station(&front, &towards_robot, BIN_STANDOFF_M),
+                look_at_world: Point3::new(c.x, c.y, height),
+                towards_robot,
+                front_world: front,
+                standoff_m: BIN_STANDOFF_M,
+            });
+            Some(spec)
+        }
+        _ => None,
+    };
+
+    let start_place = file.start.clone().unwrap_or_else(|| places[0].name.clone());
+    let lighting = Lighting {
+        towards_light_world: nalgebra::Vector3::new(
+            rng.random_range(-0.6..0.6f32),
+            rng.random_range(-0.9..-0.2f32),
+            1.0,
+        )
+        .normalize(),
+        ambient: rng.random_range(0.3..0.45),
+        background: [rng.random_range(0.5..0.9), rng.random_range(0.5..0.9), rng.random_range(0.5..0.9)],
+    };
+    let floor_material = Material {
+        base: [rng.random_range(0.3..0.7), rng.random_range(0.3..0.6), rng.random_range(0.25..0.5)],
+        accent: [rng.random_range(0.2..0.5), rng.random_range(0.2..0.5), rng.random_range(0.2..0.5)],
+        pattern: Pattern::Checker { cell_m: rng.random_range(0.2..0.5) },
+    };
+    Ok(MissionScene {
+        seed,
+        name: file.name.clone(),
+        table,
+        cabinet,
+        bin,
+        objects,
+        object_places,
+        floor_material,
+        lighting,
+        places,
+        start_place,
+    })
+}
+
+impl MissionScene {
+    /// A place of the map by name.
+    pub fn place(&self, name: &str) -> Option<&MapPlace> {
+        self.places.iter().find(|p| p.name == name)
+    }
+
+    /// The names of the loose objects.
+    pub fn names_of_objects(&self) -> Vec<String> {
+        self.objects.iter().map(|o| o.name.clone()).collect()
+    }
+
+    /// Builds the world with a Stretch at the start place's station, arm at home.
+    pub fn build_stretch(&self, params: SimParams) -> Result<StretchSimRobot> {
+        let embodiment = Embodiment::stretch3().map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        let start = self
+            .place(&self.start_place)
+            .ok_or_else(|| Error::InvalidConfig(format!("no place {:?}", self.start_place)))?;
+        let q = embodiment.home_joints.clone();
+        let camera = StretchSimRobot::camera_for(&embodiment, &start.world_from_station, &q)
+            .map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        let spec = WorldSpec {
+            table: self.table.as_ref(),
+            floor_material: self.floor_material,
+            objects: &self.objects,
+            cabinet: self.cabinet.as_ref(),
+            bin: self.bin.as_ref(),
+            world_from_camera_start: camera,
+            lighting: self.lighting,
+        };
+        let world = SimWorld::new(&spec, params);
+        Ok(StretchSimRobot::new(world, embodiment, start.world_from_station, q))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_builtin_scenes_parse_and_generate_deterministically() {
+        for name in ["kitchen", "clear_table"] {
+            let file = SceneFile::builtin(name).unwrap();
+            for seed in 0..20 {
+                let a = generate_mission_scene(&file, seed).unwrap();
+                let b = generate_mission_scene(&file, seed).unwrap();
+                assert_eq!(a.names_of_objects(), b.names_of_objects());
+                assert_eq!(a.places, b.places);
+            }
+        }
+        let kitchen = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 3).unwrap();
+        assert!(kitchen.objects.iter().any(|o| o.name == "yellow bag of coffee beans"));
+        assert_eq!(kitchen.cabinet.as_ref().map(|c| c.parts[0].name.as_str()), Some("cabinet door"));
+        let clear = generate_mission_scene(&SceneFile::builtin("clear_table").unwrap(), 3).unwrap();
+        assert_eq!(clear.objects.len(), 5);
+        assert!(clear.bin.is_some());
+    }
+
+    #[test]
+    fn mistakes_in_a_scene_file_are_named() {
+        let e = SceneFile::from_toml("name = \"x\"\n[table]\nheight_m = \"tall\"\n").unwrap_err().to_string();
+        assert!(e.contains("height_m"), "{e}");
+        let e = SceneFile::from_toml("name = \"x\"\n[table]\nobjects = [\"elephant\"]\n").unwrap_err().to_string();
+        assert!(e.contains("elephant") && e.contains("kinds"), "{e}");
+        let e = SceneFile::from_toml("name = \"x\"\n[bin]\n").unwrap_err().to_string();
+        assert!(e.contains("table"), "{e}");
+        let e = SceneFile::from_toml("name = \"x\"\nstart = \"garage\"\n[table]\n").unwrap_err().to_string();
+        assert!(e.contains("garage"), "{e}");
+        let backwards = SceneFile::from_toml("name = \"x\"\n[table]\nsize_m = [[1.0, 0.5], 0.6]\n").unwrap();
+        let e = generate_mission_scene(&backwards, 0).unwrap_err().to_string();
+        assert!(e.contains("size_m"), "{e}");
+    }
+}

@@ -1,0 +1,292 @@
+//! [`StretchSimRobot`]: a Hello Robot Stretch 3 in the simulator.
+//!
+//! The arm is kinematic: every end-effector command becomes joint targets by IK on the shipped
+//! Stretch description (lift, telescoping arm, wrist yaw, pitch, roll and the base's forward
+//! translation), within the joint limits; a command the arm cannot follow is refused with
+//! [`RobotError::Unreachable`] and nothing moves. The gripper at the end of the arm is the same
+//! physical, force-limited CAP gripper as everywhere else, servoed to the joints' forward
+//! kinematics, so contacts and grasps stay physical. The base drives in the plane (forward and
+//! turn, as a differential drive does) and carries the arm with it. The mast and arm links are not
+//! collision bodies; the base's footprint is checked against the scene by the MoveBase skill.
+
+use capstan_robots::embodiment::Embodiment;
+use capstan_robots::{
+    EndEffector, EndEffectorCommand, Error as RobotError, Gripper, Home, MobileBase, Observation, Observe, StartPose,
+    Stop,
+};
+use nalgebra::{Isometry3, Vector3};
+
+use crate::world::SimWorld;
+
+/// Largest joint motion per homing step: 5 cm on prismatic joints and 0.3 rad on the wrist.
+const HOME_STEP_M: f64 = 0.05;
+const HOME_STEP_RAD: f64 = 0.3;
+
+/// A Stretch 3 driving the simulated CAP gripper.
+#[derive(Debug)]
+pub struct StretchSimRobot {
+    world: SimWorld,
+    embodiment: Embodiment,
+    /// Commanded joints, chain order.
+    q: Vec<f64>,
+    /// Joints of the start pose that homing returns to.
+    home_q: Vec<f64>,
+    world_from_base: Isometry3<f64>,
+    target_id: Option<u16>,
+    stopped: bool,
+    actions: u64,
+    refused: u64,
+}
+
+impl StretchSimRobot {
+    /// A Stretch whose base stands at `world_from_base` with the arm at `q`; the world's gripper
+    /// must already be at the camera pose these give (see [`Self::camera_for`]).
+    pub fn new(world: SimWorld, embodiment: Embodiment, world_from_base: Isometry3<f64>, q: Vec<f64>) -> Self {
+        Self {
+            world,
+            home_q: q.clone(),
+            embodiment,
+            q,
+            world_from_base,
+            target_id: None,
+            stopped: false,
+            actions: 0,
+            refused: 0,
+        }
+    }
+
+    /// The camera pose in the world for a base pose and joints.
+    pub fn camera_for(
+        embodiment: &Embodiment,
+        world_from_base: &Isometry3<f64>,
+        q: &[f64],
+    ) -> capstan_robots::Result<Isometry3<f64>> {
+        Ok(world_from_base * embodiment.base_from_camera(q)?)
+    }
+
+    /// Sets the task's target (attached to privileged data).
+    pub fn set_target(&mut self, target_id: Option<u16>) {
+        self.target_id = target_id;
+    }
+
+    /// The simulated world.
+    pub fn world(&self) -> &SimWorld {
+        &self.world
+    }
+
+    /// Commanded joint values, chain order (the embodiment's joint names).
+    pub fn joints(&self) -> &[f64] {
+        &self.q
+    }
+
+    /// The embodiment.
+    pub fn embodiment(&self) -> &Embodiment {
+        &self.embodiment
+    }
+
+    /// Action steps executed (base and homing included).
+    pub fn actions(&self) -> u64 {
+        self.actions
+    }
+
+    /// Commands refused because IK found no solution within the limits.
+    pub fn refused_commands(&self) -> u64 {
+        self.refused
+    }
+
+    /// Renders and packs an observation; `with_privileged` attaches ground truth.
+    pub fn observation(&mut self, with_privileged: bool) -> Observation {
+        let frame = self.world.render();
+        let obs = Observation::new(
+            frame.rgb,
+            frame.depth,
+            self.world.params().intrinsics,
+            self.world.world_from_camera(),
+            self.world.gripper_aperture(),
+            self.world.time_s(),
+        );
+        if with_privileged {
+            obs.with_privileged(self.world.privileged(frame.segmentation, self.target_id))
+        } else {
+            obs
+        }
+    }
+
+    fn servo_to_joints(&mut self, q: Vec<f64>, gripper: f64) -> capstan_robots::Result<()> {
+        let goal = Self::camera_for(&self.embodiment, &self.world_from_base, &q)?;
+        self.q = q;
+        self.world.step_to(&goal, gripper);
+        self.actions += 1;
+        Ok(())
+    }
+}
+
+impl Observe for StretchSimRobot {
+    fn observe(&mut self) -> capstan_robots::Result<Observation> {
+        Ok(self.observation(true))
+    }
+}
+
+impl EndEffector for StretchSimRobot {
+    fn command_end_effector(&mut self, command: &EndEffectorCommand) -> capstan_robots::Result<()> {
+        command.validate()?;
+        if self.stopped {
+            return Err(RobotError::Stopped);
+        }
+        // CAP's delta is relative to where the camera is; IK from the current joints.
+        let goal_world = self.world.world_from_camera() * command.camera_from_target_camera;
+        let goal_base = self.world_from_base.inverse() * goal_world;
+        match self.embodiment.solve_camera(&goal_base, &self.q) {
+            Ok(q) => self.servo_to_joints(q, command.gripper),
+            Err(e) => {
+                self.refused += 1;
+                Err(e)
+            }
+        }
+    }
+}
+
+impl Gripper for StretchSimRobot {
+    fn gripper_aperture(&mut self) -> capstan_robots::Result<f64> {
+        Ok(self.world.gripper_aperture())
+    }
+
+    fn command_gripper(&mut self, gripper: f64) -> capstan_robots::Result<()> {
+        if self.stopped {
+            return Err(RobotError::Stopped);
+        }
+        self.servo_to_joints(self.q.clone(), gripper)
+    }
+}
+
+impl Home for StretchSimRobot {
+    /// Moves the joints to the start pose in bounded steps, gripper open; clears a stop.
+    fn home(&mut self) -> capstan_robots::Result<()> {
+        self.stopped = false;
+        let kinds: Vec<bool> = self
+            .embodiment
+            .chain
+            .joints
+            .iter()
+            .filter(|j| j.is_movable())
+            .map(|j| j.kind == capstan_robots::kinematics::JointKind::Prismatic)
+            .collect();
+        for _ in 0..60 {
+            let scale = self
+                .q
+                .iter()
+                .zip(&self.home_q)
+                .zip(&kinds)
+                .map(|((a, b), prismatic)| (b - a).abs() / if *prismatic { HOME_STEP_M } else { HOME_STEP_RAD })
+                .fold(0.0f64, f64::max);
+            let at_home = scale < 1e-3;
+            let s = if scale > 1.0 { 1.0 / scale } else { 1.0 };
+            let next: Vec<f64> = self.q.iter().zip(&self.home_q).map(|(a, b)| a + (b - a) * s).collect();
+            self.servo_to_joints(next, 1.0)?;
+            let tracking = (self.world.world_from_camera().translation.vector
+                - Self::camera_for(&self.embodiment, &self.world_from_base, &self.q)?.translation.vector)
+                .norm();
+            if at_home && tracking < 0.005 {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Stop for StretchSimRobot {
+    fn stop(&mut self) -> capstan_robots::Result<()> {
+        self.stopped = true;
+        Ok(())
+    }
+}
+
+impl StartPose for StretchSimRobot {
+    fn set_start_pose(&mut self, world_from_camera: &Isometry3<f64>) -> capstan_robots::Result<()> {
+        let goal_base = self.world_from_base.inverse() * world_from_camera;
+        // Seed from the current joints, then from home: a start pose is usually near one of them.
+        let q = self
+            .embodiment
+            .solve_camera(&goal_base, &self.q)
+            .or_else(|_| self.embodiment.solve_camera(&goal_base, &self.embodiment.home_joints))?;
+        self.home_q = q;
+        Ok(())
+    }
+
+    fn start_pose(&self) -> Isometry3<f64> {
+        Self::camera_for(&self.embodiment, &self.world_from_base, &self.home_q)
+            .unwrap_or_else(|_| self.world.world_from_camera())
+    }
+}
+
+impl MobileBase for StretchSimRobot {
+    fn world_from_base(&mut self) -> capstan_robots::Result<Isometry3<f64>> {
+        Ok(self.world_from_base)
+    }
+
+    fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> capstan_robots::Result<()> {
+        if self.stopped {
+            return Err(RobotError::Stopped);
+        }
+        if !(forward_m.is_finite() && turn_rad.is_finite()) {
+            return Err(RobotError::InvalidCommand { reason: "non-finite base motion".into() });
+        }
+        // A differential drive: translate along the heading at mid-turn, then turn.
+        let half_turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad / 2.0);
+        let heading = self.world_from_base.rotation * half_turn * Vector3::x();
+        let mut next = self.world_from_base;
+        next.translation.vector += heading * forward_m;
+        next.rotation = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad) * next.rotation;
+        self.world_from_base = next;
+        let gripper = self.world.commanded_gripper();
+        self.servo_to_joints(self.q.clone(), gripper)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::{SceneFile, generate_mission_scene};
+
+    fn stretch() -> StretchSimRobot {
+        let scene = generate_mission_scene(&SceneFile::builtin("clear_table").unwrap(), 0).unwrap();
+        scene.build_stretch(crate::SimParams::default()).unwrap()
+    }
+
+    #[test]
+    fn small_motions_follow_by_ik_and_far_ones_are_refused_without_moving() {
+        let mut robot = stretch();
+        let start = robot.world().world_from_camera();
+        let up =
+            EndEffectorCommand { camera_from_target_camera: Isometry3::translation(0.0, -0.03, 0.0), gripper: 1.0 };
+        robot.command_end_effector(&up).unwrap();
+        let moved = robot.world().world_from_camera();
+        // Image "up" is world up at home: the camera rose about 3 cm.
+        assert!((moved.translation.z - start.translation.z - 0.03).abs() < 0.01, "{start} -> {moved}");
+        let joints = robot.joints().to_vec();
+        let far = EndEffectorCommand { camera_from_target_camera: Isometry3::translation(0.0, 0.0, 1.5), gripper: 1.0 };
+        assert!(matches!(robot.command_end_effector(&far), Err(RobotError::Unreachable { .. })));
+        assert_eq!(robot.joints(), &joints[..]);
+        assert_eq!(robot.refused_commands(), 1);
+    }
+
+    #[test]
+    fn the_base_carries_the_arm_and_homing_returns_the_joints() {
+        let mut robot = stretch();
+        let c0 = robot.world().world_from_camera();
+        for _ in 0..3 {
+            robot.step_base(0.05, 0.0).unwrap();
+        }
+        let c1 = robot.world().world_from_camera();
+        let heading = robot.world_from_base().unwrap().rotation * Vector3::x();
+        assert!(((c1.translation.vector - c0.translation.vector) - heading * 0.15).norm() < 0.01);
+        let home = robot.joints().to_vec();
+        let nudge =
+            EndEffectorCommand { camera_from_target_camera: Isometry3::translation(0.04, 0.0, 0.05), gripper: 0.3 };
+        robot.command_end_effector(&nudge).unwrap();
+        robot.home().unwrap();
+        for (a, b) in robot.joints().iter().zip(&home) {
+            assert!((a - b).abs() < 1e-6);
+        }
+    }
+}

@@ -184,6 +184,31 @@ impl EvalConfig {
     }
 }
 
+impl PointerKind {
+    /// The pointer of this kind; `seed` drives its noise.
+    pub fn build(self, seed: u64) -> Box<dyn Pointer> {
+        match self {
+            PointerKind::Oracle => Box::new(OraclePointer::new()),
+            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
+        }
+    }
+}
+
+impl VerifierKind {
+    /// The verifier of this kind; `seed` drives its noise.
+    pub fn build(self, seed: u64) -> Result<Box<dyn Verifier>> {
+        Ok(match self {
+            VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
+            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
+                GroundTruthVerifier,
+                false_positive_rate,
+                false_negative_rate,
+                seed ^ 0x5eed_0002,
+            )?),
+        })
+    }
+}
+
 /// The seed of episode `index`: SplitMix64 of the base seed and the index, so that episodes are
 /// independent of each other and of how they are scheduled.
 pub fn episode_seed(base: u64, index: usize) -> u64 {
@@ -326,19 +351,8 @@ fn run_attempts(
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
 ) -> Result<Attempts> {
-    let mut pointer: Box<dyn Pointer> = match config.pointer {
-        PointerKind::Oracle => Box::new(OraclePointer::new()),
-        PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
-    };
-    let mut verifier: Box<dyn Verifier> = match config.verifier {
-        VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
-        VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
-            GroundTruthVerifier,
-            false_positive_rate,
-            false_negative_rate,
-            seed ^ 0x5eed_0002,
-        )?),
-    };
+    let mut pointer = config.pointer.build(seed);
+    let mut verifier = config.verifier.build(seed)?;
     let check = Check::new(config.task.name(), truth_target);
     let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
     let mut policy = config.policy.build(config.task);

@@ -19,10 +19,8 @@ use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, run_move_base};
 use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
 use capstan_skills::{DropConfig, release_point, run_drop};
 use capstan_tools_schema::{ToolCall, parse_tool_call_value};
-use capstan_verifier::{
-    Check, Evidence, GroundTruthVerifier, Judgement, NoisyVerifier, RetryPolicy, Verdict, Verifier,
-};
-use capstan_vlm::{NoisyOraclePointer, OraclePointer, Pointer};
+use capstan_verifier::{Check, Evidence, Judgement, RetryPolicy, Verdict, Verifier};
+use capstan_vlm::Pointer;
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -186,19 +184,8 @@ impl Executor {
     pub fn new(scene: MissionScene, config: ExecutorConfig, seed: u64, cancel: CancelToken) -> Result<Self> {
         let mut robot = scene.build_stretch(capstan_sim::SimParams::default())?;
         robot.set_target(None);
-        let pointer: Box<dyn Pointer> = match config.pointer {
-            PointerKind::Oracle => Box::new(OraclePointer::new()),
-            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
-        };
-        let verifier: Box<dyn Verifier> = match config.verifier {
-            VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
-            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
-                GroundTruthVerifier,
-                false_positive_rate,
-                false_negative_rate,
-                seed ^ 0x5eed_0002,
-            )?),
-        };
+        let pointer = config.pointer.build(seed);
+        let verifier = config.verifier.build(seed)?;
         Ok(Self {
             at_place: Some(scene.start_place.clone()),
             object_places: scene.object_places.clone(),

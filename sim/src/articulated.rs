@@ -195,16 +195,7 @@ pub fn generate_articulated_scene(seed: u64, config: &ArticulatedSceneConfig) ->
         + side * (rng.random_range(-0.5..0.5) * config.start_jitter_horizontal_m)
         + Vector3::z() * (rng.random_range(-0.5..0.5) * config.start_jitter_vertical_m);
     let world_from_camera_start = look_at(&eye, &handle);
-    let lighting = Lighting {
-        towards_light_world: nalgebra::Vector3::new(
-            rng.random_range(-0.6..0.6f32),
-            rng.random_range(-0.9..-0.2f32),
-            1.0,
-        )
-        .normalize(),
-        ambient: rng.random_range(0.3..0.45),
-        background: [rng.random_range(0.5..0.9), rng.random_range(0.5..0.9), rng.random_range(0.5..0.9)],
-    };
+    let lighting = room_lighting(&mut rng);
     Ok(ArticulatedScene {
         seed,
         task: config.task,
@@ -215,6 +206,21 @@ pub fn generate_articulated_scene(seed: u64, config: &ArticulatedSceneConfig) ->
         world_from_camera_start,
         lighting,
     })
+}
+
+/// Indoor lighting in front of furniture: the light from above and behind the robot, a light
+/// background.
+pub fn room_lighting(rng: &mut impl Rng) -> Lighting {
+    Lighting {
+        towards_light_world: nalgebra::Vector3::new(
+            rng.random_range(-0.6..0.6f32),
+            rng.random_range(-0.9..-0.2f32),
+            1.0,
+        )
+        .normalize(),
+        ambient: rng.random_range(0.3..0.45),
+        background: [rng.random_range(0.5..0.9), rng.random_range(0.5..0.9), rng.random_range(0.5..0.9)],
+    }
 }
 
 /// The outcome of an Open episode (first match wins).

@@ -583,16 +583,7 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     };
 
     let start_place = file.start.clone().unwrap_or_else(|| places[0].name.clone());
-    let lighting = Lighting {
-        towards_light_world: nalgebra::Vector3::new(
-            rng.random_range(-0.6..0.6f32),
-            rng.random_range(-0.9..-0.2f32),
-            1.0,
-        )
-        .normalize(),
-        ambient: rng.random_range(0.3..0.45),
-        background: [rng.random_range(0.5..0.9), rng.random_range(0.5..0.9), rng.random_range(0.5..0.9)],
-    };
+    let lighting = crate::articulated::room_lighting(&mut rng);
     let floor_material = Material {
         base: [rng.random_range(0.3..0.7), rng.random_range(0.3..0.6), rng.random_range(0.25..0.5)],
         accent: [rng.random_range(0.2..0.5), rng.random_range(0.2..0.5), rng.random_range(0.2..0.5)],

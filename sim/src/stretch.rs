@@ -96,20 +96,7 @@ impl StretchSimRobot {
 
     /// Renders and packs an observation; `with_privileged` attaches ground truth.
     pub fn observation(&mut self, with_privileged: bool) -> Observation {
-        let frame = self.world.render();
-        let obs = Observation::new(
-            frame.rgb,
-            frame.depth,
-            self.world.params().intrinsics,
-            self.world.world_from_camera(),
-            self.world.gripper_aperture(),
-            self.world.time_s(),
-        );
-        if with_privileged {
-            obs.with_privileged(self.world.privileged(frame.segmentation, self.target_id))
-        } else {
-            obs
-        }
+        self.world.observation(with_privileged, self.target_id)
     }
 
     fn servo_to_joints(&mut self, q: Vec<f64>, gripper: f64) -> capstan_robots::Result<()> {

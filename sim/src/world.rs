@@ -872,6 +872,21 @@ impl SimWorld {
         frame
     }
 
+    /// Renders the wrist camera and packs an observation; `with_privileged` attaches ground truth
+    /// for `target_id`.
+    pub fn observation(&mut self, with_privileged: bool, target_id: Option<u16>) -> capstan_robots::Observation {
+        let frame = self.render();
+        let obs = capstan_robots::Observation::new(
+            frame.rgb,
+            frame.depth,
+            self.params.intrinsics,
+            self.world_from_camera(),
+            self.gripper_aperture(),
+            self.time_s,
+        );
+        if with_privileged { obs.with_privileged(self.privileged(frame.segmentation, target_id)) } else { obs }
+    }
+
     /// Ground truth for privileged consumers, with a given segmentation image.
     pub fn privileged(
         &self,

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
-use capstan_sim::mission::{ARM_SIDEWAYS_M, MapPlace, MissionScene, PlaceKind};
+use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
 use capstan_sim::scene::look_at;
 use capstan_sim::stretch::StretchSimRobot;
 use capstan_skills::motion::move_camera_to;
@@ -29,6 +29,17 @@ use crate::eval::{PointerKind, PolicyKind, VerifierKind};
 
 /// Lift above which a picked object counts as held, m (the Pick success threshold).
 const HELD_LIFT_M: f64 = 0.03;
+/// How far above a cabinet's door row the camera passes between views, m (the fingers hang 4 cm
+/// below the optical axis).
+const TRANSIT_CLEARANCE_M: f64 = 0.2;
+/// The camera's least distance from the base towards the arm's side, with margin, m (0.24 m
+/// with the arm retracted and the wrist straight).
+const MIN_CAMERA_REACH_M: f64 = 0.3;
+/// How far along the front the side views look from, m.
+const VIEW_SHIFT_M: f64 = 0.2;
+/// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
+/// looks and opens from (0.85 m, room for the door to swing), so the arm reaches 20 cm and more in.
+const CABINET_PICK_STANDOFF_M: f64 = 0.5;
 
 /// Settings of an executor.
 #[derive(Debug, Clone)]
@@ -335,75 +346,144 @@ impl Executor {
             return Ok(());
         }
         let gripper = self.robot.world().commanded_gripper();
+        // Tuck the arm in (a held object rides close to the base) and rise out of whatever it
+        // reached into.
         let here = self.robot.world().world_from_camera();
-        let back = self
-            .at_place
-            .as_deref()
-            .and_then(|p| self.scene.place(p))
-            .map(|p| p.towards_robot)
-            .unwrap_or_else(Vector3::zeros);
-        let mut carry = here;
-        carry.translation.vector += back * 0.2;
-        let _ = move_camera_to(&mut self.robot, &carry, gripper, 12, &self.cancel);
+        if let Ok(base) = self.robot.world_from_base() {
+            let arm_out = base.rotation * -Vector3::y();
+            let reach_m = (here.translation.vector - base.translation.vector).dot(&arm_out);
+            let tuck_m = (reach_m - MIN_CAMERA_REACH_M - 0.05).max(0.0);
+            let mut carry = here;
+            carry.translation.vector -= arm_out * tuck_m;
+            let _ = move_camera_to(&mut self.robot, &carry, gripper, 20, &self.cancel);
+        }
         let mut raised = self.robot.world().world_from_camera();
         raised.translation.vector.z += 0.1;
         let _ = move_camera_to(&mut self.robot, &raised, gripper, 8, &self.cancel);
+        self.run_base(goal).inspect_err(|_| self.at_place = None)?;
+        self.at_place = Some(place.name.clone());
+        Ok(())
+    }
+
+    /// Drives the base to `goal` with MoveBase (slower when holding something).
+    fn run_base(&mut self, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
         let obstacles = self.robot.world().obstacle_footprints(BASE_HEIGHT_M);
-        let report = run_move_base(
-            &mut self.robot,
-            goal,
-            &BaseFootprint::stretch3(),
-            &obstacles,
-            &MoveBaseConfig::default(),
-            &self.cancel,
-        )
-        .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+        let config = if self.holding.is_some() { MoveBaseConfig::carrying() } else { MoveBaseConfig::default() };
+        let report =
+            run_move_base(&mut self.robot, goal, &BaseFootprint::stretch3(), &obstacles, &config, &self.cancel)
+                .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
         match report.outcome {
-            MoveBaseOutcome::Reached => {
-                self.at_place = Some(place.name.clone());
-                Ok(())
-            }
+            MoveBaseOutcome::Reached => Ok(()),
             MoveBaseOutcome::Cancelled => Err((ReasonCode::Stopped, "stopped while driving".into())),
             MoveBaseOutcome::Blocked { obstacle } | MoveBaseOutcome::GoalInCollision { obstacle } => {
-                self.at_place = None;
-                Err((ReasonCode::Blocked, format!("the way to the {} is blocked by the {obstacle}", place.name)))
+                Err((ReasonCode::Blocked, format!("the way is blocked by the {obstacle}")))
             }
-            other => {
-                self.at_place = None;
-                Err((ReasonCode::Blocked, format!("could not drive to the {}: {other:?}", place.name)))
-            }
+            other => Err((ReasonCode::Blocked, format!("could not drive there: {other:?}"))),
         }
     }
 
-    /// Camera poses from which to look for things at a place: straight at it, then turned to
-    /// either side (an open door swings out of the straight view).
-    fn views(place: &MapPlace, look_at_world: &Point3<f64>) -> Vec<Isometry3<f64>> {
-        let (dist, up) = match place.kind {
-            PlaceKind::Cabinet => (0.5, 0.12),
-            PlaceKind::Surface => (0.42, 0.42),
-            PlaceKind::Container => (0.42, 0.45),
+    /// Camera poses from which to look for things at a place: from `first_shift_m` along the
+    /// front (past an open door: from its free side), straight at it, from either side, then
+    /// turned to either side (an open door swings out of the straight view).
+    /// `base_out_m` is how far the base stands out from the point looked at: the camera keeps
+    /// the telescoping arm's shortest reach from it.
+    fn views(
+        place: &MapPlace,
+        look_at_world: &Point3<f64>,
+        first_shift_m: f64,
+        base_out_m: f64,
+    ) -> Vec<Isometry3<f64>> {
+        let (dist, up): (f64, f64) = match place.kind {
+            PlaceKind::Cabinet => (0.55, 0.12),
+            PlaceKind::Surface => (0.4, 0.3),
+            PlaceKind::Container => (0.35, 0.35),
         };
-        let side = Vector3::z().cross(&place.towards_robot);
-        [0.0, 0.3, -0.3]
-            .iter()
-            .map(|s: &f64| {
-                let eye = look_at_world + place.towards_robot * dist + Vector3::z() * up;
-                look_at(&eye, &(look_at_world + side * *s))
-            })
-            .collect()
+        let dist = dist.min(base_out_m - MIN_CAMERA_REACH_M);
+        let side = place.along();
+        let eye = look_at_world + place.towards_robot * dist + Vector3::z() * up;
+        let shifted = |s: f64| look_at(&(eye + side * s), &(look_at_world + side * (s / 2.0)));
+        let mut views = Vec::new();
+        if first_shift_m != 0.0 {
+            views.push(shifted(first_shift_m));
+        }
+        views.push(look_at(&eye, look_at_world));
+        for s in [VIEW_SHIFT_M, -VIEW_SHIFT_M] {
+            if s != first_shift_m {
+                views.push(shifted(s));
+            }
+        }
+        for s in [0.3, -0.3] {
+            views.push(look_at(&eye, &(look_at_world + side * s)));
+        }
+        views
+    }
+
+    /// Where to look from first at a place, m along its front: at a cabinet whose door was
+    /// opened, from the door's free side (the handle's side), where the open door hides nothing.
+    fn first_view_shift_m(&self, place: &MapPlace) -> f64 {
+        match (place.kind, self.closed_handles.last()) {
+            (PlaceKind::Cabinet, Some((_, a))) if a.abs() > 0.02 => VIEW_SHIFT_M.copysign(*a),
+            _ => 0.0,
+        }
+    }
+
+    /// Moves the camera to `goal` at a place. In front of a cabinet the way goes over the top of
+    /// its door row: an open door stands out from the front, and a straight line from the handle
+    /// to a view would sweep it shut.
+    fn transit(&mut self, place: &MapPlace, goal: &Isometry3<f64>, gripper: f64) {
+        let safe_z = match (place.kind, &self.scene.cabinet) {
+            (PlaceKind::Cabinet, Some(c)) => c.rows.first().map(|r| r.1 + TRANSIT_CLEARANCE_M),
+            _ => None,
+        };
+        if let Some(z) = safe_z {
+            let here = self.robot.world().world_from_camera();
+            let mut up = here;
+            up.translation.z = up.translation.z.max(z);
+            let mut over = *goal;
+            over.translation.z = over.translation.z.max(z);
+            for waypoint in [up, over] {
+                if self.robot.world().world_from_camera().translation.z < z - 0.01 || waypoint != up {
+                    let _ = move_camera_to(&mut self.robot, &waypoint, gripper, 24, &self.cancel);
+                }
+            }
+        }
+        let _ = move_camera_to(&mut self.robot, goal, gripper, 24, &self.cancel);
+    }
+
+    /// Lets go of a handle and backs away from the front it was on, along the optical axis and
+    /// then towards the robot as far as the arm goes, so that the next motion does not sweep the
+    /// door or drawer back.
+    fn back_off(&mut self, place: &MapPlace) {
+        for _ in 0..3 {
+            let _ = capstan_robots::Gripper::command_gripper(&mut self.robot, 1.0);
+        }
+        let back = self.robot.world().world_from_camera() * Isometry3::translation(0.0, 0.0, -0.15);
+        let _ = move_camera_to(&mut self.robot, &back, 1.0, 10, &self.cancel);
+        let mut away = self.robot.world().world_from_camera();
+        let out_m = (away.translation.vector - place.front_world.coords).dot(&place.towards_robot);
+        let base_out_m = self
+            .robot
+            .world_from_base()
+            .map(|b| (b.translation.vector - place.front_world.coords).dot(&place.towards_robot));
+        let reachable_out_m = base_out_m.map_or(out_m, |b| b - MIN_CAMERA_REACH_M);
+        if reachable_out_m > out_m {
+            away.translation.vector += place.towards_robot * (reachable_out_m - out_m);
+            let _ = move_camera_to(&mut self.robot, &away, 1.0, 16, &self.cancel);
+        }
     }
 
     /// Goes to the place and looks for `target` from its views; returns the pixel and the
     /// observation it was found in.
     /// `work_span` gives, for the point found, the span along the front the arm will work over
-    /// (start, end, in metres along the front): the base then stands so that the span is centred
-    /// in the arm's reach.
+    /// (start, end, in metres along the front): the base then stands `standoff_m` from the front
+    /// with the span centred on it, where the base's own translation covers it.
     fn find(
         &mut self,
         place: &MapPlace,
         target: &str,
         gripper: f64,
         work_span: &dyn Fn(f64) -> (f64, f64),
+        standoff_m: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         self.go_to(place)?;
         let (obs, px) = self.look_for(place, &place.look_at_world, target, gripper)?;
@@ -411,7 +491,7 @@ impl Executor {
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
         let (a, b) = work_span(place.along_m(&p));
         let mid = (a + b) / 2.0;
-        self.drive_to(place, &place.work_station(mid, ARM_SIDEWAYS_M))?;
+        self.drive_to(place, &place.work_station(mid, standoff_m))?;
         self.look_for(place, &p, target, gripper)
     }
 
@@ -423,13 +503,17 @@ impl Executor {
         gripper: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         let mut last_error = String::new();
-        for view in Self::views(place, look_at_world) {
+        let base_out_m = self
+            .robot
+            .world_from_base()
+            .map_or(place.standoff_m, |b| (b.translation.vector - look_at_world.coords).dot(&place.towards_robot));
+        for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
             if self.robot.set_start_pose(&view).is_err() {
                 last_error = "the viewing pose is out of the arm's reach".into();
                 continue;
             }
             let goal = self.robot.start_pose();
-            let _ = move_camera_to(&mut self.robot, &goal, gripper, 20, &self.cancel);
+            self.transit(place, &goal, gripper);
             let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
             match self.pointer.point(&obs, target) {
                 Ok(px) => return Ok((obs, px)),
@@ -459,7 +543,9 @@ impl Executor {
                 format!("there is no {target:?} here; known: {}", self.known_names()),
             );
         };
-        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a)) {
+        // Into a cabinet the base stands closer than it looks from, so the arm reaches inside.
+        let standoff = if place.kind == PlaceKind::Cabinet { CABINET_PICK_STANDOFF_M } else { place.standoff_m };
+        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a), standoff) {
             Ok(x) => x,
             Err((code, msg)) => return r.failed(code, msg),
         };
@@ -469,7 +555,7 @@ impl Executor {
         // Start like the Pick evaluation: behind and above the object, looking at it.
         let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
         let start = look_at(&(p + place.towards_robot * back + Vector3::z() * up), &p);
-        let mut r = self.attempts(r, CapTask::Pick, target, target, start);
+        let mut r = self.attempts(r, CapTask::Pick, target, target, start, None);
         if r.success {
             self.holding = Some(target.to_string());
             self.object_places.retain(|(o, _)| o != target);
@@ -500,9 +586,9 @@ impl Executor {
         let span = move |a: f64| match (task, closed_at) {
             (CapTask::Close, Some(c)) => (a, c),
             (CapTask::Close, None) => (a, a),
-            _ => (a, a - a.signum() * 0.25),
+            _ => (a, a - a.signum() * 0.5),
         };
-        let (obs, px) = match self.find(&place, &handle, 1.0, &span) {
+        let (obs, px) = match self.find(&place, &handle, 1.0, &span, place.standoff_m) {
             Ok(x) => x,
             Err((code, msg)) => return r.failed(code, msg),
         };
@@ -516,7 +602,7 @@ impl Executor {
         }
         // In front of the handle, looking at it, as in the Open and Close evaluations.
         let start = look_at(&(h + place.towards_robot * 0.37 + Vector3::z() * 0.05), &h);
-        self.attempts(r, task, &handle, target, start)
+        self.attempts(r, task, &handle, target, start, Some(&place))
     }
 
     /// Point, run, verify, retry: the core loop of every CAP call.
@@ -527,6 +613,7 @@ impl Executor {
         pointing_target: &str,
         truth_target: &str,
         start: Isometry3<f64>,
+        back_off_from: Option<&MapPlace>,
     ) -> ToolResult {
         let check = Check::new(task.name(), truth_target);
         let skill = CapSkillConfig::for_task(task);
@@ -569,6 +656,10 @@ impl Executor {
             };
             if let Err(e) = ran {
                 last_error = e;
+            }
+            // Let go of a handle before judging: what counts is what stays done.
+            if let Some(place) = back_off_from {
+                self.back_off(place);
             }
             let after = match self.robot.observe() {
                 Ok(o) => o,
@@ -623,7 +714,7 @@ impl Executor {
         let release = match &place {
             None => None,
             Some(p) => {
-                let (obs, px) = match self.find(p, &p.name, 0.0, &|a| (a, a)) {
+                let (obs, px) = match self.find(p, &p.name, 0.0, &|a| (a, a), p.standoff_m) {
                     Ok(x) => x,
                     Err((code, msg)) => return r.failed(code, msg),
                 };
@@ -732,7 +823,7 @@ impl Executor {
             &goal,
             &BaseFootprint::stretch3(),
             &obstacles,
-            &MoveBaseConfig::default(),
+            &if self.holding.is_some() { MoveBaseConfig::carrying() } else { MoveBaseConfig::default() },
             &self.cancel,
         ) {
             Ok(rep) if rep.outcome == MoveBaseOutcome::Reached => {

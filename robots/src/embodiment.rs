@@ -6,7 +6,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use crate::kinematics::{Chain, IkParams, solve_ik};
+use crate::kinematics::{Chain, IkParams, JointCoupling, solve_ik_coupled};
 use crate::{Error, Result};
 
 /// Hello Robot Stretch 3's manipulation chain (virtual base translation, lift, four telescoping
@@ -24,6 +24,8 @@ pub struct Embodiment {
     pub mount_from_camera: Isometry3<f64>,
     /// Joint values of the home pose, in chain order.
     pub home_joints: Vec<f64>,
+    /// Joints that move as one (the Stretch's telescoping arm segments).
+    pub coupling: JointCoupling,
 }
 
 impl Embodiment {
@@ -48,7 +50,15 @@ impl Embodiment {
                 _ => 0.0,
             };
         }
-        Ok(Self { name: "stretch3", chain, mount_from_camera, home_joints })
+        let arm_segments: Vec<usize> = chain
+            .joint_names()
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| n.starts_with("joint_arm_l"))
+            .map(|(i, _)| i)
+            .collect();
+        let coupling = JointCoupling { groups: vec![arm_segments] };
+        Ok(Self { name: "stretch3", chain, mount_from_camera, home_joints, coupling })
     }
 
     /// The camera pose in the base frame at joint values `q`.
@@ -59,10 +69,11 @@ impl Embodiment {
     /// Joint values that put the camera at `base_from_camera`, seeded from `seed` (the current
     /// joints, so that consecutive small motions stay on one branch). Returns
     /// [`Error::Unreachable`] when no solution within the joint limits exists; it never clamps.
+    /// Coupled joints (see [`Self::coupling`]) come back with equal values.
     pub fn solve_camera(&self, base_from_camera: &Isometry3<f64>, seed: &[f64]) -> Result<Vec<f64>> {
         let target = base_from_camera * self.mount_from_camera.inverse();
         let params = IkParams { tolerance_m: 5e-4, tolerance_rad: 5e-3, ..IkParams::default() };
-        solve_ik(&self.chain, &target, seed, &params)
+        solve_ik_coupled(&self.chain, &target, seed, &params, &self.coupling)
     }
 
     /// The index of a joint by name.
@@ -103,5 +114,25 @@ mod tests {
         assert!((got.translation.vector - near.translation.vector).norm() < 1e-3);
         let far = home * Isometry3::translation(0.0, 0.0, 2.0);
         assert!(matches!(e.solve_camera(&far, &e.home_joints), Err(Error::Unreachable { .. })));
+    }
+
+    #[test]
+    fn the_arm_segments_telescope_together_to_full_reach() {
+        let e = Embodiment::stretch3().unwrap();
+        let home = e.base_from_camera(&e.home_joints).unwrap();
+        let arm = e.joint_index("joint_arm_l0").unwrap();
+        // Out along the optical axis (the arm's direction) by 0.48 m, close to the 0.52 m stroke,
+        // and in small steps as CAP commands it, each seeded from the last.
+        let mut q = e.home_joints.clone();
+        for k in 1..=24 {
+            let goal = home * Isometry3::translation(0.0, 0.01 * f64::from(k % 3), 0.02 * f64::from(k));
+            q = e.solve_camera(&goal, &q).unwrap();
+        }
+        let segments: Vec<f64> = e.coupling.groups[0].iter().map(|&i| q[i]).collect();
+        assert!(segments.iter().all(|s| (s - segments[0]).abs() < 1e-12), "{segments:?}");
+        assert!((segments.iter().sum::<f64>() - 0.02 - 0.48).abs() < 0.01, "{segments:?}");
+        assert!(q[arm] <= 0.13);
+        let beyond = home * Isometry3::translation(0.0, 0.0, 0.56);
+        assert!(matches!(e.solve_camera(&beyond, &q), Err(Error::Unreachable { .. })));
     }
 }

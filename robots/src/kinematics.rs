@@ -233,13 +233,86 @@ impl Default for IkParams {
     }
 }
 
+/// Joints that IK moves as one. The joints of a group take equal shares of one variable, as the
+/// Stretch's four telescoping arm segments follow the one arm extension that stretch_body
+/// commands; joints in no group move on their own. Without it, damped least squares saturates one
+/// segment after another and can settle short of a target the arm reaches.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct JointCoupling {
+    /// Groups of movable-joint indices (chain order).
+    pub groups: Vec<Vec<usize>>,
+}
+
+impl JointCoupling {
+    /// The IK variables for a chain with `dof` movable joints: each group is one variable, and
+    /// every other joint one of its own, ordered by their first joint. Refuses indices out of
+    /// range, joints in two groups and empty groups.
+    fn variables(&self, dof: usize) -> Result<Vec<Vec<usize>>> {
+        let mut owner: Vec<Option<usize>> = vec![None; dof];
+        for (g, group) in self.groups.iter().enumerate() {
+            if group.is_empty() {
+                return Err(Error::Kinematics(format!("joint coupling group {g} is empty")));
+            }
+            for &i in group {
+                match owner.get_mut(i) {
+                    None => {
+                        return Err(Error::Kinematics(format!(
+                            "joint coupling names joint {i}, the chain has {dof} movable joints"
+                        )));
+                    }
+                    Some(Some(_)) => return Err(Error::Kinematics(format!("joint {i} is in two coupling groups"))),
+                    Some(slot) => *slot = Some(g),
+                }
+            }
+        }
+        let mut variables = Vec::new();
+        let mut placed = vec![false; self.groups.len()];
+        for (i, o) in owner.iter().enumerate() {
+            match o {
+                None => variables.push(vec![i]),
+                Some(g) if !placed[*g] => {
+                    placed[*g] = true;
+                    variables.push(self.groups[*g].clone());
+                }
+                Some(_) => {}
+            }
+        }
+        Ok(variables)
+    }
+}
+
 /// Damped least-squares IK from `seed`, clamping every step to the joint limits, with
 /// [`IkParams::restarts`] further tries from other starts. Returns the joint values, or
 /// [`Error::Unreachable`] with the smallest remaining error when no try converges (the target is
 /// out of reach or needs joints beyond their limits).
 pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &IkParams) -> Result<Vec<f64>> {
+    solve_ik_coupled(chain, target, seed, params, &JointCoupling::default())
+}
+
+/// [`solve_ik`] with coupled joints: the joints of each group of `coupling` end with equal
+/// values, and the seed's values of a group count by their sum.
+pub fn solve_ik_coupled(
+    chain: &Chain,
+    target: &Isometry3<f64>,
+    seed: &[f64],
+    params: &IkParams,
+    coupling: &JointCoupling,
+) -> Result<Vec<f64>> {
     chain.check_len(seed)?;
-    let limits = chain.limits();
+    let variables = coupling.variables(chain.dof())?;
+    let joint_limits = chain.limits();
+    // A variable is the sum of its joints: its limits are the joints' common range times their count.
+    let limits: Vec<(f64, f64)> = variables
+        .iter()
+        .map(|v| {
+            let lo = v.iter().map(|&i| joint_limits[i].0).fold(f64::MIN, f64::max);
+            let hi = v.iter().map(|&i| joint_limits[i].1).fold(f64::MAX, f64::min);
+            #[allow(clippy::cast_precision_loss)]
+            let n = v.len() as f64;
+            (lo * n, hi * n)
+        })
+        .collect();
+    let problem = Problem { chain, target, variables: &variables, limits: &limits, params };
     // Starts for the restarts: a tiny generator seeded by the target, so a call is repeatable.
     let t = target.translation.vector;
     let mut state = (t.x.to_bits() ^ t.y.to_bits().rotate_left(21) ^ t.z.to_bits().rotate_left(42)) | 1;
@@ -253,9 +326,19 @@ pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &I
     };
     let mut best = Error::Unreachable { position_error_m: f64::MAX, rotation_error_rad: f64::MAX };
     for attempt in 0..=params.restarts {
-        let start: Vec<f64> = if attempt == 0 { seed.to_vec() } else { chain.sample_configuration(&mut uniform) };
-        match solve_from(chain, target, &start, &limits, params) {
-            Ok(q) => return Ok(q),
+        let start: Vec<f64> = if attempt == 0 {
+            variables.iter().map(|v| v.iter().map(|&i| seed[i]).sum()).collect()
+        } else {
+            limits
+                .iter()
+                .map(|(lo, hi)| {
+                    let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
+                    lo + (hi - lo) * uniform()
+                })
+                .collect()
+        };
+        match problem.solve_from(&start) {
+            Ok(u) => return Ok(problem.joints(&u)),
             Err(Error::Unreachable { position_error_m, rotation_error_rad }) => {
                 if let Error::Unreachable { position_error_m: p, .. } = best
                     && position_error_m < p
@@ -269,41 +352,72 @@ pub fn solve_ik(chain: &Chain, target: &Isometry3<f64>, seed: &[f64], params: &I
     Err(best)
 }
 
-/// Step limit of one IK iteration per joint (radians or metres): large steps overshoot.
+/// Step limit of one IK iteration per variable (radians or metres): large steps overshoot.
 const MAX_IK_STEP: f64 = 0.4;
 
-fn solve_from(
-    chain: &Chain,
-    target: &Isometry3<f64>,
-    seed: &[f64],
-    limits: &[(f64, f64)],
-    params: &IkParams,
-) -> Result<Vec<f64>> {
-    let mut q: Vec<f64> = seed.iter().zip(limits).map(|(v, (lo, hi))| v.clamp(*lo, *hi)).collect();
-    let (mut pos_err, mut rot_err) = (f64::MAX, f64::MAX);
-    for _ in 0..params.max_iterations {
-        let current = chain.forward(&q)?;
-        let dp = target.translation.vector - current.translation.vector;
-        let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
-        (pos_err, rot_err) = (dp.norm(), dr.norm());
-        if pos_err < params.tolerance_m && rot_err < params.tolerance_rad {
-            return Ok(q);
+/// One IK problem in its variables (see [`JointCoupling`]).
+struct Problem<'a> {
+    chain: &'a Chain,
+    target: &'a Isometry3<f64>,
+    variables: &'a [Vec<usize>],
+    limits: &'a [(f64, f64)],
+    params: &'a IkParams,
+}
+
+impl Problem<'_> {
+    /// Joint values of variable values: equal shares within a group.
+    fn joints(&self, u: &[f64]) -> Vec<f64> {
+        let mut q = vec![0.0; self.chain.dof()];
+        for (v, value) in self.variables.iter().zip(u) {
+            #[allow(clippy::cast_precision_loss)]
+            let share = value / v.len() as f64;
+            for &i in v {
+                q[i] = share;
+            }
         }
-        let e = DVector::from_column_slice(&[dp.x, dp.y, dp.z, dr.x, dr.y, dr.z]);
-        let j = chain.jacobian(&q)?;
-        let lambda2 = params.damping * params.damping;
-        let jjt = &j * j.transpose() + DMatrix::identity(6, 6) * lambda2;
-        let Some(step) = jjt.lu().solve(&e).map(|y| j.transpose() * y) else {
-            return Err(Error::Kinematics("singular step in IK".into()));
-        };
-        let largest = step.amax();
-        let scale = if largest > MAX_IK_STEP { MAX_IK_STEP / largest } else { 1.0 };
-        for (i, v) in q.iter_mut().enumerate() {
-            let (lo, hi) = limits[i];
-            *v = (*v + scale * step[i]).clamp(lo, hi);
-        }
+        q
     }
-    Err(Error::Unreachable { position_error_m: pos_err, rotation_error_rad: rot_err })
+
+    fn solve_from(&self, start: &[f64]) -> Result<Vec<f64>> {
+        let params = self.params;
+        let mut u: Vec<f64> = start.iter().zip(self.limits).map(|(v, (lo, hi))| v.clamp(*lo, *hi)).collect();
+        let (mut pos_err, mut rot_err) = (f64::MAX, f64::MAX);
+        for _ in 0..params.max_iterations {
+            let q = self.joints(&u);
+            let current = self.chain.forward(&q)?;
+            let dp = self.target.translation.vector - current.translation.vector;
+            let dr = (self.target.rotation * current.rotation.inverse()).scaled_axis();
+            (pos_err, rot_err) = (dp.norm(), dr.norm());
+            if pos_err < params.tolerance_m && rot_err < params.tolerance_rad {
+                return Ok(u);
+            }
+            let e = DVector::from_column_slice(&[dp.x, dp.y, dp.z, dr.x, dr.y, dr.z]);
+            let joint_jacobian = self.chain.jacobian(&q)?;
+            // d(pose)/d(variable): the mean of its joints' columns, each joint moving by 1/n.
+            let mut j = DMatrix::zeros(6, self.variables.len());
+            for (c, v) in self.variables.iter().enumerate() {
+                #[allow(clippy::cast_precision_loss)]
+                let n = v.len() as f64;
+                for &i in v {
+                    let column = joint_jacobian.column(i) / n;
+                    let mut target_column = j.column_mut(c);
+                    target_column += column;
+                }
+            }
+            let lambda2 = params.damping * params.damping;
+            let jjt = &j * j.transpose() + DMatrix::identity(6, 6) * lambda2;
+            let Some(step) = jjt.lu().solve(&e).map(|y| j.transpose() * y) else {
+                return Err(Error::Kinematics("singular step in IK".into()));
+            };
+            let largest = step.amax();
+            let scale = if largest > MAX_IK_STEP { MAX_IK_STEP / largest } else { 1.0 };
+            for (i, v) in u.iter_mut().enumerate() {
+                let (lo, hi) = self.limits[i];
+                *v = (*v + scale * step[i]).clamp(lo, hi);
+            }
+        }
+        Err(Error::Unreachable { position_error_m: pos_err, rotation_error_rad: rot_err })
+    }
 }
 
 #[cfg(test)]
@@ -345,6 +459,25 @@ mod tests {
         assert!((reached.translation.vector - target.translation.vector).norm() < 1e-4);
         let far = Isometry3::translation(5.0, 0.0, 0.0);
         assert!(matches!(solve_ik(&c, &far, &[0.0, 0.0], &IkParams::default()), Err(Error::Unreachable { .. })));
+    }
+
+    #[test]
+    fn coupled_joints_end_equal_and_bad_couplings_are_refused() {
+        let c = Chain::from_urdf_str(TWO_LINK, "base", "tip").unwrap();
+        // j1 = j2 = a: the tip is at (cos a + cos 2a, sin a + sin 2a).
+        let target = c.forward(&[0.5, 0.5]).unwrap();
+        let coupling = JointCoupling { groups: vec![vec![0, 1]] };
+        let q = solve_ik_coupled(&c, &target, &[0.1, 0.3], &IkParams::default(), &coupling).unwrap();
+        assert!((q[0] - q[1]).abs() < 1e-12 && (q[0] - 0.5).abs() < 1e-3, "{q:?}");
+        // A pose off the coupled family is unreachable although the free arm reaches it.
+        let off = c.forward(&[0.2, 1.1]).unwrap();
+        assert!(solve_ik(&c, &off, &[0.0, 0.1], &IkParams::default()).is_ok());
+        let err = solve_ik_coupled(&c, &off, &[0.0, 0.1], &IkParams::default(), &coupling).unwrap_err();
+        assert!(matches!(err, Error::Unreachable { .. }), "{err}");
+        for bad in [vec![vec![0, 2]], vec![vec![0], vec![0, 1]], vec![vec![]]] {
+            let e = solve_ik_coupled(&c, &target, &[0.0, 0.0], &IkParams::default(), &JointCoupling { groups: bad });
+            assert!(matches!(e, Err(Error::Kinematics(_))));
+        }
     }
 
     #[test]

@@ -293,19 +293,16 @@ pub struct MapPlace {
 }
 
 impl MapPlace {
-    /// The horizontal direction along the front in which the arm reaches from a station.
+    /// The horizontal direction along the front (the base's backward direction at a station).
     pub fn along(&self) -> Vector3<f64> {
         Vector3::z().cross(&self.towards_robot)
     }
 
     /// Where the base stands to work `along_m` along the front from [`Self::front_world`]:
-    /// facing the place at the standoff, with that point `sideways_m` to the arm's side.
-    pub fn work_station(&self, along_m: f64, sideways_m: f64) -> Isometry3<f64> {
+    /// parallel to the front at `standoff_m` from it, the arm reaching towards that point.
+    pub fn work_station(&self, along_m: f64, standoff_m: f64) -> Isometry3<f64> {
         let front = self.front_world + self.along() * along_m;
-        let x = -self.towards_robot;
-        let y = Vector3::z().cross(&x);
-        let p = Point3::new(front.x, front.y, 0.0) + self.towards_robot * self.standoff_m + y * sideways_m;
-        Isometry3::new(Vector3::new(p.x, p.y, 0.0), Vector3::z() * x.y.atan2(x.x))
+        station(&Point3::new(front.x, front.y, 0.0), &self.towards_robot, standoff_m)
     }
 
     /// How far along the front a world point is, m.
@@ -341,23 +338,22 @@ pub struct MissionScene {
     pub start_place: String,
 }
 
-/// Distance from a place's front to the base origin, m. The base faces the place and the arm
-/// reaches along the front with the wrist turned to look ahead, so that the base's forward
-/// translation (the IK's first joint, +-0.5 m) moves the camera towards and away from the place:
-/// an opening door swings 40 cm and more towards the robot, more than the telescoping arm's range.
-const CABINET_STANDOFF_M: f64 = 0.6;
-const TABLE_STANDOFF_M: f64 = 0.5;
+/// Distance from a place's front to the base origin, m, where the robot stands to look. The
+/// base stands parallel to the front with the arm (base -y) reaching straight towards it, as a
+/// Stretch works: the telescoping arm moves the camera towards and away from the place, the base's
+/// forward translation (the IK's first joint, +-0.5 m) along the front, and the lift up and down.
+/// With the wrist straight the point between the pads reaches 0.42 to 0.94 m from the base.
+const CABINET_STANDOFF_M: f64 = 0.85;
+const TABLE_STANDOFF_M: f64 = 0.36;
 const BIN_STANDOFF_M: f64 = 0.45;
-/// How far the base stands to the side of the point it works at by default, m: the arm reaches
-/// sideways, 0.18 to 0.7 m from the base with the wrist turned ahead.
-pub const ARM_SIDEWAYS_M: f64 = 0.42;
 
-/// A station facing `front`, with the arm (base -y) reaching towards it along the front.
+/// A station at `standoff_m` from `front` (a floor point), parallel to the front, with the arm
+/// reaching towards it.
 fn station(front: &Point3<f64>, towards_robot: &Vector3<f64>, standoff_m: f64) -> Isometry3<f64> {
-    let x = -towards_robot;
-    let y = Vector3::z().cross(&x);
+    let along = Vector3::z().cross(towards_robot);
+    let x = -along;
     let yaw = x.y.atan2(x.x);
-    let p = front + towards_robot * standoff_m + y * ARM_SIDEWAYS_M;
+    let p = front + towards_robot * standoff_m;
     Isometry3::new(Vector3::new(p.x, p.y, 0.0), Vector3::z() * yaw)
 }
 

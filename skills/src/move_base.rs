@@ -28,6 +28,14 @@ impl Default for MoveBaseConfig {
     }
 }
 
+impl MoveBaseConfig {
+    /// Slower, for driving with an object held by friction alone: half the speed and a third of
+    /// the turning rate (the gripper swings far out when the base turns), twice the steps.
+    pub fn carrying() -> Self {
+        Self { step_m: 0.04, step_rad: 0.05, max_steps: 500, ..Self::default() }
+    }
+}
+
 /// How a MoveBase ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "outcome", rename_all = "snake_case")]

@@ -29,6 +29,12 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Carry out a request on the simulated Stretch with the offline planner (no key, no
+    /// network): plan, then point, run, verify and retry each skill.
+    Run(crate::mission_cmd::RunArgs),
+    /// Run a mission file (scene, request or script, stage checks) over seeded trials and print
+    /// the stage table.
+    Mission(crate::mission_cmd::MissionArgs),
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
     Eval(EvalArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
@@ -99,23 +105,16 @@ pub(crate) enum RobotsCommand {
 struct PlanArgs {
     /// The request, in plain words ("put the red mug on the table").
     request: String,
-    /// Which generated scene's names to plan against.
-    #[arg(long, value_enum, default_value_t = SceneKindArg::Table)]
-    scene: SceneKindArg,
-    /// Seed of the scene (as in `eval`'s episode 0 of this seed).
+    /// Which scene's names to plan against: a mission scene (kitchen, clear_table, or a scene
+    /// file), or the evaluation scenes `table` (Pick) and `cabinet` (Open/Close).
+    #[arg(long, default_value = "kitchen")]
+    scene: String,
+    /// Seed of the scene (for `table` and `cabinet`, as in `eval`'s episode 0 of this seed).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Also write the plan as JSON tool calls.
     #[arg(long)]
     json: Option<PathBuf>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum SceneKindArg {
-    /// A Pick tabletop: its objects and the table.
-    Table,
-    /// An Open/Close cabinet: its doors, drawers and the objects on it.
-    Cabinet,
 }
 
 #[derive(Debug, Subcommand)]
@@ -223,7 +222,7 @@ fn parse_range(s: &str) -> Result<Range, String> {
     Ok(Range { min, max })
 }
 
-fn parse_probability(s: &str) -> Result<f64, String> {
+pub(crate) fn parse_probability(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
         Ok(p) => Err(format!("{p} is not a probability between 0 and 1")),
@@ -231,7 +230,7 @@ fn parse_probability(s: &str) -> Result<f64, String> {
     }
 }
 
-fn parse_positive(s: &str) -> Result<usize, String> {
+pub(crate) fn parse_positive(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
         Ok(0) => Err("must be at least 1".into()),
         Ok(v) => Ok(v),
@@ -283,7 +282,7 @@ struct SceneArgs {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum VerifierArg {
+pub(crate) enum VerifierArg {
     /// The simulator's ground truth.
     GroundTruth,
     /// Ground truth flipped at the --fp and --fn rates.
@@ -377,7 +376,7 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
 }
 
 /// Checks that a file can be written before any work is done, so a typo does not cost a run.
-fn check_writable(path: &Path) -> Result<()> {
+pub(crate) fn check_writable(path: &Path) -> Result<()> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).with_context(|| format!("cannot create folder {}", parent.display()))?;
     }
@@ -388,7 +387,7 @@ fn check_writable(path: &Path) -> Result<()> {
     Ok(())
 }
 
-fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+pub(crate) fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     // Write next to the target and rename, so a crash never leaves half a file.
     let tmp = path.with_extension("json.partial");
     let mut f = File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
@@ -398,7 +397,7 @@ fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
     Ok(())
 }
 
-fn cancel_on_ctrl_c() -> CancelToken {
+pub(crate) fn cancel_on_ctrl_c() -> CancelToken {
     let cancel = CancelToken::new();
     let c = cancel.clone();
     // A second handler cannot be installed in the same process; that only matters in tests.
@@ -410,10 +409,15 @@ fn cancel_on_ctrl_c() -> CancelToken {
 }
 
 fn progress(total: usize, label: &str) -> ProgressBar {
+    progress_bar(total, label, "episodes")
+}
+
+/// A progress bar over `total` items called `unit`.
+pub(crate) fn progress_bar(total: usize, label: &str, unit: &str) -> ProgressBar {
     let bar = ProgressBar::new(total as u64);
-    let style = ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} episodes  {per_sec}  eta {eta}")
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
+    let template = format!("{{prefix}} [{{bar:30}}] {{pos}}/{{len}} {unit}  {{per_sec}}  eta {{eta}}");
+    let style =
+        ProgressStyle::with_template(&template).unwrap_or_else(|_| ProgressStyle::default_bar()).progress_chars("=> ");
     bar.set_style(style);
     bar.set_prefix(label.to_string());
     bar.enable_steady_tick(Duration::from_millis(250));
@@ -498,6 +502,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Bench(args) => bench(&args),
         Command::Tools { command } => tools(&command),
         Command::Plan(args) => plan(&args),
+        Command::Run(args) => crate::mission_cmd::run(&args),
+        Command::Mission(args) => crate::mission_cmd::mission(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
     }
 }
@@ -509,8 +515,8 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
         check_writable(p)?;
     }
     let seed = episode_seed(args.seed, 0);
-    let vocab = match args.scene {
-        SceneKindArg::Table => {
+    let vocab = match args.scene.as_str() {
+        "table" => {
             let scene = capstan_sim::generate_pick_scene(seed, &PickSceneConfig::default())?;
             SceneVocabulary {
                 objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
@@ -518,7 +524,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 places: vec!["table".into()],
             }
         }
-        SceneKindArg::Cabinet => {
+        "cabinet" => {
             let config = ArticulatedSceneConfig::new(capstan_sim::articulated::ArticulatedTask::Open);
             let scene = capstan_sim::articulated::generate_articulated_scene(seed, &config)?;
             SceneVocabulary {
@@ -526,6 +532,10 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 articulated: scene.cabinet.parts.iter().map(|p| p.name.clone()).collect(),
                 places: Vec::new(),
             }
+        }
+        other => {
+            let file = capstan_agent::mission::load_scene(other, None)?;
+            capstan_agent::mission::vocabulary(&capstan_sim::mission::generate_mission_scene(&file, args.seed)?)
         }
     };
     match plan(&args.request, &vocab) {

@@ -3,6 +3,7 @@
 mod cli;
 mod demo;
 mod images;
+mod mission_cmd;
 mod robots_cmd;
 
 use std::process::ExitCode;

@@ -242,6 +242,16 @@ impl Executor {
         self.object_places.iter().find(|(o, _)| o == object).map(|(_, p)| p.as_str())
     }
 
+    /// Whether the run was cancelled (Ctrl-C).
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.is_cancelled()
+    }
+
+    /// Stops the robot where it is (the episode is ending).
+    pub fn stop_robot(&mut self) {
+        let _ = capstan_robots::Stop::stop(&mut self.robot);
+    }
+
     /// Validates a raw call (as a model sends it) and runs it.
     pub fn execute_raw(&mut self, name: &str, arguments: &serde_json::Value) -> ToolResult {
         match parse_tool_call_value(name, arguments) {

@@ -1,8 +1,11 @@
 //! The agent layer: the EgoGym-style evaluation harness that runs seeded skill episodes in
-//! parallel (with verifier-driven retries) and summarises them, and the offline planner.
+//! parallel (with verifier-driven retries) and summarises them; the planners, the executor that
+//! runs their tool calls, and missions.
 
+pub mod episode;
 pub mod eval;
 pub mod executor;
+pub mod mission;
 pub mod planner;
 mod stats;
 

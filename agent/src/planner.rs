@@ -300,10 +300,17 @@ fn pick(phrase: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
         Some(i) => (&phrase[..i], Some(&phrase[i + 6..])),
         None => (phrase, None),
     };
-    if let Some(container) = from
-        && resolve(container, &vocab.places).ok().flatten().is_none()
-    {
-        let door = find_articulated(container, vocab)?;
+    // A container with a door or drawer ("the cabinet" is also a place to drive to) is opened;
+    // an open place ("the table") is not.
+    let door = match from {
+        Some(container) => match find_articulated(container, vocab) {
+            Ok(door) => Some(door),
+            Err(_) if resolve(container, &vocab.places).ok().flatten().is_some() => None,
+            Err(e) => return Err(e),
+        },
+        None => None,
+    };
+    if let Some(door) = door {
         if !st.opened.contains(&door) {
             st.calls.push(ToolCall::Open(OpenArgs { target: door.clone() }));
             st.opened.push(door);

@@ -1,0 +1,307 @@
+//! Planners and the episode loop: a planner proposes one raw tool call at a time, the executor
+//! validates and runs it, and the typed result goes back to the planner for the next call.
+//!
+//! The contract is [`Planner`]. Calls travel as a tool name and JSON arguments, exactly as a
+//! model sends them, so that a malformed call from an LLM planner (a later issue) reaches the
+//! executor's validation and comes back as a field-level error rather than being lost on the way.
+//! Two planners live here: [`OfflinePlanner`] (the embedded default, no model, no network) and
+//! [`ScriptedPlanner`] (a mission file's fixed list of calls).
+
+use std::time::{Duration, Instant};
+
+use capstan_tools_schema::ToolCall;
+use serde::{Deserialize, Serialize};
+
+use crate::executor::{Executor, ReasonCode, ToolResult};
+use crate::planner::{PlanError, SceneVocabulary, plan};
+
+/// One raw tool call, as a model would send it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RawCall {
+    /// Tool name.
+    pub tool: String,
+    /// Arguments (a JSON object).
+    pub arguments: serde_json::Value,
+}
+
+impl RawCall {
+    /// The raw form of a typed call.
+    pub fn from_call(call: &ToolCall) -> Self {
+        Self { tool: call.name().to_string(), arguments: crate::executor::call_arguments(call) }
+    }
+}
+
+/// What a planner does next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PlannerStep {
+    /// Run this call and report its result.
+    Call(RawCall),
+    /// The planner is finished; `success` is its own account of the task.
+    Finished {
+        /// Whether the planner believes the task is done.
+        success: bool,
+        /// In words.
+        summary: String,
+    },
+}
+
+/// A task planner: sees the results so far, proposes the next call.
+pub trait Planner {
+    /// A short name for reports ("offline", "script", "gpt-4o").
+    fn name(&self) -> &str;
+    /// The next step, given every call run so far and its result, in order.
+    fn next_step(&mut self, history: &[ToolResult]) -> PlannerStep;
+}
+
+/// The offline planner over a fixed plan made at the start from the request.
+///
+/// It does not replan. When a call fails it skips what depended on it: after a failed `pick`
+/// the `drop` that would have placed the object; after a failed `open`, the `pick` from behind
+/// it and what follows from it, up to the next independent step.
+#[derive(Debug, Clone)]
+pub struct OfflinePlanner {
+    calls: Vec<ToolCall>,
+    next: usize,
+}
+
+impl OfflinePlanner {
+    /// Plans `request` against the scene's names; [`PlanError`] says why not (naming what the
+    /// scene has when a target is unknown).
+    pub fn new(request: &str, vocabulary: &SceneVocabulary) -> Result<Self, PlanError> {
+        Ok(Self { calls: plan(request, vocabulary)?, next: 0 })
+    }
+
+    /// The plan it starts with.
+    pub fn plan(&self) -> &[ToolCall] {
+        &self.calls
+    }
+}
+
+impl Planner for OfflinePlanner {
+    fn name(&self) -> &str {
+        "offline"
+    }
+
+    fn next_step(&mut self, history: &[ToolResult]) -> PlannerStep {
+        if let Some(last) = history.last()
+            && !last.success
+            && self.next > 0
+        {
+            // Skip the calls that only make sense after the failed one.
+            let failed = &self.calls[self.next - 1];
+            while let Some(call) = self.calls.get(self.next) {
+                let depends = match (failed, call) {
+                    (ToolCall::Pick(_), ToolCall::Drop(_)) => true,
+                    (ToolCall::Open(_), ToolCall::Pick(_) | ToolCall::Drop(_)) => true,
+                    (ToolCall::MoveBase(_), ToolCall::Drop(_)) => true,
+                    _ => false,
+                };
+                if !depends {
+                    break;
+                }
+                self.next += 1;
+            }
+        }
+        match self.calls.get(self.next) {
+            Some(call) => {
+                self.next += 1;
+                if let ToolCall::Done(d) = call {
+                    let failures = history.iter().filter(|r| !r.success).count();
+                    return PlannerStep::Finished { success: failures == 0, summary: d.summary.clone() };
+                }
+                PlannerStep::Call(RawCall::from_call(call))
+            }
+            None => {
+                let failures = history.iter().filter(|r| !r.success).count();
+                PlannerStep::Finished {
+                    success: failures == 0,
+                    summary: if failures == 0 {
+                        "all steps done".into()
+                    } else {
+                        format!("{failures} of {} calls failed", history.len())
+                    },
+                }
+            }
+        }
+    }
+}
+
+/// Runs a fixed list of raw calls in order, whatever their results (a mission script).
+#[derive(Debug, Clone)]
+pub struct ScriptedPlanner {
+    calls: Vec<RawCall>,
+    next: usize,
+}
+
+impl ScriptedPlanner {
+    /// A planner that sends `calls` in order.
+    pub fn new(calls: Vec<RawCall>) -> Self {
+        Self { calls, next: 0 }
+    }
+}
+
+impl Planner for ScriptedPlanner {
+    fn name(&self) -> &str {
+        "script"
+    }
+
+    fn next_step(&mut self, history: &[ToolResult]) -> PlannerStep {
+        match self.calls.get(self.next) {
+            Some(call) => {
+                self.next += 1;
+                PlannerStep::Call(call.clone())
+            }
+            None => {
+                let failures = history.iter().filter(|r| !r.success).count();
+                PlannerStep::Finished {
+                    success: failures == 0,
+                    summary: format!("script finished, {failures} of {} calls failed", history.len()),
+                }
+            }
+        }
+    }
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEnd {
+    /// The planner said it was finished.
+    Finished,
+    /// The step budget (tool calls) ran out.
+    CallBudget,
+    /// The wall-clock budget ran out.
+    WallBudget,
+    /// Stopped by Ctrl-C.
+    Cancelled,
+}
+
+/// One episode: every call as executed, and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeLog {
+    /// The planner's name.
+    pub planner: String,
+    /// Every call with its result, in order.
+    pub calls: Vec<ToolResult>,
+    /// Why it ended.
+    pub end: EpisodeEnd,
+    /// The planner's own account, when it finished.
+    pub planner_success: Option<bool>,
+    /// The planner's summary, when it finished.
+    pub summary: String,
+    /// Wall-clock time, s.
+    pub wall_s: f64,
+}
+
+/// Runs a planner against an executor until it finishes or a budget runs out, calling
+/// `after_call` after every call (for stage checks, progress and recording). Calls run strictly
+/// one at a time; a cancelled run stops the robot and ends with [`EpisodeEnd::Cancelled`].
+pub fn run_episode(
+    executor: &mut Executor,
+    planner: &mut dyn Planner,
+    after_call: &mut dyn FnMut(&Executor, &ToolResult),
+) -> EpisodeLog {
+    let start = Instant::now();
+    let (max_calls, wall_budget): (usize, Duration) = (executor.config().max_calls, executor.config().wall_budget);
+    let mut calls: Vec<ToolResult> = Vec::new();
+    let (end, planner_success, summary) = loop {
+        if executor.is_cancelled() {
+            executor.stop_robot();
+            break (EpisodeEnd::Cancelled, None, "stopped by the user".to_string());
+        }
+        if calls.len() >= max_calls {
+            break (EpisodeEnd::CallBudget, None, format!("the budget of {max_calls} tool calls ran out"));
+        }
+        if start.elapsed() > wall_budget {
+            break (
+                EpisodeEnd::WallBudget,
+                None,
+                format!("the wall-clock budget of {} s ran out", wall_budget.as_secs()),
+            );
+        }
+        match planner.next_step(&calls) {
+            PlannerStep::Finished { success, summary } => break (EpisodeEnd::Finished, Some(success), summary),
+            PlannerStep::Call(call) => {
+                let result = executor.execute_raw(&call.tool, &call.arguments);
+                after_call(executor, &result);
+                let stopped = result.reason == Some(ReasonCode::Stopped);
+                calls.push(result);
+                if stopped && executor.is_cancelled() {
+                    executor.stop_robot();
+                    break (EpisodeEnd::Cancelled, None, "stopped by the user".to_string());
+                }
+            }
+        }
+    };
+    EpisodeLog {
+        planner: planner.name().to_string(),
+        calls,
+        end,
+        planner_success,
+        summary,
+        wall_s: start.elapsed().as_secs_f64(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(tool: &str, success: bool) -> ToolResult {
+        ToolResult {
+            tool: tool.into(),
+            arguments: serde_json::json!({}),
+            success,
+            reason: if success { None } else { Some(ReasonCode::AttemptsExhausted) },
+            message: String::new(),
+            attempts: 1,
+            judgements: Vec::new(),
+            ground_truth: None,
+            steps: 0,
+        }
+    }
+
+    fn vocabulary() -> SceneVocabulary {
+        SceneVocabulary {
+            objects: vec!["red mug".into(), "blue can".into()],
+            articulated: vec!["cabinet door".into()],
+            places: vec!["table".into(), "bin".into()],
+        }
+    }
+
+    #[test]
+    fn the_offline_planner_skips_the_drop_of_a_failed_pick_and_goes_on() {
+        let mut p = OfflinePlanner::new("put all the objects on the table into the bin", &vocabulary()).unwrap();
+        let tools: Vec<&str> = p.plan().iter().map(ToolCall::name).collect();
+        assert_eq!(&tools[..4], ["pick", "drop", "pick", "drop"]);
+        let mut history = Vec::new();
+        let PlannerStep::Call(first) = p.next_step(&history) else { panic!("expected a call") };
+        assert_eq!(first.tool, "pick");
+        history.push(result("pick", false));
+        // The drop of the failed pick is skipped: the next call is the other pick.
+        let PlannerStep::Call(second) = p.next_step(&history) else { panic!("expected a call") };
+        assert_eq!(second.tool, "pick");
+        assert_ne!(second.arguments, first.arguments);
+        history.push(result("pick", true));
+        let PlannerStep::Call(third) = p.next_step(&history) else { panic!("expected a call") };
+        assert_eq!(third.tool, "drop");
+        history.push(result("drop", true));
+        match p.next_step(&history) {
+            PlannerStep::Finished { success, .. } => assert!(!success, "one call failed"),
+            PlannerStep::Call(c) => panic!("unexpected {c:?}"),
+        }
+    }
+
+    #[test]
+    fn a_script_runs_every_call_in_order() {
+        let calls = vec![
+            RawCall { tool: "look".into(), arguments: serde_json::json!({}) },
+            RawCall { tool: "fly".into(), arguments: serde_json::json!({"to": "moon"}) },
+        ];
+        let mut p = ScriptedPlanner::new(calls.clone());
+        assert_eq!(p.next_step(&[]), PlannerStep::Call(calls[0].clone()));
+        let h = vec![result("look", false)];
+        assert_eq!(p.next_step(&h), PlannerStep::Call(calls[1].clone()));
+        assert!(matches!(p.next_step(&h), PlannerStep::Finished { success: false, .. }));
+    }
+}

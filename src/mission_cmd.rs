@@ -1,0 +1,235 @@
+//! `capstan run` and `capstan mission`: tasks and missions on the simulated Stretch, trial by
+//! trial, with a paper-style stage table.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use capstan_agent::eval::VerifierKind;
+use capstan_agent::executor::{ExecutorConfig, ToolResult};
+use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
+use clap::Args;
+
+use crate::cli::{VerifierArg, cancel_on_ctrl_c, check_writable, parse_positive, parse_probability, write_json};
+
+/// Options shared by `run` and `mission`.
+#[derive(Debug, Args)]
+pub(crate) struct TrialArgs {
+    /// Seed of the first trial; trial k uses seed S + k (scene layout, objects, noise).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Verifier judging every skill call.
+    #[arg(long, value_enum, default_value_t = VerifierArg::GroundTruth)]
+    verifier: VerifierArg,
+    /// Noisy verifier: probability of calling a failure a success.
+    #[arg(long = "fp", default_value = "0.1", value_parser = parse_probability)]
+    false_positive_rate: f64,
+    /// Noisy verifier: probability of calling a success a failure.
+    #[arg(long = "fn", default_value = "0.1", value_parser = parse_probability)]
+    false_negative_rate: f64,
+    /// Attempts per skill call (the paper's retry budget is 10).
+    #[arg(long, default_value = "10", value_parser = parse_positive)]
+    attempts: usize,
+    /// Write every trial (tool calls as executed, verdicts, stage results) as JSON; each trial
+    /// is also appended to FILE.trials.jsonl as it finishes.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// `capstan run`.
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    /// The request, in plain words.
+    request: String,
+    /// Scene: a built-in one (kitchen, clear_table) or a scene file (TOML).
+    #[arg(long, default_value = "kitchen")]
+    scene: String,
+    /// Trials, each from its own seed.
+    #[arg(long, default_value = "1", value_parser = parse_positive)]
+    trials: usize,
+    #[command(flatten)]
+    trial: TrialArgs,
+}
+
+/// `capstan mission`.
+#[derive(Debug, Args)]
+pub(crate) struct MissionArgs {
+    /// A built-in mission (coffee, clear_table) or a mission file (TOML).
+    mission: String,
+    /// Trials, each from its own seed.
+    #[arg(long, default_value = "10", value_parser = parse_positive)]
+    trials: usize,
+    #[command(flatten)]
+    trial: TrialArgs,
+}
+
+impl TrialArgs {
+    fn config(&self) -> ExecutorConfig {
+        let mut config = ExecutorConfig::default();
+        config.retry.max_attempts = self.attempts;
+        config.verifier = match self.verifier {
+            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
+            VerifierArg::Noisy => VerifierKind::Noisy {
+                false_positive_rate: self.false_positive_rate,
+                false_negative_rate: self.false_negative_rate,
+            },
+        };
+        config
+    }
+
+    fn verifier_label(&self) -> String {
+        match self.verifier {
+            VerifierArg::GroundTruth => "ground truth".into(),
+            VerifierArg::Noisy => {
+                format!("noisy (fp {}, fn {})", self.false_positive_rate, self.false_negative_rate)
+            }
+        }
+    }
+}
+
+/// `capstan run "<request>"`.
+pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
+    let mission = MissionFile {
+        name: "request".into(),
+        description: args.request.clone(),
+        scene: args.scene.clone(),
+        robot: "stretch3".into(),
+        request: Some(args.request.clone()),
+        script: Vec::new(),
+        stages: Vec::new(),
+        dir: None,
+    };
+    let show_calls = args.trials == 1;
+    let reports = run_trials(&mission, args.trials, &args.trial, show_calls)?;
+    let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
+    println!();
+    println!(
+        "{done}/{} trial(s) did every step ({}), verifier: {}",
+        reports.len(),
+        args.request,
+        args.trial.verifier_label()
+    );
+    finish(&reports, args.trials)
+}
+
+/// `capstan mission FILE`.
+pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
+    let mission = MissionFile::load(&args.mission)?;
+    println!("mission {}: {}", mission.name, mission.description);
+    let reports = run_trials(&mission, args.trials, &args.trial, false)?;
+    print_stage_table(&mission, &reports, &args.trial);
+    finish(&reports, args.trials)
+}
+
+fn finish(reports: &[TrialReport], asked: usize) -> Result<ExitCode> {
+    Ok(if reports.len() < asked { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+fn print_call(r: &ToolResult) {
+    let status = if r.success { "ok" } else { "FAILED" };
+    let reason = r
+        .reason
+        .map(|c| {
+            format!(
+                " [{}]",
+                serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+            )
+        })
+        .unwrap_or_default();
+    println!("  {} {} -> {status}{reason}, {} attempt(s): {}", r.tool, r.arguments, r.attempts, r.message);
+}
+
+fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls: bool) -> Result<Vec<TrialReport>> {
+    let jsonl = match &args.json {
+        Some(p) => {
+            check_writable(p)?;
+            let lines = p.with_extension("trials.jsonl");
+            Some(File::create(&lines).with_context(|| format!("cannot write {}", lines.display()))?)
+        }
+        None => None,
+    };
+    let mut jsonl = jsonl;
+    let config = args.config();
+    let cancel = cancel_on_ctrl_c();
+    let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
+    let mut reports = Vec::new();
+    for k in 0..trials {
+        if cancel.is_cancelled() {
+            break;
+        }
+        let seed = args.seed + k as u64;
+        if show_calls {
+            println!("trial {} (seed {seed}):", k + 1);
+        }
+        let report = run_trial(mission, seed, &config, &cancel, &mut |r| {
+            if show_calls {
+                print_call(r);
+            }
+        })?;
+        if let Some(f) = jsonl.as_mut() {
+            writeln!(f, "{}", serde_json::to_string(&report)?)?;
+            f.flush()?;
+        }
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+        let interrupted = report.episode.end == capstan_agent::episode::EpisodeEnd::Cancelled;
+        reports.push(report);
+        if interrupted {
+            break;
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if let Some(p) = &args.json {
+        write_json(p, &serde_json::json!({ "mission": mission, "trials": reports }))?;
+    }
+    Ok(reports)
+}
+
+fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs) {
+    let n = reports.len();
+    println!();
+    println!(
+        "{n} trial(s), seeds {}..{}, verifier: {}, up to {} attempts per call",
+        args.seed,
+        args.seed + n.saturating_sub(1) as u64,
+        args.verifier_label(),
+        args.attempts
+    );
+    let width = mission.stages.iter().map(|s| s.name.len()).max().unwrap_or(5).max(7);
+    println!("{:width$}  {:>7}  {:>13}", "stage", "reached", "mean attempts");
+    for (i, stage) in mission.stages.iter().enumerate() {
+        let reached: Vec<&capstan_agent::mission::StageOutcome> =
+            reports.iter().map(|r| &r.stages[i]).filter(|s| s.reached).collect();
+        let attempts: Vec<usize> = reached.iter().filter_map(|s| s.attempts).collect();
+        let mean = if attempts.is_empty() {
+            "-".to_string()
+        } else {
+            format!("{:.1}", attempts.iter().sum::<usize>() as f64 / attempts.len() as f64)
+        };
+        println!("{:width$}  {:>7}  {:>13}", stage.name, format!("{}/{n}", reached.len()), mean);
+    }
+    let ok = reports.iter().filter(|r| r.success).count();
+    println!("{:width$}  {:>7}", "overall", format!("{ok}/{n}"));
+    let fp: usize = reports.iter().map(|r| r.false_positives).sum();
+    let fneg: usize = reports.iter().map(|r| r.false_negatives).sum();
+    let from_fp = reports.iter().filter(|r| !r.success && r.failed_from_false_positive).count();
+    println!(
+        "verifier mistakes: {fp} false positive(s), {fneg} false negative(s); failed trials after a false positive: {from_fp}"
+    );
+    let mut reasons: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
+    for r in reports {
+        for c in r.episode.calls.iter().filter(|c| !c.success) {
+            let code = c.reason.and_then(|c| serde_json::to_value(c).ok()).and_then(|v| v.as_str().map(str::to_string));
+            *reasons.entry(format!("{} {}", c.tool, code.unwrap_or_default())).or_default() += 1;
+        }
+    }
+    if !reasons.is_empty() {
+        let list: Vec<String> = reasons.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+        println!("failed calls: {}", list.join(", "));
+    }
+}

@@ -150,6 +150,30 @@ fn plan_shows_steps_or_refuses_naming_the_scene() {
 }
 
 #[test]
+fn run_carries_out_the_coffee_request_and_mission_prints_the_stage_table() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-run-{}", std::process::id()));
+    let json = dir.join("run.json");
+    let json_arg = json.to_string_lossy().into_owned();
+    let request = "get the coffee beans from the cabinet and put them on the table";
+    let o = capstan(&["run", request, "--seed", "0", "--json", &json_arg]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("open {\"target\":\"cabinet door\"} -> ok"), "{out}");
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let calls = written["trials"][0]["episode"]["calls"].as_array().unwrap();
+    assert_eq!(calls[0]["tool"], "open");
+    assert!(json.with_extension("trials.jsonl").exists());
+    let o = capstan(&["mission", "coffee", "--trials", "2"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("Open cabinet") && out.contains("overall") && out.contains("false positive"), "{out}");
+    let o = capstan(&["mission", "no-such-mission"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("coffee"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn robots_fk_and_ik_on_a_reference_urdf() {
     let dir = std::env::var("CAPSTAN_REFERENCE_DIR")
         .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/reference/robots").to_string());

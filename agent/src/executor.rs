@@ -35,6 +35,8 @@ const TRANSIT_CLEARANCE_M: f64 = 0.2;
 /// The camera's least distance from the base towards the arm's side, with margin, m (0.24 m
 /// with the arm retracted and the wrist straight).
 const MIN_CAMERA_REACH_M: f64 = 0.3;
+/// Deepest a release point on a surface lies behind its front edge, m.
+const MAX_RELEASE_DEPTH_M: f64 = 0.22;
 /// How far along the front the side views look from, m.
 const VIEW_SHIFT_M: f64 = 0.2;
 /// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
@@ -405,7 +407,7 @@ impl Executor {
     ) -> Vec<Isometry3<f64>> {
         let (dist, up): (f64, f64) = match place.kind {
             PlaceKind::Cabinet => (0.55, 0.12),
-            PlaceKind::Surface => (0.4, 0.3),
+            PlaceKind::Surface => (0.4, 0.32),
             PlaceKind::Container => (0.35, 0.35),
         };
         let dist = dist.min(base_out_m - MIN_CAMERA_REACH_M);
@@ -729,7 +731,7 @@ impl Executor {
                     Err((code, msg)) => return r.failed(code, msg),
                 };
                 match release_point(&obs, px, 0.1) {
-                    Ok(pt) => Some(pt),
+                    Ok(pt) => Some(Self::within_reach(p, pt)),
                     Err(e) => return r.failed(ReasonCode::NotVisible, e.to_string()),
                 }
             }
@@ -774,6 +776,20 @@ impl Executor {
                 };
                 r
             }
+        }
+    }
+
+    /// Moves a release point on a surface towards the robot so that it lies at most
+    /// [`MAX_RELEASE_DEPTH_M`] behind the front edge, where the arm reaches over it.
+    fn within_reach(place: &MapPlace, point: Point3<f64>) -> Point3<f64> {
+        if place.kind != PlaceKind::Surface {
+            return point;
+        }
+        let depth_m = (place.front_world - point).dot(&place.towards_robot);
+        if depth_m > MAX_RELEASE_DEPTH_M {
+            point + place.towards_robot * (depth_m - MAX_RELEASE_DEPTH_M)
+        } else {
+            point
         }
     }
 

@@ -1,0 +1,101 @@
+//! The paper's two missions from seeds, end to end on the simulated Stretch with the offline
+//! planner, and malformed tool calls from a planner into the executor.
+
+use capstan_agent::episode::EpisodeEnd;
+use capstan_agent::executor::{Executor, ExecutorConfig, ReasonCode};
+use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
+use capstan_sim::mission::{SceneFile, generate_mission_scene};
+use capstan_skills::CancelToken;
+use proptest::prelude::*;
+
+fn trial(mission: &str, seed: u64) -> TrialReport {
+    let mission = MissionFile::builtin(mission).unwrap();
+    run_trial(&mission, seed, &ExecutorConfig::default(), &CancelToken::new(), &mut |_| {}).unwrap()
+}
+
+/// A report without its timings, to compare runs.
+fn without_timing(mut r: TrialReport) -> TrialReport {
+    r.episode.wall_s = 0.0;
+    r
+}
+
+#[test]
+fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
+    let r = trial("coffee", 0);
+    let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
+    assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
+    assert_eq!(r.episode.end, EpisodeEnd::Finished);
+    // Open cabinet is reached in every one of the 10 measured seeds; here, seed 0.
+    assert!(r.stages[0].reached, "{:#?}", r.episode.calls[0]);
+    assert_eq!(r.stages[0].at_call, Some(0));
+    // Every failure comes back as a typed reason with words for the planner.
+    for c in r.episode.calls.iter().filter(|c| !c.success) {
+        assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
+    }
+    // Every verdict carries the ground truth beside it.
+    assert!(r.episode.calls.iter().flat_map(|c| &c.judgements).all(|j| j.ground_truth.is_some()));
+}
+
+#[test]
+fn the_clear_table_mission_tries_every_object() {
+    let r = trial("clear_table", 1);
+    let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
+    assert_eq!(picks, 5, "{:#?}", r.episode.calls);
+    assert_eq!(r.stages.len(), 5);
+    // Stages are reached in order: no later stage without the one before it.
+    for w in r.stages.windows(2) {
+        assert!(w[0].reached || !w[1].reached, "{:?}", r.stages);
+    }
+}
+
+#[test]
+fn a_mission_trial_is_repeatable_from_its_seed() {
+    let a = without_timing(trial("coffee", 2));
+    let b = without_timing(trial("coffee", 2));
+    assert_eq!(serde_json::to_value(&a).unwrap(), serde_json::to_value(&b).unwrap());
+}
+
+/// A call a careless or confused model might send.
+fn malformed_call() -> impl Strategy<Value = (String, serde_json::Value)> {
+    use serde_json::json;
+    let unknown_tool = "[a-z_]{1,12}".prop_filter("not a tool", |s| {
+        !["pick", "open", "close", "drop", "move_base", "look", "done"].contains(&s.as_str())
+    });
+    prop_oneof![
+        (unknown_tool, any::<u8>()).prop_map(|(t, n)| (t, json!({ "target": n }))),
+        prop_oneof![Just("pick"), Just("open"), Just("close")].prop_map(|t| (t.to_string(), json!({}))),
+        (prop_oneof![Just("pick"), Just("open"), Just("close")], any::<i64>())
+            .prop_map(|(t, n)| (t.to_string(), json!({ "target": n }))),
+        (prop_oneof![Just("pick"), Just("open"), Just("close")], "[a-z ]{1,20}")
+            .prop_map(|(t, s)| (t.to_string(), json!({ "target": format!("elephant {s}") }))),
+        any::<bool>().prop_map(|b| ("move_base".to_string(), json!({ "forward_m": b }))),
+        "[a-z]{1,8}".prop_map(|s| ("move_base".to_string(), json!({ "to": format!("garage {s}") }))),
+        "[a-z]{1,8}".prop_map(|k| {
+            let mut m = serde_json::Map::new();
+            m.insert("target".into(), json!("elephant"));
+            m.insert(format!("x_{k}"), json!(1));
+            ("pick".to_string(), serde_json::Value::Object(m))
+        }),
+        Just(("drop".to_string(), json!("table"))),
+        Just(("done".to_string(), json!({ "summary": ["not", "text"] }))),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn malformed_calls_get_field_level_errors_and_move_nothing((tool, arguments) in malformed_call()) {
+        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
+        let mut ex = Executor::new(scene, ExecutorConfig::default(), 0, CancelToken::new()).unwrap();
+        let r = ex.execute_raw(&tool, &arguments);
+        prop_assert!(!r.success, "{r:?}");
+        prop_assert!(matches!(r.reason, Some(ReasonCode::InvalidCall | ReasonCode::UnknownTarget)), "{r:?}");
+        prop_assert!(!r.message.is_empty());
+        if r.reason == Some(ReasonCode::UnknownTarget) {
+            // Names what there is, so the planner can correct itself.
+            prop_assert!(r.message.contains("cabinet door") || r.message.contains("table"), "{}", r.message);
+        }
+        prop_assert_eq!(ex.robot().actions(), 0);
+    }
+}

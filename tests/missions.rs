@@ -1,5 +1,6 @@
 //! The paper's two missions from seeds, end to end on the simulated Stretch with the offline
 //! planner, and malformed tool calls from a planner into the executor.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use capstan_agent::episode::EpisodeEnd;
 use capstan_agent::executor::{Executor, ExecutorConfig, ReasonCode};

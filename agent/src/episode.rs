@@ -90,12 +90,11 @@ impl Planner for OfflinePlanner {
             // Skip the calls that only make sense after the failed one.
             let failed = &self.calls[self.next - 1];
             while let Some(call) = self.calls.get(self.next) {
-                let depends = match (failed, call) {
-                    (ToolCall::Pick(_), ToolCall::Drop(_)) => true,
-                    (ToolCall::Open(_), ToolCall::Pick(_) | ToolCall::Drop(_)) => true,
-                    (ToolCall::MoveBase(_), ToolCall::Drop(_)) => true,
-                    _ => false,
-                };
+                let depends = matches!(
+                    (failed, call),
+                    (ToolCall::Pick(_) | ToolCall::MoveBase(_), ToolCall::Drop(_))
+                        | (ToolCall::Open(_), ToolCall::Pick(_) | ToolCall::Drop(_))
+                );
                 if !depends {
                     break;
                 }

@@ -310,11 +310,11 @@ fn pick(phrase: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
         },
         None => None,
     };
-    if let Some(door) = door {
-        if !st.opened.contains(&door) {
-            st.calls.push(ToolCall::Open(OpenArgs { target: door.clone() }));
-            st.opened.push(door);
-        }
+    if let Some(door) = door
+        && !st.opened.contains(&door)
+    {
+        st.calls.push(ToolCall::Open(OpenArgs { target: door.clone() }));
+        st.opened.push(door);
     }
     let target = find(what, &vocab.objects, vocab)?.clone();
     st.calls.push(ToolCall::Pick(PickArgs { target: target.clone() }));

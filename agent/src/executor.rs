@@ -447,17 +447,16 @@ impl Executor {
             (PlaceKind::Cabinet, Some(c)) => c.rows.first().map(|r| r.1 + TRANSIT_CLEARANCE_M),
             _ => None,
         };
+        // Row heights are in the cabinet's frame, which stands on the floor.
         if let Some(z) = safe_z {
-            let here = self.robot.world().world_from_camera();
-            let mut up = here;
-            up.translation.z = up.translation.z.max(z);
+            let mut up = self.robot.world().world_from_camera();
+            if up.translation.z < z {
+                up.translation.z = z;
+                let _ = move_camera_to(&mut self.robot, &up, gripper, 24, &self.cancel);
+            }
             let mut over = *goal;
             over.translation.z = over.translation.z.max(z);
-            for waypoint in [up, over] {
-                if self.robot.world().world_from_camera().translation.z < z - 0.01 || waypoint != up {
-                    let _ = move_camera_to(&mut self.robot, &waypoint, gripper, 24, &self.cancel);
-                }
-            }
+            let _ = move_camera_to(&mut self.robot, &over, gripper, 24, &self.cancel);
         }
         let _ = move_camera_to(&mut self.robot, goal, gripper, 24, &self.cancel);
     }

@@ -7,6 +7,7 @@
 //! scene at the start and from the executor's own drops afterwards. Skills see only the camera;
 //! ground truth is used by the ground-truth verifier and recorded beside every verdict.
 
+use std::f64::consts::PI;
 use std::time::Duration;
 
 use capstan_robots::map::BaseFootprint;
@@ -14,10 +15,10 @@ use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
 use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
 use capstan_sim::scene::look_at;
 use capstan_sim::stretch::StretchSimRobot;
-use capstan_skills::motion::move_camera_to;
-use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, run_move_base};
+use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
+use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
 use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
-use capstan_skills::{DropConfig, release_point, run_drop};
+use capstan_skills::{DropConfig, container_opening, release_point, run_drop};
 use capstan_tools_schema::{ToolCall, parse_tool_call_value};
 use capstan_verifier::{Check, Evidence, Judgement, RetryPolicy, Verdict, Verifier};
 use capstan_vlm::Pointer;
@@ -35,8 +36,15 @@ const TRANSIT_CLEARANCE_M: f64 = 0.2;
 /// The camera's least distance from the base towards the arm's side, with margin, m (0.24 m
 /// with the arm retracted and the wrist straight).
 const MIN_CAMERA_REACH_M: f64 = 0.3;
+/// How far around the pointed point a container's rim is looked for, m (bins are up to 0.4 m
+/// across).
+const CONTAINER_SEARCH_M: f64 = 0.25;
 /// Deepest a release point on a surface lies behind its front edge, m.
 const MAX_RELEASE_DEPTH_M: f64 = 0.22;
+/// Holding something, the base does not re-station for a drop when it is this close already, m.
+const HOLDING_STATION_TOLERANCE_M: f64 = 0.25;
+/// A drive that turns less than this in all counts as straight: the arm need not tuck, rad.
+const STRAIGHT_DRIVE_RAD: f64 = 0.3;
 /// How far along the front the side views look from, m.
 const VIEW_SHIFT_M: f64 = 0.2;
 /// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
@@ -358,8 +366,16 @@ impl Executor {
             return Ok(());
         }
         let gripper = self.robot.world().commanded_gripper();
-        // Tuck the arm in (a held object rides close to the base) and rise out of whatever it
-        // reached into.
+        // Before turning, tuck the arm in (a held object rides close to the base) and rise out
+        // of whatever it reached into. Driving straight along a front (from a table to the bin
+        // beside it) the arm stays as it is: every arm motion with an object held by friction
+        // risks it.
+        let turning_rad = self.robot.world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
+        if self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD {
+            return self.run_base(goal).inspect(|()| self.at_place = Some(place.name.clone())).inspect_err(|_| {
+                self.at_place = None;
+            });
+        }
         let here = self.robot.world().world_from_camera();
         if let Ok(base) = self.robot.world_from_base() {
             let arm_out = base.rotation * -Vector3::y();
@@ -367,11 +383,11 @@ impl Executor {
             let tuck_m = (reach_m - MIN_CAMERA_REACH_M - 0.05).max(0.0);
             let mut carry = here;
             carry.translation.vector -= arm_out * tuck_m;
-            let _ = move_camera_to(&mut self.robot, &carry, gripper, 20, &self.cancel);
+            self.move_camera(&carry, gripper, 20);
         }
         let mut raised = self.robot.world().world_from_camera();
         raised.translation.vector.z += 0.1;
-        let _ = move_camera_to(&mut self.robot, &raised, gripper, 8, &self.cancel);
+        self.move_camera(&raised, gripper, 8);
         self.run_base(goal).inspect_err(|_| self.at_place = None)?;
         self.at_place = Some(place.name.clone());
         Ok(())
@@ -439,6 +455,22 @@ impl Executor {
         }
     }
 
+    /// Moves the camera towards `goal` in at most `free_steps` steps of free motion, or slowly
+    /// (with the steps that takes) while something is held. Best effort: a pose the arm cannot
+    /// reach leaves it where it got to, and the next step's checks decide.
+    fn move_camera(&mut self, goal: &Isometry3<f64>, gripper: f64, free_steps: usize) {
+        let (speed, steps) = if self.holding.is_some() {
+            let ratio = (ArmSpeed::FREE.step_m / ArmSpeed::CARRYING.step_m)
+                .max(ArmSpeed::FREE.step_rad / ArmSpeed::CARRYING.step_rad);
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            let steps = (free_steps as f64 * ratio).ceil() as usize;
+            (ArmSpeed::CARRYING, steps)
+        } else {
+            (ArmSpeed::FREE, free_steps)
+        };
+        let _ = move_camera_at(&mut self.robot, goal, gripper, steps, speed, &self.cancel);
+    }
+
     /// Moves the camera to `goal` at a place. In front of a cabinet the way goes over the top of
     /// its door row: an open door stands out from the front, and a straight line from the handle
     /// to a view would sweep it shut.
@@ -452,13 +484,13 @@ impl Executor {
             let mut up = self.robot.world().world_from_camera();
             if up.translation.z < z {
                 up.translation.z = z;
-                let _ = move_camera_to(&mut self.robot, &up, gripper, 24, &self.cancel);
+                self.move_camera(&up, gripper, 24);
             }
             let mut over = *goal;
             over.translation.z = over.translation.z.max(z);
-            let _ = move_camera_to(&mut self.robot, &over, gripper, 24, &self.cancel);
+            self.move_camera(&over, gripper, 24);
         }
-        let _ = move_camera_to(&mut self.robot, goal, gripper, 24, &self.cancel);
+        self.move_camera(goal, gripper, 24);
     }
 
     /// Lets go of a handle and backs away from the front it was on, along the optical axis and
@@ -502,8 +534,23 @@ impl Executor {
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
         let (a, b) = work_span(place.along_m(&p));
         let mid = (a + b) / 2.0;
-        self.drive_to(place, &place.work_station(mid, standoff_m))?;
-        self.look_for(place, &p, target, gripper)
+        let station = place.work_station(mid, standoff_m);
+        if self.holding.is_some()
+            && let Ok(here) = self.robot.world_from_base()
+            && (here.translation.vector - station.translation.vector).norm() < HOLDING_STATION_TOLERANCE_M
+            && here.rotation.angle_to(&station.rotation) < 0.1
+        {
+            // Close enough to release from: the base's own translation covers the rest.
+            return Ok((obs, px));
+        }
+        self.drive_to(place, &station)?;
+        // Look at what was found, but never from lower than over the place's working height (a
+        // point on a bin's floor is seen over its rim).
+        let mut again = p;
+        if place.kind != PlaceKind::Cabinet {
+            again.z = again.z.max(place.look_at_world.z);
+        }
+        self.look_for(place, &again, target, gripper)
     }
 
     fn look_for(
@@ -514,6 +561,14 @@ impl Executor {
         gripper: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         let mut last_error = String::new();
+        // Holding something, point from where the camera already is if the target is in view:
+        // every arm motion with an object held by friction risks it.
+        if self.holding.is_some() {
+            let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+            if let Ok(px) = self.pointer.point(&obs, target) {
+                return Ok((obs, px));
+            }
+        }
         let base_out_m = self
             .robot
             .world_from_base()
@@ -564,8 +619,15 @@ impl Executor {
             return r.failed(ReasonCode::NotVisible, format!("no depth where the {target} was pointed at"));
         };
         // Start like the Pick evaluation: behind and above the object, looking at it.
+        // Closer to the base than the arm's shortest reach, the start moves up instead of back.
         let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
-        let start = look_at(&(p + place.towards_robot * back + Vector3::z() * up), &p);
+        let base_out_m = self
+            .robot
+            .world_from_base()
+            .map_or(place.standoff_m, |b| (b.translation.vector - p.coords).dot(&place.towards_robot));
+        let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
+        let up = up + (back - reachable_back) * 0.5;
+        let start = look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
         let mut r = self.attempts(r, CapTask::Pick, target, target, start, None);
         if r.success {
             self.holding = Some(target.to_string());
@@ -729,7 +791,12 @@ impl Executor {
                     Ok(x) => x,
                     Err((code, msg)) => return r.failed(code, msg),
                 };
-                match release_point(&obs, px, 0.1) {
+                let found = if p.kind == PlaceKind::Container {
+                    container_opening(&obs, px, CONTAINER_SEARCH_M)
+                } else {
+                    release_point(&obs, px, 0.1)
+                };
+                match found {
                     Ok(pt) => Some(Self::within_reach(p, pt)),
                     Err(e) => return r.failed(ReasonCode::NotVisible, e.to_string()),
                 }

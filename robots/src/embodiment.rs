@@ -72,7 +72,7 @@ impl Embodiment {
     /// Coupled joints (see [`Self::coupling`]) come back with equal values.
     pub fn solve_camera(&self, base_from_camera: &Isometry3<f64>, seed: &[f64]) -> Result<Vec<f64>> {
         let target = base_from_camera * self.mount_from_camera.inverse();
-        let params = IkParams { tolerance_m: 5e-4, tolerance_rad: 5e-3, ..IkParams::default() };
+        let params = IkParams { tolerance_m: 5e-4, tolerance_rad: 5e-3, max_iterations: 600, ..IkParams::default() };
         solve_ik_coupled(&self.chain, &target, seed, &params, &self.coupling)
     }
 

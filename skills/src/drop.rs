@@ -70,6 +70,55 @@ pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> 
     Ok(Point3::new(centre.x, centre.y, top))
 }
 
+/// The centre of a container's opening near a pointed pixel, at the height of its rim.
+///
+/// A pointer asked for "the bin" lands anywhere on what it sees of it, most often the inside of
+/// the far wall; releasing over that point drops the object onto the rim. From depth alone: take
+/// the highest surface within `search_radius_m` of the point (the rim), and move to the centre
+/// of the rim points found, a few times over, so that the whole ring comes into the search and
+/// its centre is the opening's. Surfaces far above the pointed point (a table beside the bin) are
+/// left out.
+pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_m: f64) -> Result<Point3<f64>> {
+    let k: &CameraIntrinsics = &observation.intrinsics;
+    let (p_camera, _) = deproject_pixel_robust(k, &observation.depth, pixel, 6, 0.0)
+        .map_err(|e| SkillError::BadContact(e.to_string()))?;
+    let wfc = observation.world_from_camera;
+    let pointed = wfc * p_camera;
+    let mut points = Vec::new();
+    for v in (0..k.height).step_by(2) {
+        for u in (0..k.width).step_by(2) {
+            if let Some(d) = observation.depth.valid_at(u, v) {
+                let p = wfc
+                    * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
+                if p.z < pointed.z + MAX_RIM_ABOVE_POINT_M {
+                    points.push(p);
+                }
+            }
+        }
+    }
+    let (mut centre, mut rim_z) = (pointed.xy(), pointed.z);
+    for _ in 0..6 {
+        let near: Vec<&Point3<f64>> = points.iter().filter(|p| (p.xy() - centre).norm() < search_radius_m).collect();
+        let Some(top) = near.iter().map(|p| p.z).reduce(f64::max) else { break };
+        rim_z = top;
+        let rim: Vec<&&Point3<f64>> = near.iter().filter(|p| p.z > top - RIM_BAND_M).collect();
+        #[allow(clippy::cast_precision_loss)]
+        let n = rim.len() as f64;
+        let next = rim.iter().fold(nalgebra::Vector2::zeros(), |acc, p| acc + p.xy().coords) / n;
+        let moved = (next - centre.coords).norm();
+        centre = next.into();
+        if moved < 0.005 {
+            break;
+        }
+    }
+    Ok(Point3::new(centre.x, centre.y, rim_z))
+}
+
+/// How far above the pointed point a container's rim may be, m.
+const MAX_RIM_ABOVE_POINT_M: f64 = 0.4;
+/// Points within this of the highest one count as the rim, m.
+const RIM_BAND_M: f64 = 0.02;
+
 /// Carries the held object so that the grasp point is `release_above_m` over `place_world` (or
 /// releases where it is, if `None`), opens and moves back up.
 pub fn run_drop(
@@ -84,9 +133,10 @@ pub fn run_drop(
         let goal_tcp = place + Vector3::z() * config.release_above_m;
         // Up, across, then down: a straight line from a table to a bin beside it goes through the
         // table's edge.
-        let start_tcp = robot.observe()?.world_from_camera * Point3::from(TCP_CAMERA);
+        let start = robot.observe()?.world_from_camera;
+        let start_tcp = start * Point3::from(TCP_CAMERA);
         let travel_z = start_tcp.z.max(goal_tcp.z) + TRAVEL_CLEARANCE_M;
-        let waypoints =
+        let mut waypoints =
             [Point3::new(start_tcp.x, start_tcp.y, travel_z), Point3::new(goal_tcp.x, goal_tcp.y, travel_z), goal_tcp];
         let mut next = 0;
         for _ in 0..config.max_motion_steps {
@@ -103,13 +153,35 @@ pub fn run_drop(
                 reached = true;
                 break;
             }
-            // Keep the orientation; put the grasp point on the waypoint, slowly enough that the
-            // object stays in the fingers.
+            // Put the grasp point on the waypoint, slowly enough that the object stays in the
+            // fingers.
             let offset = waypoints[next] - tcp;
             let offset = if offset.norm() > CARRY_STEP_M { offset * (CARRY_STEP_M / offset.norm()) } else { offset };
-            let goal = Isometry3::from_parts(Translation3::from(wfc.translation.vector + offset), wfc.rotation);
-            let action = tcp_clamped_action(&(wfc.inverse() * goal), 0.0);
-            robot.command_end_effector(&action.to_command())?;
+            // Keep the current orientation (the carry sags a little under the load and that is
+            // fine), unless the arm cannot follow it: then take the orientation the carry started
+            // with, so that the sag does not add up into a pose out of reach.
+            let step_goal = |rotation: nalgebra::UnitQuaternion<f64>| {
+                let goal = Isometry3::from_parts(
+                    Translation3::from(tcp.coords + offset - rotation * Vector3::from(TCP_CAMERA)),
+                    rotation,
+                );
+                tcp_clamped_action(&(wfc.inverse() * goal), 0.0).to_command()
+            };
+            let moved = match robot.command_end_effector(&step_goal(wfc.rotation)) {
+                Err(capstan_robots::Error::Unreachable { .. }) => {
+                    robot.command_end_effector(&step_goal(start.rotation))
+                }
+                other => other,
+            };
+            match moved {
+                // An arm already carrying high may have no lift left for the clearance: go
+                // across at the height it got to.
+                Err(capstan_robots::Error::Unreachable { .. }) if next == 0 => {
+                    next = 1;
+                    waypoints[1].z = tcp.z.max(goal_tcp.z);
+                }
+                other => other?,
+            }
             steps += 1;
         }
     }

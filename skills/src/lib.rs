@@ -27,7 +27,7 @@ mod policy;
 pub mod runner;
 
 pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND};
-pub use drop::{DropConfig, DropReport, release_point, run_drop};
+pub use drop::{DropConfig, DropReport, container_opening, release_point, run_drop};
 pub use error::{Result, SkillError};
 pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;

@@ -1,6 +1,8 @@
 //! The scripted MoveBase skill: drive the base to a pose (turn, drive, turn, as a differential
 //! drive does), checking every intermediate pose against the map before moving there.
 
+use std::f64::consts::PI;
+
 use capstan_robots::map::{BaseFootprint, Obstacle2d};
 use capstan_robots::{MobileBase, Stop};
 use nalgebra::{Isometry3, Vector3};
@@ -32,7 +34,7 @@ impl MoveBaseConfig {
     /// Slower, for driving with an object held by friction alone: half the speed and a third of
     /// the turning rate (the gripper swings far out when the base turns), twice the steps.
     pub fn carrying() -> Self {
-        Self { step_m: 0.04, step_rad: 0.05, max_steps: 500, ..Self::default() }
+        Self { step_m: 0.02, step_rad: 0.04, max_steps: 1000, ..Self::default() }
     }
 }
 
@@ -81,6 +83,20 @@ fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
 }
 
+/// How [`run_move_base`] will go from `here` to `goal`: whether it backs up, and how much it
+/// turns in all, rad (turning towards the goal and then to its heading; none for a move under
+/// 5 cm, which drives straight).
+pub fn plan_turning(here: &Isometry3<f64>, goal: &Isometry3<f64>) -> (bool, f64) {
+    let to_goal = goal.translation.vector.xy() - here.translation.vector.xy();
+    if to_goal.norm() < 0.05 {
+        return (false, wrap(yaw(goal) - yaw(here)).abs());
+    }
+    let bearing = to_goal.y.atan2(to_goal.x);
+    let turning = |travel: f64| wrap(travel - yaw(here)).abs() + wrap(yaw(goal) - travel).abs();
+    let (forward, backward) = (turning(bearing), turning(bearing + PI));
+    if backward < forward { (true, backward) } else { (false, forward) }
+}
+
 /// The base pose after driving `forward_m` and turning `turn_rad` from `p` (turn at mid-drive).
 fn advance(p: &Isometry3<f64>, forward_m: f64, turn_rad: f64) -> Isometry3<f64> {
     let half = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad / 2.0);
@@ -90,8 +106,9 @@ fn advance(p: &Isometry3<f64>, forward_m: f64, turn_rad: f64) -> Isometry3<f64> 
     next
 }
 
-/// Drives the base to `world_from_base_goal` (its x, y and heading): turn towards the goal, drive
-/// straight, turn to the heading; short moves (under 5 cm) drive directly, backwards if behind.
+/// Drives the base to `world_from_base_goal` (its x, y and heading): turn towards the goal (or
+/// away from it, to back up, when that turns less in all), drive straight, turn to the heading;
+/// short moves (under 5 cm) drive directly, backwards if behind.
 /// Every next pose is checked against `obstacles` first; the base never enters one.
 pub fn run_move_base<R: MobileBase + Stop + ?Sized>(
     robot: &mut R,
@@ -108,7 +125,12 @@ pub fn run_move_base<R: MobileBase + Stop + ?Sized>(
     }
     let goal_xy = world_from_base_goal.translation.vector.xy();
     let goal_yaw = yaw(world_from_base_goal);
-    // Phases: 0 turn towards the goal, 1 drive, 2 turn to the heading.
+    // Drive forwards or backwards, whichever turns less in all: a base carrying its arm out to
+    // the side sweeps it through whatever is near when it turns.
+    let (reverse, _) = plan_turning(&robot.world_from_base()?, world_from_base_goal);
+    let facing = |bearing: f64| if reverse { wrap(bearing + PI) } else { bearing };
+    let direction = if reverse { -1.0 } else { 1.0 };
+    // Phases: 0 turn towards (or away from) the goal, 1 drive, 2 turn to the heading.
     let mut phase = 0;
     while report.steps < config.max_steps {
         if cancel.is_cancelled() {
@@ -126,7 +148,7 @@ pub fn run_move_base<R: MobileBase + Stop + ?Sized>(
                 continue;
             }
             0 => {
-                let err = wrap(to_goal.y.atan2(to_goal.x) - heading);
+                let err = wrap(facing(to_goal.y.atan2(to_goal.x)) - heading);
                 if err.abs() < 1e-3 {
                     phase = 1;
                     continue;
@@ -139,13 +161,13 @@ pub fn run_move_base<R: MobileBase + Stop + ?Sized>(
                     continue;
                 }
                 // Drive along the heading; correct small heading errors on the way.
-                let err = wrap(to_goal.y.atan2(to_goal.x) - heading);
+                let err = wrap(facing(to_goal.y.atan2(to_goal.x)) - heading);
                 let along = dist * err.cos();
                 if along <= 1e-3 {
                     phase = 2;
                     continue;
                 }
-                (along.min(config.step_m), err.clamp(-0.05, 0.05))
+                (direction * along.min(config.step_m), err.clamp(-0.05, 0.05))
             }
             _ => {
                 let err = wrap(goal_yaw - heading);
@@ -220,6 +242,25 @@ mod tests {
         assert!((base.0.translation.vector - goal.translation.vector).norm() < 0.06);
         assert!(base.0.rotation.angle_to(&goal.rotation) < 0.01);
         assert!((r.driven_m - 2.0).abs() < 0.1, "{r:?}");
+    }
+
+    #[test]
+    fn a_goal_behind_with_the_same_heading_is_reached_backing_up_without_turning() {
+        let start = Isometry3::new(Vector3::new(0.5, -1.5, 0.0), Vector3::zeros());
+        let mut base = IdealBase(start);
+        let goal = Isometry3::new(Vector3::new(-0.4, -1.5, 0.0), Vector3::zeros());
+        let r = run_move_base(
+            &mut base,
+            &goal,
+            &BaseFootprint::stretch3(),
+            &table(),
+            &MoveBaseConfig::default(),
+            &CancelToken::new(),
+        )
+        .unwrap();
+        assert_eq!(r.outcome, MoveBaseOutcome::Reached, "{r:?}");
+        assert!(r.turned_rad < 0.01, "{r:?}");
+        assert!((base.0.translation.vector - goal.translation.vector).norm() < 0.06);
     }
 
     #[test]

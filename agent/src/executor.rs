@@ -39,17 +39,40 @@ const MIN_CAMERA_REACH_M: f64 = 0.3;
 /// How far around the pointed point a container's rim is looked for, m (bins are up to 0.4 m
 /// across).
 const CONTAINER_SEARCH_M: f64 = 0.25;
+/// Shallowest a release point on a surface lies behind its front edge, m.
+const MIN_RELEASE_DEPTH_M: f64 = 0.12;
 /// Deepest a release point on a surface lies behind its front edge, m.
 const MAX_RELEASE_DEPTH_M: f64 = 0.22;
 /// Holding something, the base does not re-station for a drop when it is this close already, m.
 const HOLDING_STATION_TOLERANCE_M: f64 = 0.25;
 /// A drive that turns less than this in all counts as straight: the arm need not tuck, rad.
 const STRAIGHT_DRIVE_RAD: f64 = 0.3;
+/// The camera's least distance from the base towards the arm's side with the arm retracted,
+/// with 2 cm of margin, m.
+const SHORTEST_CAMERA_REACH_M: f64 = 0.26;
+/// How far from a cabinet's front the base backs away to with something held, m: clear of a
+/// door open wide (up to 0.6 m out) with the arm tucked in.
+const CABINET_EXIT_STANDOFF_M: f64 = 1.0;
+/// How far the base stands to the free side of what it picks from behind an open door, m: the
+/// door stands out from the front at its hinge, and the base turns there with the arm out.
+const PICK_AWAY_FROM_HINGE_M: f64 = 0.0;
+/// How far above a place's working height the camera carries an object there, m: the object
+/// hangs up to 0.27 m below the camera with the wrist pitched down.
+const CARRY_ABOVE_PLACE_M: f64 = 0.32;
+/// How far the open hand draws back towards the base after a release, m.
+const RELEASE_WITHDRAW_M: f64 = 0.12;
+/// Passes over which an open door is closed.
+const CLOSE_PASSES: usize = 3;
+/// Where the base stands to find an open door's handle, m from the front.
+const OPEN_DOOR_STANDOFF_M: f64 = 0.9;
+/// How far from an open door's outer face the camera looks for its handle, m.
+const OPEN_DOOR_VIEW_M: f64 = 0.35;
 /// How far along the front the side views look from, m.
 const VIEW_SHIFT_M: f64 = 0.2;
 /// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
-/// looks and opens from (0.85 m, room for the door to swing), so the arm reaches 20 cm and more in.
-const CABINET_PICK_STANDOFF_M: f64 = 0.5;
+/// looks and opens from (0.85 m, room for the door to swing), so that the arm reaches over what it
+/// picks with the wrist pitched down (10/10 coffee picks at 0.44 m, 4/10 at 0.5 m, 5/10 at 0.4 m).
+const CABINET_PICK_STANDOFF_M: f64 = 0.44;
 
 /// Settings of an executor.
 #[derive(Debug, Clone)]
@@ -189,9 +212,23 @@ pub struct Executor {
     object_places: Vec<(String, String)>,
     holding: Option<String>,
     /// Where each door's handle was seen before it was opened, m along its place's front.
-    closed_handles: Vec<(String, f64)>,
+    closed_handles: Vec<(String, Point3<f64>)>,
     cancel: CancelToken,
     seed: u64,
+}
+
+/// What a run of CAP attempts does.
+#[derive(Clone, Copy)]
+struct AttemptSpec<'a> {
+    task: CapTask,
+    /// The name pointed at (a handle, for Open and Close).
+    pointing_target: &'a str,
+    /// The name the simulator's check is about.
+    truth_target: &'a str,
+    /// The start pose before perturbation.
+    start: Isometry3<f64>,
+    /// Where to let go and back off from after each attempt (Open and Close).
+    back_off_from: Option<&'a MapPlace>,
 }
 
 impl std::fmt::Debug for Executor {
@@ -367,11 +404,13 @@ impl Executor {
         }
         let gripper = self.robot.world().commanded_gripper();
         // Before turning, tuck the arm in (a held object rides close to the base) and rise out
-        // of whatever it reached into. Driving straight along a front (from a table to the bin
-        // beside it) the arm stays as it is: every arm motion with an object held by friction
-        // risks it.
+        // of whatever it reached into. Driving straight along an open front (from a table to the
+        // bin beside it) the arm stays as it is: every arm motion with an object held by
+        // friction risks it. Out of a cabinet it always pulls back first.
         let turning_rad = self.robot.world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
-        if self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD {
+        let reached_into =
+            self.at_place.as_deref().and_then(|p| self.scene.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
+        if self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into {
             return self.run_base(goal).inspect(|()| self.at_place = Some(place.name.clone())).inspect_err(|_| {
                 self.at_place = None;
             });
@@ -380,14 +419,39 @@ impl Executor {
         if let Ok(base) = self.robot.world_from_base() {
             let arm_out = base.rotation * -Vector3::y();
             let reach_m = (here.translation.vector - base.translation.vector).dot(&arm_out);
-            let tuck_m = (reach_m - MIN_CAMERA_REACH_M - 0.05).max(0.0);
+            // Out of a cabinet all the way in, so that what is held clears the front.
+            let keep_m = if reached_into && self.holding.is_some() {
+                SHORTEST_CAMERA_REACH_M
+            } else {
+                MIN_CAMERA_REACH_M + 0.05
+            };
+            let tuck_m = (reach_m - keep_m).max(0.0);
             let mut carry = here;
             carry.translation.vector -= arm_out * tuck_m;
             self.move_camera(&carry, gripper, 20);
         }
         let mut raised = self.robot.world().world_from_camera();
         raised.translation.vector.z += 0.1;
-        self.move_camera(&raised, gripper, 8);
+        if self.holding.is_some() && place.kind != PlaceKind::Cabinet {
+            // Carry high enough that the object arrives over the top it goes onto, not under its
+            // edge.
+            raised.translation.vector.z = raised.translation.z.max(place.look_at_world.z + CARRY_ABOVE_PLACE_M);
+        }
+        self.move_camera(&raised, gripper, 16);
+        // Holding something at a cabinet, back away from its front before going anywhere: a
+        // drive along the front would carry the object into the open door.
+        if reached_into
+            && self.holding.is_some()
+            && let Some(at) = self.at_place.as_deref().and_then(|p| self.scene.place(p)).cloned()
+            && let Ok(here) = self.robot.world_from_base()
+        {
+            let along_m = at.along_m(&Point3::from(here.translation.vector));
+            let standoff_m = (here.translation.vector - at.front_world.coords).dot(&at.towards_robot);
+            if standoff_m < CABINET_EXIT_STANDOFF_M - 0.05 {
+                let exit = at.work_station(along_m, CABINET_EXIT_STANDOFF_M);
+                self.run_base(&exit).inspect_err(|_| self.at_place = None)?;
+            }
+        }
         self.run_base(goal).inspect_err(|_| self.at_place = None)?;
         self.at_place = Some(place.name.clone());
         Ok(())
@@ -449,8 +513,8 @@ impl Executor {
     /// Where to look from first at a place, m along its front: at a cabinet whose door was
     /// opened, from the door's free side (the handle's side), where the open door hides nothing.
     fn first_view_shift_m(&self, place: &MapPlace) -> f64 {
-        match (place.kind, self.closed_handles.last()) {
-            (PlaceKind::Cabinet, Some((_, a))) if a.abs() > 0.02 => VIEW_SHIFT_M.copysign(*a),
+        match (place.kind, self.closed_handles.last().map(|(_, p)| place.along_m(p))) {
+            (PlaceKind::Cabinet, Some(a)) if a.abs() > 0.02 => VIEW_SHIFT_M.copysign(a),
             _ => 0.0,
         }
     }
@@ -611,7 +675,11 @@ impl Executor {
         };
         // Into a cabinet the base stands closer than it looks from, so the arm reaches inside.
         let standoff = if place.kind == PlaceKind::Cabinet { CABINET_PICK_STANDOFF_M } else { place.standoff_m };
-        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a), standoff) {
+        let away = match (place.kind, self.closed_handles.last()) {
+            (PlaceKind::Cabinet, Some((_, handle))) => PICK_AWAY_FROM_HINGE_M.copysign(place.along_m(handle)),
+            _ => 0.0,
+        };
+        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a + 2.0 * away), standoff) {
             Ok(x) => x,
             Err((code, msg)) => return r.failed(code, msg),
         };
@@ -628,7 +696,17 @@ impl Executor {
         let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
         let up = up + (back - reachable_back) * 0.5;
         let start = look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
-        let mut r = self.attempts(r, CapTask::Pick, target, target, start, None);
+        let mut r = self.attempts(
+            r,
+            &AttemptSpec {
+                task: CapTask::Pick,
+                pointing_target: target,
+                truth_target: target,
+                start,
+                back_off_from: None,
+            },
+            1..=self.config.retry.max_attempts,
+        );
         if r.success {
             self.holding = Some(target.to_string());
             self.object_places.retain(|(o, _)| o != target);
@@ -655,7 +733,15 @@ impl Executor {
         let handle = part.handle_name();
         // Handles sit near a door's free edge, so a handle right of the front's centre swings
         // left as the door opens; closing, it goes back to where it was seen closed.
-        let closed_at = self.closed_handles.iter().find(|(n, _)| *n == target).map(|(_, a)| *a);
+        let closed_handle = self.closed_handles.iter().find(|(n, _)| *n == target).map(|(_, p)| *p);
+        let closed_at = closed_handle.map(|p| place.along_m(&p));
+        // An open door's handle stands out to the side, outside every view from the front.
+        if task == CapTask::Close
+            && matches!(part.joint, capstan_sim::furniture::PartJoint::Hinge(_))
+            && let Some(closed) = closed_handle
+        {
+            return self.close_open_door(r, &place, &handle, target, &closed);
+        }
         let span = move |a: f64| match (task, closed_at) {
             (CapTask::Close, Some(c)) => (a, c),
             (CapTask::Close, None) => (a, a),
@@ -669,32 +755,115 @@ impl Executor {
             return r.failed(ReasonCode::NotVisible, format!("no depth where the {handle} was pointed at"));
         };
         if task == CapTask::Open {
-            let a = place.along_m(&h);
             self.closed_handles.retain(|(n, _)| n != target);
-            self.closed_handles.push((target.to_string(), a));
+            self.closed_handles.push((target.to_string(), h));
         }
         // In front of the handle, looking at it, as in the Open and Close evaluations.
         let start = look_at(&(h + place.towards_robot * 0.37 + Vector3::z() * 0.05), &h);
-        self.attempts(r, task, &handle, target, start, Some(&place))
+        let spec =
+            AttemptSpec { task, pointing_target: &handle, truth_target: target, start, back_off_from: Some(&place) };
+        self.attempts(r, &spec, 1..=self.config.retry.max_attempts)
+    }
+
+    /// Closes a door this executor opened. The handle is looked for on the arc it turns on
+    /// about the hinge (on the far side from where the handle was seen closed), from outside the
+    /// door's outer face. A wide-open door's handle travels further along the front than the
+    /// base's own translation covers, so the closing goes in passes, each from a base station
+    /// further towards the closed position, sharing the attempt budget.
+    fn close_open_door(
+        &mut self,
+        mut r: ToolResult,
+        place: &MapPlace,
+        handle: &str,
+        target: &str,
+        closed: &Point3<f64>,
+    ) -> ToolResult {
+        let a = place.along_m(closed);
+        let side = if a >= 0.0 { 1.0 } else { -1.0 };
+        // Handles sit about 5 cm in from a door's free edge.
+        let hinge = -side * (a.abs() + 0.05);
+        let radius = (a - hinge).abs();
+        let (along, towards) = (place.along(), place.towards_robot);
+        let front = place.front_world + along * hinge;
+        let max_attempts = self.config.retry.max_attempts;
+        let per_pass = max_attempts.div_ceil(CLOSE_PASSES);
+        let mut next_attempt = 1;
+        let mut last_error = String::from("no view of the door's arc was within reach");
+        for pass in 0..CLOSE_PASSES {
+            if next_attempt > max_attempts {
+                break;
+            }
+            #[allow(clippy::cast_precision_loss)]
+            let station_along = hinge + side * (-0.25 + 0.35 * pass as f64);
+            if let Err((code, msg)) = self.drive_to(place, &place.work_station(station_along, OPEN_DOOR_STANDOFF_M)) {
+                return r.failed(code, msg);
+            }
+            let mut found = None;
+            for angle in [1.57f64, 1.9, 1.25, 0.95, 0.6, 0.3] {
+                let on_arc = front + along * (side * radius * angle.cos()) + towards * (radius * angle.sin());
+                let candidate = Point3::new(on_arc.x, on_arc.y, closed.z);
+                let outward = towards * angle.cos() - along * (side * angle.sin());
+                let eye = candidate + outward * OPEN_DOOR_VIEW_M + Vector3::z() * 0.05;
+                if self.robot.set_start_pose(&look_at(&eye, &candidate)).is_err() {
+                    continue;
+                }
+                let goal = self.robot.start_pose();
+                self.transit(place, &goal, 1.0);
+                let obs = match self.robot.observe() {
+                    Ok(o) => o,
+                    Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+                };
+                match self.pointer.point(&obs, handle) {
+                    Ok(px) => {
+                        found = Self::point_world(&obs, px);
+                        break;
+                    }
+                    Err(e) => last_error = e.to_string(),
+                }
+            }
+            let Some(h) = found else { continue };
+            // The face's normal where the handle is.
+            let out = (h - place.front_world).dot(&towards);
+            let turned = out.atan2(side * (place.along_m(&h) - hinge));
+            let outward = towards * turned.cos() - along * (side * turned.sin());
+            let start = look_at(&(h + outward * 0.37 + Vector3::z() * 0.05), &h);
+            let last = (next_attempt + per_pass - 1).min(max_attempts);
+            let spec = AttemptSpec {
+                task: CapTask::Close,
+                pointing_target: handle,
+                truth_target: target,
+                start,
+                back_off_from: Some(place),
+            };
+            r = self.attempts(r, &spec, next_attempt..=last);
+            if r.success || r.reason == Some(ReasonCode::Stopped) {
+                return r;
+            }
+            next_attempt = r.attempts.max(next_attempt) + 1;
+        }
+        if r.attempts == 0 {
+            return r
+                .failed(ReasonCode::NotVisible, format!("could not see the {handle} on the open door: {last_error}"));
+        }
+        r
     }
 
     /// Point, run, verify, retry: the core loop of every CAP call.
     fn attempts(
         &mut self,
         mut r: ToolResult,
-        task: CapTask,
-        pointing_target: &str,
-        truth_target: &str,
-        start: Isometry3<f64>,
-        back_off_from: Option<&MapPlace>,
+        spec: &AttemptSpec<'_>,
+        attempt_range: std::ops::RangeInclusive<usize>,
     ) -> ToolResult {
+        let AttemptSpec { task, pointing_target, truth_target, start, back_off_from } = *spec;
         let check = Check::new(task.name(), truth_target);
         let skill = CapSkillConfig::for_task(task);
         let mut policy = self.config.policy.build(task);
         let side = start.rotation * Vector3::x();
         let side = Vector3::new(side.x, side.y, 0.0).try_normalize(1e-9).unwrap_or_else(Vector3::x);
         let mut last_error = String::new();
-        for attempt in 1..=self.config.retry.max_attempts {
+        let first = *attempt_range.start();
+        for attempt in attempt_range {
             if self.cancel.is_cancelled() {
                 return r.failed(ReasonCode::Stopped, "stopped");
             }
@@ -704,7 +873,7 @@ impl Executor {
             pose.translation.vector += side * s + Vector3::z() * u;
             if let Err(e) = self.robot.set_start_pose(&pose).and_then(|()| self.robot.home()) {
                 last_error = e.to_string();
-                if attempt == 1 {
+                if attempt == first {
                     return r.failed(ReasonCode::Unreachable, format!("the start pose is out of reach: {e}"));
                 }
                 continue;
@@ -751,6 +920,7 @@ impl Executor {
             r.ground_truth = Some(truth);
             if verdict == Verdict::Pass {
                 r.success = true;
+                r.reason = None;
                 r.message = format!("{} {truth_target}: done in {attempt} attempt(s)", task.name());
                 return r;
             }
@@ -811,9 +981,15 @@ impl Executor {
             };
             return r.failed(code, format!("drop failed: {e}"));
         }
-        // Let it land.
+        // Let it land, and draw the open hand back towards the base, clear of what was released
+        // (an arm with no lift left cannot rise away from it).
         for _ in 0..4 {
             let _ = capstan_robots::Gripper::command_gripper(&mut self.robot, 1.0);
+        }
+        if let Ok(base) = self.robot.world_from_base() {
+            let mut back = self.robot.world().world_from_camera();
+            back.translation.vector -= base.rotation * -Vector3::y() * RELEASE_WITHDRAW_M;
+            self.move_camera(&back, 1.0, 6);
         }
         self.holding = None;
         let landed = place.as_ref().map(|p| self.object_at_place(&object, p));
@@ -845,18 +1021,15 @@ impl Executor {
         }
     }
 
-    /// Moves a release point on a surface towards the robot so that it lies at most
-    /// [`MAX_RELEASE_DEPTH_M`] behind the front edge, where the arm reaches over it.
+    /// Moves a release point on a surface so that it lies between [`MIN_RELEASE_DEPTH_M`] and
+    /// [`MAX_RELEASE_DEPTH_M`] behind the front edge: where the arm reaches over it, and not so
+    /// close to the edge that the object tips off.
     fn within_reach(place: &MapPlace, point: Point3<f64>) -> Point3<f64> {
         if place.kind != PlaceKind::Surface {
             return point;
         }
         let depth_m = (place.front_world - point).dot(&place.towards_robot);
-        if depth_m > MAX_RELEASE_DEPTH_M {
-            point + place.towards_robot * (depth_m - MAX_RELEASE_DEPTH_M)
-        } else {
-            point
-        }
+        point + place.towards_robot * (depth_m - depth_m.clamp(MIN_RELEASE_DEPTH_M, MAX_RELEASE_DEPTH_M))
     }
 
     /// Whether an object is at a place now (simulator truth).

@@ -235,7 +235,9 @@ pub fn sample_object(family: ObjectFamily, color_index: usize, rng: &mut impl Rn
             let hx = rng.random_range(0.028..0.036f32);
             let hy = rng.random_range(0.05..0.065f32);
             let hz = rng.random_range(0.07..0.09f32);
-            let seal = Vector3::new(0.006, hy * 0.95, 0.008);
+            // The seal is a fold as thick as half the bag: a thin fin on top would be grasped
+            // by its edge and slip out of the fingers as soon as the bag is carried.
+            let seal = Vector3::new(hx * 0.5, hy * 0.95, 0.008);
             let mut mesh = Mesh::default();
             mesh.append(&Mesh::cuboid(Vector3::new(hx, hy, hz - seal.z)), &at(0.0, 0.0, -seal.z));
             mesh.append(&Mesh::cuboid(seal), &at(0.0, 0.0, hz - seal.z));

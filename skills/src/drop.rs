@@ -48,7 +48,8 @@ pub struct DropReport {
 }
 
 /// The release point for a pointed pixel: the highest surface within `radius_m` (horizontally) of
-/// the deprojected point, so that a bin's rim and not its bottom sets the height.
+/// the deprojected point, so that a bin's rim and not its bottom sets the height. Depth within
+/// 0.3 m of the camera (the fingers and what they hold) is left out.
 pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> Result<Point3<f64>> {
     let k: &CameraIntrinsics = &observation.intrinsics;
     let (p_camera, _) = deproject_pixel_robust(k, &observation.depth, pixel, 6, 0.0)
@@ -58,7 +59,7 @@ pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> 
     let mut top = centre.z;
     for v in (0..k.height).step_by(2) {
         for u in (0..k.width).step_by(2) {
-            if let Some(d) = observation.depth.valid_at(u, v) {
+            if let Some(d) = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) {
                 let p = wfc
                     * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
                 if (p.xy() - centre.xy()).norm() < radius_m {
@@ -87,7 +88,7 @@ pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_
     let mut points = Vec::new();
     for v in (0..k.height).step_by(2) {
         for u in (0..k.width).step_by(2) {
-            if let Some(d) = observation.depth.valid_at(u, v) {
+            if let Some(d) = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) {
                 let p = wfc
                     * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
                 if p.z < pointed.z + MAX_RIM_ABOVE_POINT_M {
@@ -114,6 +115,9 @@ pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_
     Ok(Point3::new(centre.x, centre.y, rim_z))
 }
 
+/// Depth closer than this is the gripper and what it holds, not the place, m (the fingertips are
+/// 0.19 m in front of the camera, a held object reaches a little further).
+const HELD_RANGE_M: f64 = 0.3;
 /// How far above the pointed point a container's rim may be, m.
 const MAX_RIM_ABOVE_POINT_M: f64 = 0.4;
 /// Points within this of the highest one count as the rim, m.
@@ -139,6 +143,7 @@ pub fn run_drop(
         let mut waypoints =
             [Point3::new(start_tcp.x, start_tcp.y, travel_z), Point3::new(goal_tcp.x, goal_tcp.y, travel_z), goal_tcp];
         let mut next = 0;
+        let mut no_lift_left = false;
         for _ in 0..config.max_motion_steps {
             if cancel.is_cancelled() {
                 robot.stop()?;
@@ -146,7 +151,13 @@ pub fn run_drop(
             }
             let wfc = robot.observe()?.world_from_camera;
             let tcp = wfc * Point3::from(TCP_CAMERA);
-            while next < waypoints.len() && (waypoints[next] - tcp).norm() < 0.01 {
+            while next < waypoints.len() {
+                let off = waypoints[next] - tcp;
+                // Going across without lift to spare, the height is what it is.
+                let off = if no_lift_left && next == 1 { Vector3::new(off.x, off.y, off.z.min(0.0)) } else { off };
+                if off.norm() >= 0.01 {
+                    break;
+                }
                 next += 1;
             }
             if next == waypoints.len() {
@@ -155,7 +166,12 @@ pub fn run_drop(
             }
             // Put the grasp point on the waypoint, slowly enough that the object stays in the
             // fingers.
-            let offset = waypoints[next] - tcp;
+            let mut offset = waypoints[next] - tcp;
+            if no_lift_left {
+                // The arm sags a little below each command under the load; rising to make up
+                // for it would run the lift into its limit again.
+                offset.z = offset.z.min(0.0);
+            }
             let offset = if offset.norm() > CARRY_STEP_M { offset * (CARRY_STEP_M / offset.norm()) } else { offset };
             // Keep the current orientation (the carry sags a little under the load and that is
             // fine), unless the arm cannot follow it: then take the orientation the carry started
@@ -167,18 +183,23 @@ pub fn run_drop(
                 );
                 tcp_clamped_action(&(wfc.inverse() * goal), 0.0).to_command()
             };
-            let moved = match robot.command_end_effector(&step_goal(wfc.rotation)) {
-                Err(capstan_robots::Error::Unreachable { .. }) => {
-                    robot.command_end_effector(&step_goal(start.rotation))
+            // Failing both, tilt the view up a little: a wrist at its pitch limit (looking
+            // straight down) has no room for the sag.
+            let tilted = |rad: f64| wfc.rotation * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), rad);
+            let mut moved = robot.command_end_effector(&step_goal(wfc.rotation));
+            for rotation in [start.rotation, tilted(0.15), tilted(0.3)] {
+                if !matches!(moved, Err(capstan_robots::Error::Unreachable { .. })) {
+                    break;
                 }
-                other => other,
-            };
+                moved = robot.command_end_effector(&step_goal(rotation));
+            }
             match moved {
                 // An arm already carrying high may have no lift left for the clearance: go
                 // across at the height it got to.
                 Err(capstan_robots::Error::Unreachable { .. }) if next == 0 => {
                     next = 1;
                     waypoints[1].z = tcp.z.max(goal_tcp.z);
+                    no_lift_left = true;
                 }
                 other => other?,
             }
@@ -190,12 +211,27 @@ pub fn run_drop(
         robot.command_end_effector(&EndEffectorCommand::hold(1.0))?;
         steps += 1;
     }
+    // Back the fingers off along the optical axis, out from around what was released (lifting
+    // straight up can carry it along on a finger), or failing that move up; an arm that can do
+    // neither stays (the object is out of the hand).
     let up = robot.observe()?.world_from_camera.rotation.inverse() * Vector3::new(0.0, 0.0, config.retract_m);
-    robot.command_end_effector(&EndEffectorCommand {
-        camera_from_target_camera: Isometry3::from_parts(Translation3::from(up), nalgebra::UnitQuaternion::identity()),
-        gripper: 1.0,
-    })?;
-    steps += 1;
+    for away in [Vector3::new(0.0, 0.0, -config.retract_m), up] {
+        let command = EndEffectorCommand {
+            camera_from_target_camera: Isometry3::from_parts(
+                Translation3::from(away),
+                nalgebra::UnitQuaternion::identity(),
+            ),
+            gripper: 1.0,
+        };
+        match robot.command_end_effector(&command) {
+            Ok(()) => {
+                steps += 1;
+                break;
+            }
+            Err(capstan_robots::Error::Unreachable { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+    }
     Ok(DropReport {
         steps,
         reached_release_pose: reached,

@@ -26,9 +26,10 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
     assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
-    // Open cabinet is reached in every one of the 10 measured seeds; here, seed 0.
+    // Open cabinet and Pick bag are reached in every one of the 10 measured seeds; here, seed 0.
     assert!(r.stages[0].reached, "{:#?}", r.episode.calls[0]);
     assert_eq!(r.stages[0].at_call, Some(0));
+    assert!(r.stages[1].reached, "{:#?}", r.episode.calls[1]);
     // Every failure comes back as a typed reason with words for the planner.
     for c in r.episode.calls.iter().filter(|c| !c.success) {
         assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
@@ -38,11 +39,22 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
 }
 
 #[test]
+fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
+    // Seed 3 was one of the 3 of 10 measured trials that did all four stages: open the door,
+    // take the bag out, put it on the table, close the door, by physics.
+    let r = trial("coffee", 3);
+    assert!(r.success, "{:#?}", r.episode.calls);
+    assert!(r.episode.calls.iter().all(|c| c.success), "{:#?}", r.episode.calls);
+}
+
+#[test]
 fn the_clear_table_mission_tries_every_object() {
     let r = trial("clear_table", 1);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
     assert_eq!(picks, 5, "{:#?}", r.episode.calls);
     assert_eq!(r.stages.len(), 5);
+    // The first object reached the bin in each of the 10 measured seeds.
+    assert!(r.stages[0].reached, "{:#?}", r.episode.calls);
     // Stages are reached in order: no later stage without the one before it.
     for w in r.stages.windows(2) {
         assert!(w[0].reached || !w[1].reached, "{:?}", r.stages);

@@ -862,7 +862,7 @@ impl Executor {
         let side = start.rotation * Vector3::x();
         let side = Vector3::new(side.x, side.y, 0.0).try_normalize(1e-9).unwrap_or_else(Vector3::x);
         let mut last_error = String::new();
-        let first = *attempt_range.start();
+        let mut started = false;
         for attempt in attempt_range {
             if self.cancel.is_cancelled() {
                 return r.failed(ReasonCode::Stopped, "stopped");
@@ -871,13 +871,20 @@ impl Executor {
             let (s, u) = self.config.retry.start_offset_m(attempt);
             let mut pose = start;
             pose.translation.vector += side * s + Vector3::z() * u;
-            if let Err(e) = self.robot.set_start_pose(&pose).and_then(|()| self.robot.home()) {
-                last_error = e.to_string();
-                if attempt == first {
-                    return r.failed(ReasonCode::Unreachable, format!("the start pose is out of reach: {e}"));
+            // Out of reach, start a little closer along the line of sight: the target stays in
+            // the middle of the view.
+            let mut placed = Err(capstan_robots::Error::Unreachable { position_error_m: 0.0, rotation_error_rad: 0.0 });
+            for closer_m in [0.0, 0.05, 0.1] {
+                placed = self.robot.set_start_pose(&(pose * Isometry3::translation(0.0, 0.0, closer_m)));
+                if placed.is_ok() {
+                    break;
                 }
+            }
+            if let Err(e) = placed.and_then(|()| self.robot.home()) {
+                last_error = e.to_string();
                 continue;
             }
+            started = true;
             let before = match self.robot.observe() {
                 Ok(o) => o,
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
@@ -927,6 +934,9 @@ impl Executor {
             if !self.config.retry.should_retry(attempt, verdict) {
                 break;
             }
+        }
+        if !started {
+            return r.failed(ReasonCode::Unreachable, format!("every start pose was out of reach: {last_error}"));
         }
         let detail = if last_error.is_empty() { String::new() } else { format!(" (last error: {last_error})") };
         let message = format!("{} {truth_target} failed after {} attempts{detail}", task.name(), r.attempts);

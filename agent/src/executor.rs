@@ -53,9 +53,6 @@ const SHORTEST_CAMERA_REACH_M: f64 = 0.26;
 /// How far from a cabinet's front the base backs away to with something held, m: clear of a
 /// door open wide (up to 0.6 m out) with the arm tucked in.
 const CABINET_EXIT_STANDOFF_M: f64 = 1.0;
-/// How far the base stands to the free side of what it picks from behind an open door, m: the
-/// door stands out from the front at its hinge, and the base turns there with the arm out.
-const PICK_AWAY_FROM_HINGE_M: f64 = 0.0;
 /// How far above a place's working height the camera carries an object there, m: the object
 /// hangs up to 0.27 m below the camera with the wrist pitched down.
 const CARRY_ABOVE_PLACE_M: f64 = 0.32;
@@ -675,11 +672,7 @@ impl Executor {
         };
         // Into a cabinet the base stands closer than it looks from, so the arm reaches inside.
         let standoff = if place.kind == PlaceKind::Cabinet { CABINET_PICK_STANDOFF_M } else { place.standoff_m };
-        let away = match (place.kind, self.closed_handles.last()) {
-            (PlaceKind::Cabinet, Some((_, handle))) => PICK_AWAY_FROM_HINGE_M.copysign(place.along_m(handle)),
-            _ => 0.0,
-        };
-        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a + 2.0 * away), standoff) {
+        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a), standoff) {
             Ok(x) => x,
             Err((code, msg)) => return r.failed(code, msg),
         };

@@ -976,7 +976,8 @@ impl Executor {
             }
         };
         r.attempts = 1;
-        if let Err(e) = run_drop(&mut self.robot, release, &DropConfig::default(), &self.cancel) {
+        let config = DropConfig { point_down_before_release: true, ..DropConfig::default() };
+        if let Err(e) = run_drop(&mut self.robot, release, &config, &self.cancel) {
             let code = if matches!(e, capstan_skills::SkillError::Robot(capstan_robots::Error::Unreachable { .. })) {
                 ReasonCode::Unreachable
             } else {

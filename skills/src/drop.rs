@@ -27,11 +27,21 @@ pub struct DropConfig {
     pub open_steps: usize,
     /// Height to move back up after releasing, m (default 0.1).
     pub retract_m: f64,
+    /// Turn the hand to point straight down over the release point before opening, as far as
+    /// the arm allows (default false): released from a hand pitched less, an object can come to
+    /// rest on the lower finger.
+    pub point_down_before_release: bool,
 }
 
 impl Default for DropConfig {
     fn default() -> Self {
-        Self { release_above_m: 0.12, max_motion_steps: 60, open_steps: 2, retract_m: 0.1 }
+        Self {
+            release_above_m: 0.12,
+            max_motion_steps: 60,
+            open_steps: 2,
+            retract_m: 0.1,
+            point_down_before_release: false,
+        }
     }
 }
 
@@ -123,6 +133,38 @@ const MAX_RIM_ABOVE_POINT_M: f64 = 0.4;
 /// Points within this of the highest one count as the rim, m.
 const RIM_BAND_M: f64 = 0.02;
 
+/// Turns the hand about the grasp point until the optical axis points straight down, in steps of
+/// at most 0.08 rad; stops where the arm can turn no further.
+fn point_down(robot: &mut dyn Robot, cancel: &CancelToken) -> Result<()> {
+    for _ in 0..24 {
+        if cancel.is_cancelled() {
+            break;
+        }
+        let wfc = robot.observe()?.world_from_camera;
+        let axis = wfc.rotation * Vector3::z();
+        let Some(turn) = nalgebra::UnitQuaternion::rotation_between(&axis, &-Vector3::z()) else { break };
+        let angle = turn.angle();
+        if angle < 0.03 {
+            break;
+        }
+        let step = nalgebra::UnitQuaternion::identity().slerp(&turn, (POINT_DOWN_STEP_RAD / angle).min(1.0));
+        let tcp = wfc * Point3::from(TCP_CAMERA);
+        let rotation = step * wfc.rotation;
+        let goal =
+            Isometry3::from_parts(Translation3::from(tcp.coords - rotation * Vector3::from(TCP_CAMERA)), rotation);
+        let command = EndEffectorCommand { camera_from_target_camera: wfc.inverse() * goal, gripper: 0.0 };
+        match robot.command_end_effector(&command) {
+            Ok(()) => {}
+            Err(capstan_robots::Error::Unreachable { .. }) => break,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(())
+}
+
+/// Largest turn per step when pointing the hand down, rad.
+const POINT_DOWN_STEP_RAD: f64 = 0.08;
+
 /// Carries the held object so that the grasp point is `release_above_m` over `place_world` (or
 /// releases where it is, if `None`), opens and moves back up.
 pub fn run_drop(
@@ -205,6 +247,9 @@ pub fn run_drop(
             }
             steps += 1;
         }
+    }
+    if reached && config.point_down_before_release {
+        point_down(robot, cancel)?;
     }
     let released_at = robot.observe()?.world_from_camera * Point3::from(TCP_CAMERA);
     for _ in 0..config.open_steps {

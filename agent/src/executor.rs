@@ -641,6 +641,12 @@ impl Executor {
             }
             let goal = self.robot.start_pose();
             self.transit(place, &goal, gripper);
+            // A straight path the arm cannot follow (a wrist at its limits after a drop): go
+            // there in joint space instead, the joints for the view being known.
+            let off_m = (self.robot.world().world_from_camera().translation.vector - goal.translation.vector).norm();
+            if off_m > 0.02 && place.kind != PlaceKind::Cabinet && self.holding.is_none() {
+                let _ = self.robot.home();
+            }
             let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
             match self.pointer.point(&obs, target) {
                 Ok(px) => return Ok((obs, px)),

@@ -40,7 +40,7 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
 
 #[test]
 fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
-    // Seed 3 was one of the 3 of 10 measured trials that did all four stages: open the door,
+    // Seed 3 is one of the 5 of 10 measured trials that did all four stages: open the door,
     // take the bag out, put it on the table, close the door, by physics.
     let r = trial("coffee", 3);
     assert!(r.success, "{:#?}", r.episode.calls);

@@ -1042,15 +1042,21 @@ impl Executor {
         point + place.towards_robot * (depth_m - depth_m.clamp(MIN_RELEASE_DEPTH_M, MAX_RELEASE_DEPTH_M))
     }
 
-    /// Whether an object is at a place now (simulator truth).
+    /// Whether an object is at a place now (simulator truth): in the bin, or resting on the table
+    /// top.
     pub fn object_at_place(&self, object: &str, place: &MapPlace) -> bool {
         let world = self.robot.world();
         let Some(state) = world.object_states().into_iter().find(|s| s.name == object) else { return false };
         match place.kind {
             PlaceKind::Container => world.object_in_bin(state.id),
             PlaceKind::Surface => world.table().is_some_and(|t| {
-                t.holds(&Point3::from(state.world_from_object.translation.vector), 0.0, 0.25)
-                    && !state.in_finger_contact
+                // Resting on the top (its centre no higher than its largest half extent above it),
+                // even if an open finger still touches it; otherwise out of the hand.
+                let centre = Point3::from(state.world_from_object.translation.vector);
+                let largest_half_m =
+                    self.scene.objects.iter().find(|o| o.name == object).map_or(0.1, |o| o.model.half_extents_m.max());
+                let resting = centre.z - t.top_height_m <= largest_half_m + 0.02;
+                t.holds(&centre, 0.0, 0.25) && (resting || !state.in_finger_contact)
             }),
             PlaceKind::Cabinet => false,
         }

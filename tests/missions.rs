@@ -112,3 +112,21 @@ proptest! {
         prop_assert_eq!(ex.robot().actions(), 0);
     }
 }
+
+#[test]
+fn ctrl_c_ends_the_episode_after_the_call_in_progress_and_budgets_end_it_too() {
+    let mission = MissionFile::builtin("coffee").unwrap();
+    // Ctrl-C during the first call: that call finishes, the robot stops, nothing else runs.
+    let cancel = CancelToken::new();
+    let c = cancel.clone();
+    let r = run_trial(&mission, 0, &ExecutorConfig::default(), &cancel, &mut |_| c.cancel()).unwrap();
+    assert_eq!(r.episode.end, EpisodeEnd::Cancelled);
+    assert_eq!(r.episode.calls.len(), 1);
+    assert!(!r.success);
+    // A budget of two calls ends the episode after two.
+    let config = ExecutorConfig { max_calls: 2, ..ExecutorConfig::default() };
+    let r = run_trial(&mission, 0, &config, &CancelToken::new(), &mut |_| {}).unwrap();
+    assert_eq!(r.episode.end, EpisodeEnd::CallBudget);
+    assert_eq!(r.episode.calls.len(), 2);
+    assert!(r.episode.summary.contains('2'), "{}", r.episode.summary);
+}

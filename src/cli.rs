@@ -267,7 +267,17 @@ struct SceneArgs {
     /// again and retries (1 = EgoGym's single try; the paper allows 10).
     #[arg(long, default_value = "1", value_parser = parse_positive)]
     attempts: usize,
-    /// Verifier deciding whether to retry.
+    #[command(flatten)]
+    verifier: VerifierArgs,
+    /// Pointer choosing the contact point: the oracle, or the oracle with a VLM's mistakes.
+    #[arg(long, value_enum, default_value_t = PointerArg::Oracle)]
+    pointer: PointerArg,
+}
+
+/// How skill attempts are judged: `--verifier`, `--fp`, `--fn`.
+#[derive(Debug, Args)]
+pub(crate) struct VerifierArgs {
+    /// Verifier judging each attempt (and so deciding whether to retry).
     #[arg(long, value_enum, default_value_t = VerifierArg::GroundTruth)]
     verifier: VerifierArg,
     /// Noisy verifier: probability of calling a failure a success.
@@ -276,13 +286,31 @@ struct SceneArgs {
     /// Noisy verifier: probability of calling a success a failure.
     #[arg(long = "fn", default_value = "0.1", value_parser = parse_probability)]
     false_negative_rate: f64,
-    /// Pointer choosing the contact point: the oracle, or the oracle with a VLM's mistakes.
-    #[arg(long, value_enum, default_value_t = PointerArg::Oracle)]
-    pointer: PointerArg,
+}
+
+impl VerifierArgs {
+    /// The verifier these options name.
+    pub(crate) fn kind(&self) -> VerifierKind {
+        match self.verifier {
+            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
+            VerifierArg::Noisy => VerifierKind::Noisy {
+                false_positive_rate: self.false_positive_rate,
+                false_negative_rate: self.false_negative_rate,
+            },
+        }
+    }
+
+    /// The verifier in words, for reports.
+    pub(crate) fn label(&self) -> String {
+        match self.verifier {
+            VerifierArg::GroundTruth => "ground truth".into(),
+            VerifierArg::Noisy => format!("noisy (fp {}, fn {})", self.false_positive_rate, self.false_negative_rate),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum VerifierArg {
+enum VerifierArg {
     /// The simulator's ground truth.
     GroundTruth,
     /// Ground truth flipped at the --fp and --fn rates.
@@ -360,13 +388,7 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         jobs,
         horizon_steps: scene.horizon,
         retry: RetryPolicy { max_attempts: scene.attempts, ..RetryPolicy::default() },
-        verifier: match scene.verifier {
-            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
-            VerifierArg::Noisy => VerifierKind::Noisy {
-                false_positive_rate: scene.false_positive_rate,
-                false_negative_rate: scene.false_negative_rate,
-            },
-        },
+        verifier: scene.verifier.kind(),
         pointer: match scene.pointer {
             PointerArg::Oracle => PointerKind::Oracle,
             PointerArg::Noisy => PointerKind::Noisy(PointingNoise::default()),

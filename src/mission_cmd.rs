@@ -7,12 +7,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use capstan_agent::eval::VerifierKind;
-use capstan_agent::executor::{ExecutorConfig, ToolResult};
+use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
 use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
 use clap::Args;
 
-use crate::cli::{VerifierArg, cancel_on_ctrl_c, check_writable, parse_positive, parse_probability, write_json};
+use crate::cli::{VerifierArgs, cancel_on_ctrl_c, check_writable, parse_positive, write_json};
 
 /// Options shared by `run` and `mission`.
 #[derive(Debug, Args)]
@@ -20,15 +19,8 @@ pub(crate) struct TrialArgs {
     /// Seed of the first trial; trial k uses seed S + k (scene layout, objects, noise).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Verifier judging every skill call.
-    #[arg(long, value_enum, default_value_t = VerifierArg::GroundTruth)]
-    verifier: VerifierArg,
-    /// Noisy verifier: probability of calling a failure a success.
-    #[arg(long = "fp", default_value = "0.1", value_parser = parse_probability)]
-    false_positive_rate: f64,
-    /// Noisy verifier: probability of calling a success a failure.
-    #[arg(long = "fn", default_value = "0.1", value_parser = parse_probability)]
-    false_negative_rate: f64,
+    #[command(flatten)]
+    verifier: VerifierArgs,
     /// Attempts per skill call (the paper's retry budget is 10).
     #[arg(long, default_value = "10", value_parser = parse_positive)]
     attempts: usize,
@@ -69,23 +61,8 @@ impl TrialArgs {
     fn config(&self) -> ExecutorConfig {
         let mut config = ExecutorConfig::default();
         config.retry.max_attempts = self.attempts;
-        config.verifier = match self.verifier {
-            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
-            VerifierArg::Noisy => VerifierKind::Noisy {
-                false_positive_rate: self.false_positive_rate,
-                false_negative_rate: self.false_negative_rate,
-            },
-        };
+        config.verifier = self.verifier.kind();
         config
-    }
-
-    fn verifier_label(&self) -> String {
-        match self.verifier {
-            VerifierArg::GroundTruth => "ground truth".into(),
-            VerifierArg::Noisy => {
-                format!("noisy (fp {}, fn {})", self.false_positive_rate, self.false_negative_rate)
-            }
-        }
     }
 }
 
@@ -109,7 +86,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         "{done}/{} trial(s) did every step ({}), verifier: {}",
         reports.len(),
         args.request,
-        args.trial.verifier_label()
+        args.trial.verifier.label()
     );
     finish(&reports, args.trials)
 }
@@ -129,20 +106,17 @@ fn finish(reports: &[TrialReport], asked: usize) -> Result<ExitCode> {
 
 fn print_call(r: &ToolResult) {
     let status = if r.success { "ok" } else { "FAILED" };
-    let reason = r
-        .reason
-        .map(|c| {
-            format!(
-                " [{}]",
-                serde_json::to_value(c).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
-            )
-        })
-        .unwrap_or_default();
+    let reason = r.reason.map(|c| format!(" [{}]", reason_name(c))).unwrap_or_default();
     println!("  {} {} -> {status}{reason}, {} attempt(s): {}", r.tool, r.arguments, r.attempts, r.message);
 }
 
+/// A reason code as it is written in JSON (`not_visible`).
+fn reason_name(code: ReasonCode) -> String {
+    serde_json::to_value(code).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+}
+
 fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls: bool) -> Result<Vec<TrialReport>> {
-    let jsonl = match &args.json {
+    let mut jsonl = match &args.json {
         Some(p) => {
             check_writable(p)?;
             let lines = p.with_extension("trials.jsonl");
@@ -150,7 +124,6 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
         }
         None => None,
     };
-    let mut jsonl = jsonl;
     let config = args.config();
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
@@ -197,7 +170,7 @@ fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &Tria
         "{n} trial(s), seeds {}..{}, verifier: {}, up to {} attempts per call",
         args.seed,
         args.seed + n.saturating_sub(1) as u64,
-        args.verifier_label(),
+        args.verifier.label(),
         args.attempts
     );
     let width = mission.stages.iter().map(|s| s.name.len()).max().unwrap_or(5).max(7);
@@ -224,8 +197,8 @@ fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &Tria
     let mut reasons: std::collections::BTreeMap<String, usize> = std::collections::BTreeMap::new();
     for r in reports {
         for c in r.episode.calls.iter().filter(|c| !c.success) {
-            let code = c.reason.and_then(|c| serde_json::to_value(c).ok()).and_then(|v| v.as_str().map(str::to_string));
-            *reasons.entry(format!("{} {}", c.tool, code.unwrap_or_default())).or_default() += 1;
+            let code = c.reason.map(reason_name).unwrap_or_default();
+            *reasons.entry(format!("{} {code}", c.tool)).or_default() += 1;
         }
     }
     if !reasons.is_empty() {

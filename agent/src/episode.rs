@@ -101,26 +101,23 @@ impl Planner for OfflinePlanner {
                 self.next += 1;
             }
         }
+        let failures = history.iter().filter(|r| !r.success).count();
         match self.calls.get(self.next) {
             Some(call) => {
                 self.next += 1;
                 if let ToolCall::Done(d) = call {
-                    let failures = history.iter().filter(|r| !r.success).count();
                     return PlannerStep::Finished { success: failures == 0, summary: d.summary.clone() };
                 }
                 PlannerStep::Call(RawCall::from_call(call))
             }
-            None => {
-                let failures = history.iter().filter(|r| !r.success).count();
-                PlannerStep::Finished {
-                    success: failures == 0,
-                    summary: if failures == 0 {
-                        "all steps done".into()
-                    } else {
-                        format!("{failures} of {} calls failed", history.len())
-                    },
-                }
-            }
+            None => PlannerStep::Finished {
+                success: failures == 0,
+                summary: if failures == 0 {
+                    "all steps done".into()
+                } else {
+                    format!("{failures} of {} calls failed", history.len())
+                },
+            },
         }
     }
 }

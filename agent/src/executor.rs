@@ -407,11 +407,22 @@ impl Executor {
         let turning_rad = self.robot.world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
         let reached_into =
             self.at_place.as_deref().and_then(|p| self.scene.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
-        if self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into {
-            return self.run_base(goal).inspect(|()| self.at_place = Some(place.name.clone())).inspect_err(|_| {
-                self.at_place = None;
-            });
+        if !(self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into) {
+            self.stow_for_driving(place, reached_into, gripper)?;
         }
+        self.run_base(goal).inspect_err(|_| self.at_place = None)?;
+        self.at_place = Some(place.name.clone());
+        Ok(())
+    }
+
+    /// Gets the arm ready to drive to `place`: tucked in and raised (with something held, high
+    /// enough to arrive over the place's top), and out of a cabinet, backed away from its front.
+    fn stow_for_driving(
+        &mut self,
+        place: &MapPlace,
+        reached_into: bool,
+        gripper: f64,
+    ) -> std::result::Result<(), (ReasonCode, String)> {
         let here = self.robot.world().world_from_camera();
         if let Ok(base) = self.robot.world_from_base() {
             let arm_out = base.rotation * -Vector3::y();
@@ -443,14 +454,12 @@ impl Executor {
             && let Ok(here) = self.robot.world_from_base()
         {
             let along_m = at.along_m(&Point3::from(here.translation.vector));
-            let standoff_m = (here.translation.vector - at.front_world.coords).dot(&at.towards_robot);
+            let standoff_m = at.out_m(&Point3::from(here.translation.vector));
             if standoff_m < CABINET_EXIT_STANDOFF_M - 0.05 {
                 let exit = at.work_station(along_m, CABINET_EXIT_STANDOFF_M);
                 self.run_base(&exit).inspect_err(|_| self.at_place = None)?;
             }
         }
-        self.run_base(goal).inspect_err(|_| self.at_place = None)?;
-        self.at_place = Some(place.name.clone());
         Ok(())
     }
 
@@ -564,11 +573,8 @@ impl Executor {
         let back = self.robot.world().world_from_camera() * Isometry3::translation(0.0, 0.0, -0.15);
         let _ = move_camera_to(&mut self.robot, &back, 1.0, 10, &self.cancel);
         let mut away = self.robot.world().world_from_camera();
-        let out_m = (away.translation.vector - place.front_world.coords).dot(&place.towards_robot);
-        let base_out_m = self
-            .robot
-            .world_from_base()
-            .map(|b| (b.translation.vector - place.front_world.coords).dot(&place.towards_robot));
+        let out_m = place.out_m(&Point3::from(away.translation.vector));
+        let base_out_m = self.robot.world_from_base().map(|b| place.out_m(&Point3::from(b.translation.vector)));
         let reachable_out_m = base_out_m.map_or(out_m, |b| b - MIN_CAMERA_REACH_M);
         if reachable_out_m > out_m {
             away.translation.vector += place.towards_robot * (reachable_out_m - out_m);
@@ -630,10 +636,9 @@ impl Executor {
                 return Ok((obs, px));
             }
         }
-        let base_out_m = self
-            .robot
-            .world_from_base()
-            .map_or(place.standoff_m, |b| (b.translation.vector - look_at_world.coords).dot(&place.towards_robot));
+        let base_out_m = self.robot.world_from_base().map_or(place.standoff_m, |b| {
+            place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
+        });
         for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
             if self.robot.set_start_pose(&view).is_err() {
                 last_error = "the viewing pose is out of the arm's reach".into();
@@ -691,7 +696,7 @@ impl Executor {
         let base_out_m = self
             .robot
             .world_from_base()
-            .map_or(place.standoff_m, |b| (b.translation.vector - p.coords).dot(&place.towards_robot));
+            .map_or(place.standoff_m, |b| place.out_m(&Point3::from(b.translation.vector)) - place.out_m(&p));
         let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
         let up = up + (back - reachable_back) * 0.5;
         let start = look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
@@ -822,7 +827,7 @@ impl Executor {
             }
             let Some(h) = found else { continue };
             // The face's normal where the handle is.
-            let out = (h - place.front_world).dot(&towards);
+            let out = place.out_m(&h);
             let turned = out.atan2(side * (place.along_m(&h) - hinge));
             let outward = towards * turned.cos() - along * (side * turned.sin());
             let start = look_at(&(h + outward * 0.37 + Vector3::z() * 0.05), &h);
@@ -1038,7 +1043,7 @@ impl Executor {
         if place.kind != PlaceKind::Surface {
             return point;
         }
-        let depth_m = (place.front_world - point).dot(&place.towards_robot);
+        let depth_m = -place.out_m(&point);
         point + place.towards_robot * (depth_m - depth_m.clamp(MIN_RELEASE_DEPTH_M, MAX_RELEASE_DEPTH_M))
     }
 

@@ -200,15 +200,20 @@ impl Chain {
     /// A configuration drawn within the limits (unlimited joints within ±π), one `uniform()`
     /// draw in `[0, 1)` per movable joint, base to tip.
     pub fn sample_configuration(&self, uniform: &mut dyn FnMut() -> f64) -> Vec<f64> {
-        self.joints
-            .iter()
-            .filter(|j| j.is_movable())
-            .map(|j| {
-                let (lo, hi) = (j.limits.0.max(-std::f64::consts::PI), j.limits.1.min(std::f64::consts::PI));
-                lo + (hi - lo) * uniform()
-            })
-            .collect()
+        sample_within(&self.limits(), uniform)
     }
+}
+
+/// One value drawn within each range (unlimited ones within +-pi), one `uniform()` draw in
+/// `[0, 1)` each, in order.
+fn sample_within(limits: &[(f64, f64)], uniform: &mut dyn FnMut() -> f64) -> Vec<f64> {
+    limits
+        .iter()
+        .map(|(lo, hi)| {
+            let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
+            lo + (hi - lo) * uniform()
+        })
+        .collect()
 }
 
 /// Settings of [`solve_ik`].
@@ -329,13 +334,7 @@ pub fn solve_ik_coupled(
         let start: Vec<f64> = if attempt == 0 {
             variables.iter().map(|v| v.iter().map(|&i| seed[i]).sum()).collect()
         } else {
-            limits
-                .iter()
-                .map(|(lo, hi)| {
-                    let (lo, hi) = (lo.max(-std::f64::consts::PI), hi.min(std::f64::consts::PI));
-                    lo + (hi - lo) * uniform()
-                })
-                .collect()
+            sample_within(&limits, &mut uniform)
         };
         match problem.solve_from(&start) {
             Ok(u) => return Ok(problem.joints(&u)),

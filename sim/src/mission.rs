@@ -309,6 +309,11 @@ impl MapPlace {
     pub fn along_m(&self, point: &Point3<f64>) -> f64 {
         (point - self.front_world).dot(&self.along())
     }
+
+    /// How far out from the front towards the robot a world point is, m (negative behind it).
+    pub fn out_m(&self, point: &Point3<f64>) -> f64 {
+        (point - self.front_world).dot(&self.towards_robot)
+    }
 }
 
 /// A generated mission scene.

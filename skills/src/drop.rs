@@ -61,24 +61,32 @@ pub struct DropReport {
 /// the deprojected point, so that a bin's rim and not its bottom sets the height. Depth within
 /// 0.3 m of the camera (the fingers and what they hold) is left out.
 pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> Result<Point3<f64>> {
-    let k: &CameraIntrinsics = &observation.intrinsics;
-    let (p_camera, _) = deproject_pixel_robust(k, &observation.depth, pixel, 6, 0.0)
-        .map_err(|e| SkillError::BadContact(e.to_string()))?;
-    let wfc = observation.world_from_camera;
-    let centre = wfc * p_camera;
-    let mut top = centre.z;
-    for v in (0..k.height).step_by(2) {
-        for u in (0..k.width).step_by(2) {
-            if let Some(d) = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) {
-                let p = wfc
-                    * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
-                if (p.xy() - centre.xy()).norm() < radius_m {
-                    top = top.max(p.z);
-                }
-            }
-        }
-    }
+    let centre = pointed_world(observation, pixel)?;
+    let top = place_points(observation)
+        .filter(|p| (p.xy() - centre.xy()).norm() < radius_m)
+        .map(|p| p.z)
+        .fold(centre.z, f64::max);
     Ok(Point3::new(centre.x, centre.y, top))
+}
+
+/// The world point under a pointed pixel (with a search for valid depth around it).
+fn pointed_world(observation: &Observation, pixel: Pixel) -> Result<Point3<f64>> {
+    let (p_camera, _) = deproject_pixel_robust(&observation.intrinsics, &observation.depth, pixel, 6, 0.0)
+        .map_err(|e| SkillError::BadContact(e.to_string()))?;
+    Ok(observation.world_from_camera * p_camera)
+}
+
+/// World points of every other pixel with valid depth, leaving out the gripper and what it holds
+/// (depth within [`HELD_RANGE_M`]).
+fn place_points(observation: &Observation) -> impl Iterator<Item = Point3<f64>> + '_ {
+    let k: &CameraIntrinsics = &observation.intrinsics;
+    let wfc = observation.world_from_camera;
+    (0..k.height).step_by(2).flat_map(move |v| {
+        (0..k.width).step_by(2).filter_map(move |u| {
+            let d = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M)?;
+            Some(wfc * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention))
+        })
+    })
 }
 
 /// The centre of a container's opening near a pointed pixel, at the height of its rim.
@@ -88,25 +96,11 @@ pub fn release_point(observation: &Observation, pixel: Pixel, radius_m: f64) -> 
 /// the highest surface within `search_radius_m` of the point (the rim), and move to the centre
 /// of the rim points found, a few times over, so that the whole ring comes into the search and
 /// its centre is the opening's. Surfaces far above the pointed point (a table beside the bin) are
-/// left out.
+/// left out, and so is depth within 0.3 m of the camera.
 pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_m: f64) -> Result<Point3<f64>> {
-    let k: &CameraIntrinsics = &observation.intrinsics;
-    let (p_camera, _) = deproject_pixel_robust(k, &observation.depth, pixel, 6, 0.0)
-        .map_err(|e| SkillError::BadContact(e.to_string()))?;
-    let wfc = observation.world_from_camera;
-    let pointed = wfc * p_camera;
-    let mut points = Vec::new();
-    for v in (0..k.height).step_by(2) {
-        for u in (0..k.width).step_by(2) {
-            if let Some(d) = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) {
-                let p = wfc
-                    * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention);
-                if p.z < pointed.z + MAX_RIM_ABOVE_POINT_M {
-                    points.push(p);
-                }
-            }
-        }
-    }
+    let pointed = pointed_world(observation, pixel)?;
+    let points: Vec<Point3<f64>> =
+        place_points(observation).filter(|p| p.z < pointed.z + MAX_RIM_ABOVE_POINT_M).collect();
     let (mut centre, mut rim_z) = (pointed.xy(), pointed.z);
     for _ in 0..6 {
         let near: Vec<&Point3<f64>> = points.iter().filter(|p| (p.xy() - centre).norm() < search_radius_m).collect();
@@ -150,8 +144,7 @@ fn point_down(robot: &mut dyn Robot, cancel: &CancelToken) -> Result<()> {
         let step = nalgebra::UnitQuaternion::identity().slerp(&turn, (POINT_DOWN_STEP_RAD / angle).min(1.0));
         let tcp = wfc * Point3::from(TCP_CAMERA);
         let rotation = step * wfc.rotation;
-        let goal =
-            Isometry3::from_parts(Translation3::from(tcp.coords - rotation * Vector3::from(TCP_CAMERA)), rotation);
+        let goal = camera_for_tcp(&tcp, rotation);
         let command = EndEffectorCommand { camera_from_target_camera: wfc.inverse() * goal, gripper: 0.0 };
         match robot.command_end_effector(&command) {
             Ok(()) => {}
@@ -160,6 +153,11 @@ fn point_down(robot: &mut dyn Robot, cancel: &CancelToken) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The camera pose that puts the grasp point at `tcp_world` with the camera turned `rotation`.
+fn camera_for_tcp(tcp_world: &Point3<f64>, rotation: nalgebra::UnitQuaternion<f64>) -> Isometry3<f64> {
+    Isometry3::from_parts(Translation3::from(tcp_world.coords - rotation * Vector3::from(TCP_CAMERA)), rotation)
 }
 
 /// Largest turn per step when pointing the hand down, rad.
@@ -219,10 +217,7 @@ pub fn run_drop(
             // fine), unless the arm cannot follow it: then take the orientation the carry started
             // with, so that the sag does not add up into a pose out of reach.
             let step_goal = |rotation: nalgebra::UnitQuaternion<f64>| {
-                let goal = Isometry3::from_parts(
-                    Translation3::from(tcp.coords + offset - rotation * Vector3::from(TCP_CAMERA)),
-                    rotation,
-                );
+                let goal = camera_for_tcp(&(tcp + offset), rotation);
                 tcp_clamped_action(&(wfc.inverse() * goal), 0.0).to_command()
             };
             // Failing both, tilt the view up a little: a wrist at its pitch limit (looking

@@ -225,19 +225,17 @@ mod tests {
         vec![Obstacle2d { name: "table".into(), min_xy_m: [-0.5, -0.4], max_xy_m: [0.5, 0.4] }]
     }
 
+    /// Drives the ideal base to `goal` around the table with the default settings.
+    fn drive(base: &mut IdealBase, goal: &Isometry3<f64>) -> MoveBaseReport {
+        run_move_base(base, goal, &BaseFootprint::stretch3(), &table(), &MoveBaseConfig::default(), &CancelToken::new())
+            .unwrap()
+    }
+
     #[test]
     fn it_reaches_a_pose_turning_and_driving() {
         let mut base = IdealBase(Isometry3::new(Vector3::new(-1.0, -1.0, 0.0), Vector3::zeros()));
         let goal = Isometry3::new(Vector3::new(1.0, -0.9, 0.0), Vector3::z() * 2.0);
-        let r = run_move_base(
-            &mut base,
-            &goal,
-            &BaseFootprint::stretch3(),
-            &table(),
-            &MoveBaseConfig::default(),
-            &CancelToken::new(),
-        )
-        .unwrap();
+        let r = drive(&mut base, &goal);
         assert_eq!(r.outcome, MoveBaseOutcome::Reached, "{r:?}");
         assert!((base.0.translation.vector - goal.translation.vector).norm() < 0.06);
         assert!(base.0.rotation.angle_to(&goal.rotation) < 0.01);
@@ -249,15 +247,7 @@ mod tests {
         let start = Isometry3::new(Vector3::new(0.5, -1.5, 0.0), Vector3::zeros());
         let mut base = IdealBase(start);
         let goal = Isometry3::new(Vector3::new(-0.4, -1.5, 0.0), Vector3::zeros());
-        let r = run_move_base(
-            &mut base,
-            &goal,
-            &BaseFootprint::stretch3(),
-            &table(),
-            &MoveBaseConfig::default(),
-            &CancelToken::new(),
-        )
-        .unwrap();
+        let r = drive(&mut base, &goal);
         assert_eq!(r.outcome, MoveBaseOutcome::Reached, "{r:?}");
         assert!(r.turned_rad < 0.01, "{r:?}");
         assert!((base.0.translation.vector - goal.translation.vector).norm() < 0.06);
@@ -268,28 +258,12 @@ mod tests {
         let start = Isometry3::new(Vector3::new(0.0, -1.2, 0.0), Vector3::zeros());
         let mut base = IdealBase(start);
         let through = Isometry3::new(Vector3::new(0.0, 1.2, 0.0), Vector3::zeros());
-        let r = run_move_base(
-            &mut base,
-            &through,
-            &BaseFootprint::stretch3(),
-            &table(),
-            &MoveBaseConfig::default(),
-            &CancelToken::new(),
-        )
-        .unwrap();
+        let r = drive(&mut base, &through);
         assert_eq!(r.outcome, MoveBaseOutcome::Blocked { obstacle: "table".into() });
         assert!(BaseFootprint::stretch3().collision(&base.0, &table(), 0.0).is_none());
         let mut base = IdealBase(start);
         let inside = Isometry3::new(Vector3::new(0.0, 0.0, 0.0), Vector3::zeros());
-        let r = run_move_base(
-            &mut base,
-            &inside,
-            &BaseFootprint::stretch3(),
-            &table(),
-            &MoveBaseConfig::default(),
-            &CancelToken::new(),
-        )
-        .unwrap();
+        let r = drive(&mut base, &inside);
         assert_eq!(r.outcome, MoveBaseOutcome::GoalInCollision { obstacle: "table".into() });
         assert_eq!(base.0, start);
     }

@@ -22,11 +22,12 @@ fn without_timing(mut r: TrialReport) -> TrialReport {
 
 #[test]
 fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
-    let r = trial("coffee", 0);
+    let r = trial("coffee", 3);
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
     assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
-    // Open cabinet and Pick bag are reached in every one of the 10 measured seeds; here, seed 0.
+    // Open cabinet and Pick bag are reached in seed 3, whose drop then fails: the failure comes
+    // back typed and the episode goes on to close the door.
     assert!(r.stages[0].reached, "{:#?}", r.episode.calls[0]);
     assert_eq!(r.stages[0].at_call, Some(0));
     assert!(r.stages[1].reached, "{:#?}", r.episode.calls[1]);
@@ -40,9 +41,9 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
 
 #[test]
 fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
-    // Seed 3 is one of the 5 of 10 measured trials that did all four stages: open the door,
-    // take the bag out, put it on the table, close the door, by physics.
-    let r = trial("coffee", 3);
+    // Seed 0 (`capstan run`'s default) is one of the 6 of 10 measured trials that did all four
+    // stages: open the door, take the bag out, put it on the table, close the door, by physics.
+    let r = trial("coffee", 0);
     assert!(r.success, "{:#?}", r.episode.calls);
     assert!(r.episode.calls.iter().all(|c| c.success), "{:#?}", r.episode.calls);
 }

@@ -122,3 +122,69 @@ fn a_contact_point_off_the_image_is_a_clear_error() {
     assert_eq!(err.kind(), "bad_contact");
     assert!(err.to_string().contains("outside"), "{err}");
 }
+
+/// Moves the hand by `world_delta` (a translation in the world and a turn about world up at the
+/// camera), gripper closed.
+fn move_closed(robot: &mut capstan_sim::SimRobot, translation: Vector3<f64>, turn_rad: f64) {
+    let wfc = robot.world().world_from_camera();
+    let turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad);
+    let goal = Isometry3::from_parts((wfc.translation.vector + translation).into(), turn * wfc.rotation);
+    robot
+        .command_end_effector(&EndEffectorCommand { camera_from_target_camera: wfc.inverse() * goal, gripper: 0.0 })
+        .unwrap();
+}
+
+#[test]
+fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
+    // A carried object must survive a drive and a turn: sideways at 0.11 m/s, reversing every
+    // 10 steps, then turning 0.1 rad per step back and forth. Before the fingers were linked and
+    // the contacts stiffened, half of these fell out.
+    let (mut grasped, mut kept) = (0, 0);
+    let mut drifts_m = Vec::new();
+    for seed in 0..8u64 {
+        let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
+        let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
+        let id = scene.target().id;
+        let first = robot.observe().unwrap();
+        let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
+        let mut expert = capstan_skills::PickExpert::new();
+        let _ = run_cap_skill(
+            &mut robot,
+            &mut expert,
+            first,
+            pixel,
+            &CapSkillConfig::pick(),
+            &CancelToken::new(),
+            &mut |_| {},
+        );
+        let in_hand = |robot: &capstan_sim::SimRobot| {
+            let w = robot.world();
+            let o = w.object_states().into_iter().find(|o| o.id == id).unwrap();
+            (
+                o.in_finger_contact && o.lift_m > 0.03,
+                (w.world_from_camera().inverse() * o.world_from_object).translation.vector,
+            )
+        };
+        let (held, before) = in_hand(&robot);
+        if !held {
+            continue;
+        }
+        grasped += 1;
+        for k in 0..20 {
+            move_closed(&mut robot, Vector3::new(if (k / 10) % 2 == 0 { 0.03 } else { -0.03 }, 0.0, 0.0), 0.0);
+        }
+        for k in 0..20 {
+            move_closed(&mut robot, Vector3::zeros(), if (k / 10) % 2 == 0 { 0.1 } else { -0.1 });
+        }
+        let (held, after) = in_hand(&robot);
+        if held {
+            kept += 1;
+            drifts_m.push((after - before).norm());
+        }
+    }
+    assert!(grasped >= 7, "the expert grasped only {grasped} of 8");
+    assert!(kept + 1 >= grasped, "{kept} of {grasped} grasped objects stayed in the hand");
+    drifts_m.sort_by(f64::total_cmp);
+    let median = drifts_m[drifts_m.len() / 2];
+    assert!(median < 0.01, "held objects slid {median} m in the hand (median)");
+}

@@ -58,6 +58,16 @@ const CABINET_EXIT_STANDOFF_M: f64 = 1.0;
 const CARRY_ABOVE_PLACE_M: f64 = 0.32;
 /// How far the open hand draws back towards the base after a release, m.
 const RELEASE_WITHDRAW_M: f64 = 0.12;
+/// How much lower than planned a view may be taken from, m, in order of preference.
+const VIEW_LOWERINGS_M: [f64; 3] = [0.0, 0.1, 0.2];
+/// How much lower a Pick's start may go for a tall object, m, in order of preference.
+const START_LOWERINGS_M: [f64; 4] = [0.0, 0.08, 0.16, 0.24];
+/// Lowest a table Pick's start goes above the pointed point, m.
+const MIN_START_ABOVE_M: f64 = 0.03;
+/// Room the arm needs above a Pick's start (the perturbed starts and the approach), m.
+const START_HEADROOM_M: f64 = 0.06;
+/// Standoff changes for the attempts at a drop, m: as planned, then further back, then closer.
+const DROP_STANDOFF_SHIFTS_M: [f64; 3] = [0.0, 0.08, -0.06];
 /// Passes over which an open door is closed.
 const CLOSE_PASSES: usize = 3;
 /// Where the base stands to find an open door's handle, m from the front.
@@ -640,7 +650,10 @@ impl Executor {
             place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
         });
         for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
-            if self.robot.set_start_pose(&view).is_err() {
+            // Above the lift's reach (a view of a tall object), look from lower at the same point.
+            let aim = view * Point3::new(0.0, 0.0, (view.translation.vector - look_at_world.coords).norm());
+            let lowered = |by_m: f64| look_at(&(Point3::from(view.translation.vector) - Vector3::z() * by_m), &aim);
+            if !VIEW_LOWERINGS_M.iter().any(|by_m| self.robot.set_start_pose(&lowered(*by_m)).is_ok()) {
                 last_error = "the viewing pose is out of the arm's reach".into();
                 continue;
             }
@@ -699,7 +712,14 @@ impl Executor {
             .map_or(place.standoff_m, |b| place.out_m(&Point3::from(b.translation.vector)) - place.out_m(&p));
         let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
         let up = up + (back - reachable_back) * 0.5;
-        let start = look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
+        // A tall object (a bottle) puts that start above the lift's reach: look at it from
+        // lower, more from the side, leaving the arm room to move above the start.
+        let start_at = |up: f64| look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
+        let start = START_LOWERINGS_M
+            .iter()
+            .map(|lower| start_at((up - lower).max(MIN_START_ABOVE_M)))
+            .find(|s| self.reachable(&(Isometry3::translation(0.0, 0.0, START_HEADROOM_M) * s)))
+            .unwrap_or_else(|| start_at(up));
         let mut r = self.attempts(
             r,
             &AttemptSpec {
@@ -968,33 +988,27 @@ impl Executor {
                 }
             },
         };
-        let release = match &place {
-            None => None,
-            Some(p) => {
-                let (obs, px) = match self.find(p, &p.name, 0.0, &|a| (a, a), p.standoff_m) {
-                    Ok(x) => x,
-                    Err((code, msg)) => return r.failed(code, msg),
-                };
-                let found = if p.kind == PlaceKind::Container {
-                    container_opening(&obs, px, CONTAINER_SEARCH_M)
-                } else {
-                    release_point(&obs, px, 0.1)
-                };
-                match found {
-                    Ok(pt) => Some(Self::within_reach(p, pt)),
-                    Err(e) => return r.failed(ReasonCode::NotVisible, e.to_string()),
-                }
-            }
-        };
-        r.attempts = 1;
         let config = DropConfig { point_down_before_release: true, ..DropConfig::default() };
-        if let Err(e) = run_drop(&mut self.robot, release, &config, &self.cancel) {
-            let code = if matches!(e, capstan_skills::SkillError::Robot(capstan_robots::Error::Unreachable { .. })) {
-                ReasonCode::Unreachable
-            } else {
-                ReasonCode::RobotError
+        // The carry to a release point can run into a joint limit on the way: then stand a
+        // little further back or closer and try again, the object still in the hand.
+        for (k, shift_m) in DROP_STANDOFF_SHIFTS_M.iter().enumerate() {
+            r.attempts = k + 1;
+            let release = match &place {
+                None => None,
+                Some(p) => match self.release_point_at(p, p.standoff_m + shift_m, k > 0) {
+                    Ok(pt) => Some(pt),
+                    Err((code, msg)) => return r.failed(code, msg),
+                },
             };
-            return r.failed(code, format!("drop failed: {e}"));
+            match run_drop(&mut self.robot, release, &config, &self.cancel) {
+                Ok(_) => break,
+                Err(capstan_skills::SkillError::Robot(e @ capstan_robots::Error::Unreachable { .. })) => {
+                    if place.is_none() || k + 1 == DROP_STANDOFF_SHIFTS_M.len() {
+                        return r.failed(ReasonCode::Unreachable, format!("drop failed: {e}"));
+                    }
+                }
+                Err(e) => return r.failed(ReasonCode::RobotError, format!("drop failed: {e}")),
+            }
         }
         // Let it land, and draw the open hand back towards the base, clear of what was released
         // (an arm with no lift left cannot rise away from it).
@@ -1034,6 +1048,33 @@ impl Executor {
                 r
             }
         }
+    }
+
+    /// Whether the arm reaches a camera pose from where the base stands now.
+    fn reachable(&mut self, world_from_camera: &Isometry3<f64>) -> bool {
+        let Ok(base) = self.robot.world_from_base() else { return false };
+        self.robot.embodiment().solve_camera(&(base.inverse() * world_from_camera), self.robot.joints()).is_ok()
+    }
+
+    /// Looks at a place from its station for a drop there, `standoff_m` out (`restation`: drive
+    /// there even when already close), and finds where to release over it.
+    fn release_point_at(
+        &mut self,
+        place: &MapPlace,
+        standoff_m: f64,
+        restation: bool,
+    ) -> std::result::Result<Point3<f64>, (ReasonCode, String)> {
+        if restation && let Ok(here) = self.robot.world_from_base() {
+            let station = place.work_station(place.along_m(&Point3::from(here.translation.vector)), standoff_m);
+            self.drive_to(place, &station)?;
+        }
+        let (obs, px) = self.find(place, &place.name, 0.0, &|a| (a, a), standoff_m)?;
+        let found = if place.kind == PlaceKind::Container {
+            container_opening(&obs, px, CONTAINER_SEARCH_M)
+        } else {
+            release_point(&obs, px, 0.1)
+        };
+        found.map(|pt| Self::within_reach(place, pt)).map_err(|e| (ReasonCode::NotVisible, e.to_string()))
     }
 
     /// Moves a release point on a surface so that it lies between [`MIN_RELEASE_DEPTH_M`] and

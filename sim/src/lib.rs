@@ -2,8 +2,9 @@
 //! segmentation renderer, ground truth and EgoGym task semantics.
 //!
 //! Everything physical goes through rapier: the floating CAP gripper is a dynamic body driven by a
-//! force-limited servo, its fingers are prismatic joints with force-limited motors, and objects are
-//! held by friction alone. Nothing is welded and gravity stays on for every object.
+//! force-limited servo, its fingers are prismatic joints with force-limited motors, linked so that
+//! they move symmetrically as a parallel gripper's do, and objects are held by friction alone.
+//! Nothing is welded and gravity stays on for every object.
 //!
 //! rapier 0.36 uses glam f32 types; conversions to our nalgebra f64 types live in [`util`].
 

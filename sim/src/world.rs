@@ -29,6 +29,10 @@ pub struct SimParams {
     pub arm_max_force_n: f32,
     /// Most force each finger motor exerts, N (default 20).
     pub finger_max_force_n: f32,
+    /// Angular damping of the objects, 1/s (default 2). It stands in for rolling resistance,
+    /// which Rapier does not model: without it a ball or a can nudged by a finger rolls on
+    /// until it falls off the table. At 2/s a ball rolling at 0.3 m/s stops within about 0.5 m.
+    pub object_angular_damping_per_s: f32,
     /// Finger speed, m/s per finger (default 0.15).
     pub finger_speed_m_per_s: f64,
     /// Friction of the finger pads (default 1.0).
@@ -44,6 +48,7 @@ impl Default for SimParams {
             action_duration_s: 8.0 / 30.0,
             arm_max_force_n: 60.0,
             finger_max_force_n: 20.0,
+            object_angular_damping_per_s: 2.0,
             finger_speed_m_per_s: 0.15,
             finger_friction: 1.0,
             intrinsics: CameraIntrinsics::iphone_resized(224, 224),
@@ -74,6 +79,10 @@ use gripper_geometry as gg;
 const FINGER_STIFFNESS: f32 = 20_000.0;
 /// Finger motor damping, N s/m.
 const FINGER_DAMPING: f32 = 60.0;
+/// Stiffness of contacts between moving bodies, Hz (see [`SimWorld::new`]).
+const CONTACT_NATURAL_FREQUENCY_HZ: f32 = 60.0;
+/// Fraction of the fingers' asymmetry the linkage removes per substep.
+const FINGER_LINKAGE_GAIN: f64 = 0.3;
 
 const USER_TABLE: u128 = 1;
 const USER_FINGER_LEFT: u128 = 2;
@@ -263,6 +272,13 @@ impl SimWorld {
         {
             physics.integration_parameters.dt = (params.action_duration_s / params.substeps_per_action as f64) as f32;
         }
+        // Rapier's default moving-body contacts (30 Hz) let a 20 N finger sink about 1 cm into a
+        // 50 g object, which squeezes it out of the grasp; 60 Hz is what Rapier already uses
+        // against fixed bodies, and keeps that sinking near a millimetre.
+        physics.integration_parameters.contact_softness = rapier3d::dynamics::SpringCoefficients::new(
+            CONTACT_NATURAL_FREQUENCY_HZ,
+            rapier3d::dynamics::SpringCoefficients::<f32>::contact_defaults().damping_ratio,
+        );
         let mut statics = Vec::new();
         // The floor as a fixed slab; the table top as a fixed cuboid.
         physics.insert(
@@ -293,7 +309,10 @@ impl SimWorld {
             let unit_mass = collider.mass().max(1e-9);
             collider.set_density(o.model.mass_kg / unit_mass);
             let body = physics.insert_body(
-                RigidBodyBuilder::dynamic().pose(to_rapier_pose64(&o.world_from_object)).ccd_enabled(false),
+                RigidBodyBuilder::dynamic()
+                    .pose(to_rapier_pose64(&o.world_from_object))
+                    .ccd_enabled(false)
+                    .angular_damping(params.object_angular_damping_per_s),
             );
             physics.colliders.insert_with_parent(collider, body, &mut physics.bodies);
             objects.push(SimObject {
@@ -689,6 +708,7 @@ impl SimWorld {
                 joint.data.set_motor_position(JointAxis::LinX, q, FINGER_STIFFNESS, FINGER_DAMPING);
             }
         }
+        self.couple_fingers(dt);
         // Arm servo: the velocity that reaches the waypoint in one substep, applied as a force
         // that the arm's force limit caps, so the gripper cannot push through the table.
         let palm = &mut self.physics.bodies[self.gripper.palm];
@@ -711,6 +731,41 @@ impl SimWorld {
         self.physics_steps += 1;
         self.time_s += dt;
         self.update_contacts();
+    }
+
+    /// The fingers' linkage: a parallel gripper moves both fingers by the same amount. Two
+    /// independent force-limited fingers squeezing an object balance anywhere, so the object
+    /// and both fingers would drift sideways under any load across the grasp and slide out.
+    /// Before each substep this removes the antisymmetric part of the fingers' motion relative
+    /// to the palm and pulls their offsets back towards symmetric; the closing motion and the
+    /// squeezing force are left to the finger motors.
+    fn couple_fingers(&mut self, dt: f64) {
+        let palm = &self.physics.bodies[self.gripper.palm];
+        let world_from_palm = from_rapier_pose(palm.position());
+        let axis = world_from_palm.rotation * Vector3::x();
+        let (palm_v, palm_w) = (from_rapier_vec(palm.linvel()), from_rapier_vec(palm.angvel()));
+        let palm_com = from_rapier_vec(palm.center_of_mass());
+        // Per finger: its outward offset from the palm and its outward speed relative to it.
+        let mut offset_m = [0.0; 2];
+        let mut speed_m_per_s = [0.0; 2];
+        for (k, (side, f)) in [-1.0, 1.0].into_iter().zip(self.gripper.fingers).enumerate() {
+            let finger = &self.physics.bodies[f];
+            let com = from_rapier_vec(finger.center_of_mass());
+            let relative_v = from_rapier_vec(finger.linvel()) - (palm_v + palm_w.cross(&(com - palm_com)));
+            speed_m_per_s[k] = side * relative_v.dot(&axis);
+            offset_m[k] =
+                side * (from_rapier_vec(finger.translation()) - world_from_palm.translation.vector).dot(&axis);
+        }
+        let asymmetry_m = (offset_m[0] - offset_m[1]) / 2.0;
+        let asymmetry_speed = (speed_m_per_s[0] - speed_m_per_s[1]) / 2.0;
+        let correction = -asymmetry_m * FINGER_LINKAGE_GAIN / dt - asymmetry_speed;
+        // Finger 0 (side -1) gets +correction outward, finger 1 (side +1) -correction outward:
+        // both move the same way along the axis, by -correction.
+        for f in self.gripper.fingers {
+            let finger = &mut self.physics.bodies[f];
+            let v = from_rapier_vec(finger.linvel()) - axis * correction;
+            finger.set_linvel(to_rapier_vec(&v), true);
+        }
     }
 
     fn update_contacts(&mut self) {

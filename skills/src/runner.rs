@@ -308,7 +308,7 @@ pub fn run_cap_skill(
             command,
             scripted: false,
         });
-        robot.command_end_effector(&command)?;
+        command_within_reach(robot, &command)?;
         if (stop || gripper < config.freeze_below) && !anchor.is_frozen() {
             anchor.freeze_at(Point3::from(config.frozen_anchor_camera));
         }
@@ -360,10 +360,26 @@ fn post_grasp(
             command,
             scripted: true,
         });
-        robot.command_end_effector(&command)?;
+        match robot.command_end_effector(&command) {
+            // The lift at its limit: what is held stays held where it got to.
+            Err(capstan_robots::Error::Unreachable { .. }) => break,
+            other => other?,
+        }
         step += 1;
     }
     Ok((step, false))
+}
+
+/// Sends a policy's command; one the arm cannot follow (a joint at its limit) leaves the arm
+/// where it is and still sets the gripper, as a real arm that saturates would, and the policy
+/// sees the result at the next step. Only a hand that cannot even hold still is an error.
+fn command_within_reach(robot: &mut dyn Robot, command: &EndEffectorCommand) -> Result<()> {
+    match robot.command_end_effector(command) {
+        Err(capstan_robots::Error::Unreachable { .. }) => {
+            Ok(robot.command_end_effector(&EndEffectorCommand::hold(command.gripper))?)
+        }
+        other => Ok(other?),
+    }
 }
 
 /// Turns a wanted relative camera pose into an action no larger than `max_step_m` and

@@ -35,6 +35,10 @@ enum Command {
     /// Run a mission file (scene, request or script, stage checks) over seeded trials and print
     /// the stage table.
     Mission(crate::mission_cmd::MissionArgs),
+    /// Analyse recordings and evaluation results: success by stage with confidence intervals,
+    /// attempts per skill, the verifier's mistakes against ground truth, failure modes, success
+    /// against distractors; as text, JSON, SVG charts and an HTML report.
+    Analyze(crate::analyze_cmd::AnalyzeArgs),
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
     Eval(EvalArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
@@ -339,6 +343,10 @@ struct EvalArgs {
     /// Write the JSON summary (with every episode) to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Record every episode (camera images, depth, poses, anchors, commands, verdicts with
+    /// ground truth, results) as MCAP into FILE (ending in .mcap) or a timestamped file in DIR.
+    #[arg(long, value_name = "FILE|DIR")]
+    record: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -526,6 +534,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Plan(args) => plan(&args),
         Command::Run(args) => crate::mission_cmd::run(&args),
         Command::Mission(args) => crate::mission_cmd::mission(&args),
+        Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
     }
 }
@@ -628,9 +637,29 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
             let _ = writeln!(f, "{line}").and_then(|()| f.flush());
         }
     };
-    let (results, summary) = run_eval(&config, &cancel, &on_done)?;
+    let recorder = match &args.record {
+        Some(record) => {
+            let path = capstan_agent::recording::recording_path(record, &format!("eval-{}", config.task.name()));
+            let metadata = std::collections::BTreeMap::from([
+                ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
+                ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+                ("task".to_string(), config.task.name().to_string()),
+                ("seed".to_string(), config.seed.to_string()),
+            ]);
+            Some(std::sync::Mutex::new(capstan_agent::recording::Recorder::create(&path, &metadata)?))
+        }
+        None => None,
+    };
+    let (results, summary) = capstan_agent::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
     bar.finish_and_clear();
     print_summary(&summary);
+    if let Some(r) = recorder {
+        let r = r.into_inner().map_err(|_| anyhow::anyhow!("the recording was poisoned"))?;
+        match r.finish(&serde_json::to_value(&summary)?) {
+            Ok(path) => println!("recorded: {}", path.display()),
+            Err(e) => eprintln!("warning: the recording is incomplete: {e}"),
+        }
+    }
     if let Some(p) = &args.json {
         let mut value = serde_json::to_value(&summary)?;
         value["episodes_detail"] = serde_json::to_value(&results)?;

@@ -1,5 +1,6 @@
 //! The capstan command line.
 
+mod analyze_cmd;
 mod cli;
 mod demo;
 mod images;

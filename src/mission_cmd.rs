@@ -3,12 +3,13 @@
 
 use std::fs::File;
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
 use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
+use capstan_agent::recording::{Recorder, recording_path};
 use clap::Args;
 
 use crate::cli::{VerifierArgs, cancel_on_ctrl_c, check_writable, parse_positive, write_json};
@@ -28,6 +29,14 @@ pub(crate) struct TrialArgs {
     /// is also appended to FILE.trials.jsonl as it finishes.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Record the run as MCAP into FILE (ending in .mcap) or into a timestamped file in DIR
+    /// (default: runs/). Camera images, depth, poses, anchors, commands, tool calls and results,
+    /// verdicts with ground truth, stages and a summary; readable by any MCAP tool and Foxglove.
+    #[arg(long, value_name = "FILE|DIR", default_value = "runs")]
+    record: PathBuf,
+    /// Do not record.
+    #[arg(long)]
+    no_record: bool,
 }
 
 /// `capstan run`.
@@ -79,7 +88,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         dir: None,
     };
     let show_calls = args.trials == 1;
-    let reports = run_trials(&mission, args.trials, &args.trial, show_calls)?;
+    let (reports, recorded) = run_trials(&mission, args.trials, &args.trial, show_calls)?;
     let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
     println!();
     println!(
@@ -88,19 +97,22 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         args.request,
         args.trial.verifier.label()
     );
-    finish(&reports, args.trials)
+    finish(&reports, args.trials, recorded)
 }
 
 /// `capstan mission FILE`.
 pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
     let mission = MissionFile::load(&args.mission)?;
     println!("mission {}: {}", mission.name, mission.description);
-    let reports = run_trials(&mission, args.trials, &args.trial, false)?;
+    let (reports, recorded) = run_trials(&mission, args.trials, &args.trial, false)?;
     print_stage_table(&mission, &reports, &args.trial);
-    finish(&reports, args.trials)
+    finish(&reports, args.trials, recorded)
 }
 
-fn finish(reports: &[TrialReport], asked: usize) -> Result<ExitCode> {
+fn finish(reports: &[TrialReport], asked: usize, recorded: Option<String>) -> Result<ExitCode> {
+    if let Some(line) = recorded {
+        println!("{line}");
+    }
     Ok(if reports.len() < asked { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 
@@ -115,7 +127,13 @@ fn reason_name(code: ReasonCode) -> String {
     serde_json::to_value(code).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
 }
 
-fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls: bool) -> Result<Vec<TrialReport>> {
+/// Runs the trials; returns their reports and the line that says where the recording is.
+fn run_trials(
+    mission: &MissionFile,
+    trials: usize,
+    args: &TrialArgs,
+    show_calls: bool,
+) -> Result<(Vec<TrialReport>, Option<String>)> {
     let mut jsonl = match &args.json {
         Some(p) => {
             check_writable(p)?;
@@ -125,6 +143,7 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
         None => None,
     };
     let config = args.config();
+    let mut recorder = if args.no_record { None } else { Some(start_recording(&args.record, mission, trials, args)?) };
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();
@@ -136,7 +155,7 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
         if show_calls {
             println!("trial {} (seed {seed}):", k + 1);
         }
-        let report = run_trial(mission, seed, &config, &cancel, &mut |r| {
+        let report = run_trial(mission, seed, &config, &cancel, &mut recorder, &mut |r| {
             if show_calls {
                 print_call(r);
             }
@@ -160,7 +179,37 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
     if let Some(p) = &args.json {
         write_json(p, &serde_json::json!({ "mission": mission, "trials": reports }))?;
     }
-    Ok(reports)
+    let mut recorded = None;
+    if let Some(r) = recorder {
+        let summary = serde_json::json!({
+            "mission": mission.name, "trials": reports.len(), "asked": trials,
+            "successes": reports.iter().filter(|r| r.success).count(),
+            "stages": mission.stages.iter().enumerate().map(|(i, s)| serde_json::json!({
+                "name": s.name, "reached": reports.iter().filter(|r| r.stages[i].reached).count()})).collect::<Vec<_>>(),
+            "false_positives": reports.iter().map(|r| r.false_positives).sum::<usize>(),
+            "false_negatives": reports.iter().map(|r| r.false_negatives).sum::<usize>(),
+        });
+        recorded = Some(match r.finish(&summary) {
+            Ok(path) => format!("recorded: {}", path.display()),
+            Err(e) => format!("warning: the recording is incomplete: {e}"),
+        });
+    }
+    Ok((reports, recorded))
+}
+
+/// Opens the run's MCAP file: `record` itself if it ends in `.mcap`, else a timestamped file in
+/// that folder.
+fn start_recording(record: &Path, mission: &MissionFile, trials: usize, args: &TrialArgs) -> Result<Recorder> {
+    let path = recording_path(record, &mission.name);
+    let metadata = std::collections::BTreeMap::from([
+        ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
+        ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+        ("mission".to_string(), mission.name.clone()),
+        ("first_seed".to_string(), args.seed.to_string()),
+        ("trials".to_string(), trials.to_string()),
+        ("verifier".to_string(), args.verifier.label()),
+    ]);
+    Ok(Recorder::create(&path, &metadata)?)
 }
 
 fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs) {

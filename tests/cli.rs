@@ -155,21 +155,81 @@ fn run_carries_out_the_coffee_request_and_mission_prints_the_stage_table() {
     let json = dir.join("run.json");
     let json_arg = json.to_string_lossy().into_owned();
     let request = "get the coffee beans from the cabinet and put them on the table";
-    let o = capstan(&["run", request, "--seed", "0", "--json", &json_arg]);
+    let record = dir.join("runs");
+    let record_arg = record.to_string_lossy().into_owned();
+    let o = capstan(&["run", request, "--seed", "0", "--json", &json_arg, "--record", &record_arg]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}{}", stderr(&o));
     assert!(out.contains("open {\"target\":\"cabinet door\"} -> ok"), "{out}");
+    // Recorded into a timestamped file in the folder given, and the run says where.
+    let files: Vec<std::path::PathBuf> = std::fs::read_dir(&record).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    assert!(files[0].extension().is_some_and(|e| e == "mcap"));
+    assert!(out.contains(&format!("recorded: {}", files[0].display())), "{out}");
     let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let calls = written["trials"][0]["episode"]["calls"].as_array().unwrap();
     assert_eq!(calls[0]["tool"], "open");
     assert!(json.with_extension("trials.jsonl").exists());
-    let o = capstan(&["mission", "coffee", "--trials", "2"]);
+    let o = capstan(&["mission", "coffee", "--trials", "2", "--no-record"]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}{}", stderr(&o));
     assert!(out.contains("Open cabinet") && out.contains("overall") && out.contains("false positive"), "{out}");
     let o = capstan(&["mission", "no-such-mission"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("coffee"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn analyze_reports_an_evaluation_once_with_html_and_json() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-analyze-{}", std::process::id()));
+    let eval = dir.join("pick.json");
+    let o = capstan(&["eval", "pick", "--episodes", "6", "--json", &eval.to_string_lossy()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (html, json) = (dir.join("report.html"), dir.join("report.json"));
+    let o = capstan(&[
+        "analyze",
+        &dir.to_string_lossy(),
+        "--html",
+        &html.to_string_lossy(),
+        "--json",
+        &json.to_string_lossy(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    // pick.json and pick.episodes.jsonl hold the same episodes: counted once.
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["analysis"]["evals"]["pick"]["success"]["trials"], 6, "{report}");
+    assert!(out.contains("eval pick") && out.contains("verifier vs ground truth"), "{out}");
+    let page = std::fs::read_to_string(&html).unwrap();
+    assert!(page.contains("<svg") && page.contains("success by distractors"));
+    // Nothing to analyse, or a file that is not a result, is a clear error.
+    let o = capstan(&["analyze", "/no/such/dir"]);
+    assert!(!o.status.success() && stderr(&o).contains("does not exist"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_mission_killed_mid_run_leaves_a_readable_recording() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-kill-{}", std::process::id()));
+    let path = dir.join("killed.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["mission", "coffee", "--trials", "5", "--record", &path.to_string_lossy()])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until several chunks are on disk, then SIGKILL: no chance to finish the file.
+    let started = std::time::Instant::now();
+    while std::fs::metadata(&path).map_or(0, |m| m.len()) < 4 * capstan_agent::recording::CHUNK_BYTES {
+        assert!(started.elapsed().as_secs() < 300, "the recording never grew");
+        assert!(child.try_wait().unwrap().is_none(), "the mission ended before it could be killed");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let read = capstan_agent::recording::read_recording(&path, &|_| true).unwrap();
+    assert!(read.truncated.is_some(), "a killed run's file has no summary");
+    assert!(read.counts["/camera/image"] > 0 && read.counts["/tf"] > 0, "{:?}", read.counts);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

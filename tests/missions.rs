@@ -11,7 +11,7 @@ use proptest::prelude::*;
 
 fn trial(mission: &str, seed: u64) -> TrialReport {
     let mission = MissionFile::builtin(mission).unwrap();
-    run_trial(&mission, seed, &ExecutorConfig::default(), &CancelToken::new(), &mut |_| {}).unwrap()
+    run_trial(&mission, seed, &ExecutorConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap()
 }
 
 /// A report without its timings, to compare runs.
@@ -120,13 +120,13 @@ fn ctrl_c_ends_the_episode_after_the_call_in_progress_and_budgets_end_it_too() {
     // Ctrl-C during the first call: that call finishes, the robot stops, nothing else runs.
     let cancel = CancelToken::new();
     let c = cancel.clone();
-    let r = run_trial(&mission, 0, &ExecutorConfig::default(), &cancel, &mut |_| c.cancel()).unwrap();
+    let r = run_trial(&mission, 0, &ExecutorConfig::default(), &cancel, &mut None, &mut |_| c.cancel()).unwrap();
     assert_eq!(r.episode.end, EpisodeEnd::Cancelled);
     assert_eq!(r.episode.calls.len(), 1);
     assert!(!r.success);
     // A budget of two calls ends the episode after two.
     let config = ExecutorConfig { max_calls: 2, ..ExecutorConfig::default() };
-    let r = run_trial(&mission, 0, &config, &CancelToken::new(), &mut |_| {}).unwrap();
+    let r = run_trial(&mission, 0, &config, &CancelToken::new(), &mut None, &mut |_| {}).unwrap();
     assert_eq!(r.episode.end, EpisodeEnd::CallBudget);
     assert_eq!(r.episode.calls.len(), 2);
     assert!(r.episode.summary.contains('2'), "{}", r.episode.summary);

@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::executor::{Executor, ReasonCode, ToolResult};
 use crate::planner::{PlanError, SceneVocabulary, plan};
+use crate::recording::Topic;
 
 /// One raw tool call, as a model would send it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -216,9 +217,19 @@ pub fn run_episode(
             );
         }
         match planner.next_step(&calls) {
-            PlannerStep::Finished { success, summary } => break (EpisodeEnd::Finished, Some(success), summary),
+            PlannerStep::Finished { success, summary } => {
+                executor.record(
+                    Topic::Planner,
+                    &serde_json::json!({"planner": planner.name(), "finished": true, "success": success, "summary": summary}),
+                );
+                break (EpisodeEnd::Finished, Some(success), summary);
+            }
             PlannerStep::Call(call) => {
+                let raw = serde_json::json!({"tool": call.tool, "arguments": call.arguments, "index": calls.len()});
+                executor.record(Topic::Planner, &serde_json::json!({"planner": planner.name(), "call": raw}));
+                executor.record(Topic::ToolCall, &raw);
                 let result = executor.execute_raw(&call.tool, &call.arguments);
+                executor.record_result(&result);
                 after_call(executor, &result);
                 let stopped = result.reason == Some(ReasonCode::Stopped);
                 calls.push(result);

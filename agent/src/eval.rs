@@ -26,6 +26,7 @@ use capstan_verifier::{
 use capstan_vlm::{NoisyOraclePointer, OraclePointer, Pointer, PointingNoise};
 use serde::{Serialize, Serializer};
 
+use crate::recording::{Recorder, Topic};
 use crate::{AgentError, Result, wilson_interval};
 
 /// Which policy to evaluate.
@@ -622,6 +623,67 @@ pub fn run_eval(
     cancel: &CancelToken,
     on_done: &(dyn Fn(usize, Option<&EpisodeResult>) + Sync),
 ) -> Result<(Vec<EpisodeResult>, EvalSummary)> {
+    run_eval_recorded(config, cancel, on_done, None)
+}
+
+/// One recorded skill step, owned, so that a worker can record its episode in one piece.
+struct OwnedStep {
+    observation: capstan_robots::Observation,
+    step: usize,
+    anchor_camera: nalgebra::Point3<f64>,
+    anchor_pixel: Option<capstan_robots::Pixel>,
+    anchor_frozen: bool,
+    command: capstan_robots::EndEffectorCommand,
+    scripted: bool,
+}
+
+/// Writes one finished episode into the recording: its boundaries (the result, with the
+/// task, in the end message), every step, and every verdict with its ground truth.
+fn record_episode(recorder: &Mutex<Recorder>, task: CapTask, result: &EpisodeResult, steps: &[OwnedStep]) {
+    let Ok(mut r) = recorder.lock() else { return };
+    r.start_trial();
+    r.log(
+        Topic::Episode,
+        0.0,
+        &serde_json::json!({"event": "start", "eval_task": task.name(), "index": result.index,
+                                                    "seed": result.seed, "distractors": result.distractors}),
+    );
+    for s in steps {
+        r.log_step(&StepEvent {
+            step: s.step,
+            observation: &s.observation,
+            anchor_camera: s.anchor_camera,
+            anchor_pixel: s.anchor_pixel,
+            anchor_frozen: s.anchor_frozen,
+            command: s.command,
+            scripted: s.scripted,
+        });
+    }
+    let end_s = steps.last().map_or(0.0, |s| s.observation.timestamp_s);
+    for (attempt, j) in result.judgements.iter().enumerate() {
+        r.log(
+            Topic::Verdict,
+            end_s,
+            &serde_json::json!({"tool": task.name(), "attempt": attempt + 1, "judgement": j,
+                                                          "wrong": j.is_wrong()}),
+        );
+    }
+    let mut end = serde_json::to_value(result).unwrap_or_default();
+    end["event"] = "end".into();
+    end["eval_task"] = task.name().into();
+    r.log(Topic::Episode, end_s, &end);
+    r.flush();
+}
+
+/// [`run_eval`], recording every episode (steps, verdicts, result) into `recorder` when given.
+/// Each worker keeps its episode's steps and writes them in one piece when it ends, so that
+/// episodes do not interleave in the file.
+pub fn run_eval_recorded(
+    config: &EvalConfig,
+    cancel: &CancelToken,
+    on_done: &(dyn Fn(usize, Option<&EpisodeResult>) + Sync),
+    recorder: Option<&Mutex<Recorder>>,
+) -> Result<(Vec<EpisodeResult>, EvalSummary)> {
     config.validate()?;
     let start = Instant::now();
     let next = AtomicUsize::new(0);
@@ -638,7 +700,33 @@ pub fn run_eval(
                     if i >= config.episodes {
                         break;
                     }
-                    let r = run_episode(i, config, cancel, &mut |_| {});
+                    let mut steps = Vec::new();
+                    let r = if recorder.is_some() {
+                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
+                            steps.push(OwnedStep {
+                                // Only what is recorded: no ground truth, no segmentation.
+                                observation: capstan_robots::Observation::new(
+                                    e.observation.rgb.clone(),
+                                    e.observation.depth.clone(),
+                                    e.observation.intrinsics,
+                                    e.observation.world_from_camera,
+                                    e.observation.gripper_aperture,
+                                    e.observation.timestamp_s,
+                                ),
+                                step: e.step,
+                                anchor_camera: e.anchor_camera,
+                                anchor_pixel: e.anchor_pixel,
+                                anchor_frozen: e.anchor_frozen,
+                                command: e.command,
+                                scripted: e.scripted,
+                            });
+                        })
+                    } else {
+                        run_episode(i, config, cancel, &mut |_| {})
+                    };
+                    if let (Some(rec), Ok(result)) = (recorder, r.as_ref()) {
+                        record_episode(rec, config.task, result, &steps);
+                    }
                     // A cancelled episode is incomplete: leave it out rather than count it.
                     if cancel.is_cancelled() {
                         break;

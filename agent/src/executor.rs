@@ -12,6 +12,8 @@ use std::time::Duration;
 
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
+
+use crate::recording::{Recorder, Topic};
 use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
 use capstan_sim::scene::look_at;
 use capstan_sim::stretch::StretchSimRobot;
@@ -222,6 +224,7 @@ pub struct Executor {
     closed_handles: Vec<(String, Point3<f64>)>,
     cancel: CancelToken,
     seed: u64,
+    recorder: Option<Recorder>,
 }
 
 /// What a run of CAP attempts does.
@@ -263,7 +266,71 @@ impl Executor {
             closed_handles: Vec::new(),
             cancel,
             seed,
+            recorder: None,
         })
+    }
+
+    /// Records everything that happens from now on into `recorder` (or stops recording).
+    pub fn set_recorder(&mut self, recorder: Option<Recorder>) {
+        self.recorder = recorder;
+    }
+
+    /// Hands the recorder back.
+    pub fn take_recorder(&mut self) -> Option<Recorder> {
+        self.recorder.take()
+    }
+
+    /// Records a message at the simulator's current time, if recording.
+    pub fn record(&mut self, topic: Topic, message: &serde_json::Value) {
+        let t = self.robot.world().time_s();
+        if let Some(r) = self.recorder.as_mut() {
+            r.log(topic, t, message);
+        }
+    }
+
+    /// Records a call's result: the result, each verdict with its truth, the simulator's ground
+    /// truth (every object, every door) and where the base and camera are (poses only: images
+    /// come with skill steps, and rendering one per call would slow the run); then closes the
+    /// chunk so that a killed run keeps every finished call.
+    pub fn record_result(&mut self, result: &ToolResult) {
+        if self.recorder.is_none() {
+            return;
+        }
+        self.record(Topic::ToolResult, &serde_json::to_value(result).unwrap_or_default());
+        for (attempt, j) in result.judgements.iter().enumerate() {
+            self.record(
+                Topic::Verdict,
+                &serde_json::json!({"tool": result.tool, "arguments": result.arguments, "attempt": attempt + 1,
+                                    "judgement": j, "wrong": j.is_wrong()}),
+            );
+        }
+        let world = self.robot.world();
+        let objects: Vec<serde_json::Value> = world
+            .object_states()
+            .iter()
+            .map(|o| {
+                let (t, q) = (o.world_from_object.translation.vector, o.world_from_object.rotation);
+                serde_json::json!({"name": o.name, "position_m": [t.x, t.y, t.z], "rotation_xyzw": [q.i, q.j, q.k, q.w],
+                                   "lift_m": o.lift_m, "in_finger_contact": o.in_finger_contact,
+                                   "in_bin": world.object_in_bin(o.id)})
+            })
+            .collect();
+        let parts: Vec<serde_json::Value> = world
+            .part_states()
+            .iter()
+            .map(|p| serde_json::json!({"name": p.name, "open_fraction": p.fraction}))
+            .collect();
+        let truth = serde_json::json!({"after_call": result.tool, "objects": objects, "parts": parts,
+                                       "holding": self.holding});
+        self.record(Topic::GroundTruth, &truth);
+        let t = self.robot.world().time_s();
+        if let Ok(base) = self.robot.world_from_base()
+            && let Some(r) = self.recorder.as_mut()
+        {
+            r.log_base(t, &base);
+            r.log_camera(t, &self.robot.world().world_from_camera());
+            r.flush();
+        }
     }
 
     /// The simulated robot.
@@ -921,7 +988,11 @@ impl Executor {
                     px,
                     &skill,
                     &self.cancel,
-                    &mut |_: &StepEvent<'_>| {},
+                    &mut |event: &StepEvent<'_>| {
+                        if let Some(r) = self.recorder.as_mut() {
+                            r.log_step(event);
+                        }
+                    },
                 )
                 .map(|_| ())
                 .map_err(|e| e.to_string()),

@@ -2,11 +2,13 @@
 //! parallel (with verifier-driven retries) and summarises them; the planners, the executor that
 //! runs their tool calls, and missions.
 
+pub mod analysis;
 pub mod episode;
 pub mod eval;
 pub mod executor;
 pub mod mission;
 pub mod planner;
+pub mod recording;
 mod stats;
 
 pub use stats::wilson_interval;
@@ -30,6 +32,9 @@ pub enum AgentError {
     /// A verifier failed or was misconfigured.
     #[error(transparent)]
     Verifier(#[from] capstan_verifier::VerifierError),
+    /// A recording could not be written or read.
+    #[error("recording: {0}")]
+    Recording(String),
     /// An evaluation configuration is invalid.
     #[error("invalid evaluation configuration: {0}")]
     InvalidConfig(String),

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::episode::{EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
 use crate::executor::{Executor, ExecutorConfig, ToolResult};
 use crate::planner::SceneVocabulary;
+use crate::recording::{Recorder, Topic};
 use crate::{AgentError, Result};
 
 /// The paper's coffee-beans mission.
@@ -299,12 +300,15 @@ impl StageTracker {
     }
 }
 
-/// Plays one trial of a mission from `seed`, calling `progress` after every call.
+/// Plays one trial of a mission from `seed`, calling `progress` after every call. With a
+/// recorder in `recorder`, the trial is recorded into it (episode boundaries, every call, every
+/// skill step, the stages) and it is handed back when the trial ends.
 pub fn run_trial(
     mission: &MissionFile,
     seed: u64,
     config: &ExecutorConfig,
     cancel: &CancelToken,
+    recorder: &mut Option<Recorder>,
     progress: &mut dyn FnMut(&ToolResult),
 ) -> Result<TrialReport> {
     let scene = generate_mission_scene(&mission.scene_file()?, seed)?;
@@ -318,6 +322,15 @@ pub fn run_trial(
         )),
     };
     let mut executor = Executor::new(scene, config.clone(), seed, cancel.clone())?;
+    if let Some(mut r) = recorder.take() {
+        r.start_trial();
+        executor.set_recorder(Some(r));
+        executor.record(
+            Topic::Episode,
+            &serde_json::json!({"event": "start", "mission": mission.name, "seed": seed, "request": mission.request,
+                                "scene": mission.scene, "robot": mission.robot, "planner": planner.name()}),
+        );
+    }
     let mut tracker = StageTracker::new(&mission.stages);
     let mut calls = 0usize;
     let episode = run_episode(&mut executor, planner.as_mut(), &mut |ex, result| {
@@ -344,7 +357,24 @@ pub fn run_trial(
             }
         }
     }
-    Ok(TrialReport { seed, stages, episode, success, false_positives, false_negatives, failed_from_false_positive })
+    let report =
+        TrialReport { seed, stages, episode, success, false_positives, false_negatives, failed_from_false_positive };
+    for (i, stage) in report.stages.iter().enumerate() {
+        executor.record(Topic::Stage, &serde_json::json!({"seed": seed, "index": i, "stage": stage}));
+    }
+    executor.record(
+        Topic::Episode,
+        &serde_json::json!({"event": "end", "mission": mission.name, "seed": seed, "end": report.episode.end,
+                            "success": report.success, "calls": report.episode.calls.len(),
+                            "false_positives": report.false_positives, "false_negatives": report.false_negatives,
+                            "failed_from_false_positive": report.failed_from_false_positive,
+                            "wall_s": report.episode.wall_s}),
+    );
+    *recorder = executor.take_recorder();
+    if let Some(r) = recorder.as_mut() {
+        r.flush();
+    }
+    Ok(report)
 }
 
 #[cfg(test)]
@@ -393,7 +423,8 @@ mod tests {
             check = { in_bin_count = 1 }
         "#;
         let mission = MissionFile::from_toml(text).unwrap();
-        let report = run_trial(&mission, 3, &ExecutorConfig::default(), &CancelToken::new(), &mut |_| {}).unwrap();
+        let report =
+            run_trial(&mission, 3, &ExecutorConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap();
         assert_eq!(report.episode.calls.len(), 2);
         assert!(report.episode.calls.iter().all(|c| c.success), "{:?}", report.episode.calls);
         assert!(report.stages[0].reached && report.stages[0].at_call == Some(0));

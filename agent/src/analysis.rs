@@ -1,0 +1,336 @@
+//! Retry and verifier analytics over recordings and evaluation results.
+//!
+//! Reads MCAP recordings (`capstan run`, `capstan mission`) and evaluation JSON (`capstan eval
+//! --json`, or its `.episodes.jsonl`), and reports: mission success by stage with Wilson 95%
+//! intervals, attempts per skill, the verifier's confusion matrix against ground truth and the
+//! mission failures that followed a false positive, failure modes per skill, evaluation success
+//! by number of distractors, simulated time per skill call, and model use. Truncated
+//! recordings are read up to their last whole chunk and named.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::recording::{Topic, read_recording};
+use crate::stats::wilson_interval;
+use crate::{AgentError, Result};
+
+/// A success count with its Wilson 95% interval.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Rate {
+    /// Successes.
+    pub successes: usize,
+    /// Trials.
+    pub trials: usize,
+    /// Lower and upper bounds of the 95% interval.
+    pub ci95: (f64, f64),
+}
+
+impl Rate {
+    fn new(successes: usize, trials: usize) -> Self {
+        Self { successes, trials, ci95: wilson_interval(successes, trials) }
+    }
+
+    /// Successes over trials (0 with no trials).
+    pub fn fraction(&self) -> f64 {
+        if self.trials == 0 { 0.0 } else { self.successes as f64 / self.trials as f64 }
+    }
+}
+
+/// One input file and what was read from it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FileRead {
+    /// The file.
+    pub path: PathBuf,
+    /// `recording` or `eval`.
+    pub kind: &'static str,
+    /// Trials (recordings) or episodes (evaluations) found.
+    pub episodes: usize,
+    /// Why the file ends early, for a recording cut short.
+    pub truncated: Option<String>,
+}
+
+/// A mission's trials.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct MissionStats {
+    /// Whole-mission success.
+    pub overall: Rate,
+    /// Each stage, in order.
+    pub stages: Vec<(String, Rate)>,
+    /// Failed trials where a false positive came before the first stage missed.
+    pub failed_after_false_positive: usize,
+}
+
+/// One skill (tool) over every call.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SkillStats {
+    /// Calls that succeeded over calls made.
+    pub success: Rate,
+    /// Attempts per call: how many calls took 1, 2, ... attempts.
+    pub attempts: BTreeMap<usize, usize>,
+    /// Failed calls by reason code.
+    pub failure_modes: BTreeMap<String, usize>,
+    /// Simulated seconds per call, summed (from the recordings' timestamps).
+    pub sim_seconds: f64,
+    /// Calls with a measured duration.
+    pub timed_calls: usize,
+}
+
+/// The verifier against ground truth.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Confusion {
+    /// Said pass, truth pass.
+    pub true_pass: usize,
+    /// Said pass, truth fail: a false positive.
+    pub false_pass: usize,
+    /// Said fail, truth pass: a false negative.
+    pub false_fail: usize,
+    /// Said fail, truth fail.
+    pub true_fail: usize,
+    /// Verdicts without a ground truth, or undecided.
+    pub unknown: usize,
+}
+
+/// One evaluated task.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EvalStats {
+    /// Episode success.
+    pub success: Rate,
+    /// Success by number of distractors.
+    pub by_distractors: BTreeMap<usize, Rate>,
+    /// Episodes by outcome (failure mode).
+    pub outcomes: BTreeMap<String, usize>,
+    /// Attempts per episode (with verifier-driven retries).
+    pub attempts: BTreeMap<usize, usize>,
+}
+
+/// Everything `capstan analyze` reports.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Analysis {
+    /// The files read, in order.
+    pub files: Vec<FileRead>,
+    /// By mission name.
+    pub missions: BTreeMap<String, MissionStats>,
+    /// By tool name, over recordings and evaluations.
+    pub skills: BTreeMap<String, SkillStats>,
+    /// Every verdict that has a ground truth.
+    pub verifier: Confusion,
+    /// By task (pick, open, close).
+    pub evals: BTreeMap<String, EvalStats>,
+    /// Model requests recorded (zero offline).
+    pub model_requests: usize,
+    /// Tokens the recorded model responses report using.
+    pub model_tokens: u64,
+}
+
+/// The inputs under `paths`: files as given, folders searched (recursively) for `.mcap`,
+/// `.json` and `.episodes.jsonl` files, sorted.
+pub fn collect_inputs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut stack = vec![p.clone()];
+            while let Some(dir) = stack.pop() {
+                let entries = std::fs::read_dir(&dir)
+                    .map_err(|e| AgentError::InvalidConfig(format!("cannot read {}: {e}", dir.display())))?;
+                for entry in entries.flatten() {
+                    let path = entry.path();
+                    if path.is_dir() {
+                        stack.push(path);
+                    } else if is_input(&path) {
+                        out.push(path);
+                    }
+                }
+            }
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            return Err(AgentError::InvalidConfig(format!("{} does not exist", p.display())));
+        }
+    }
+    out.sort();
+    out.dedup();
+    // `eval --json F.json` also writes F.episodes.jsonl with the same episodes: read one.
+    let all = out.clone();
+    out.retain(|p| {
+        let name = p.to_string_lossy();
+        !name.strip_suffix(".episodes.jsonl").is_some_and(|stem| all.contains(&PathBuf::from(format!("{stem}.json"))))
+    });
+    Ok(out)
+}
+
+/// Whether a file found in a folder is an input: a recording, an evaluation's episode lines,
+/// or evaluation JSON (other JSON, such as a mission's `--json` file, whose content the
+/// recording already holds, is left out).
+fn is_input(path: &Path) -> bool {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    name.ends_with(".mcap")
+        || name.ends_with(".episodes.jsonl")
+        || (name.ends_with(".json") && std::fs::read_to_string(path).is_ok_and(|t| t.contains("\"episodes_detail\"")))
+}
+
+impl Analysis {
+    /// Reads every file, reporting each as it finishes through `progress`.
+    pub fn of_files(files: &[PathBuf], progress: &mut dyn FnMut(&FileRead)) -> Result<Self> {
+        let mut a = Analysis::default();
+        for path in files {
+            let read = a.add_file(path)?;
+            progress(&read);
+            a.files.push(read);
+        }
+        Ok(a)
+    }
+
+    fn add_file(&mut self, path: &Path) -> Result<FileRead> {
+        let name = path.to_string_lossy();
+        if name.ends_with(".mcap") {
+            self.add_recording(path)
+        } else if name.ends_with(".jsonl") {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| AgentError::InvalidConfig(format!("cannot read {}: {e}", path.display())))?;
+            let mut episodes = Vec::new();
+            for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+                episodes.push(serde_json::from_str::<Value>(line).map_err(|e| {
+                    AgentError::InvalidConfig(format!("{}:{}: not an episode line: {e}", path.display(), i + 1))
+                })?);
+            }
+            // The lines carry no task name; the file name does (`pick.episodes.jsonl`).
+            let task = path
+                .file_name()
+                .and_then(|n| n.to_string_lossy().split('.').next().map(str::to_string))
+                .unwrap_or_else(|| "eval".into());
+            Ok(self.add_eval_episodes(path, &task, &episodes))
+        } else {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| AgentError::InvalidConfig(format!("cannot read {}: {e}", path.display())))?;
+            let v: Value = serde_json::from_str(&text)
+                .map_err(|e| AgentError::InvalidConfig(format!("{}: not JSON: {e}", path.display())))?;
+            let (Some(task), Some(episodes)) = (v["task"].as_str(), v["episodes_detail"].as_array()) else {
+                return Err(AgentError::InvalidConfig(format!(
+                    "{}: not an evaluation result (no task and episodes_detail)",
+                    path.display()
+                )));
+            };
+            Ok(self.add_eval_episodes(path, task, episodes))
+        }
+    }
+
+    fn add_eval_episodes(&mut self, path: &Path, task: &str, episodes: &[Value]) -> FileRead {
+        let stats = self.evals.entry(task.to_string()).or_default();
+        for e in episodes {
+            let outcome = e["outcome"].as_str().unwrap_or("unknown").to_string();
+            let success = outcome == "success";
+            #[allow(clippy::cast_possible_truncation)]
+            let distractors = e["distractors"].as_u64().unwrap_or(0) as usize;
+            let d = stats.by_distractors.entry(distractors).or_default();
+            *d = Rate::new(d.successes + usize::from(success), d.trials + 1);
+            stats.success = Rate::new(stats.success.successes + usize::from(success), stats.success.trials + 1);
+            *stats.outcomes.entry(outcome.clone()).or_default() += 1;
+            #[allow(clippy::cast_possible_truncation)]
+            let attempts = e["attempts"].as_u64().unwrap_or(1) as usize;
+            *stats.attempts.entry(attempts).or_default() += 1;
+            let skill = self.skills.entry(task.to_string()).or_default();
+            skill.success = Rate::new(skill.success.successes + usize::from(success), skill.success.trials + 1);
+            *skill.attempts.entry(attempts).or_default() += 1;
+            if !success {
+                *skill.failure_modes.entry(outcome).or_default() += 1;
+            }
+            for j in e["judgements"].as_array().into_iter().flatten() {
+                self.verifier.add(j);
+            }
+        }
+        FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None }
+    }
+
+    fn add_recording(&mut self, path: &Path) -> Result<FileRead> {
+        let wanted = |t: Topic| {
+            matches!(
+                t,
+                Topic::ToolCall | Topic::ToolResult | Topic::Verdict | Topic::Episode | Topic::Stage | Topic::Model
+            )
+        };
+        let read = read_recording(path, &wanted)?;
+        let mut trials = 0;
+        let mut mission = String::from("request");
+        let mut call_started_ns = None;
+        // Stages of the trial being read, and whether its end was seen.
+        let mut stages: Vec<(String, bool)> = Vec::new();
+        for (topic, time_ns, m) in &read.messages {
+            match topic {
+                Topic::Episode if m["event"] == "start" => {
+                    mission = m["mission"].as_str().unwrap_or("request").to_string();
+                    stages.clear();
+                }
+                Topic::Stage => {
+                    stages.push((
+                        m["stage"]["name"].as_str().unwrap_or("?").to_string(),
+                        m["stage"]["reached"].as_bool().unwrap_or(false),
+                    ));
+                }
+                Topic::Episode if m["event"] == "end" && m["eval_task"].is_string() => {
+                    trials += 1;
+                    let task = m["eval_task"].as_str().unwrap_or("eval").to_string();
+                    // The episode's verdicts are counted from the episode itself.
+                    let mut episode = m.clone();
+                    episode["judgements"] = Value::Array(Vec::new());
+                    self.add_eval_episodes(path, &task, &[episode]);
+                }
+                Topic::Episode if m["event"] == "end" => {
+                    trials += 1;
+                    let stats = self.missions.entry(mission.clone()).or_default();
+                    let success = m["success"].as_bool().unwrap_or(false);
+                    stats.overall = Rate::new(stats.overall.successes + usize::from(success), stats.overall.trials + 1);
+                    if !success && m["failed_from_false_positive"].as_bool().unwrap_or(false) {
+                        stats.failed_after_false_positive += 1;
+                    }
+                    for (i, (name, reached)) in stages.iter().enumerate() {
+                        if stats.stages.len() <= i {
+                            stats.stages.push((name.clone(), Rate::default()));
+                        }
+                        let r = &mut stats.stages[i].1;
+                        *r = Rate::new(r.successes + usize::from(*reached), r.trials + 1);
+                    }
+                }
+                Topic::ToolCall => call_started_ns = Some(*time_ns),
+                Topic::ToolResult => {
+                    let tool = m["tool"].as_str().unwrap_or("?").to_string();
+                    let skill = self.skills.entry(tool).or_default();
+                    let success = m["success"].as_bool().unwrap_or(false);
+                    skill.success = Rate::new(skill.success.successes + usize::from(success), skill.success.trials + 1);
+                    #[allow(clippy::cast_possible_truncation)]
+                    let attempts = m["attempts"].as_u64().unwrap_or(0) as usize;
+                    *skill.attempts.entry(attempts).or_default() += 1;
+                    if !success {
+                        let reason = m["reason"].as_str().unwrap_or("unknown").to_string();
+                        *skill.failure_modes.entry(reason).or_default() += 1;
+                    }
+                    if let Some(start) = call_started_ns.take() {
+                        skill.sim_seconds += time_ns.saturating_sub(start) as f64 / 1e9;
+                        skill.timed_calls += 1;
+                    }
+                }
+                Topic::Verdict => self.verifier.add(&m["judgement"]),
+                Topic::Model => {
+                    self.model_requests += usize::from(m["kind"] == "request");
+                    self.model_tokens += m["usage"]["total_tokens"].as_u64().unwrap_or(0);
+                }
+                _ => {}
+            }
+        }
+        Ok(FileRead { path: path.to_path_buf(), kind: "recording", episodes: trials, truncated: read.truncated })
+    }
+}
+
+impl Confusion {
+    fn add(&mut self, judgement: &Value) {
+        match (judgement["verdict"].as_str(), judgement["ground_truth"].as_bool()) {
+            (Some("pass"), Some(true)) => self.true_pass += 1,
+            (Some("pass"), Some(false)) => self.false_pass += 1,
+            (Some("fail"), Some(true)) => self.false_fail += 1,
+            (Some("fail"), Some(false)) => self.true_fail += 1,
+            _ => self.unknown += 1,
+        }
+    }
+}

@@ -1,0 +1,220 @@
+//! `capstan analyze`: retry and verifier analytics over recordings and evaluation results, as
+//! text, JSON, SVG charts and a self-contained HTML report.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use capstan_agent::analysis::{Analysis, Rate, collect_inputs};
+use clap::Args;
+
+use crate::cli::{check_writable, write_json};
+
+/// `capstan analyze`.
+#[derive(Debug, Args)]
+pub(crate) struct AnalyzeArgs {
+    /// Recordings (.mcap), evaluation results (`eval --json` files or their .episodes.jsonl),
+    /// or folders holding them (searched recursively).
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+    /// Write the report as a self-contained HTML page with its charts embedded.
+    #[arg(long)]
+    html: Option<PathBuf>,
+    /// Write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write each chart as an SVG file into this folder.
+    #[arg(long, value_name = "DIR")]
+    svg: Option<PathBuf>,
+}
+
+/// Runs `capstan analyze`.
+pub(crate) fn analyze(args: &AnalyzeArgs) -> Result<ExitCode> {
+    for out in [&args.html, &args.json].into_iter().flatten() {
+        check_writable(out)?;
+    }
+    let started = Instant::now();
+    let files = collect_inputs(&args.paths)?;
+    if files.is_empty() {
+        anyhow::bail!("no recordings or evaluation results under {:?}", args.paths);
+    }
+    let bar = crate::cli::progress_bar(files.len(), "analyze", "files");
+    let analysis = Analysis::of_files(&files, &mut |_| bar.inc(1))?;
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    say(&text_report(&analysis, seconds));
+    let charts = charts(&analysis);
+    if let Some(dir) = &args.svg {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        for (name, svg) in &charts {
+            let path = dir.join(format!("{name}.svg"));
+            std::fs::write(&path, svg).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        say(&format!("charts: {} SVG file(s) in {}\n", charts.len(), dir.display()));
+    }
+    if let Some(p) = &args.json {
+        write_json(p, &serde_json::json!({"analysis": analysis, "seconds": seconds}))?;
+    }
+    if let Some(p) = &args.html {
+        write_html(p, &analysis, &charts, seconds)?;
+        say(&format!("report: {}\n", p.display()));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Prints to stdout; a closed pipe (`capstan analyze ... | head`) is not an error.
+fn say(text: &str) {
+    let _ = std::io::Write::write_all(&mut std::io::stdout(), text.as_bytes());
+}
+
+fn rate(r: &Rate) -> String {
+    format!(
+        "{}/{} ({:.1}%, 95% CI {:.1}-{:.1}%)",
+        r.successes,
+        r.trials,
+        100.0 * r.fraction(),
+        100.0 * r.ci95.0,
+        100.0 * r.ci95.1
+    )
+}
+
+/// The plain-text report.
+fn text_report(a: &Analysis, seconds: f64) -> String {
+    let mut s = String::new();
+    let episodes: usize = a.files.iter().map(|f| f.episodes).sum();
+    let _ = writeln!(s, "{} file(s), {episodes} trial(s) and episode(s), read in {seconds:.2} s", a.files.len());
+    for f in a.files.iter().filter(|f| f.truncated.is_some()) {
+        let _ = writeln!(s, "  truncated: {} ({})", f.path.display(), f.truncated.as_deref().unwrap_or(""));
+    }
+    for (name, m) in &a.missions {
+        let _ = writeln!(s, "\nmission {name}: overall {}", rate(&m.overall));
+        for (stage, r) in &m.stages {
+            let _ = writeln!(s, "  {stage:24} {}", rate(r));
+        }
+        let _ = writeln!(s, "  failed trials after a false positive: {}", m.failed_after_false_positive);
+    }
+    for (task, e) in &a.evals {
+        let _ = writeln!(s, "\neval {task}: {}", rate(&e.success));
+        let by: Vec<String> =
+            e.by_distractors.iter().map(|(d, r)| format!("{d}: {}/{}", r.successes, r.trials)).collect();
+        let _ = writeln!(s, "  by distractors  {}", by.join("  "));
+        let modes: Vec<String> = e.outcomes.iter().map(|(o, n)| format!("{o} {n}")).collect();
+        let _ = writeln!(s, "  outcomes  {}", modes.join(", "));
+    }
+    let _ = writeln!(
+        s,
+        "\nskill      calls  success  attempts (calls per count)            failure modes          sim s/call"
+    );
+    for (tool, k) in &a.skills {
+        let hist: Vec<String> = k.attempts.iter().map(|(n, c)| format!("{n}:{c}")).collect();
+        let modes: Vec<String> = k.failure_modes.iter().map(|(m, n)| format!("{m} {n}")).collect();
+        let per_call =
+            if k.timed_calls == 0 { "-".into() } else { format!("{:.1}", k.sim_seconds / k.timed_calls as f64) };
+        let _ = writeln!(
+            s,
+            "{tool:9} {:6}  {:6.1}%  {:36}  {:22} {per_call}",
+            k.success.trials,
+            100.0 * k.success.fraction(),
+            hist.join(" "),
+            modes.join(", ")
+        );
+    }
+    let v = &a.verifier;
+    let _ = writeln!(s, "\nverifier vs ground truth    truth pass  truth fail");
+    let _ = writeln!(s, "  said pass               {:10}  {:10}  (false positives)", v.true_pass, v.false_pass);
+    let _ = writeln!(
+        s,
+        "  said fail               {:10}  {:10}  (false negatives: {})",
+        v.false_fail, v.true_fail, v.false_fail
+    );
+    if v.unknown > 0 {
+        let _ = writeln!(s, "  without ground truth: {}", v.unknown);
+    }
+    let _ = writeln!(s, "model requests: {}, tokens: {}", a.model_requests, a.model_tokens);
+    s
+}
+
+/// A horizontal bar chart, one bar per (label, fraction, annotation).
+fn bar_chart(title: &str, bars: &[(String, f64, String)]) -> String {
+    let (row, left, width) = (26.0, 190.0, 360.0);
+    let height = 40.0 + row * bars.len() as f64;
+    let mut s = format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"640\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">\
+         <text x=\"8\" y=\"18\" font-weight=\"bold\">{}</text>",
+        escape(title)
+    );
+    for (i, (label, fraction, note)) in bars.iter().enumerate() {
+        let y = 30.0 + row * i as f64;
+        let w = width * fraction.clamp(0.0, 1.0);
+        let _ = write!(
+            s,
+            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>\
+             <rect x=\"{left}\" y=\"{y}\" width=\"{width}\" height=\"18\" fill=\"#eee\"/>\
+             <rect x=\"{left}\" y=\"{y}\" width=\"{w:.1}\" height=\"18\" fill=\"#3b7dd8\"/>\
+             <text x=\"{}\" y=\"{}\">{}</text>",
+            left - 6.0,
+            y + 13.0,
+            escape(label),
+            left + width + 6.0,
+            y + 13.0,
+            escape(note)
+        );
+    }
+    s.push_str("</svg>");
+    s
+}
+
+/// The charts, by file name: stage success per mission, attempts per skill, success against
+/// distractors per evaluated task, and the verifier's confusion matrix.
+fn charts(a: &Analysis) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let bar = |label: &str, r: &Rate| (label.to_string(), r.fraction(), format!("{}/{}", r.successes, r.trials));
+    for (name, m) in &a.missions {
+        let mut bars: Vec<(String, f64, String)> = m.stages.iter().map(|(s, r)| bar(s, r)).collect();
+        bars.push(bar("overall", &m.overall));
+        out.push((format!("mission-{name}-stages"), bar_chart(&format!("{name}: stages reached"), &bars)));
+    }
+    for (tool, k) in &a.skills {
+        let total = k.success.trials.max(1) as f64;
+        let bars: Vec<(String, f64, String)> =
+            k.attempts.iter().map(|(n, c)| (format!("{n} attempt(s)"), *c as f64 / total, c.to_string())).collect();
+        out.push((format!("attempts-{tool}"), bar_chart(&format!("{tool}: attempts per call"), &bars)));
+    }
+    for (task, e) in &a.evals {
+        let bars: Vec<(String, f64, String)> =
+            e.by_distractors.iter().map(|(d, r)| bar(&format!("{d} distractor(s)"), r)).collect();
+        out.push((format!("eval-{task}-distractors"), bar_chart(&format!("{task}: success by distractors"), &bars)));
+    }
+    let v = &a.verifier;
+    let judged = (v.true_pass + v.false_pass + v.false_fail + v.true_fail).max(1) as f64;
+    let cells = [
+        ("said pass, truth pass", v.true_pass),
+        ("said pass, truth fail (FP)", v.false_pass),
+        ("said fail, truth pass (FN)", v.false_fail),
+        ("said fail, truth fail", v.true_fail),
+    ];
+    let bars: Vec<(String, f64, String)> =
+        cells.iter().map(|(l, n)| ((*l).to_string(), *n as f64 / judged, n.to_string())).collect();
+    out.push(("verifier-confusion".into(), bar_chart("verifier against ground truth", &bars)));
+    out
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn write_html(path: &Path, a: &Analysis, charts: &[(String, String)], seconds: f64) -> Result<()> {
+    let mut html = String::from(
+        "<!doctype html><html><head><meta charset=\"utf-8\"><title>capstan analysis</title>\
+         <style>body{font-family:sans-serif;max-width:960px;margin:2em auto}pre{background:#f6f6f6;padding:1em}</style>\
+         </head><body><h1>capstan analysis</h1>",
+    );
+    let _ = write!(html, "<pre>{}</pre>", escape(&text_report(a, seconds)));
+    for (name, svg) in charts {
+        let _ = write!(html, "<h3>{}</h3>{svg}", escape(name));
+    }
+    html.push_str("</body></html>\n");
+    std::fs::write(path, html).with_context(|| format!("cannot write {}", path.display()))
+}

@@ -1,0 +1,70 @@
+//! Recordings: a mission trial recorded to MCAP reads back on every channel, and a file cut
+//! short reads up to its last whole chunk.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+
+use base64::Engine;
+use capstan_agent::executor::ExecutorConfig;
+use capstan_agent::mission::{MissionFile, run_trial};
+use capstan_agent::recording::{Recorder, Topic, read_recording};
+use capstan_skills::CancelToken;
+
+#[test]
+fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chunk() {
+    let dir = std::env::temp_dir().join(format!("capstan-recording-{}", std::process::id()));
+    let path = dir.join("coffee.mcap");
+    let meta = BTreeMap::from([("command".to_string(), "test".to_string())]);
+    let mut recorder = Some(Recorder::create(&path, &meta).unwrap());
+    let mission = MissionFile::builtin("coffee").unwrap();
+    let report =
+        run_trial(&mission, 3, &ExecutorConfig::default(), &CancelToken::new(), &mut recorder, &mut |_| {}).unwrap();
+    let written = recorder.as_ref().unwrap().messages();
+    recorder.take().unwrap().finish(&serde_json::json!({"trials": 1})).unwrap();
+
+    let all = read_recording(&path, &|_| true).unwrap();
+    assert_eq!(all.truncated, None);
+    // Everything handed to the recorder, and the summary that `finish` adds.
+    assert_eq!(all.messages.len() as u64, written + 1);
+    for topic in Topic::ALL.into_iter().filter(|t| *t != Topic::Model) {
+        assert!(all.of(topic).next().is_some(), "nothing on {}", topic.name());
+    }
+    // Images and depth are PNG inside Foxglove's CompressedImage.
+    for m in all.of(Topic::Image).chain(all.of(Topic::Depth)).take(20) {
+        assert_eq!(m["format"], "png");
+        let png = base64::engine::general_purpose::STANDARD.decode(m["data"].as_str().unwrap()).unwrap();
+        assert_eq!(&png[..4], b"\x89PNG");
+    }
+    // One result per call, verdicts with their ground truth, one message per stage.
+    assert_eq!(all.of(Topic::ToolResult).count(), report.episode.calls.len());
+    let verdicts: Vec<&serde_json::Value> = all.of(Topic::Verdict).collect();
+    assert_eq!(verdicts.len(), report.episode.calls.iter().map(|c| c.judgements.len()).sum::<usize>());
+    assert!(verdicts.iter().all(|v| v["judgement"]["ground_truth"].is_boolean()));
+    assert_eq!(all.of(Topic::Stage).count(), report.stages.len());
+    let ends: Vec<&serde_json::Value> = all.of(Topic::Episode).filter(|e| e["event"] == "end").collect();
+    assert_eq!(ends.len(), 1);
+    assert_eq!(ends[0]["success"], report.success);
+
+    // Cut the file at 60%: everything up to the last whole chunk before the cut reads back.
+    let bytes = std::fs::read(&path).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let partial = read_recording(&cut, &|t| t == Topic::ToolResult).unwrap();
+    assert!(partial.truncated.is_some());
+    let read: u64 = partial.counts.values().sum();
+    assert!(read > written / 3 && read < written, "read {read} of {written} messages from 60% of the file");
+    // The analysis reads both: one coffee trial, its stages, and the cut file named as truncated.
+    let analysis = capstan_agent::analysis::Analysis::of_files(&[path.clone(), cut.clone()], &mut |_| {}).unwrap();
+    let coffee = &analysis.missions["coffee"];
+    assert_eq!(coffee.overall.trials, 1);
+    assert_eq!(coffee.overall.successes, usize::from(report.success));
+    assert_eq!(coffee.stages.len(), report.stages.len());
+    assert_eq!(analysis.files[0].truncated, None);
+    assert!(analysis.files[1].truncated.is_some());
+    let calls = report.episode.calls.len();
+    assert!(analysis.skills.values().map(|k| k.success.trials).sum::<usize>() >= calls);
+    // A file that is not MCAP is an error, not an empty recording.
+    std::fs::write(dir.join("junk.mcap"), b"not an mcap file").unwrap();
+    assert!(read_recording(&dir.join("junk.mcap"), &|_| true).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,7 +1,5 @@
 //! PNG output of observation images.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::Path;
 
 use anyhow::{Context, Result};
@@ -15,13 +13,11 @@ fn write_png(
     depth: png::BitDepth,
     data: &[u8],
 ) -> Result<()> {
-    let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
-    enc.set_color(color);
-    enc.set_depth(depth);
-    let mut writer = enc.write_header()?;
-    writer.write_image_data(data)?;
-    Ok(())
+    write_file(path, &capstan_agent::recording::png_bytes(width, height, color, depth, data))
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Writes an RGB image, with the anchor drawn as a ring and cross (red while tracking, blue once frozen).
@@ -68,15 +64,7 @@ pub fn write_depth(picture: &Path, millimetres: &Path, depth: &DepthImage) -> Re
         .collect();
     let (w, h) = (depth.depth_m.width(), depth.depth_m.height());
     write_png(picture, w, h, png::ColorType::Grayscale, png::BitDepth::Eight, &gray)?;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    let mm: Vec<u8> = d
-        .iter()
-        .flat_map(|&z| {
-            let v = if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 };
-            v.to_be_bytes()
-        })
-        .collect();
-    write_png(millimetres, w, h, png::ColorType::Grayscale, png::BitDepth::Sixteen, &mm)
+    write_file(millimetres, &capstan_agent::recording::depth_png_mm(depth))
 }
 
 /// Writes a segmentation image with a fixed colour per id.

@@ -12,8 +12,6 @@ use std::time::Duration;
 
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
-
-use crate::recording::{Recorder, Topic};
 use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
 use capstan_sim::scene::look_at;
 use capstan_sim::stretch::StretchSimRobot;
@@ -29,6 +27,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::eval::{PointerKind, PolicyKind, VerifierKind};
+use crate::recording::{Recorder, Topic};
 
 /// Lift above which a picked object counts as held, m (the Pick success threshold).
 const HELD_LIFT_M: f64 = 0.03;

@@ -603,7 +603,8 @@ pub fn recording_path(record: &Path, what: &str) -> PathBuf {
     if record.extension().is_some_and(|e| e == "mcap") { record.to_path_buf() } else { timestamped_path(record, what) }
 }
 
-/// A timestamped file name for a run in `dir`: `runs/2026-12-14T18-34-09Z-mission-coffee.mcap`.
+/// A timestamped file name for a run in `dir`, with the process id against clashes:
+/// `runs/2026-12-14T18-34-09Z-coffee-4242.mcap`.
 pub fn timestamped_path(dir: &Path, what: &str) -> PathBuf {
     let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let (days, rem) = (secs / 86_400, secs % 86_400);

@@ -1,7 +1,9 @@
 """An independent reader for capstan's recordings: decodes every message of an MCAP file with
 the Python `mcap` package and checks each channel's JSON (images must be PNG).
 
-    python tests/read_mcap.py FILE.mcap
+    python tests/read_mcap.py FILE.mcap [--every-channel]
+
+With --every-channel (a mission recording), every channel but /model must have messages.
 """
 import base64
 import collections
@@ -11,7 +13,7 @@ import sys
 from mcap.reader import make_reader
 
 
-def main(path):
+def main(path, every_channel):
     counts = collections.Counter()
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -32,8 +34,8 @@ def main(path):
     for topic in sorted(counts):
         print(f"  {topic:24} {counts[topic]}")
     missing = {c.topic for c in summary.channels.values()} - set(counts) - {"/model"}
-    assert not missing, f"no messages on {missing}"
+    assert not (every_channel and missing), f"no messages on {missing}"
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], "--every-channel" in sys.argv[2:])

@@ -68,3 +68,44 @@ fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chu
     assert!(read_recording(&dir.join("junk.mcap"), &|_| true).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_evaluation_records_each_episode_in_one_piece_with_any_number_of_workers() {
+    let dir = std::env::temp_dir().join(format!("capstan-recording-eval-{}", std::process::id()));
+    for jobs in [1, 2] {
+        let path = dir.join(format!("eval-{jobs}.mcap"));
+        let recorder = std::sync::Mutex::new(Recorder::create(&path, &BTreeMap::new()).unwrap());
+        let config = capstan_agent::eval::EvalConfig {
+            episodes: 4,
+            jobs,
+            ..capstan_agent::eval::EvalConfig::new(capstan_skills::CapTask::Pick)
+        };
+        let (results, _) =
+            capstan_agent::eval::run_eval_recorded(&config, &CancelToken::new(), &|_, _| {}, Some(&recorder)).unwrap();
+        recorder.into_inner().unwrap().finish(&serde_json::json!({})).unwrap();
+        let read = read_recording(&path, &|t| matches!(t, Topic::Episode | Topic::Command)).unwrap();
+        // start, its steps, end; never another episode's step in between.
+        let mut open: Option<u64> = None;
+        let mut ends = 0;
+        for (topic, _, m) in &read.messages {
+            match (topic, m["event"].as_str()) {
+                (Topic::Episode, Some("start")) => {
+                    assert!(open.is_none(), "episode {open:?} still open at another start ({jobs} jobs)");
+                    open = m["index"].as_u64();
+                }
+                (Topic::Episode, Some("end")) => {
+                    assert_eq!(open, m["index"].as_u64(), "{jobs} jobs");
+                    assert_eq!(m["eval_task"], "pick");
+                    open = None;
+                    ends += 1;
+                }
+                (Topic::Command, _) => assert!(open.is_some(), "a step outside an episode ({jobs} jobs)"),
+                _ => {}
+            }
+        }
+        assert_eq!(ends, results.len());
+        let analysis = capstan_agent::analysis::Analysis::of_files(&[path], &mut |_| {}).unwrap();
+        assert_eq!(analysis.evals["pick"].success.trials, results.len());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -637,17 +637,26 @@ struct OwnedStep {
     scripted: bool,
 }
 
+/// The message that opens an episode in a recording (its seed and scene are in the end message).
+fn episode_start(task: CapTask, index: usize) -> serde_json::Value {
+    serde_json::json!({"event": "start", "eval_task": task.name(), "index": index})
+}
+
 /// Writes one finished episode into the recording: its boundaries (the result, with the
-/// task, in the end message), every step, and every verdict with its ground truth.
-fn record_episode(recorder: &Mutex<Recorder>, task: CapTask, result: &EpisodeResult, steps: &[OwnedStep]) {
+/// task, in the end message), every step kept in `steps`, and every verdict with its ground
+/// truth. `started`: the start and the steps were recorded as they came.
+fn record_episode(
+    recorder: &Mutex<Recorder>,
+    task: CapTask,
+    result: &EpisodeResult,
+    steps: &[OwnedStep],
+    started: bool,
+) {
     let Ok(mut r) = recorder.lock() else { return };
-    r.start_trial();
-    r.log(
-        Topic::Episode,
-        0.0,
-        &serde_json::json!({"event": "start", "eval_task": task.name(), "index": result.index,
-                                                    "seed": result.seed, "distractors": result.distractors}),
-    );
+    if !started {
+        r.start_trial();
+        r.log(Topic::Episode, 0.0, &episode_start(task, result.index));
+    }
     for s in steps {
         r.log_step(&StepEvent {
             step: s.step,
@@ -701,7 +710,19 @@ pub fn run_eval_recorded(
                         break;
                     }
                     let mut steps = Vec::new();
-                    let r = if recorder.is_some() {
+                    // One worker: record the steps as they come (nothing to interleave with).
+                    let direct = recorder.filter(|_| config.jobs == 1);
+                    if let Some(Ok(mut rec)) = direct.map(Mutex::lock) {
+                        rec.start_trial();
+                        rec.log(Topic::Episode, 0.0, &episode_start(config.task, i));
+                    }
+                    let r = if let Some(rec) = direct {
+                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
+                            if let Ok(mut rec) = rec.lock() {
+                                rec.log_step(e);
+                            }
+                        })
+                    } else if recorder.is_some() {
                         run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
                             steps.push(OwnedStep {
                                 // Only what is recorded: no ground truth, no segmentation.
@@ -725,7 +746,7 @@ pub fn run_eval_recorded(
                         run_episode(i, config, cancel, &mut |_| {})
                     };
                     if let (Some(rec), Ok(result)) = (recorder, r.as_ref()) {
-                        record_episode(rec, config.task, result, &steps);
+                        record_episode(rec, config.task, result, &steps, direct.is_some());
                     }
                     // A cancelled episode is incomplete: leave it out rather than count it.
                     if cancel.is_cancelled() {

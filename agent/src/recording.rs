@@ -218,18 +218,19 @@ pub fn rgb_png(rgb: &RgbImage) -> Vec<u8> {
 /// Depth as a 16-bit PNG in millimetres (0 where there is no measurement).
 pub fn depth_png_mm(depth: &DepthImage) -> Vec<u8> {
     let mut mm = Vec::new();
-    depth_mm_be(depth, &mut mm);
+    depth_mm_be(depth.depth_m.as_slice(), &mut mm);
     png_bytes(depth.depth_m.width(), depth.depth_m.height(), png::ColorType::Grayscale, png::BitDepth::Sixteen, &mm)
 }
 
 /// Depth in millimetres as big-endian 16-bit samples (PNG's order), into `out`.
-fn depth_mm_be(depth: &DepthImage, out: &mut Vec<u8>) {
+fn depth_mm_be(depth_m: &[f32], out: &mut Vec<u8>) {
     out.clear();
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    out.extend(depth.depth_m.as_slice().iter().flat_map(|&z| {
+    out.reserve(depth_m.len() * 2);
+    for &z in depth_m {
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let v = if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 };
-        v.to_be_bytes()
-    }));
+        out.extend_from_slice(&v.to_be_bytes());
+    }
 }
 
 fn pose_json(parent: &str, child: &str, time_s: f64, pose: &Isometry3<f64>) -> Value {
@@ -243,9 +244,9 @@ fn pose_json(parent: &str, child: &str, time_s: f64, pose: &Isometry3<f64>) -> V
 enum Job {
     /// Write a JSON message.
     Json { topic: Topic, log_time: u64, publish_time: u64, message: Value },
-    /// Encode and write an image (8-bit RGB) and a depth map (16-bit millimetres, big-endian)
-    /// taken at `time_s`; the buffers go back to the recorder for the next frame.
-    Images { log_time: u64, publish_time: u64, time_s: f64, width: u32, height: u32, rgb: Vec<u8>, depth_mm: Vec<u8> },
+    /// Encode and write an image (8-bit RGB) and a depth map (metres) taken at `time_s`; the
+    /// buffers go back to the recorder for the next frame.
+    Images { log_time: u64, publish_time: u64, time_s: f64, width: u32, height: u32, rgb: Vec<u8>, depth_m: Vec<f32> },
     /// Close the chunk and write it through.
     Flush,
 }
@@ -253,7 +254,9 @@ enum Job {
 /// The recording thread's side: the MCAP writer.
 struct Sink {
     writer: Option<mcap::Writer<BufWriter<File>>>,
-    spare: std::sync::mpsc::SyncSender<Vec<u8>>,
+    spare: std::sync::mpsc::SyncSender<(Vec<u8>, Vec<f32>)>,
+    /// Depth in millimetres, big-endian, reused for every frame.
+    depth_mm: Vec<u8>,
     channels: HashMap<Topic, u16>,
     sequence: u32,
     path: PathBuf,
@@ -279,16 +282,17 @@ impl Sink {
     fn run(&mut self, job: Job) {
         match job {
             Job::Json { topic, log_time, publish_time, message } => self.write(topic, log_time, publish_time, &message),
-            Job::Images { log_time, publish_time, time_s, width, height, rgb, depth_mm } => {
+            Job::Images { log_time, publish_time, time_s, width, height, rgb, depth_m } => {
+                depth_mm_be(&depth_m, &mut self.depth_mm);
                 let b64 = |bytes: Vec<u8>| base64::Engine::encode(&base64::engine::general_purpose::STANDARD, bytes);
                 let image = |data: String| json!({"timestamp": stamp(time_s), "frame_id": "camera", "format": "png", "data": data});
                 let rgb_png = png_bytes(width, height, png::ColorType::Rgb, png::BitDepth::Eight, &rgb);
-                let depth_png = png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &depth_mm);
+                let depth_png =
+                    png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &self.depth_mm);
                 self.write(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
                 self.write(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
                 // Reusing frame buffers keeps the run from paying for fresh pages every step.
-                let _ = self.spare.try_send(rgb);
-                let _ = self.spare.try_send(depth_mm);
+                let _ = self.spare.try_send((rgb, depth_m));
             }
             Job::Flush => {
                 if let Some(w) = self.writer.as_mut()
@@ -331,7 +335,7 @@ const SPARE_BUFFERS: usize = 8;
 /// their own, so a run goes on while its recording is written.
 pub struct Recorder {
     jobs: Option<std::sync::mpsc::SyncSender<Job>>,
-    spare: std::sync::mpsc::Receiver<Vec<u8>>,
+    spare: std::sync::mpsc::Receiver<(Vec<u8>, Vec<f32>)>,
     thread: Option<std::thread::JoinHandle<std::result::Result<(), String>>>,
     messages: u64,
     path: PathBuf,
@@ -373,10 +377,11 @@ impl Recorder {
             .write_metadata(&mcap::records::Metadata { name: "capstan".into(), metadata: metadata.clone() })
             .map_err(mc)?;
         writer.flush().map_err(mc)?;
-        let (spare_tx, spare) = std::sync::mpsc::sync_channel::<Vec<u8>>(SPARE_BUFFERS);
+        let (spare_tx, spare) = std::sync::mpsc::sync_channel::<(Vec<u8>, Vec<f32>)>(SPARE_BUFFERS);
         let mut sink = Sink {
             writer: Some(writer),
             spare: spare_tx,
+            depth_mm: Vec::new(),
             channels,
             sequence: 0,
             path: path.to_path_buf(),
@@ -473,13 +478,13 @@ impl Recorder {
     pub fn log_observation(&mut self, obs: &Observation) {
         let t = obs.timestamp_s;
         let (log_time, publish_time) = self.times(t);
-        let mut rgb = self.spare.try_recv().unwrap_or_default();
+        let (mut rgb, mut depth_m) = self.spare.try_recv().unwrap_or_default();
         rgb.clear();
         rgb.extend_from_slice(obs.rgb.as_slice());
-        let mut depth_mm = self.spare.try_recv().unwrap_or_default();
-        depth_mm_be(&obs.depth, &mut depth_mm);
+        depth_m.clear();
+        depth_m.extend_from_slice(obs.depth.depth_m.as_slice());
         let (width, height) = (obs.rgb.width(), obs.rgb.height());
-        self.send(Job::Images { log_time, publish_time, time_s: t, width, height, rgb, depth_mm }, 2);
+        self.send(Job::Images { log_time, publish_time, time_s: t, width, height, rgb, depth_m }, 2);
         let k = &obs.intrinsics;
         self.log(
             Topic::Calibration,

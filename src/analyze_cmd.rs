@@ -85,8 +85,13 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
     let mut s = String::new();
     let episodes: usize = a.files.iter().map(|f| f.episodes).sum();
     let _ = writeln!(s, "{} file(s), {episodes} trial(s) and episode(s), read in {seconds:.2} s", a.files.len());
-    for f in a.files.iter().filter(|f| f.truncated.is_some()) {
-        let _ = writeln!(s, "  truncated: {} ({})", f.path.display(), f.truncated.as_deref().unwrap_or(""));
+    for f in &a.files {
+        if let Some(why) = &f.truncated {
+            let _ = writeln!(s, "  truncated: {} ({why})", f.path.display());
+        }
+        if let Some(why) = &f.error {
+            let _ = writeln!(s, "  unreadable, left out: {why}");
+        }
     }
     for (name, m) in &a.missions {
         let _ = writeln!(s, "\nmission {name}: overall {}", rate(&m.overall));

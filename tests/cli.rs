@@ -39,6 +39,10 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         (&["eval", "pick", "--jobs", "0"], "at least 1"),
         (&["eval", "pick", "--policy", "magic"], "magic"),
         (&["eval", "pick", "--episodes", "1", "--json", "/proc/no/such/dir/out.json"], "cannot"),
+        // A recording that cannot be created stops the run before it starts, saying where.
+        (&["mission", "coffee", "--trials", "1", "--record", "/proc/no/such/dir/run.mcap"], "recording: /proc/no/such"),
+        (&["eval", "pick", "--episodes", "1", "--record", "/proc/no/such/dir/run.mcap"], "recording: /proc/no/such"),
+        (&["analyze", "/proc/no/such/run.mcap"], "does not exist"),
     ];
     for (args, needle) in cases {
         let o = capstan(args);

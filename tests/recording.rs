@@ -66,6 +66,11 @@ fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chu
     // A file that is not MCAP is an error, not an empty recording.
     std::fs::write(dir.join("junk.mcap"), b"not an mcap file").unwrap();
     assert!(read_recording(&dir.join("junk.mcap"), &|_| true).is_err());
+    // In an analysis it is listed as unreadable and the rest is still analysed.
+    let with_junk =
+        capstan_agent::analysis::Analysis::of_files(&[dir.join("junk.mcap"), path.clone()], &mut |_| {}).unwrap();
+    assert!(with_junk.files[0].error.as_deref().is_some_and(|e| e.contains("not an MCAP file")));
+    assert_eq!(with_junk.missions["coffee"].overall.trials, 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -50,6 +50,8 @@ pub struct FileRead {
     pub episodes: usize,
     /// Why the file ends early, for a recording cut short.
     pub truncated: Option<String>,
+    /// Why nothing could be read from it (not MCAP, not an evaluation result, broken JSON).
+    pub error: Option<String>,
 }
 
 /// A mission's trials.
@@ -172,11 +174,18 @@ fn is_input(path: &Path) -> bool {
 }
 
 impl Analysis {
-    /// Reads every file, reporting each as it finishes through `progress`.
+    /// Reads every file, reporting each as it finishes through `progress`. A file that cannot
+    /// be read is listed with its error and the others are still analysed.
     pub fn of_files(files: &[PathBuf], progress: &mut dyn FnMut(&FileRead)) -> Result<Self> {
         let mut a = Analysis::default();
         for path in files {
-            let read = a.add_file(path)?;
+            let read = a.add_file(path).unwrap_or_else(|e| FileRead {
+                path: path.clone(),
+                kind: "unreadable",
+                episodes: 0,
+                truncated: None,
+                error: Some(e.to_string()),
+            });
             progress(&read);
             a.files.push(read);
         }
@@ -241,7 +250,7 @@ impl Analysis {
                 self.verifier.add(j);
             }
         }
-        FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None }
+        FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None, error: None }
     }
 
     fn add_recording(&mut self, path: &Path) -> Result<FileRead> {
@@ -319,7 +328,13 @@ impl Analysis {
                 _ => {}
             }
         }
-        Ok(FileRead { path: path.to_path_buf(), kind: "recording", episodes: trials, truncated: read.truncated })
+        Ok(FileRead {
+            path: path.to_path_buf(),
+            kind: "recording",
+            episodes: trials,
+            truncated: read.truncated,
+            error: None,
+        })
     }
 }
 

@@ -442,6 +442,22 @@ fn progress(total: usize, label: &str) -> ProgressBar {
     progress_bar(total, label, "episodes")
 }
 
+/// Opens a run's MCAP file for `--record FILE|DIR` (a timestamped file named after `what` in a
+/// folder), with the command line, the version and `details` in its metadata.
+pub(crate) fn start_recording(
+    record: &Path,
+    what: &str,
+    details: &[(&str, String)],
+) -> Result<capstan_agent::recording::Recorder> {
+    let path = capstan_agent::recording::recording_path(record, what);
+    let mut metadata = std::collections::BTreeMap::from([
+        ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
+        ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+    ]);
+    metadata.extend(details.iter().map(|(k, v)| ((*k).to_string(), v.clone())));
+    Ok(capstan_agent::recording::Recorder::create(&path, &metadata)?)
+}
+
 /// A progress bar over `total` items called `unit`.
 pub(crate) fn progress_bar(total: usize, label: &str, unit: &str) -> ProgressBar {
     let bar = ProgressBar::new(total as u64);
@@ -638,16 +654,11 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         }
     };
     let recorder = match &args.record {
-        Some(record) => {
-            let path = capstan_agent::recording::recording_path(record, &format!("eval-{}", config.task.name()));
-            let metadata = std::collections::BTreeMap::from([
-                ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
-                ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-                ("task".to_string(), config.task.name().to_string()),
-                ("seed".to_string(), config.seed.to_string()),
-            ]);
-            Some(std::sync::Mutex::new(capstan_agent::recording::Recorder::create(&path, &metadata)?))
-        }
+        Some(record) => Some(std::sync::Mutex::new(start_recording(
+            record,
+            &format!("eval-{}", config.task.name()),
+            &[("task", config.task.name().to_string()), ("seed", config.seed.to_string())],
+        )?)),
         None => None,
     };
     let (results, summary) = capstan_agent::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;

@@ -3,16 +3,15 @@
 
 use std::fs::File;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
 use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
-use capstan_agent::recording::{Recorder, recording_path};
 use clap::Args;
 
-use crate::cli::{VerifierArgs, cancel_on_ctrl_c, check_writable, parse_positive, write_json};
+use crate::cli::{VerifierArgs, cancel_on_ctrl_c, check_writable, parse_positive, start_recording, write_json};
 
 /// Options shared by `run` and `mission`.
 #[derive(Debug, Args)]
@@ -143,7 +142,20 @@ fn run_trials(
         None => None,
     };
     let config = args.config();
-    let mut recorder = if args.no_record { None } else { Some(start_recording(&args.record, mission, trials, args)?) };
+    let mut recorder = if args.no_record {
+        None
+    } else {
+        Some(start_recording(
+            &args.record,
+            &mission.name,
+            &[
+                ("mission", mission.name.clone()),
+                ("first_seed", args.seed.to_string()),
+                ("trials", trials.to_string()),
+                ("verifier", args.verifier.label()),
+            ],
+        )?)
+    };
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();
@@ -195,21 +207,6 @@ fn run_trials(
         });
     }
     Ok((reports, recorded))
-}
-
-/// Opens the run's MCAP file: `record` itself if it ends in `.mcap`, else a timestamped file in
-/// that folder.
-fn start_recording(record: &Path, mission: &MissionFile, trials: usize, args: &TrialArgs) -> Result<Recorder> {
-    let path = recording_path(record, &mission.name);
-    let metadata = std::collections::BTreeMap::from([
-        ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
-        ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-        ("mission".to_string(), mission.name.clone()),
-        ("first_seed".to_string(), args.seed.to_string()),
-        ("trials".to_string(), trials.to_string()),
-        ("verifier".to_string(), args.verifier.label()),
-    ]);
-    Ok(Recorder::create(&path, &metadata)?)
 }
 
 fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs) {

@@ -44,21 +44,21 @@ impl ContactPolicy for CloseNow {
     }
 }
 
+/// Runs a Pick with `policy` from the oracle's point on the scene's target.
+fn pick_pointed(
+    robot: &mut capstan_sim::SimRobot,
+    scene: &capstan_sim::PickScene,
+    policy: &mut dyn ContactPolicy,
+) -> capstan_skills::Result<capstan_skills::SkillReport> {
+    let first = robot.observe().unwrap();
+    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
+    run_cap_skill(robot, policy, first, pixel, &CapSkillConfig::pick(), &CancelToken::new(), &mut |_| {})
+}
+
 #[test]
 fn closing_far_from_the_object_lifts_nothing() {
     let (scene, mut robot) = pick_task(3, &PickSceneConfig::default(), SimParams::default()).unwrap();
-    let first = robot.observe().unwrap();
-    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
-    let report = run_cap_skill(
-        &mut robot,
-        &mut CloseNow,
-        first,
-        pixel,
-        &CapSkillConfig::pick(),
-        &CancelToken::new(),
-        &mut |_| {},
-    )
-    .unwrap();
+    let report = pick_pointed(&mut robot, &scene, &mut CloseNow).unwrap();
     assert_eq!(report.closed_at_step, Some(0));
     let facts = pick_facts(robot.world(), scene.target().id);
     assert!(facts.target_max_lift_m < 0.005, "the target rose {} m without being grasped", facts.target_max_lift_m);
@@ -145,18 +145,7 @@ fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
         let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
         let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
         let id = scene.target().id;
-        let first = robot.observe().unwrap();
-        let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
-        let mut expert = capstan_skills::PickExpert::new();
-        let _ = run_cap_skill(
-            &mut robot,
-            &mut expert,
-            first,
-            pixel,
-            &CapSkillConfig::pick(),
-            &CancelToken::new(),
-            &mut |_| {},
-        );
+        let _ = pick_pointed(&mut robot, &scene, &mut capstan_skills::PickExpert::new());
         let in_hand = |robot: &capstan_sim::SimRobot| {
             let w = robot.world();
             let o = w.object_states().into_iter().find(|o| o.id == id).unwrap();

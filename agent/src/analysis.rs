@@ -33,6 +33,11 @@ impl Rate {
         Self { successes, trials, ci95: wilson_interval(successes, trials) }
     }
 
+    /// Counts one more trial.
+    fn add(&mut self, success: bool) {
+        *self = Rate::new(self.successes + usize::from(success), self.trials + 1);
+    }
+
     /// Successes over trials (0 with no trials).
     pub fn fraction(&self) -> f64 {
         if self.trials == 0 { 0.0 } else { self.successes as f64 / self.trials as f64 }
@@ -78,6 +83,17 @@ pub struct SkillStats {
     pub sim_seconds: f64,
     /// Calls with a measured duration.
     pub timed_calls: usize,
+}
+
+impl SkillStats {
+    /// Counts one call: whether it worked, its attempts, and why not (if not).
+    fn add_call(&mut self, success: bool, attempts: usize, failure_mode: &str) {
+        self.success.add(success);
+        *self.attempts.entry(attempts).or_default() += 1;
+        if !success {
+            *self.failure_modes.entry(failure_mode.to_string()).or_default() += 1;
+        }
+    }
 }
 
 /// The verifier against ground truth.
@@ -227,30 +243,28 @@ impl Analysis {
     }
 
     fn add_eval_episodes(&mut self, path: &Path, task: &str, episodes: &[Value]) -> FileRead {
-        let stats = self.evals.entry(task.to_string()).or_default();
         for e in episodes {
-            let outcome = e["outcome"].as_str().unwrap_or("unknown").to_string();
-            let success = outcome == "success";
-            #[allow(clippy::cast_possible_truncation)]
-            let distractors = e["distractors"].as_u64().unwrap_or(0) as usize;
-            let d = stats.by_distractors.entry(distractors).or_default();
-            *d = Rate::new(d.successes + usize::from(success), d.trials + 1);
-            stats.success = Rate::new(stats.success.successes + usize::from(success), stats.success.trials + 1);
-            *stats.outcomes.entry(outcome.clone()).or_default() += 1;
-            #[allow(clippy::cast_possible_truncation)]
-            let attempts = e["attempts"].as_u64().unwrap_or(1) as usize;
-            *stats.attempts.entry(attempts).or_default() += 1;
-            let skill = self.skills.entry(task.to_string()).or_default();
-            skill.success = Rate::new(skill.success.successes + usize::from(success), skill.success.trials + 1);
-            *skill.attempts.entry(attempts).or_default() += 1;
-            if !success {
-                *skill.failure_modes.entry(outcome).or_default() += 1;
-            }
+            self.add_eval_episode(task, e);
             for j in e["judgements"].as_array().into_iter().flatten() {
                 self.verifier.add(j);
             }
         }
         FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None, error: None }
+    }
+
+    /// Counts one evaluation episode (its verdicts are counted by the caller).
+    fn add_eval_episode(&mut self, task: &str, e: &Value) {
+        let outcome = e["outcome"].as_str().unwrap_or("unknown");
+        let success = outcome == "success";
+        #[allow(clippy::cast_possible_truncation)]
+        let (distractors, attempts) =
+            (e["distractors"].as_u64().unwrap_or(0) as usize, e["attempts"].as_u64().unwrap_or(1) as usize);
+        let stats = self.evals.entry(task.to_string()).or_default();
+        stats.by_distractors.entry(distractors).or_default().add(success);
+        stats.success.add(success);
+        *stats.outcomes.entry(outcome.to_string()).or_default() += 1;
+        *stats.attempts.entry(attempts).or_default() += 1;
+        self.skills.entry(task.to_string()).or_default().add_call(success, attempts, outcome);
     }
 
     fn add_recording(&mut self, path: &Path) -> Result<FileRead> {
@@ -264,7 +278,7 @@ impl Analysis {
         let mut trials = 0;
         let mut mission = String::from("request");
         let mut call_started_ns = None;
-        // Stages of the trial being read, and whether its end was seen.
+        // Stages of the trial being read: name, and whether it was reached.
         let mut stages: Vec<(String, bool)> = Vec::new();
         for (topic, time_ns, m) in &read.messages {
             match topic {
@@ -280,17 +294,14 @@ impl Analysis {
                 }
                 Topic::Episode if m["event"] == "end" && m["eval_task"].is_string() => {
                     trials += 1;
-                    let task = m["eval_task"].as_str().unwrap_or("eval").to_string();
-                    // The episode's verdicts are counted from the episode itself.
-                    let mut episode = m.clone();
-                    episode["judgements"] = Value::Array(Vec::new());
-                    self.add_eval_episodes(path, &task, &[episode]);
+                    // Its verdicts are counted from their own channel.
+                    self.add_eval_episode(m["eval_task"].as_str().unwrap_or("eval"), m);
                 }
                 Topic::Episode if m["event"] == "end" => {
                     trials += 1;
                     let stats = self.missions.entry(mission.clone()).or_default();
                     let success = m["success"].as_bool().unwrap_or(false);
-                    stats.overall = Rate::new(stats.overall.successes + usize::from(success), stats.overall.trials + 1);
+                    stats.overall.add(success);
                     if !success && m["failed_from_false_positive"].as_bool().unwrap_or(false) {
                         stats.failed_after_false_positive += 1;
                     }
@@ -298,23 +309,16 @@ impl Analysis {
                         if stats.stages.len() <= i {
                             stats.stages.push((name.clone(), Rate::default()));
                         }
-                        let r = &mut stats.stages[i].1;
-                        *r = Rate::new(r.successes + usize::from(*reached), r.trials + 1);
+                        stats.stages[i].1.add(*reached);
                     }
                 }
                 Topic::ToolCall => call_started_ns = Some(*time_ns),
                 Topic::ToolResult => {
-                    let tool = m["tool"].as_str().unwrap_or("?").to_string();
-                    let skill = self.skills.entry(tool).or_default();
-                    let success = m["success"].as_bool().unwrap_or(false);
-                    skill.success = Rate::new(skill.success.successes + usize::from(success), skill.success.trials + 1);
+                    let skill = self.skills.entry(m["tool"].as_str().unwrap_or("?").to_string()).or_default();
                     #[allow(clippy::cast_possible_truncation)]
                     let attempts = m["attempts"].as_u64().unwrap_or(0) as usize;
-                    *skill.attempts.entry(attempts).or_default() += 1;
-                    if !success {
-                        let reason = m["reason"].as_str().unwrap_or("unknown").to_string();
-                        *skill.failure_modes.entry(reason).or_default() += 1;
-                    }
+                    let reason = m["reason"].as_str().unwrap_or("unknown");
+                    skill.add_call(m["success"].as_bool().unwrap_or(false), attempts, reason);
                     if let Some(start) = call_started_ns.take() {
                         skill.sim_seconds += time_ns.saturating_sub(start) as f64 / 1e9;
                         skill.timed_calls += 1;

@@ -220,14 +220,14 @@ pub fn run_episode(
             PlannerStep::Finished { success, summary } => {
                 executor.record(
                     Topic::Planner,
-                    &serde_json::json!({"planner": planner.name(), "finished": true, "success": success, "summary": summary}),
+                    serde_json::json!({"planner": planner.name(), "finished": true, "success": success, "summary": summary}),
                 );
                 break (EpisodeEnd::Finished, Some(success), summary);
             }
             PlannerStep::Call(call) => {
                 let raw = serde_json::json!({"tool": call.tool, "arguments": call.arguments, "index": calls.len()});
-                executor.record(Topic::Planner, &serde_json::json!({"planner": planner.name(), "call": raw}));
-                executor.record(Topic::ToolCall, &raw);
+                executor.record(Topic::Planner, serde_json::json!({"planner": planner.name(), "call": raw.clone()}));
+                executor.record(Topic::ToolCall, raw);
                 let result = executor.execute_raw(&call.tool, &call.arguments);
                 executor.record_result(&result);
                 after_call(executor, &result);

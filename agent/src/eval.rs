@@ -655,7 +655,7 @@ fn record_episode(
     let Ok(mut r) = recorder.lock() else { return };
     if !started {
         r.start_trial();
-        r.log(Topic::Episode, 0.0, &episode_start(task, result.index));
+        r.log(Topic::Episode, 0.0, episode_start(task, result.index));
     }
     for s in steps {
         r.log_step(&StepEvent {
@@ -673,14 +673,14 @@ fn record_episode(
         r.log(
             Topic::Verdict,
             end_s,
-            &serde_json::json!({"tool": task.name(), "attempt": attempt + 1, "judgement": j,
+            serde_json::json!({"tool": task.name(), "attempt": attempt + 1, "judgement": j,
                                                           "wrong": j.is_wrong()}),
         );
     }
     let mut end = serde_json::to_value(result).unwrap_or_default();
     end["event"] = "end".into();
     end["eval_task"] = task.name().into();
-    r.log(Topic::Episode, end_s, &end);
+    r.log(Topic::Episode, end_s, end);
     r.flush();
 }
 
@@ -714,7 +714,7 @@ pub fn run_eval_recorded(
                     let direct = recorder.filter(|_| config.jobs == 1);
                     if let Some(Ok(mut rec)) = direct.map(Mutex::lock) {
                         rec.start_trial();
-                        rec.log(Topic::Episode, 0.0, &episode_start(config.task, i));
+                        rec.log(Topic::Episode, 0.0, episode_start(config.task, i));
                     }
                     let r = if let Some(rec) = direct {
                         run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {

@@ -280,7 +280,7 @@ impl Executor {
     }
 
     /// Records a message at the simulator's current time, if recording.
-    pub fn record(&mut self, topic: Topic, message: &serde_json::Value) {
+    pub fn record(&mut self, topic: Topic, message: serde_json::Value) {
         let t = self.robot.world().time_s();
         if let Some(r) = self.recorder.as_mut() {
             r.log(topic, t, message);
@@ -295,11 +295,11 @@ impl Executor {
         if self.recorder.is_none() {
             return;
         }
-        self.record(Topic::ToolResult, &serde_json::to_value(result).unwrap_or_default());
+        self.record(Topic::ToolResult, serde_json::to_value(result).unwrap_or_default());
         for (attempt, j) in result.judgements.iter().enumerate() {
             self.record(
                 Topic::Verdict,
-                &serde_json::json!({"tool": result.tool, "arguments": result.arguments, "attempt": attempt + 1,
+                serde_json::json!({"tool": result.tool, "arguments": result.arguments, "attempt": attempt + 1,
                                     "judgement": j, "wrong": j.is_wrong()}),
             );
         }
@@ -321,7 +321,7 @@ impl Executor {
             .collect();
         let truth = serde_json::json!({"after_call": result.tool, "objects": objects, "parts": parts,
                                        "holding": self.holding});
-        self.record(Topic::GroundTruth, &truth);
+        self.record(Topic::GroundTruth, truth);
         let t = self.robot.world().time_s();
         if let Ok(base) = self.robot.world_from_base()
             && let Some(r) = self.recorder.as_mut()

@@ -327,7 +327,7 @@ pub fn run_trial(
         executor.set_recorder(Some(r));
         executor.record(
             Topic::Episode,
-            &serde_json::json!({"event": "start", "mission": mission.name, "seed": seed, "request": mission.request,
+            serde_json::json!({"event": "start", "mission": mission.name, "seed": seed, "request": mission.request,
                                 "scene": mission.scene, "robot": mission.robot, "planner": planner.name()}),
         );
     }
@@ -360,11 +360,11 @@ pub fn run_trial(
     let report =
         TrialReport { seed, stages, episode, success, false_positives, false_negatives, failed_from_false_positive };
     for (i, stage) in report.stages.iter().enumerate() {
-        executor.record(Topic::Stage, &serde_json::json!({"seed": seed, "index": i, "stage": stage}));
+        executor.record(Topic::Stage, serde_json::json!({"seed": seed, "index": i, "stage": stage}));
     }
     executor.record(
         Topic::Episode,
-        &serde_json::json!({"event": "end", "mission": mission.name, "seed": seed, "end": report.episode.end,
+        serde_json::json!({"event": "end", "mission": mission.name, "seed": seed, "end": report.episode.end,
                             "success": report.success, "calls": report.episode.calls.len(),
                             "false_positives": report.false_positives, "false_negatives": report.false_negatives,
                             "failed_from_false_positive": report.failed_from_false_positive,

@@ -21,7 +21,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use capstan_robots::{DepthImage, Observation, RgbImage};
+use capstan_robots::{DepthImage, Observation};
 use capstan_skills::StepEvent;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
@@ -208,11 +208,6 @@ pub fn png_bytes(width: u32, height: u32, color: png::ColorType, depth: png::Bit
         }
     }
     out
-}
-
-/// An RGB image as PNG.
-pub fn rgb_png(rgb: &RgbImage) -> Vec<u8> {
-    png_bytes(rgb.width(), rgb.height(), png::ColorType::Rgb, png::BitDepth::Eight, rgb.as_slice())
 }
 
 /// Depth as a 16-bit PNG in millimetres (0 where there is no measurement).
@@ -444,9 +439,9 @@ impl Recorder {
     }
 
     /// Writes one message; `time_s` is simulator time within the current trial.
-    pub fn log(&mut self, topic: Topic, time_s: f64, message: &Value) {
+    pub fn log(&mut self, topic: Topic, time_s: f64, message: Value) {
         let (log_time, publish_time) = self.times(time_s);
-        self.send(Job::Json { topic, log_time, publish_time, message: message.clone() }, 1);
+        self.send(Job::Json { topic, log_time, publish_time, message }, 1);
     }
 
     /// Records one skill step: the image, depth and calibration it acted on, the camera pose,
@@ -459,7 +454,7 @@ impl Recorder {
         self.log(
             Topic::Anchor,
             t,
-            &json!({"timestamp": stamp(t), "frame_id": "camera", "point_m": {"x": a.x, "y": a.y, "z": a.z},
+            json!({"timestamp": stamp(t), "frame_id": "camera", "point_m": {"x": a.x, "y": a.y, "z": a.z},
                     "pixel": event.anchor_pixel.map(|p| json!({"u": p.u, "v": p.v})),
                     "frozen": event.anchor_frozen, "step": event.step}),
         );
@@ -468,7 +463,7 @@ impl Recorder {
         self.log(
             Topic::Command,
             t,
-            &json!({"timestamp": stamp(t), "frame_id": "camera", "translation_m": {"x": d.x, "y": d.y, "z": d.z},
+            json!({"timestamp": stamp(t), "frame_id": "camera", "translation_m": {"x": d.x, "y": d.y, "z": d.z},
                     "rotation_xyzw": [q.i, q.j, q.k, q.w], "gripper": event.command.gripper,
                     "scripted": event.scripted, "step": event.step}),
         );
@@ -489,24 +484,24 @@ impl Recorder {
         self.log(
             Topic::Calibration,
             t,
-            &json!({"timestamp": stamp(t), "frame_id": "camera", "width": k.width, "height": k.height,
+            json!({"timestamp": stamp(t), "frame_id": "camera", "width": k.width, "height": k.height,
                     "distortion_model": "", "D": [],
                     "K": [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
                     "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                     "P": [k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0]}),
         );
         self.log_camera(t, &obs.world_from_camera);
-        self.log(Topic::Gripper, t, &json!({"timestamp": stamp(t), "aperture": obs.gripper_aperture}));
+        self.log(Topic::Gripper, t, json!({"timestamp": stamp(t), "aperture": obs.gripper_aperture}));
     }
 
     /// Records the camera pose.
     pub fn log_camera(&mut self, time_s: f64, world_from_camera: &Isometry3<f64>) {
-        self.log(Topic::Transform, time_s, &pose_json("world", "camera", time_s, world_from_camera));
+        self.log(Topic::Transform, time_s, pose_json("world", "camera", time_s, world_from_camera));
     }
 
     /// Records the base pose.
     pub fn log_base(&mut self, time_s: f64, world_from_base: &Isometry3<f64>) {
-        self.log(Topic::Transform, time_s, &pose_json("world", "base", time_s, world_from_base));
+        self.log(Topic::Transform, time_s, pose_json("world", "base", time_s, world_from_base));
     }
 
     /// Closes the current chunk and writes it through to the file (once the recording thread
@@ -519,7 +514,7 @@ impl Recorder {
     /// the index, and closes the file.
     pub fn finish(mut self, summary: &Value) -> Result<PathBuf> {
         let t = self.last_time_s - self.time_offset_s;
-        self.log(Topic::Summary, t, summary);
+        self.log(Topic::Summary, t, summary.clone());
         self.close().map_err(AgentError::Recording)?;
         Ok(self.path.clone())
     }

@@ -1,5 +1,5 @@
 //! `capstan analyze`: retry and verifier analytics over recordings and evaluation results, as
-//! text, JSON, SVG charts and a self-contained HTML report.
+//! text, JSON, SVG and PNG charts and a self-contained HTML report.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 use capstan_agent::analysis::{Analysis, Rate, collect_inputs};
 use clap::Args;
 
+use crate::chart::{Bar, BarChart, escape};
 use crate::cli::{check_writable, write_json};
 
 /// `capstan analyze`.
@@ -28,6 +29,9 @@ pub(crate) struct AnalyzeArgs {
     /// Write each chart as an SVG file into this folder.
     #[arg(long, value_name = "DIR")]
     svg: Option<PathBuf>,
+    /// Write each chart as a PNG image into this folder.
+    #[arg(long, value_name = "DIR")]
+    png: Option<PathBuf>,
 }
 
 /// Runs `capstan analyze`.
@@ -46,13 +50,17 @@ pub(crate) fn analyze(args: &AnalyzeArgs) -> Result<ExitCode> {
     let seconds = started.elapsed().as_secs_f64();
     say(&text_report(&analysis, seconds));
     let charts = charts(&analysis);
-    if let Some(dir) = &args.svg {
+    type Render = fn(&BarChart) -> Vec<u8>;
+    let formats: [(&Option<PathBuf>, &str, Render); 2] =
+        [(&args.svg, "svg", |c| c.svg().into_bytes()), (&args.png, "png", BarChart::png)];
+    for (dir, ext, render) in formats {
+        let Some(dir) = dir else { continue };
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-        for (name, svg) in &charts {
-            let path = dir.join(format!("{name}.svg"));
-            std::fs::write(&path, svg).with_context(|| format!("cannot write {}", path.display()))?;
+        for (name, chart) in &charts {
+            let path = dir.join(format!("{name}.{ext}"));
+            std::fs::write(&path, render(chart)).with_context(|| format!("cannot write {}", path.display()))?;
         }
-        say(&format!("charts: {} SVG file(s) in {}\n", charts.len(), dir.display()));
+        say(&format!("charts: {} {} file(s) in {}\n", charts.len(), ext.to_uppercase(), dir.display()));
     }
     if let Some(p) = &args.json {
         write_json(p, &serde_json::json!({"analysis": analysis, "seconds": seconds}))?;
@@ -142,38 +150,19 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
 }
 
 /// A horizontal bar chart, one bar per (label, fraction, annotation).
-fn bar_chart(title: &str, bars: &[(String, f64, String)]) -> String {
-    let (row, left, width) = (26.0, 190.0, 360.0);
-    let height = 40.0 + row * bars.len() as f64;
-    let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"640\" height=\"{height}\" font-family=\"sans-serif\" font-size=\"12\">\
-         <text x=\"8\" y=\"18\" font-weight=\"bold\">{}</text>",
-        escape(title)
-    );
-    for (i, (label, fraction, note)) in bars.iter().enumerate() {
-        let y = 30.0 + row * i as f64;
-        let w = width * fraction.clamp(0.0, 1.0);
-        let _ = write!(
-            s,
-            "<text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>\
-             <rect x=\"{left}\" y=\"{y}\" width=\"{width}\" height=\"18\" fill=\"#eee\"/>\
-             <rect x=\"{left}\" y=\"{y}\" width=\"{w:.1}\" height=\"18\" fill=\"#3b7dd8\"/>\
-             <text x=\"{}\" y=\"{}\">{}</text>",
-            left - 6.0,
-            y + 13.0,
-            escape(label),
-            left + width + 6.0,
-            y + 13.0,
-            escape(note)
-        );
+fn bar_chart(title: &str, bars: &[(String, f64, String)]) -> BarChart {
+    BarChart {
+        title: title.to_string(),
+        bars: bars
+            .iter()
+            .map(|(label, fraction, note)| Bar { label: label.clone(), fraction: *fraction, note: note.clone() })
+            .collect(),
     }
-    s.push_str("</svg>");
-    s
 }
 
 /// The charts, by file name: stage success per mission, attempts per skill, success against
 /// distractors per evaluated task, and the verifier's confusion matrix.
-fn charts(a: &Analysis) -> Vec<(String, String)> {
+fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
     let mut out = Vec::new();
     let bar = |label: &str, r: &Rate| (label.to_string(), r.fraction(), format!("{}/{}", r.successes, r.trials));
     for (name, m) in &a.missions {
@@ -206,19 +195,15 @@ fn charts(a: &Analysis) -> Vec<(String, String)> {
     out
 }
 
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-fn write_html(path: &Path, a: &Analysis, charts: &[(String, String)], seconds: f64) -> Result<()> {
+fn write_html(path: &Path, a: &Analysis, charts: &[(String, BarChart)], seconds: f64) -> Result<()> {
     let mut html = String::from(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>capstan analysis</title>\
          <style>body{font-family:sans-serif;max-width:960px;margin:2em auto}pre{background:#f6f6f6;padding:1em}</style>\
          </head><body><h1>capstan analysis</h1>",
     );
     let _ = write!(html, "<pre>{}</pre>", escape(&text_report(a, seconds)));
-    for (name, svg) in charts {
-        let _ = write!(html, "<h3>{}</h3>{svg}", escape(name));
+    for (name, chart) in charts {
+        let _ = write!(html, "<h3>{}</h3>{}", escape(name), chart.svg());
     }
     html.push_str("</body></html>\n");
     std::fs::write(path, html).with_context(|| format!("cannot write {}", path.display()))

@@ -39,6 +39,10 @@ enum Command {
     /// attempts per skill, the verifier's mistakes against ground truth, failure modes, success
     /// against distractors; as text, JSON, SVG charts and an HTML report.
     Analyze(crate::analyze_cmd::AnalyzeArgs),
+    /// Label recorded demonstrations with hindsight contact anchors (contact frame, anchor
+    /// propagated back with the camera poses, static-frame filter, mirroring) into a dataset;
+    /// reports the label error where the simulator's true contact was recorded.
+    Label(crate::label_cmd::LabelArgs),
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
     Eval(EvalArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
@@ -347,6 +351,8 @@ struct EvalArgs {
     /// ground truth, results) as MCAP into FILE (ending in .mcap) or a timestamped file in DIR.
     #[arg(long, value_name = "FILE|DIR")]
     record: Option<PathBuf>,
+    #[command(flatten)]
+    live: LiveViewArgs,
 }
 
 #[derive(Debug, Args)]
@@ -442,20 +448,95 @@ fn progress(total: usize, label: &str) -> ProgressBar {
     progress_bar(total, label, "episodes")
 }
 
-/// Opens a run's MCAP file for `--record FILE|DIR` (a timestamped file named after `what` in a
-/// folder), with the command line, the version and `details` in its metadata.
+/// The live view of a run: `--rerun [spawn|URL]` and `--rrd FILE`.
+#[derive(Debug, Clone, Default, Args)]
+pub(crate) struct LiveViewArgs {
+    /// Stream the run to a rerun viewer as it happens: `spawn` (what a bare --rerun means:
+    /// starts `rerun` from PATH, or uses the viewer already on port 9876) or a viewer's URL
+    /// (rerun+http://HOST:PORT/proxy). Camera images, depth, the anchor in 3D, gripper and
+    /// camera poses, the scene's objects and the tool calls as a text log.
+    #[arg(long, value_name = "spawn|URL", num_args = 0..=1, default_missing_value = "spawn")]
+    rerun: Option<String>,
+    /// Save the same live view as a rerun recording (.rrd), to open later with `rerun FILE`.
+    #[arg(long, value_name = "FILE")]
+    rrd: Option<PathBuf>,
+}
+
+impl LiveViewArgs {
+    fn wanted(&self) -> bool {
+        self.rerun.is_some() || self.rrd.is_some()
+    }
+}
+
+/// Opens a run's recording: an MCAP file for `--record FILE|DIR` (a timestamped file named
+/// after `what` in a folder, with the command line, the version and `details` in its
+/// metadata) and the live view asked for. `None` when neither is wanted.
 pub(crate) fn start_recording(
-    record: &Path,
+    record: Option<&Path>,
     what: &str,
     details: &[(&str, String)],
-) -> Result<capstan_agent::recording::Recorder> {
-    let path = capstan_agent::recording::recording_path(record, what);
-    let mut metadata = std::collections::BTreeMap::from([
-        ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
-        ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
-    ]);
-    metadata.extend(details.iter().map(|(k, v)| ((*k).to_string(), v.clone())));
-    Ok(capstan_agent::recording::Recorder::create(&path, &metadata)?)
+    live: &LiveViewArgs,
+) -> Result<Option<capstan_agent::recording::Recorder>> {
+    let mut recorder = match record {
+        Some(record) => {
+            let path = capstan_agent::recording::recording_path(record, what);
+            let mut metadata = std::collections::BTreeMap::from([
+                ("command".to_string(), std::env::args().collect::<Vec<_>>().join(" ")),
+                ("version".to_string(), env!("CARGO_PKG_VERSION").to_string()),
+            ]);
+            metadata.extend(details.iter().map(|(k, v)| ((*k).to_string(), v.clone())));
+            capstan_agent::recording::Recorder::create(&path, &metadata)?
+        }
+        None if live.wanted() => capstan_agent::recording::Recorder::live_only()?,
+        None => return Ok(None),
+    };
+    if live.wanted() {
+        recorder.add_tap(open_live_view(what, live)?);
+    }
+    Ok(Some(recorder))
+}
+
+#[cfg(feature = "rerun")]
+fn open_live_view(what: &str, live: &LiveViewArgs) -> Result<Box<dyn capstan_agent::recording::RecordingTap>> {
+    use capstan_agent::live_view::{RerunView, Viewer};
+    let viewer = live.rerun.as_deref().map(Viewer::parse).transpose()?;
+    Ok(Box::new(RerunView::open(what, viewer.as_ref(), live.rrd.as_deref())?))
+}
+
+#[cfg(not(feature = "rerun"))]
+fn open_live_view(_what: &str, _live: &LiveViewArgs) -> Result<Box<dyn capstan_agent::recording::RecordingTap>> {
+    anyhow::bail!(
+        "this capstan was built without the rerun live view; build it with `--features rerun` \
+         (on by default) to use --rerun and --rrd"
+    )
+}
+
+/// What finishing a recording says: where it went, or a warning that it is incomplete.
+pub(crate) type RecordingOutcome = std::result::Result<String, String>;
+
+/// Finishes a run's recording.
+pub(crate) fn finish_recording(
+    recorder: capstan_agent::recording::Recorder,
+    summary: &serde_json::Value,
+    live: &LiveViewArgs,
+) -> RecordingOutcome {
+    match recorder.finish(summary) {
+        Ok(path) => {
+            let mut lines: Vec<String> = path.iter().map(|p| format!("recorded: {}", p.display())).collect();
+            lines.extend(live.rrd.iter().map(|p| format!("rerun recording: {}", p.display())));
+            Ok(lines.join("\n"))
+        }
+        Err(e) => Err(format!("warning: the recording is incomplete: {e}")),
+    }
+}
+
+/// Prints what [`finish_recording`] said: where things went on stdout, a warning on stderr.
+pub(crate) fn report_recording(finished: &RecordingOutcome) {
+    match finished {
+        Ok(lines) if !lines.is_empty() => println!("{lines}"),
+        Ok(_) => {}
+        Err(warning) => eprintln!("{warning}"),
+    }
 }
 
 /// A progress bar over `total` items called `unit`.
@@ -551,6 +632,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Run(args) => crate::mission_cmd::run(&args),
         Command::Mission(args) => crate::mission_cmd::mission(&args),
         Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
+        Command::Label(args) => crate::label_cmd::label(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
     }
 }
@@ -653,23 +735,19 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
             let _ = writeln!(f, "{line}").and_then(|()| f.flush());
         }
     };
-    let recorder = match &args.record {
-        Some(record) => Some(std::sync::Mutex::new(start_recording(
-            record,
-            &format!("eval-{}", config.task.name()),
-            &[("task", config.task.name().to_string()), ("seed", config.seed.to_string())],
-        )?)),
-        None => None,
-    };
+    let recorder = start_recording(
+        args.record.as_deref(),
+        &format!("eval-{}", config.task.name()),
+        &[("task", config.task.name().to_string()), ("seed", config.seed.to_string())],
+        &args.live,
+    )?
+    .map(std::sync::Mutex::new);
     let (results, summary) = capstan_agent::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
     bar.finish_and_clear();
     print_summary(&summary);
     if let Some(r) = recorder {
         let r = r.into_inner().map_err(|_| anyhow::anyhow!("the recording was poisoned"))?;
-        match r.finish(&serde_json::to_value(&summary)?) {
-            Ok(path) => println!("recorded: {}", path.display()),
-            Err(e) => eprintln!("warning: the recording is incomplete: {e}"),
-        }
+        report_recording(&finish_recording(r, &serde_json::to_value(&summary)?, &args.live));
     }
     if let Some(p) = &args.json {
         let mut value = serde_json::to_value(&summary)?;

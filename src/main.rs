@@ -1,9 +1,11 @@
 //! The capstan command line.
 
 mod analyze_cmd;
+mod chart;
 mod cli;
 mod demo;
 mod images;
+mod label_cmd;
 mod mission_cmd;
 mod robots_cmd;
 

@@ -11,7 +11,10 @@ use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
 use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
 use clap::Args;
 
-use crate::cli::{VerifierArgs, cancel_on_ctrl_c, check_writable, parse_positive, start_recording, write_json};
+use crate::cli::{
+    LiveViewArgs, RecordingOutcome, VerifierArgs, cancel_on_ctrl_c, check_writable, finish_recording, parse_positive,
+    report_recording, start_recording, write_json,
+};
 
 /// Options shared by `run` and `mission`.
 #[derive(Debug, Args)]
@@ -36,6 +39,8 @@ pub(crate) struct TrialArgs {
     /// Do not record.
     #[arg(long)]
     no_record: bool,
+    #[command(flatten)]
+    live: LiveViewArgs,
 }
 
 /// `capstan run`.
@@ -108,9 +113,9 @@ pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
     finish(&reports, args.trials, recorded)
 }
 
-fn finish(reports: &[TrialReport], asked: usize, recorded: Option<String>) -> Result<ExitCode> {
-    if let Some(line) = recorded {
-        println!("{line}");
+fn finish(reports: &[TrialReport], asked: usize, recorded: Option<RecordingOutcome>) -> Result<ExitCode> {
+    if let Some(r) = &recorded {
+        report_recording(r);
     }
     Ok(if reports.len() < asked { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
@@ -132,7 +137,7 @@ fn run_trials(
     trials: usize,
     args: &TrialArgs,
     show_calls: bool,
-) -> Result<(Vec<TrialReport>, Option<String>)> {
+) -> Result<(Vec<TrialReport>, Option<RecordingOutcome>)> {
     let mut jsonl = match &args.json {
         Some(p) => {
             check_writable(p)?;
@@ -142,20 +147,17 @@ fn run_trials(
         None => None,
     };
     let config = args.config();
-    let mut recorder = if args.no_record {
-        None
-    } else {
-        Some(start_recording(
-            &args.record,
-            &mission.name,
-            &[
-                ("mission", mission.name.clone()),
-                ("first_seed", args.seed.to_string()),
-                ("trials", trials.to_string()),
-                ("verifier", args.verifier.label()),
-            ],
-        )?)
-    };
+    let mut recorder = start_recording(
+        (!args.no_record).then_some(args.record.as_path()),
+        &mission.name,
+        &[
+            ("mission", mission.name.clone()),
+            ("first_seed", args.seed.to_string()),
+            ("trials", trials.to_string()),
+            ("verifier", args.verifier.label()),
+        ],
+        &args.live,
+    )?;
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();
@@ -201,10 +203,7 @@ fn run_trials(
             "false_positives": reports.iter().map(|r| r.false_positives).sum::<usize>(),
             "false_negatives": reports.iter().map(|r| r.false_negatives).sum::<usize>(),
         });
-        recorded = Some(match r.finish(&summary) {
-            Ok(path) => format!("recorded: {}", path.display()),
-            Err(e) => format!("warning: the recording is incomplete: {e}"),
-        });
+        recorded = Some(finish_recording(r, &summary, &args.live));
     }
     Ok((reports, recorded))
 }

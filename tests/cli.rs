@@ -190,14 +190,17 @@ fn analyze_reports_an_evaluation_once_with_html_and_json() {
     let eval = dir.join("pick.json");
     let o = capstan(&["eval", "pick", "--episodes", "6", "--json", &eval.to_string_lossy()]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let (html, json) = (dir.join("report.html"), dir.join("report.json"));
+    let (html, json, png) = (dir.join("report.html"), dir.join("report.json"), dir.join("png"));
     let o = capstan(&[
         "analyze",
-        &dir.to_string_lossy(),
+        &eval.to_string_lossy(),
+        &eval.with_extension("episodes.jsonl").to_string_lossy(),
         "--html",
         &html.to_string_lossy(),
         "--json",
         &json.to_string_lossy(),
+        "--png",
+        &png.to_string_lossy(),
     ]);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}{}", stderr(&o));
@@ -207,9 +210,64 @@ fn analyze_reports_an_evaluation_once_with_html_and_json() {
     assert!(out.contains("eval pick") && out.contains("verifier vs ground truth"), "{out}");
     let page = std::fs::read_to_string(&html).unwrap();
     assert!(page.contains("<svg") && page.contains("success by distractors"));
+    let chart = std::fs::read(png.join("eval-pick-distractors.png")).unwrap();
+    assert!(chart.starts_with(b"\x89PNG"));
     // Nothing to analyse, or a file that is not a result, is a clear error.
     let o = capstan(&["analyze", "/no/such/dir"]);
     assert!(!o.status.success() && stderr(&o).contains("does not exist"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn label_turns_recorded_expert_demonstrations_into_a_dataset() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-label-{}", std::process::id()));
+    let (demos, dataset) = (dir.join("demos.mcap"), dir.join("dataset"));
+    let o = capstan(&["eval", "open", "--policy", "expert", "--episodes", "3", "--record", &demos.to_string_lossy()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = capstan(&["label", &demos.to_string_lossy(), &dataset.to_string_lossy(), "--mirror"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("open: 3 demonstrations, 3 labelled (+3 mirrored)"), "{out}");
+    assert!(out.contains("label error at contact"), "{out}");
+    assert!(dataset.join("dataset.json").exists() && dataset.join("episodes.jsonl").exists());
+    // A second run does not overwrite the dataset unless asked; no recordings is an error.
+    let o = capstan(&["label", &demos.to_string_lossy(), &dataset.to_string_lossy()]);
+    assert!(!o.status.success() && stderr(&o).contains("--overwrite"), "{}", stderr(&o));
+    let o = capstan(&["label", &dir.join("dataset").to_string_lossy(), &dir.join("other").to_string_lossy()]);
+    assert!(!o.status.success() && stderr(&o).contains("no recordings"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[cfg(feature = "rerun")]
+#[test]
+fn a_run_saves_its_live_view_as_rrd_and_survives_a_missing_viewer() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-rrd-{}", std::process::id()));
+    let rrd = dir.join("coffee.rrd");
+    let o = capstan(&["mission", "coffee", "--trials", "1", "--no-record", "--rrd", &rrd.to_string_lossy()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains(&format!("rerun recording: {}", rrd.display())), "{out}");
+    let bytes = std::fs::read(&rrd).unwrap();
+    assert!(bytes.starts_with(b"RRF2") && bytes.len() > 100_000, "{} bytes", bytes.len());
+    // No viewer listening: a clear error before the run starts.
+    let free_port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let url = format!("rerun+http://127.0.0.1:{free_port}/proxy");
+    let o = capstan(&["mission", "coffee", "--trials", "1", "--no-record", "--rerun", &url]);
+    assert!(!o.status.success() && stderr(&o).contains("no viewer is listening"), "{}", stderr(&o));
+    // Something that accepts connections but is no viewer (a viewer that died): the run
+    // completes and says the live view is incomplete.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("rerun+http://{}/proxy", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            drop(stream);
+        }
+    });
+    let o = capstan(&["mission", "coffee", "--trials", "1", "--no-record", "--rerun", &url]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("incomplete"), "{}", stderr(&o));
+    let o = capstan(&["mission", "coffee", "--rerun", "nowhere"]);
+    assert!(!o.status.success() && stderr(&o).contains("expected `spawn` or a viewer URL"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

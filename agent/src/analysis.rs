@@ -286,7 +286,7 @@ impl Analysis {
                     mission = m["mission"].as_str().unwrap_or("request").to_string();
                     stages.clear();
                 }
-                Topic::Stage => {
+                Topic::Stage if m["stage"].is_object() => {
                     stages.push((
                         m["stage"]["name"].as_str().unwrap_or("?").to_string(),
                         m["stage"]["reached"].as_bool().unwrap_or(false),

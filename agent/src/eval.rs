@@ -635,6 +635,8 @@ struct OwnedStep {
     anchor_frozen: bool,
     command: capstan_robots::EndEffectorCommand,
     scripted: bool,
+    /// The target and where the fingers truly touch things, when a privileged expert ran.
+    finger_contacts: Option<(Option<u16>, Vec<capstan_robots::FingerContact>)>,
 }
 
 /// The message that opens an episode in a recording (its seed and scene are in the end message).
@@ -667,6 +669,9 @@ fn record_episode(
             command: s.command,
             scripted: s.scripted,
         });
+        if let Some((target_id, contacts)) = &s.finger_contacts {
+            r.log_finger_contacts(s.observation.timestamp_s, s.step, *target_id, contacts);
+        }
     }
     let end_s = steps.last().map_or(0.0, |s| s.observation.timestamp_s);
     for (attempt, j) in result.judgements.iter().enumerate() {
@@ -725,7 +730,7 @@ pub fn run_eval_recorded(
                     } else if recorder.is_some() {
                         run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
                             steps.push(OwnedStep {
-                                // Only what is recorded: no ground truth, no segmentation.
+                                // Only what is recorded: no segmentation.
                                 observation: capstan_robots::Observation::new(
                                     e.observation.rgb.clone(),
                                     e.observation.depth.clone(),
@@ -740,6 +745,10 @@ pub fn run_eval_recorded(
                                 anchor_frozen: e.anchor_frozen,
                                 command: e.command,
                                 scripted: e.scripted,
+                                finger_contacts: e
+                                    .observation
+                                    .privileged()
+                                    .map(|p| (p.target_id, p.finger_contacts.clone())),
                             });
                         })
                     } else {

@@ -6,12 +6,15 @@ pub mod analysis;
 pub mod episode;
 pub mod eval;
 pub mod executor;
+pub mod labelling;
+#[cfg(feature = "rerun")]
+pub mod live_view;
 pub mod mission;
 pub mod planner;
 pub mod recording;
 mod stats;
 
-pub use stats::wilson_interval;
+pub use stats::{percentile, wilson_interval};
 
 /// Errors of the agent layer.
 #[derive(Debug, thiserror::Error)]

@@ -21,7 +21,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use capstan_robots::{DepthImage, Observation};
+use capstan_robots::{DepthImage, FingerContact, Observation};
 use capstan_skills::StepEvent;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
@@ -60,7 +60,8 @@ pub enum Topic {
     GroundTruth,
     /// Episode boundaries: start (seed, request) and end (how it ended).
     Episode,
-    /// A mission stage, reached or not, and at which call.
+    /// A mission stage, reached or not, and at which call; or, in a demonstration, the step at
+    /// which contact was made (`"event": "contact"`).
     Stage,
     /// A model request or response (keys never appear).
     Model,
@@ -235,6 +236,17 @@ fn pose_json(parent: &str, child: &str, time_s: f64, pose: &Isometry3<f64>) -> V
            "rotation": {"x": q.i, "y": q.j, "z": q.k, "w": q.w}})
 }
 
+/// Something besides the MCAP file that is shown a recording as it is written: a live viewer
+/// (the rerun view). Taps run on the recording thread, so they never slow the run itself.
+pub trait RecordingTap: Send {
+    /// A message; `time_s` is the recording's clock (simulator time, trials one after another).
+    fn message(&mut self, topic: Topic, time_s: f64, message: &Value);
+    /// A camera frame: 8-bit RGB, row-major, and depth in metres (0 where nothing was measured).
+    fn frame(&mut self, time_s: f64, width: u32, height: u32, rgb: &[u8], depth_m: &[f32]);
+    /// Delivers what is still buffered; says why it could not.
+    fn finish(&mut self) -> std::result::Result<(), String>;
+}
+
 /// What the recording thread is asked to do.
 enum Job {
     /// Write a JSON message.
@@ -242,13 +254,16 @@ enum Job {
     /// Encode and write an image (8-bit RGB) and a depth map (metres) taken at `time_s`; the
     /// buffers go back to the recorder for the next frame.
     Images { log_time: u64, publish_time: u64, time_s: f64, width: u32, height: u32, rgb: Vec<u8>, depth_m: Vec<f32> },
+    /// Show everything from now on to a tap as well.
+    Tap(Box<dyn RecordingTap>),
     /// Close the chunk and write it through.
     Flush,
 }
 
-/// The recording thread's side: the MCAP writer.
+/// The recording thread's side: the MCAP writer (if the recording has a file) and the taps.
 struct Sink {
     writer: Option<mcap::Writer<BufWriter<File>>>,
+    taps: Vec<Box<dyn RecordingTap>>,
     spare: std::sync::mpsc::SyncSender<(Vec<u8>, Vec<f32>)>,
     /// Depth in millimetres, big-endian, reused for every frame.
     depth_mm: Vec<u8>,
@@ -258,8 +273,16 @@ struct Sink {
     error: Option<String>,
 }
 
+#[allow(clippy::cast_precision_loss)]
+fn seconds(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
 impl Sink {
     fn write(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
+        for tap in &mut self.taps {
+            tap.message(topic, seconds(publish_time), message);
+        }
         let Some(writer) = self.writer.as_mut() else { return };
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[&topic],
@@ -274,21 +297,35 @@ impl Sink {
         }
     }
 
+    /// Writes a message to the MCAP file only (the taps were shown the frame itself).
+    fn write_file_only(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
+        let taps = std::mem::take(&mut self.taps);
+        self.write(topic, log_time, publish_time, message);
+        self.taps = taps;
+    }
+
     fn run(&mut self, job: Job) {
         match job {
             Job::Json { topic, log_time, publish_time, message } => self.write(topic, log_time, publish_time, &message),
             Job::Images { log_time, publish_time, time_s, width, height, rgb, depth_m } => {
-                depth_mm_be(&depth_m, &mut self.depth_mm);
-                let b64 = |bytes: Vec<u8>| base64::Engine::encode(&base64::engine::general_purpose::STANDARD, bytes);
-                let image = |data: String| json!({"timestamp": stamp(time_s), "frame_id": "camera", "format": "png", "data": data});
-                let rgb_png = png_bytes(width, height, png::ColorType::Rgb, png::BitDepth::Eight, &rgb);
-                let depth_png =
-                    png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &self.depth_mm);
-                self.write(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
-                self.write(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
+                for tap in &mut self.taps {
+                    tap.frame(seconds(publish_time), width, height, &rgb, &depth_m);
+                }
+                if self.writer.is_some() {
+                    depth_mm_be(&depth_m, &mut self.depth_mm);
+                    let b64 =
+                        |bytes: Vec<u8>| base64::Engine::encode(&base64::engine::general_purpose::STANDARD, bytes);
+                    let image = |data: String| json!({"timestamp": stamp(time_s), "frame_id": "camera", "format": "png", "data": data});
+                    let rgb_png = png_bytes(width, height, png::ColorType::Rgb, png::BitDepth::Eight, &rgb);
+                    let depth_png =
+                        png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &self.depth_mm);
+                    self.write_file_only(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
+                    self.write_file_only(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
+                }
                 // Reusing frame buffers keeps the run from paying for fresh pages every step.
                 let _ = self.spare.try_send((rgb, depth_m));
             }
+            Job::Tap(tap) => self.taps.push(tap),
             Job::Flush => {
                 if let Some(w) = self.writer.as_mut()
                     && let Err(e) = w.flush()
@@ -317,6 +354,13 @@ impl Sink {
                 self.fail(&e);
             }
         }
+        for tap in &mut self.taps {
+            if let Err(e) = tap.finish()
+                && self.error.is_none()
+            {
+                self.error = Some(e);
+            }
+        }
         self.error.map_or(Ok(()), Err)
     }
 }
@@ -333,10 +377,12 @@ pub struct Recorder {
     spare: std::sync::mpsc::Receiver<(Vec<u8>, Vec<f32>)>,
     thread: Option<std::thread::JoinHandle<std::result::Result<(), String>>>,
     messages: u64,
-    path: PathBuf,
+    path: Option<PathBuf>,
     /// Offset added to simulator time so that trials follow each other in one file, s.
     time_offset_s: f64,
     last_time_s: f64,
+    /// Whether this attempt's contact marker was written.
+    contact_marked: bool,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -372,14 +418,29 @@ impl Recorder {
             .write_metadata(&mcap::records::Metadata { name: "capstan".into(), metadata: metadata.clone() })
             .map_err(mc)?;
         writer.flush().map_err(mc)?;
+        Self::start(Some(writer), channels, Some(path.to_path_buf()))
+    }
+
+    /// A recording without a file, for taps only (a live view with `--no-record`).
+    pub fn live_only() -> Result<Self> {
+        Self::start(None, HashMap::new(), None)
+    }
+
+    /// Starts the recording thread.
+    fn start(
+        writer: Option<mcap::Writer<BufWriter<File>>>,
+        channels: HashMap<Topic, u16>,
+        path: Option<PathBuf>,
+    ) -> Result<Self> {
         let (spare_tx, spare) = std::sync::mpsc::sync_channel::<(Vec<u8>, Vec<f32>)>(SPARE_BUFFERS);
         let mut sink = Sink {
-            writer: Some(writer),
+            writer,
+            taps: Vec::new(),
             spare: spare_tx,
             depth_mm: Vec::new(),
             channels,
             sequence: 0,
-            path: path.to_path_buf(),
+            path: path.clone().unwrap_or_default(),
             error: None,
         };
         let (jobs, queue) = std::sync::mpsc::sync_channel::<Job>(QUEUE_LEN);
@@ -391,21 +452,27 @@ impl Recorder {
                 }
                 sink.finish()
             })
-            .map_err(io)?;
+            .map_err(|e| AgentError::Recording(format!("cannot start the recording thread: {e}")))?;
         Ok(Self {
             jobs: Some(jobs),
             spare,
             thread: Some(thread),
             messages: 0,
-            path: path.to_path_buf(),
+            path,
             time_offset_s: 0.0,
             last_time_s: 0.0,
+            contact_marked: false,
         })
     }
 
-    /// The file being written.
-    pub fn path(&self) -> &Path {
-        &self.path
+    /// Shows everything recorded from now on to `tap` as well.
+    pub fn add_tap(&mut self, tap: Box<dyn RecordingTap>) {
+        self.send(Job::Tap(tap), 0);
+    }
+
+    /// The file being written, if the recording has one.
+    pub fn path(&self) -> Option<&Path> {
+        self.path.as_deref()
     }
 
     /// Messages handed to the recording so far.
@@ -416,6 +483,7 @@ impl Recorder {
     /// Starts a new trial's clock: its simulator time counts on from the end of the last one.
     pub fn start_trial(&mut self) {
         self.time_offset_s = self.last_time_s;
+        self.contact_marked = false;
     }
 
     /// Log and publish times for simulator time `time_s` within the current trial, ns.
@@ -467,6 +535,49 @@ impl Recorder {
                     "rotation_xyzw": [q.i, q.j, q.k, q.w], "gripper": event.command.gripper,
                     "scripted": event.scripted, "step": event.step}),
         );
+        if let Some(truth) = obs.privileged() {
+            self.log_finger_contacts(t, event.step, truth.target_id, &truth.finger_contacts);
+        }
+    }
+
+    /// Records where the fingers truly touch things (simulator ground truth, only present when
+    /// a privileged expert ran): what hindsight contact labels are measured against. The first
+    /// touch of the target in an attempt is also marked on `/stage` (`"event": "contact"`):
+    /// the simulator stands in for the person who marks the contact frame of a demonstration,
+    /// which is how Close demonstrations are labelled.
+    pub fn log_finger_contacts(
+        &mut self,
+        time_s: f64,
+        step: usize,
+        target_id: Option<u16>,
+        finger_contacts: &[FingerContact],
+    ) {
+        let contacts: Vec<Value> = finger_contacts
+            .iter()
+            .map(|c| {
+                let p = c.point_world;
+                json!({"finger": c.finger, "other_id": c.other_id, "on_target": c.on_target,
+                       "point_m": {"x": p.x, "y": p.y, "z": p.z}})
+            })
+            .collect();
+        self.log(
+            Topic::GroundTruth,
+            time_s,
+            json!({"kind": "finger_contacts", "timestamp": stamp(time_s), "frame_id": "world", "step": step,
+                   "target_id": target_id, "contacts": contacts}),
+        );
+        if step == 0 {
+            self.contact_marked = false;
+        }
+        if !self.contact_marked && finger_contacts.iter().any(|c| c.on_target) {
+            self.contact_marked = true;
+            self.log(
+                Topic::Stage,
+                time_s,
+                json!({"event": "contact", "timestamp": stamp(time_s), "step": step,
+                       "source": "simulator: the first finger contact with the target"}),
+            );
+        }
     }
 
     /// Records what an observation carries: image, depth, calibration, camera pose, gripper.
@@ -511,8 +622,8 @@ impl Recorder {
     }
 
     /// Writes the summary message, waits for everything queued, writes the summary section and
-    /// the index, and closes the file.
-    pub fn finish(mut self, summary: &Value) -> Result<PathBuf> {
+    /// the index, closes the file (returned, if there is one) and finishes the taps.
+    pub fn finish(mut self, summary: &Value) -> Result<Option<PathBuf>> {
         let t = self.last_time_s - self.time_offset_s;
         self.log(Topic::Summary, t, summary.clone());
         self.close().map_err(AgentError::Recording)?;
@@ -523,7 +634,7 @@ impl Recorder {
         drop(self.jobs.take());
         match self.thread.take().map(std::thread::JoinHandle::join) {
             Some(Ok(result)) => result,
-            Some(Err(_)) => Err(format!("{}: the recording thread panicked", self.path.display())),
+            Some(Err(_)) => Err("the recording thread panicked".to_string()),
             None => Ok(()),
         }
     }
@@ -560,6 +671,25 @@ impl ReadBack {
 /// summary, a chunk half written) is read up to the last whole chunk and reported as truncated;
 /// a file that is not MCAP at all is an error.
 pub fn read_recording(path: &Path, wanted: &dyn Fn(Topic) -> bool) -> Result<ReadBack> {
+    let mut messages = Vec::new();
+    let (counts, truncated) = visit_recording(path, wanted, &mut |topic, time, value| {
+        messages.push((topic, time, value));
+        Ok(())
+    })?;
+    Ok(ReadBack { messages, counts, truncated })
+}
+
+/// Message counts by topic name, and why the file ends early (if it does).
+pub type Visited = (BTreeMap<String, u64>, Option<String>);
+
+/// [`read_recording`] one message at a time: `visit` gets each wanted message (topic, publish
+/// time in ns, JSON) in file order, without the whole recording held as JSON. An error from
+/// `visit` stops the reading and is returned.
+pub fn visit_recording(
+    path: &Path,
+    wanted: &dyn Fn(Topic) -> bool,
+    visit: &mut dyn FnMut(Topic, u64, Value) -> Result<()>,
+) -> Result<Visited> {
     let bytes = std::fs::read(path).map_err(|e| AgentError::Recording(format!("{}: {e}", path.display())))?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(AgentError::Recording(format!(
@@ -569,19 +699,20 @@ pub fn read_recording(path: &Path, wanted: &dyn Fn(Topic) -> bool) -> Result<Rea
     }
     let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| AgentError::Recording(format!("{}: not an MCAP file: {e}", path.display())))?;
-    let mut out = ReadBack::default();
+    let mut counts = BTreeMap::new();
+    let mut truncated = None;
     for message in stream {
         let message = match message {
             Ok(m) => m,
             Err(e) => {
-                out.truncated = Some(e.to_string());
+                truncated = Some(e.to_string());
                 break;
             }
         };
-        *out.counts.entry(message.channel.topic.clone()).or_default() += 1;
+        *counts.entry(message.channel.topic.clone()).or_default() += 1;
         let Some(topic) = Topic::from_name(&message.channel.topic).filter(|t| wanted(*t)) else { continue };
         match serde_json::from_slice(&message.data) {
-            Ok(value) => out.messages.push((topic, message.publish_time, value)),
+            Ok(value) => visit(topic, message.publish_time, value)?,
             Err(e) => {
                 return Err(AgentError::Recording(format!(
                     "{}: a {} message is not JSON: {e}",
@@ -591,10 +722,10 @@ pub fn read_recording(path: &Path, wanted: &dyn Fn(Topic) -> bool) -> Result<Rea
             }
         }
     }
-    if out.truncated.is_none() && mcap::read::footer(&bytes).is_err() {
-        out.truncated = Some("the file ends before its summary (the run did not finish)".into());
+    if truncated.is_none() && mcap::read::footer(&bytes).is_err() {
+        truncated = Some("the file ends before its summary (the run did not finish)".into());
     }
-    Ok(out)
+    Ok((counts, truncated))
 }
 
 /// Where a `--record FILE|DIR` option writes: the file itself if it ends in `.mcap`, else a

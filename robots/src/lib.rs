@@ -36,7 +36,8 @@ pub use dummy::DummyRobot;
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
 pub use observation::{
-    ArticulationJoint, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace, PrivilegedSimData,
+    ArticulationJoint, FingerContact, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
+    PrivilegedSimData,
 };
 pub use traits::{EndEffector, Gripper, Home, MobileBase, MobileManipulator, Observe, Robot, StartPose, Stop};
 

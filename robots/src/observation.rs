@@ -72,6 +72,22 @@ pub struct PrivilegedSimData {
     pub articulations: Vec<PrivilegedArticulation>,
     /// Fixed places things can be put ("bin").
     pub places: Vec<PrivilegedPlace>,
+    /// Where the fingers touch objects, doors and drawers now (the true contact that hindsight
+    /// labels are measured against).
+    pub finger_contacts: Vec<FingerContact>,
+}
+
+/// One point where a finger touches something.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FingerContact {
+    /// Which finger: 0 and 1.
+    pub finger: u8,
+    /// Segmentation id of what it touches: an object, a door or drawer's front, or its handle.
+    pub other_id: u16,
+    /// Whether that is the task's target (the object, or the target's front or handle).
+    pub on_target: bool,
+    /// The contact point in the world, m (midway between the two surfaces).
+    pub point_world: Point3<f64>,
 }
 
 /// Ground truth about a fixed place.

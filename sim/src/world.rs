@@ -2,8 +2,8 @@
 
 use capstan_robots::map::Obstacle2d;
 use capstan_robots::{
-    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
-    PrivilegedSimData,
+    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, FingerContact, PrivilegedArticulation, PrivilegedObject,
+    PrivilegedPlace, PrivilegedSimData,
 };
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
@@ -93,6 +93,8 @@ const USER_BIN: u128 = 6;
 const USER_OBJECT_BASE: u128 = 100;
 /// Part `i`'s front and box are `USER_PART_BASE + 2i`, its handle `+ 1`.
 const USER_PART_BASE: u128 = 1000;
+/// Shapes further apart than this are not touching, m.
+const CONTACT_POINT_MAX_GAP_M: f32 = 0.002;
 
 /// Doors and drawers of one cabinet do not collide with each other: their fronts are millimetres
 /// apart, and the joints' small compliance under load would otherwise make them rub.
@@ -1030,7 +1032,55 @@ impl SimWorld {
             })
             .chain(table)
             .collect();
-        PrivilegedSimData { segmentation, objects, target_id, articulations, places }
+        let finger_contacts = self.finger_contacts(target_id);
+        PrivilegedSimData { segmentation, objects, target_id, articulations, places, finger_contacts }
+    }
+
+    /// Where the fingers touch objects, fronts and handles now: for each finger and each
+    /// collider it touches, the deepest point of contact, from the shapes' current poses (the
+    /// solver's cached manifold points can be a step old).
+    fn finger_contacts(&self, target_id: Option<u16>) -> Vec<FingerContact> {
+        let mut out = Vec::new();
+        for (k, fc) in self.gripper.finger_colliders.iter().enumerate() {
+            let Some(finger) = self.physics.colliders.get(*fc) else { continue };
+            for pair in self.physics.narrow_phase.contact_pairs_with(*fc) {
+                let other = if pair.collider1 == *fc { pair.collider2 } else { pair.collider1 };
+                let Some(o) = self.physics.colliders.get(other) else { continue };
+                let Some((other_id, on_target)) = self.contact_id(o.user_data, target_id) else { continue };
+                let contact = rapier3d::parry::query::contact(
+                    finger.position(),
+                    finger.shape(),
+                    o.position(),
+                    o.shape(),
+                    CONTACT_POINT_MAX_GAP_M,
+                );
+                if let Ok(Some(c)) = contact {
+                    out.push(FingerContact {
+                        finger: u8::try_from(k).unwrap_or(u8::MAX),
+                        other_id,
+                        on_target,
+                        point_world: Point3::from((from_rapier_vec(c.point1) + from_rapier_vec(c.point2)) / 2.0),
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// The segmentation id of a collider's owner (an object, a front or a handle) and whether
+    /// it is the target; `None` for anything else (the carcass, the other finger, the table).
+    fn contact_id(&self, user: u128, target_id: Option<u16>) -> Option<(u16, bool)> {
+        if user >= USER_PART_BASE {
+            let i = usize::try_from((user - USER_PART_BASE) / 2).ok()?;
+            let spec = &self.parts.get(i)?.spec;
+            let id = if (user - USER_PART_BASE) % 2 == 1 { spec.handle_id } else { spec.id };
+            Some((id, target_id == Some(spec.id)))
+        } else if user >= USER_OBJECT_BASE {
+            let id = self.objects.get(usize::try_from(user - USER_OBJECT_BASE).ok()?)?.id;
+            Some((id, target_id == Some(id)))
+        } else {
+            None
+        }
     }
 }
 

@@ -126,6 +126,7 @@ mod tests {
                 target_id: Some(10),
                 articulations: vec![],
                 places: vec![],
+                finger_contacts: vec![],
             },
         )
     }

@@ -104,6 +104,7 @@ mod tests {
                 target_id: Some(12),
                 articulations: Vec::new(),
                 places: Vec::new(),
+                finger_contacts: Vec::new(),
             },
         )
     }

@@ -262,9 +262,14 @@ impl RecordingTap for RerunView {
         self.rec.set_duration_secs("sim_time", time_s);
         let r = self.rec.log("world/camera/image", &rerun::Image::from_rgb24(rgb.to_vec(), [width, height]));
         self.keep(r);
-        let bytes: Vec<u8> = depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
-        let depth = rerun::DepthImage::from_data_type_and_bytes(bytes, [width, height], rerun::ChannelDatatype::F32)
-            .with_meter(1.0);
+        // Millimetres in 16 bits: half the size of metres in f32, and what the MCAP file holds.
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let mm: Vec<u8> = depth_m
+            .iter()
+            .map(|&z| if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 })
+            .flat_map(u16::to_le_bytes)
+            .collect();
+        let depth = rerun::DepthImage::from_gray16(mm, [width, height]).with_meter(1000.0);
         let r = self.rec.log("world/camera/image/depth", &depth);
         self.keep(r);
     }

@@ -635,7 +635,8 @@ struct OwnedStep {
     anchor_frozen: bool,
     command: capstan_robots::EndEffectorCommand,
     scripted: bool,
-    /// The target and where the fingers truly touch things, when a privileged expert ran.
+    /// The target and where the fingers truly touch things, when the observation carries the
+    /// simulator's ground truth.
     finger_contacts: Option<(Option<u16>, Vec<capstan_robots::FingerContact>)>,
 }
 

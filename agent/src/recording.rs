@@ -540,8 +540,9 @@ impl Recorder {
         }
     }
 
-    /// Records where the fingers truly touch things (simulator ground truth, only present when
-    /// a privileged expert ran): what hindsight contact labels are measured against. The first
+    /// Records where the fingers truly touch things (simulator ground truth, present when the
+    /// observation carries it: privileged experts, and the simulated Stretch, whose oracle
+    /// pointer needs it): what hindsight contact labels are measured against. The first
     /// touch of the target in an attempt is also marked on `/stage` (`"event": "contact"`):
     /// the simulator stands in for the person who marks the contact frame of a demonstration,
     /// which is how Close demonstrations are labelled.

@@ -1,15 +1,18 @@
 //! Pointing: turning "where should the robot make contact with X" into a pixel.
 //!
-//! This crate will hold the pointers of each VLM family. For now it ships the simulator's oracle
-//! pointer, the paper's "oracle contact prompt": the centre of the target's visible segmentation,
-//! and a noisy variant that errs like a VLM (pixel noise, the wrong object more often among more
-//! distractors).
+//! It ships the simulator's oracle pointer, the paper's "oracle contact prompt": the centre of
+//! the target's visible segmentation, and a noisy variant that errs like a VLM (pixel noise, the
+//! wrong object more often among more distractors); and the pointing formats of the VLM families
+//! (`pointing`): how to ask each for a contact point, how to read its native answer, and how to
+//! check the answer against the observation.
 
 mod noisy;
 mod oracle;
+pub mod pointing;
 
 pub use noisy::{NoisyOraclePointer, PointingNoise};
 pub use oracle::OraclePointer;
+pub use pointing::{PointFormat, choose_point};
 
 use capstan_robots::{Observation, Pixel};
 
@@ -33,6 +36,47 @@ pub enum VlmError {
     NotVisible {
         /// The object's name.
         name: String,
+    },
+    /// A model's pointing answer could not be read.
+    #[error("{family} pointing answer unreadable ({why}): {answer:?}")]
+    UnreadableAnswer {
+        /// The VLM family whose format was expected.
+        family: &'static str,
+        /// What is wrong with it.
+        why: String,
+        /// The start of the answer.
+        answer: String,
+    },
+    /// The model pointed at nothing.
+    #[error("the model gave no point")]
+    NoPoints,
+    /// The model gave more points than asked for.
+    #[error("the model gave {count} points, at most {max} were asked for")]
+    TooManyPoints {
+        /// Points given.
+        count: usize,
+        /// Points asked for.
+        max: usize,
+    },
+    /// The point is outside the image.
+    #[error("the point ({u:.1}, {v:.1}) is outside the {width}x{height} image")]
+    OutsideImage {
+        /// Column, px.
+        u: f64,
+        /// Row, px.
+        v: f64,
+        /// Image width, px.
+        width: u32,
+        /// Image height, px.
+        height: u32,
+    },
+    /// No valid depth at or near the point (a hole, a reflection, the sky).
+    #[error("no valid depth at or near the point ({u:.1}, {v:.1})")]
+    NoDepth {
+        /// Column, px.
+        u: f64,
+        /// Row, px.
+        v: f64,
     },
 }
 

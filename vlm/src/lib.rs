@@ -4,11 +4,13 @@
 //! the target's visible segmentation, and a noisy variant that errs like a VLM (pixel noise, the
 //! wrong object more often among more distractors); and the pointing formats of the VLM families
 //! (`pointing`): how to ask each for a contact point, how to read its native answer, and how to
-//! check the answer against the observation.
+//! check the answer against the observation; and the model-provider contract (`provider`): chat
+//! messages, tools, capabilities, classified errors, retries with backoff, budgets.
 
 mod noisy;
 mod oracle;
 pub mod pointing;
+pub mod provider;
 
 pub use noisy::{NoisyOraclePointer, PointingNoise};
 pub use oracle::OraclePointer;
@@ -69,6 +71,16 @@ pub enum VlmError {
         width: u32,
         /// Image height, px.
         height: u32,
+    },
+    /// A model provider's call failed; `kind` says how, and whether retrying may help.
+    #[error("{provider}: {message}")]
+    Provider {
+        /// The provider and model.
+        provider: String,
+        /// The class of failure.
+        kind: provider::ProviderErrorKind,
+        /// What happened, without secrets.
+        message: String,
     },
     /// No valid depth at or near the point (a hole, a reflection, the sky).
     #[error("no valid depth at or near the point ({u:.1}, {v:.1})")]

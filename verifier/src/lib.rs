@@ -8,11 +8,16 @@
 //!   and false-negative rates, to study how a real VLM verifier's mistakes propagate (the paper
 //!   names verifier false positives as the main remaining failure of long-horizon runs).
 //! - [`RetryPolicy`]: a plain value: how many attempts, and what happens between them.
+//! - [`parse_yes_no`]: a verifier model's answer read as a verdict, uncertain when unclear.
 
 use capstan_robots::Observation;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+mod answer;
+
+pub use answer::parse_yes_no;
 
 /// Errors of verification.
 #[derive(Debug, thiserror::Error)]

@@ -5,7 +5,8 @@
 //! model sends them, so that a malformed call from an LLM planner (a later issue) reaches the
 //! executor's validation and comes back as a field-level error rather than being lost on the way.
 //! Two planners live here: [`OfflinePlanner`] (the embedded default, no model, no network) and
-//! [`ScriptedPlanner`] (a mission file's fixed list of calls).
+//! [`ScriptedPlanner`] (a mission file's fixed list of calls); the model's is
+//! [`crate::llm_planner::LlmPlanner`].
 
 use std::time::{Duration, Instant};
 
@@ -52,6 +53,11 @@ pub trait Planner {
     fn name(&self) -> &str;
     /// The next step, given every call run so far and its result, in order.
     fn next_step(&mut self, history: &[ToolResult]) -> PlannerStep;
+    /// The model requests and responses since the last time asked, for the recording (a
+    /// planner without a model has none).
+    fn take_exchanges(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
 }
 
 /// The offline planner over a fixed plan made at the start from the request.
@@ -216,7 +222,11 @@ pub fn run_episode(
                 format!("the wall-clock budget of {} s ran out", wall_budget.as_secs()),
             );
         }
-        match planner.next_step(&calls) {
+        let step = planner.next_step(&calls);
+        for exchange in planner.take_exchanges() {
+            executor.record(Topic::Model, exchange);
+        }
+        match step {
             PlannerStep::Finished { success, summary } => {
                 executor.record(
                     Topic::Planner,

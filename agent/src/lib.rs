@@ -9,6 +9,7 @@ pub mod executor;
 pub mod labelling;
 #[cfg(feature = "rerun")]
 pub mod live_view;
+pub mod llm_planner;
 pub mod mission;
 pub mod planner;
 pub mod recording;

@@ -133,7 +133,9 @@ impl Schema {
         }
     }
 
-    fn openai(&self) -> Value {
+    /// The schema as JSON Schema in OpenAI's strict form (every property required, optional
+    /// ones nullable, no additional properties); also plain JSON Schema for other providers.
+    pub fn openai(&self) -> Value {
         match self {
             Schema::Nullable(inner) => match inner.openai() {
                 Value::Object(mut m)

@@ -7,7 +7,9 @@
 //! check the answer against the observation; and the model-provider contract (`provider`): chat
 //! messages, tools, capabilities, classified errors, retries with backoff, budgets.
 
+mod http;
 mod noisy;
+pub mod openai;
 mod oracle;
 pub mod pointing;
 pub mod provider;

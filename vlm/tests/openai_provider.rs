@@ -1,0 +1,222 @@
+//! The OpenAI-compatible provider against a real HTTP server on 127.0.0.1 that replays
+//! scripted answers: the request it sends, the answer it reads, and every fault classified
+//! (429 with Retry-After, 500, malformed and truncated JSON, a slow answer, a dropped
+//! connection, a bad key), retried where that can help; the key never appears in an error.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpListener;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use capstan_vlm::VlmError;
+use capstan_vlm::openai::OpenAiProvider;
+use capstan_vlm::provider::{
+    Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
+    call_with_retries,
+};
+use rand::SeedableRng;
+use serde_json::{Value, json};
+
+/// What the server does with one request.
+#[derive(Clone)]
+enum Reply {
+    /// Status, extra headers, body.
+    Http(u16, Vec<(&'static str, &'static str)>, String),
+    /// Wait this long, then answer 200 with the body.
+    Slow(Duration, String),
+    /// Close the connection without answering.
+    Drop,
+}
+
+/// A one-request-per-connection HTTP server that plays `replies` in order and keeps the
+/// requests (headers and body) it got.
+struct Server {
+    url: String,
+    requests: Arc<Mutex<Vec<(String, Value)>>>,
+}
+
+fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(String, Value)>>) {
+    let mut reader = BufReader::new(stream.try_clone().unwrap());
+    let mut head = String::new();
+    let mut length = 0;
+    loop {
+        let mut line = String::new();
+        reader.read_line(&mut line).unwrap();
+        if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
+            length = v.trim().parse().unwrap();
+        }
+        if line == "\r\n" || line.is_empty() {
+            break;
+        }
+        head.push_str(&line);
+    }
+    let mut body = vec![0; length];
+    reader.read_exact(&mut body).unwrap();
+    log.lock().unwrap().push((head, serde_json::from_slice(&body).unwrap_or(Value::Null)));
+    let (status, headers, text) = match reply.clone() {
+        Reply::Http(status, headers, text) => (status, headers, text),
+        Reply::Slow(wait, text) => {
+            std::thread::sleep(wait);
+            (200, Vec::new(), text)
+        }
+        Reply::Drop => return,
+    };
+    let mut response = format!("HTTP/1.1 {status} X\r\ncontent-length: {}\r\nconnection: close\r\n", text.len());
+    for (k, v) in headers {
+        response.push_str(&format!("{k}: {v}\r\n"));
+    }
+    response.push_str("\r\n");
+    response.push_str(&text);
+    let _ = stream.write_all(response.as_bytes());
+}
+
+fn serve(replies: Vec<Reply>) -> Server {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}/v1", listener.local_addr().unwrap());
+    let requests = Arc::new(Mutex::new(Vec::new()));
+    let log = requests.clone();
+    std::thread::spawn(move || {
+        // Replies are handed out in the order connections arrive; each is answered on a
+        // thread of its own, so that a slow answer does not hold up the next connection.
+        for (stream, reply) in listener.incoming().zip(replies) {
+            let log = log.clone();
+            std::thread::spawn(move || answer(stream.unwrap(), &reply, &log));
+        }
+    });
+    Server { url, requests }
+}
+
+fn ok_body() -> String {
+    json!({"model": "served-model", "choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,
+           "tool_calls": [{"id": "call_9", "type": "function", "function": {"name": "pick", "arguments": "{\"target\": \"red mug\"}"}}]}}],
+           "usage": {"prompt_tokens": 120, "completion_tokens": 15}})
+    .to_string()
+}
+
+fn request() -> ChatRequest {
+    let call = ToolCall { id: "call_1".into(), name: "look".into(), arguments: "{}".into() };
+    let mut r = ChatRequest::new(vec![
+        ChatMessage::system("be a robot"),
+        ChatMessage::user("pick the red mug"),
+        ChatMessage { tool_calls: vec![call.clone()], ..ChatMessage::user("") },
+        ChatMessage::tool_result(&call, "{\"success\": true}").with_image("image/png", "iVBORw0K".into(), 4, 3),
+    ]);
+    r.messages[2].role = capstan_vlm::provider::Role::Assistant;
+    r.tools = vec![ToolDefinition {
+        name: "pick".into(),
+        description: "pick an object".into(),
+        parameters: json!({"type": "object", "properties": {"target": {"type": "string"}}, "required": ["target"],
+                           "additionalProperties": false}),
+    }];
+    r
+}
+
+fn provider(server: &Server, timeout: Duration) -> OpenAiProvider {
+    OpenAiProvider::new(&server.url, "test-model", Some("sk-test-secret-123".into()), timeout)
+}
+
+#[test]
+fn a_call_sends_the_protocol_and_reads_the_tool_call() {
+    let server = serve(vec![Reply::Http(200, Vec::new(), ok_body())]);
+    let mut p = provider(&server, Duration::from_secs(5));
+    let r = p.chat(&request()).unwrap();
+    assert_eq!(r.message.tool_calls[0].name, "pick");
+    assert_eq!(r.message.tool_calls[0].arguments, "{\"target\": \"red mug\"}");
+    assert_eq!((r.usage.input_tokens, r.usage.output_tokens, r.model.as_str()), (120, 15, "served-model"));
+    let (head, body) = server.requests.lock().unwrap()[0].clone();
+    assert!(head.starts_with("POST /v1/chat/completions"), "{head}");
+    assert!(head.to_lowercase().contains("authorization: bearer sk-test-secret-123"), "{head}");
+    let messages = body["messages"].as_array().unwrap();
+    assert_eq!(
+        messages.iter().map(|m| m["role"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["system", "user", "assistant", "tool", "user"]
+    );
+    assert_eq!(messages[2]["tool_calls"][0]["function"]["name"], "look");
+    assert_eq!(messages[3]["tool_call_id"], "call_1");
+    // The tool's image follows its result in a user message, as a data URL.
+    assert!(messages[4]["content"][1]["image_url"]["url"].as_str().unwrap().starts_with("data:image/png;base64,"));
+    assert_eq!(body["tools"][0]["function"]["strict"], true);
+    assert_eq!(body["model"], "test-model");
+}
+
+#[test]
+fn every_fault_is_retried_or_a_clear_error_and_the_key_never_shows() {
+    let server = serve(vec![
+        Reply::Http(429, vec![("retry-after", "2")], json!({"error": {"message": "slow down"}}).to_string()),
+        Reply::Http(500, Vec::new(), "oops".into()),
+        Reply::Http(200, Vec::new(), "{\"choices\": [".into()),
+        Reply::Http(200, Vec::new(), "{\"choices\": []}".into()),
+        Reply::Drop,
+        Reply::Slow(Duration::from_secs(3), ok_body()),
+        Reply::Http(200, Vec::new(), ok_body()),
+    ]);
+    let mut p = provider(&server, Duration::from_millis(800));
+    let mut waits = Vec::new();
+    let mut kinds = Vec::new();
+    let policy = RetryPolicy { max_attempts: 8, ..RetryPolicy::default() };
+    let r = call_with_retries(
+        &mut p,
+        &request(),
+        &policy,
+        &mut Budget::default(),
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        &mut |d| waits.push(d),
+        &mut |_, outcome| {
+            if let Err(e) = outcome {
+                assert!(!e.to_string().contains("sk-test-secret"), "{e}");
+                if let VlmError::Provider { kind, .. } = e {
+                    kinds.push(kind.clone());
+                }
+            }
+        },
+    );
+    assert_eq!(r.unwrap().message.tool_calls[0].name, "pick");
+    assert_eq!(
+        kinds,
+        [
+            ProviderErrorKind::RateLimited { retry_after_s: Some(2.0) },
+            ProviderErrorKind::Server { status: 500 },
+            ProviderErrorKind::BadResponse,
+            ProviderErrorKind::BadResponse,
+            ProviderErrorKind::Transport,
+            ProviderErrorKind::Timeout,
+        ]
+    );
+    assert_eq!(waits[0], Duration::from_secs(2), "Retry-After is honoured");
+}
+
+#[test]
+fn a_bad_key_or_a_long_conversation_is_not_retried() {
+    for (status, body, kind) in [
+        (401, json!({"error": {"message": "Incorrect API key provided: sk-tes****123"}}), ProviderErrorKind::Auth),
+        (
+            400,
+            json!({"error": {"message": "This model's maximum context length is 8192 tokens", "code": "context_length_exceeded"}}),
+            ProviderErrorKind::ContextTooLong,
+        ),
+        (400, json!({"error": {"message": "Invalid schema for function 'pick'"}}), ProviderErrorKind::InvalidRequest),
+    ] {
+        let server =
+            serve(vec![Reply::Http(status, Vec::new(), body.to_string()), Reply::Http(200, Vec::new(), ok_body())]);
+        let mut p = provider(&server, Duration::from_secs(5));
+        let r = call_with_retries(
+            &mut p,
+            &request(),
+            &RetryPolicy::default(),
+            &mut Budget::default(),
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+            &mut |_| {},
+            &mut |_, _| {},
+        );
+        match r {
+            Err(VlmError::Provider { kind: k, message, .. }) => {
+                assert_eq!(k, kind);
+                assert!(message.contains(&format!("HTTP {status}")), "{message}");
+                assert!(!message.contains("sk-test-secret"), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(server.requests.lock().unwrap().len(), 1, "{kind:?} was retried");
+    }
+}

@@ -7,6 +7,7 @@
 //! check the answer against the observation; and the model-provider contract (`provider`): chat
 //! messages, tools, capabilities, classified errors, retries with backoff, budgets.
 
+pub mod gemini;
 mod http;
 mod noisy;
 pub mod openai;

@@ -75,6 +75,10 @@ pub struct ChatMessage {
     pub tool_call_id: Option<String>,
     /// For a tool result: the tool's name (Gemini matches results by name).
     pub tool_name: Option<String>,
+    /// An assistant message exactly as the provider sent it, to send back unchanged (Gemini's
+    /// thought signatures live there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provider_content: Option<Value>,
 }
 
 impl ChatMessage {
@@ -85,6 +89,7 @@ impl ChatMessage {
             tool_calls: Vec::new(),
             tool_call_id: None,
             tool_name: None,
+            provider_content: None,
         }
     }
 

@@ -4,9 +4,8 @@
 //! connection, a bad key), retried where that can help; the key never appears in an error.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpListener;
-use std::sync::{Arc, Mutex};
+mod common;
+
 use std::time::Duration;
 
 use capstan_vlm::VlmError;
@@ -15,77 +14,9 @@ use capstan_vlm::provider::{
     Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
     call_with_retries,
 };
+use common::{Reply, Server, serve};
 use rand::SeedableRng;
-use serde_json::{Value, json};
-
-/// What the server does with one request.
-#[derive(Clone)]
-enum Reply {
-    /// Status, extra headers, body.
-    Http(u16, Vec<(&'static str, &'static str)>, String),
-    /// Wait this long, then answer 200 with the body.
-    Slow(Duration, String),
-    /// Close the connection without answering.
-    Drop,
-}
-
-/// A one-request-per-connection HTTP server that plays `replies` in order and keeps the
-/// requests (headers and body) it got.
-struct Server {
-    url: String,
-    requests: Arc<Mutex<Vec<(String, Value)>>>,
-}
-
-fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(String, Value)>>) {
-    let mut reader = BufReader::new(stream.try_clone().unwrap());
-    let mut head = String::new();
-    let mut length = 0;
-    loop {
-        let mut line = String::new();
-        reader.read_line(&mut line).unwrap();
-        if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
-            length = v.trim().parse().unwrap();
-        }
-        if line == "\r\n" || line.is_empty() {
-            break;
-        }
-        head.push_str(&line);
-    }
-    let mut body = vec![0; length];
-    reader.read_exact(&mut body).unwrap();
-    log.lock().unwrap().push((head, serde_json::from_slice(&body).unwrap_or(Value::Null)));
-    let (status, headers, text) = match reply.clone() {
-        Reply::Http(status, headers, text) => (status, headers, text),
-        Reply::Slow(wait, text) => {
-            std::thread::sleep(wait);
-            (200, Vec::new(), text)
-        }
-        Reply::Drop => return,
-    };
-    let mut response = format!("HTTP/1.1 {status} X\r\ncontent-length: {}\r\nconnection: close\r\n", text.len());
-    for (k, v) in headers {
-        response.push_str(&format!("{k}: {v}\r\n"));
-    }
-    response.push_str("\r\n");
-    response.push_str(&text);
-    let _ = stream.write_all(response.as_bytes());
-}
-
-fn serve(replies: Vec<Reply>) -> Server {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let url = format!("http://{}/v1", listener.local_addr().unwrap());
-    let requests = Arc::new(Mutex::new(Vec::new()));
-    let log = requests.clone();
-    std::thread::spawn(move || {
-        // Replies are handed out in the order connections arrive; each is answered on a
-        // thread of its own, so that a slow answer does not hold up the next connection.
-        for (stream, reply) in listener.incoming().zip(replies) {
-            let log = log.clone();
-            std::thread::spawn(move || answer(stream.unwrap(), &reply, &log));
-        }
-    });
-    Server { url, requests }
-}
+use serde_json::json;
 
 fn ok_body() -> String {
     json!({"model": "served-model", "choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,

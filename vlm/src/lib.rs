@@ -14,6 +14,7 @@ pub mod openai;
 mod oracle;
 pub mod pointing;
 pub mod provider;
+pub mod replay;
 
 pub use noisy::{NoisyOraclePointer, PointingNoise};
 pub use oracle::OraclePointer;

@@ -3,8 +3,6 @@
 //! in a header and never in the URL, and rate limits read from Gemini's RetryInfo.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::time::Duration;
 
 use capstan_vlm::VlmError;
@@ -12,7 +10,7 @@ use capstan_vlm::gemini::GeminiProvider;
 use capstan_vlm::provider::{
     Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolDefinition, call_with_retries,
 };
-use common::{Reply, serve};
+use capstan_vlm::replay::{Reply, serve};
 use rand::SeedableRng;
 use serde_json::json;
 
@@ -31,7 +29,8 @@ fn function_calls_and_results_follow_the_protocol() {
     let server = serve(vec![
         Reply::Http(200, Vec::new(), answer_with_calls()),
         Reply::Http(200, Vec::new(), answer_with_calls()),
-    ]);
+    ])
+    .unwrap();
     let mut p =
         GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test-secret".into()), Duration::from_secs(5));
     let tools = vec![ToolDefinition {
@@ -87,7 +86,8 @@ fn rate_limits_blocked_prompts_and_bad_keys() {
         Reply::Http(429, Vec::new(), exhausted.to_string()),
         Reply::Http(200, Vec::new(), json!({"promptFeedback": {"blockReason": "SAFETY"}}).to_string()),
         Reply::Http(200, Vec::new(), answer_with_calls()),
-    ]);
+    ])
+    .unwrap();
     let mut p =
         GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test-secret".into()), Duration::from_secs(5));
     let mut waits = Vec::new();
@@ -111,7 +111,7 @@ fn rate_limits_blocked_prompts_and_bad_keys() {
     assert_eq!(waits[0], Duration::from_secs(7));
 
     let denied = json!({"error": {"code": 403, "status": "PERMISSION_DENIED", "message": "API key not valid"}});
-    let server = serve(vec![Reply::Http(403, Vec::new(), denied.to_string())]);
+    let server = serve(vec![Reply::Http(403, Vec::new(), denied.to_string())]).unwrap();
     let mut p =
         GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test-secret".into()), Duration::from_secs(5));
     let e = p.chat(&ChatRequest::new(vec![ChatMessage::user("hi")])).unwrap_err();

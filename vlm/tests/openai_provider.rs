@@ -4,8 +4,6 @@
 //! connection, a bad key), retried where that can help; the key never appears in an error.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::time::Duration;
 
 use capstan_vlm::VlmError;
@@ -14,7 +12,7 @@ use capstan_vlm::provider::{
     Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
     call_with_retries,
 };
-use common::{Reply, Server, serve};
+use capstan_vlm::replay::{Reply, Server, serve};
 use rand::SeedableRng;
 use serde_json::json;
 
@@ -49,7 +47,7 @@ fn provider(server: &Server, timeout: Duration) -> OpenAiProvider {
 
 #[test]
 fn a_call_sends_the_protocol_and_reads_the_tool_call() {
-    let server = serve(vec![Reply::Http(200, Vec::new(), ok_body())]);
+    let server = serve(vec![Reply::Http(200, Vec::new(), ok_body())]).unwrap();
     let mut p = provider(&server, Duration::from_secs(5));
     let r = p.chat(&request()).unwrap();
     assert_eq!(r.message.tool_calls[0].name, "pick");
@@ -81,7 +79,8 @@ fn every_fault_is_retried_or_a_clear_error_and_the_key_never_shows() {
         Reply::Drop,
         Reply::Slow(Duration::from_secs(3), ok_body()),
         Reply::Http(200, Vec::new(), ok_body()),
-    ]);
+    ])
+    .unwrap();
     let mut p = provider(&server, Duration::from_millis(800));
     let mut waits = Vec::new();
     let mut kinds = Vec::new();
@@ -129,7 +128,8 @@ fn a_bad_key_or_a_long_conversation_is_not_retried() {
         (400, json!({"error": {"message": "Invalid schema for function 'pick'"}}), ProviderErrorKind::InvalidRequest),
     ] {
         let server =
-            serve(vec![Reply::Http(status, Vec::new(), body.to_string()), Reply::Http(200, Vec::new(), ok_body())]);
+            serve(vec![Reply::Http(status, Vec::new(), body.to_string()), Reply::Http(200, Vec::new(), ok_body())])
+                .unwrap();
         let mut p = provider(&server, Duration::from_secs(5));
         let r = call_with_retries(
             &mut p,

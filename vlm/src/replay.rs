@@ -1,5 +1,6 @@
-//! A scripted HTTP server on 127.0.0.1 for the provider tests.
-#![allow(clippy::unwrap_used, dead_code)]
+//! A scripted HTTP server on 127.0.0.1 that replays provider answers: what the provider tests
+//! and fixture replays run against, with faults on demand (error statuses, slow answers,
+//! dropped connections). It answers one request per connection, in the order they arrive.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpListener;
@@ -9,7 +10,7 @@ use std::time::Duration;
 use serde_json::Value;
 
 /// What the server does with one request.
-#[derive(Clone)]
+#[derive(Debug, Clone)]
 pub enum Reply {
     /// Status, extra headers, body.
     Http(u16, Vec<(&'static str, &'static str)>, String),
@@ -21,20 +22,26 @@ pub enum Reply {
 
 /// A one-request-per-connection HTTP server that plays `replies` in order and keeps the
 /// requests (headers and body) it got.
+#[derive(Debug)]
 pub struct Server {
+    /// `http://127.0.0.1:PORT/v1`.
     pub url: String,
+    /// Every request: its head (request line and headers) and its JSON body.
     pub requests: Arc<Mutex<Vec<(String, Value)>>>,
 }
 
 fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(String, Value)>>) {
-    let mut reader = BufReader::new(stream.try_clone().unwrap());
+    let Ok(clone) = stream.try_clone() else { return };
+    let mut reader = BufReader::new(clone);
     let mut head = String::new();
     let mut length = 0;
     loop {
         let mut line = String::new();
-        reader.read_line(&mut line).unwrap();
+        if reader.read_line(&mut line).is_err() {
+            return;
+        }
         if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
-            length = v.trim().parse().unwrap();
+            length = v.trim().parse().unwrap_or(0);
         }
         if line == "\r\n" || line.is_empty() {
             break;
@@ -42,8 +49,12 @@ fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(Strin
         head.push_str(&line);
     }
     let mut body = vec![0; length];
-    reader.read_exact(&mut body).unwrap();
-    log.lock().unwrap().push((head, serde_json::from_slice(&body).unwrap_or(Value::Null)));
+    if reader.read_exact(&mut body).is_err() {
+        return;
+    }
+    if let Ok(mut requests) = log.lock() {
+        requests.push((head, serde_json::from_slice(&body).unwrap_or(Value::Null)));
+    }
     let (status, headers, text) = match reply.clone() {
         Reply::Http(status, headers, text) => (status, headers, text),
         Reply::Slow(wait, text) => {
@@ -61,9 +72,10 @@ fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(Strin
     let _ = stream.write_all(response.as_bytes());
 }
 
-pub fn serve(replies: Vec<Reply>) -> Server {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let url = format!("http://{}/v1", listener.local_addr().unwrap());
+/// Starts a server that answers with `replies`, one per connection, then stops accepting.
+pub fn serve(replies: Vec<Reply>) -> std::io::Result<Server> {
+    let listener = TcpListener::bind("127.0.0.1:0")?;
+    let url = format!("http://{}/v1", listener.local_addr()?);
     let requests = Arc::new(Mutex::new(Vec::new()));
     let log = requests.clone();
     std::thread::spawn(move || {
@@ -71,8 +83,10 @@ pub fn serve(replies: Vec<Reply>) -> Server {
         // thread of its own, so that a slow answer does not hold up the next connection.
         for (stream, reply) in listener.incoming().zip(replies) {
             let log = log.clone();
-            std::thread::spawn(move || answer(stream.unwrap(), &reply, &log));
+            if let Ok(stream) = stream {
+                std::thread::spawn(move || answer(stream, &reply, &log));
+            }
         }
     });
-    Server { url, requests }
+    Ok(Server { url, requests })
 }

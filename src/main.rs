@@ -7,6 +7,7 @@ mod demo;
 mod images;
 mod label_cmd;
 mod mission_cmd;
+mod planner_args;
 mod robots_cmd;
 
 use std::process::ExitCode;

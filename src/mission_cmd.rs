@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
-use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
+use capstan_agent::mission::{MissionFile, TrialReport, run_trial_with};
 use clap::Args;
 
 use crate::cli::{
@@ -41,6 +41,8 @@ pub(crate) struct TrialArgs {
     no_record: bool,
     #[command(flatten)]
     live: LiveViewArgs,
+    #[command(flatten)]
+    planner: crate::planner_args::PlannerArgs,
 }
 
 /// `capstan run`.
@@ -155,9 +157,12 @@ fn run_trials(
             ("first_seed", args.seed.to_string()),
             ("trials", trials.to_string()),
             ("verifier", args.verifier.label()),
+            ("planner", args.planner.label()),
         ],
         &args.live,
     )?;
+    // A planner model is checked (its key, its options) before anything runs.
+    let factory = args.planner.factory()?;
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();
@@ -169,11 +174,12 @@ fn run_trials(
         if show_calls {
             println!("trial {} (seed {seed}):", k + 1);
         }
-        let report = run_trial(mission, seed, &config, &cancel, &mut recorder, &mut |r| {
+        let mut show = |r: &ToolResult| {
             if show_calls {
                 print_call(r);
             }
-        })?;
+        };
+        let report = run_trial_with(mission, seed, &config, &cancel, &mut recorder, &mut show, factory.as_deref())?;
         if let Some(f) = jsonl.as_mut() {
             writeln!(f, "{}", serde_json::to_string(&report)?)?;
             f.flush()?;

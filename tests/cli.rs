@@ -271,6 +271,72 @@ fn a_run_saves_its_live_view_as_rrd_and_survives_a_missing_viewer() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The answers of a planner model that opens the cabinet and says it is done, in the OpenAI
+/// and the Gemini protocol.
+fn planner_answers(gemini: bool) -> Vec<capstan_vlm::replay::Reply> {
+    use capstan_vlm::replay::Reply;
+    let turns = [
+        ("open", serde_json::json!({"target": "cabinet door"})),
+        ("done", serde_json::json!({"summary": "open", "success": true})),
+    ];
+    turns
+        .iter()
+        .enumerate()
+        .map(|(i, (name, args))| {
+            let body = if gemini {
+                serde_json::json!({"candidates": [{"finishReason": "STOP", "content": {"role": "model",
+                    "parts": [{"functionCall": {"name": name, "args": args}}]}}],
+                    "usageMetadata": {"promptTokenCount": 50, "candidatesTokenCount": 5}})
+            } else {
+                serde_json::json!({"choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,
+                    "tool_calls": [{"id": format!("call_{i}"), "type": "function",
+                                    "function": {"name": name, "arguments": args.to_string()}}]}}],
+                    "usage": {"prompt_tokens": 50, "completion_tokens": 5}})
+            };
+            Reply::Http(200, Vec::new(), body.to_string())
+        })
+        .collect()
+}
+
+#[test]
+fn run_plans_with_a_model_over_openai_and_gemini_and_never_shows_the_key() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-llm-{}", std::process::id()));
+    for (planner, var, gemini) in [("openai", "OPENAI_API_KEY", false), ("gemini", "GEMINI_API_KEY", true)] {
+        let server = capstan_vlm::replay::serve(planner_answers(gemini)).unwrap();
+        let record = dir.join(format!("{planner}.mcap"));
+        let secret = format!("sk-{planner}-do-not-leak-7d1f");
+        let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+            .args([
+                "run",
+                "open the cabinet door",
+                "--planner",
+                planner,
+                "--base-url",
+                &server.url,
+                "--model",
+                "scripted",
+            ])
+            .args(["--record", &record.to_string_lossy()])
+            .env(var, &secret)
+            .output()
+            .unwrap();
+        let (out, err) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
+        assert!(o.status.success(), "{planner}: {out}{err}");
+        assert!(out.contains("open {\"target\":\"cabinet door\"} -> ok"), "{planner}: {out}");
+        assert!(out.contains("1/1 trial(s) did every step"), "{planner}: {out}");
+        // The key reached the server, and nowhere else: not the output, not the recording.
+        let requests = server.requests.lock().unwrap().clone();
+        assert_eq!(requests.len(), 2, "{planner}");
+        assert!(requests[0].0.contains(&secret), "{planner}: the key was not sent");
+        assert!(!out.contains(&secret) && !err.contains(&secret), "{planner}: the key was printed");
+        let bytes = std::fs::read(&record).unwrap();
+        assert!(!bytes.windows(secret.len()).any(|w| w == secret.as_bytes()), "{planner}: the key is in the recording");
+        let read = capstan_agent::recording::read_recording(&record, &|_| true).unwrap();
+        assert_eq!(read.counts.get("/model"), Some(&2), "{planner}: every model exchange is recorded");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_mission_killed_mid_run_leaves_a_readable_recording() {
     let dir = std::env::temp_dir().join(format!("capstan-cli-kill-{}", std::process::id()));

@@ -300,6 +300,10 @@ impl StageTracker {
     }
 }
 
+/// Makes a trial's planner from the request, the scene's names and the trial's seed (an LLM
+/// planner over a provider, for instance).
+pub type PlannerFactory<'a> = dyn Fn(&str, &SceneVocabulary, u64) -> Result<Box<dyn Planner>> + 'a;
+
 /// Plays one trial of a mission from `seed`, calling `progress` after every call. With a
 /// recorder in `recorder`, the trial is recorded into it (episode boundaries, every call, every
 /// skill step, the stages) and it is handed back when the trial ends.
@@ -311,13 +315,28 @@ pub fn run_trial(
     recorder: &mut Option<Recorder>,
     progress: &mut dyn FnMut(&ToolResult),
 ) -> Result<TrialReport> {
+    run_trial_with(mission, seed, config, cancel, recorder, progress, None)
+}
+
+/// [`run_trial`] with the planner of a mission's request made by `planner` instead of the
+/// offline planner (a scripted mission keeps its script).
+pub fn run_trial_with(
+    mission: &MissionFile,
+    seed: u64,
+    config: &ExecutorConfig,
+    cancel: &CancelToken,
+    recorder: &mut Option<Recorder>,
+    progress: &mut dyn FnMut(&ToolResult),
+    planner: Option<&PlannerFactory<'_>>,
+) -> Result<TrialReport> {
     let scene = generate_mission_scene(&mission.scene_file()?, seed)?;
-    let mut planner: Box<dyn Planner> = match &mission.request {
-        Some(request) => Box::new(
+    let mut planner: Box<dyn Planner> = match (&mission.request, planner) {
+        (Some(request), Some(make)) => make(request, &vocabulary(&scene), seed)?,
+        (Some(request), None) => Box::new(
             OfflinePlanner::new(request, &vocabulary(&scene))
                 .map_err(|e| AgentError::InvalidConfig(format!("the offline planner cannot plan this: {e}")))?,
         ),
-        None => Box::new(ScriptedPlanner::new(
+        (None, _) => Box::new(ScriptedPlanner::new(
             mission.script.iter().map(|c| RawCall { tool: c.tool.clone(), arguments: c.arguments.clone() }).collect(),
         )),
     };

@@ -56,6 +56,11 @@ enum Command {
         #[command(subcommand)]
         command: RobotsCommand,
     },
+    /// Model providers: what the framework adds around a model call.
+    Providers {
+        #[command(subcommand)]
+        command: crate::providers_cmd::ProvidersCommand,
+    },
     /// The planner's tools: their schemas, and checking a tool call by hand.
     Tools {
         #[command(subcommand)]
@@ -634,6 +639,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
         Command::Label(args) => crate::label_cmd::label(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
+        Command::Providers { command } => crate::providers_cmd::run(&command),
     }
 }
 

@@ -8,6 +8,7 @@ mod images;
 mod label_cmd;
 mod mission_cmd;
 mod planner_args;
+mod providers_cmd;
 mod robots_cmd;
 
 use std::process::ExitCode;

@@ -338,6 +338,16 @@ fn run_plans_with_a_model_over_openai_and_gemini_and_never_shows_the_key() {
 }
 
 #[test]
+fn providers_bench_times_both_protocols() {
+    let o = capstan(&["providers", "bench", "--calls", "3"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    for line in ["openai  request and answer in process", "gemini  whole call over loopback"] {
+        assert!(out.contains(line), "{out}");
+    }
+}
+
+#[test]
 fn a_mission_killed_mid_run_leaves_a_readable_recording() {
     let dir = std::env::temp_dir().join(format!("capstan-cli-kill-{}", std::process::id()));
     let path = dir.join("killed.mcap");

@@ -149,6 +149,8 @@ fn run_trials(
         None => None,
     };
     let config = args.config();
+    // A planner model is checked (its key, its options) before anything runs or is recorded.
+    let factory = args.planner.factory()?;
     let mut recorder = start_recording(
         (!args.no_record).then_some(args.record.as_path()),
         &mission.name,
@@ -161,8 +163,6 @@ fn run_trials(
         ],
         &args.live,
     )?;
-    // A planner model is checked (its key, its options) before anything runs.
-    let factory = args.planner.factory()?;
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();

@@ -334,6 +334,15 @@ fn run_plans_with_a_model_over_openai_and_gemini_and_never_shows_the_key() {
         let read = capstan_agent::recording::read_recording(&record, &|_| true).unwrap();
         assert_eq!(read.counts.get("/model"), Some(&2), "{planner}: every model exchange is recorded");
     }
+    // A public API without a key: refused before anything runs or is recorded.
+    let record = dir.join("refused");
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["run", "open the cabinet door", "--planner", "openai", "--record", &record.to_string_lossy()])
+        .env_remove("OPENAI_API_KEY")
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("set OPENAI_API_KEY"), "{}", stderr(&o));
+    assert!(!record.exists(), "nothing is recorded for a run that did not start");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

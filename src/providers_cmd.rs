@@ -8,7 +8,7 @@ use capstan_agent::llm_planner::planner_tools;
 use capstan_vlm::gemini::GeminiProvider;
 use capstan_vlm::openai::OpenAiProvider;
 use capstan_vlm::provider::{ChatMessage, ChatProvider, ChatRequest, ToolCall};
-use capstan_vlm::replay::{Reply, serve};
+use capstan_vlm::replay::{Reply, gemini_tool_call, openai_tool_call, serve};
 use clap::{Args, Subcommand};
 use serde_json::json;
 
@@ -57,28 +57,10 @@ fn typical_request() -> ChatRequest {
     ChatRequest { tools: planner_tools(), ..ChatRequest::new(messages) }
 }
 
-fn openai_answer() -> String {
-    json!({"model": "bench", "choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,
-        "tool_calls": [{"id": "call_9", "type": "function", "function": {"name": "close", "arguments": "{\"target\": \"cabinet door\"}"}}]}}],
-        "usage": {"prompt_tokens": 900, "completion_tokens": 20}})
-    .to_string()
-}
-
-fn gemini_answer() -> String {
-    json!({"candidates": [{"finishReason": "STOP", "content": {"role": "model",
-        "parts": [{"functionCall": {"name": "close", "args": {"target": "cabinet door"}}}]}}],
-        "usageMetadata": {"promptTokenCount": 900, "candidatesTokenCount": 20}})
-    .to_string()
-}
-
 /// Median and 95th percentile of durations, µs.
-fn quantiles_us(samples: &mut [Duration]) -> (f64, f64) {
-    samples.sort();
-    let at = |q: f64| {
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
-        let i = ((samples.len() - 1) as f64 * q).round() as usize;
-        samples[i].as_secs_f64() * 1e6
-    };
+fn quantiles_us(samples: &[Duration]) -> (f64, f64) {
+    let us: Vec<f64> = samples.iter().map(|d| d.as_secs_f64() * 1e6).collect();
+    let at = |q| capstan_agent::percentile(&us, q).unwrap_or(f64::NAN);
     (at(0.5), at(0.95))
 }
 
@@ -92,7 +74,12 @@ fn bench(args: &ProvidersBenchArgs) -> Result<ExitCode> {
         request.tools.len()
     );
     for protocol in ["openai", "gemini"] {
-        let answer = if protocol == "openai" { openai_answer() } else { gemini_answer() };
+        let close = json!({"target": "cabinet door"});
+        let answer = if protocol == "openai" {
+            openai_tool_call("call_9", "close", &close)
+        } else {
+            gemini_tool_call("close", &close)
+        };
         let server = serve((0..args.calls).map(|_| Reply::Http(200, Vec::new(), answer.clone())).collect())?;
         let mut provider: Box<dyn ChatProvider> = if protocol == "openai" {
             Box::new(OpenAiProvider::new(&server.url, "bench", None, timeout))
@@ -127,8 +114,8 @@ fn bench(args: &ProvidersBenchArgs) -> Result<ExitCode> {
             provider.chat(&request)?;
             round_trip.push(t.elapsed());
         }
-        let (e50, e95) = quantiles_us(&mut encode);
-        let (r50, r95) = quantiles_us(&mut round_trip);
+        let (e50, e95) = quantiles_us(&encode);
+        let (r50, r95) = quantiles_us(&round_trip);
         println!("{protocol:7} request and answer in process: median {e50:7.1} µs  p95 {e95:7.1} µs");
         println!("{protocol:7} whole call over loopback:       median {r50:7.1} µs  p95 {r95:7.1} µs");
     }

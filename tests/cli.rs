@@ -284,16 +284,11 @@ fn planner_answers(gemini: bool) -> Vec<capstan_vlm::replay::Reply> {
         .enumerate()
         .map(|(i, (name, args))| {
             let body = if gemini {
-                serde_json::json!({"candidates": [{"finishReason": "STOP", "content": {"role": "model",
-                    "parts": [{"functionCall": {"name": name, "args": args}}]}}],
-                    "usageMetadata": {"promptTokenCount": 50, "candidatesTokenCount": 5}})
+                capstan_vlm::replay::gemini_tool_call(name, args)
             } else {
-                serde_json::json!({"choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,
-                    "tool_calls": [{"id": format!("call_{i}"), "type": "function",
-                                    "function": {"name": name, "arguments": args.to_string()}}]}}],
-                    "usage": {"prompt_tokens": 50, "completion_tokens": 5}})
+                capstan_vlm::replay::openai_tool_call(&format!("call_{i}"), name, args)
             };
-            Reply::Http(200, Vec::new(), body.to_string())
+            Reply::Http(200, Vec::new(), body)
         })
         .collect()
 }

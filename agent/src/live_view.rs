@@ -18,7 +18,7 @@ use std::time::Duration;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use serde_json::Value;
 
-use crate::recording::{RecordingTap, Topic};
+use crate::recording::{RecordingTap, Topic, depth_to_mm};
 use crate::{AgentError, Result};
 
 /// Where a live view goes.
@@ -263,12 +263,7 @@ impl RecordingTap for RerunView {
         let r = self.rec.log("world/camera/image", &rerun::Image::from_rgb24(rgb.to_vec(), [width, height]));
         self.keep(r);
         // Millimetres in 16 bits: half the size of metres in f32, and what the MCAP file holds.
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let mm: Vec<u8> = depth_m
-            .iter()
-            .map(|&z| if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 })
-            .flat_map(u16::to_le_bytes)
-            .collect();
+        let mm: Vec<u8> = depth_m.iter().map(|&z| depth_to_mm(z)).flat_map(u16::to_le_bytes).collect();
         let depth = rerun::DepthImage::from_gray16(mm, [width, height]).with_meter(1000.0);
         let r = self.rec.log("world/camera/image/depth", &depth);
         self.keep(r);

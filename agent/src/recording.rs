@@ -218,14 +218,18 @@ pub fn depth_png_mm(depth: &DepthImage) -> Vec<u8> {
     png_bytes(depth.depth_m.width(), depth.depth_m.height(), png::ColorType::Grayscale, png::BitDepth::Sixteen, &mm)
 }
 
+/// A depth in metres as 16-bit millimetres, 0 for no measurement (what the recordings hold).
+pub fn depth_to_mm(z_m: f32) -> u16 {
+    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+    if z_m > 0.0 && z_m.is_finite() { (z_m * 1000.0).round().min(65535.0) as u16 } else { 0 }
+}
+
 /// Depth in millimetres as big-endian 16-bit samples (PNG's order), into `out`.
 fn depth_mm_be(depth_m: &[f32], out: &mut Vec<u8>) {
     out.clear();
     out.reserve(depth_m.len() * 2);
     for &z in depth_m {
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let v = if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 };
-        out.extend_from_slice(&v.to_be_bytes());
+        out.extend_from_slice(&depth_to_mm(z).to_be_bytes());
     }
 }
 
@@ -279,10 +283,16 @@ fn seconds(ns: u64) -> f64 {
 }
 
 impl Sink {
+    /// Shows a message to the taps and writes it to the file.
     fn write(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
         for tap in &mut self.taps {
             tap.message(topic, seconds(publish_time), message);
         }
+        self.write_file(topic, log_time, publish_time, message);
+    }
+
+    /// Writes a message to the MCAP file only.
+    fn write_file(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
         let Some(writer) = self.writer.as_mut() else { return };
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[&topic],
@@ -295,13 +305,6 @@ impl Sink {
             Ok(()) => self.sequence = self.sequence.wrapping_add(1),
             Err(e) => self.fail(&e.to_string()),
         }
-    }
-
-    /// Writes a message to the MCAP file only (the taps were shown the frame itself).
-    fn write_file_only(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
-        let taps = std::mem::take(&mut self.taps);
-        self.write(topic, log_time, publish_time, message);
-        self.taps = taps;
     }
 
     fn run(&mut self, job: Job) {
@@ -319,8 +322,9 @@ impl Sink {
                     let rgb_png = png_bytes(width, height, png::ColorType::Rgb, png::BitDepth::Eight, &rgb);
                     let depth_png =
                         png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &self.depth_mm);
-                    self.write_file_only(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
-                    self.write_file_only(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
+                    // The taps were shown the frame itself.
+                    self.write_file(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
+                    self.write_file(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
                 }
                 // Reusing frame buffers keeps the run from paying for fresh pages every step.
                 let _ = self.spare.try_send((rgb, depth_m));

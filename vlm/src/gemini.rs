@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::http::{JsonClient, key_from_env};
+use crate::http::{JsonClient, Secret, key_from_env};
 use crate::provider::{
     Capabilities, ChatMessage, ChatProvider, ChatRequest, ChatResponse, ContentPart, FinishReason, ProviderErrorKind,
     Role, ToolCall, ToolChoice, Usage,
@@ -24,22 +24,13 @@ pub const GEMINI_KEY_VAR: &str = "GEMINI_API_KEY";
 pub const GEMINI_BASE_URL: &str = "https://generativelanguage.googleapis.com/v1beta";
 
 /// A Gemini provider.
-#[derive(Clone)]
+#[derive(Debug, Clone)]
 pub struct GeminiProvider {
     client: JsonClient,
     url: String,
     model: String,
-    key: Option<String>,
+    key: Option<Secret>,
     name: String,
-}
-
-impl std::fmt::Debug for GeminiProvider {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("GeminiProvider")
-            .field("url", &self.url)
-            .field("key", &self.key.as_ref().map(|_| "<redacted>"))
-            .finish()
-    }
 }
 
 impl GeminiProvider {
@@ -55,7 +46,7 @@ impl GeminiProvider {
             client: JsonClient::new(&name, timeout),
             url: format!("{}/models/{model}:generateContent", base_url.trim_end_matches('/')),
             model: model.to_string(),
-            key,
+            key: key.map(Secret),
             name,
         }
     }
@@ -217,7 +208,8 @@ impl ChatProvider for GeminiProvider {
     }
 
     fn chat(&mut self, request: &ChatRequest) -> Result<ChatResponse> {
-        let headers: Vec<(&str, &str)> = self.key.as_deref().map(|k| ("x-goog-api-key", k)).into_iter().collect();
+        let headers: Vec<(&str, &str)> =
+            self.key.as_ref().map(|k| ("x-goog-api-key", k.0.as_str())).into_iter().collect();
         let body = self.client.post(&self.url, &headers, &self.body(request))?;
         self.parse(&body)
     }

@@ -85,11 +85,7 @@ impl JsonClient {
 
 /// The first 300 characters of a text.
 fn excerpt(text: &str) -> String {
-    let mut s: String = text.chars().take(300).collect();
-    if text.chars().count() > 300 {
-        s.push('…');
-    }
-    s
+    crate::excerpt(text, 300)
 }
 
 /// The message of an error body (`{"error": {"message": ...}}` in both protocols).
@@ -108,6 +104,16 @@ fn mentions_context_length(message: &str) -> bool {
         || m.contains("context_length")
         || m.contains("too many tokens")
         || m.contains("maximum context")
+}
+
+/// An API key: `Debug` never shows it.
+#[derive(Clone)]
+pub(crate) struct Secret(pub(crate) String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("<redacted>")
+    }
 }
 
 /// A secret from the environment variable `var`, if set and not empty.

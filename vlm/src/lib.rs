@@ -96,6 +96,15 @@ pub enum VlmError {
     },
 }
 
+/// The first `max_chars` characters of a model's or server's text, for error messages.
+pub(crate) fn excerpt(text: &str, max_chars: usize) -> String {
+    let mut s: String = text.chars().take(max_chars).collect();
+    if text.chars().count() > max_chars {
+        s.push('…');
+    }
+    s
+}
+
 /// Result alias for this crate.
 pub type Result<T, E = VlmError> = std::result::Result<T, E>;
 

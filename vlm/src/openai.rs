@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::http::{JsonClient, key_from_env};
+use crate::http::{JsonClient, Secret, key_from_env};
 use crate::provider::{
     Capabilities, ChatMessage, ChatProvider, ChatRequest, ChatResponse, ContentPart, FinishReason, ProviderErrorKind,
     Role, ToolCall, ToolChoice, Usage,
@@ -24,20 +24,9 @@ pub struct OpenAiProvider {
     client: JsonClient,
     url: String,
     model: String,
-    /// Never printed: `Debug` of this struct shows it redacted.
-    key: Option<Redacted>,
+    key: Option<Secret>,
     name: String,
     capabilities: Capabilities,
-}
-
-/// A secret that never prints.
-#[derive(Clone)]
-struct Redacted(String);
-
-impl std::fmt::Debug for Redacted {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("<redacted>")
-    }
 }
 
 impl OpenAiProvider {
@@ -55,7 +44,7 @@ impl OpenAiProvider {
             client: JsonClient::new(&name, timeout),
             url: format!("{}/chat/completions", base_url.trim_end_matches('/')),
             model: model.to_string(),
-            key: key.map(Redacted),
+            key: key.map(Secret),
             name,
             capabilities: Capabilities {
                 vision: true,

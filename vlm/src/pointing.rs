@@ -147,17 +147,8 @@ impl PointFormat {
     }
 
     fn bad(self, answer: &str, why: &str) -> VlmError {
-        VlmError::UnreadableAnswer { family: self.name(), why: why.to_string(), answer: excerpt(answer) }
+        VlmError::UnreadableAnswer { family: self.name(), why: why.to_string(), answer: crate::excerpt(answer, 200) }
     }
-}
-
-/// The first 200 characters of an answer, for error messages.
-fn excerpt(answer: &str) -> String {
-    let mut s: String = answer.chars().take(200).collect();
-    if answer.chars().count() > 200 {
-        s.push('…');
-    }
-    s
 }
 
 /// The content of a markdown code fence, if the answer has one; else the answer.

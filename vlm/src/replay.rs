@@ -90,3 +90,19 @@ pub fn serve(replies: Vec<Reply>) -> std::io::Result<Server> {
     });
     Ok(Server { url, requests })
 }
+
+/// An OpenAI chat-completions answer calling one tool, as a model server sends it.
+pub fn openai_tool_call(id: &str, name: &str, arguments: &Value) -> String {
+    serde_json::json!({"choices": [{"finish_reason": "tool_calls", "message": {"role": "assistant", "content": null,
+        "tool_calls": [{"id": id, "type": "function", "function": {"name": name, "arguments": arguments.to_string()}}]}}],
+        "usage": {"prompt_tokens": 50, "completion_tokens": 5}})
+    .to_string()
+}
+
+/// A Gemini generateContent answer calling one function, as Gemini sends it.
+pub fn gemini_tool_call(name: &str, args: &Value) -> String {
+    serde_json::json!({"candidates": [{"finishReason": "STOP", "content": {"role": "model",
+        "parts": [{"functionCall": {"name": name, "args": args}}]}}],
+        "usageMetadata": {"promptTokenCount": 50, "candidatesTokenCount": 5}})
+    .to_string()
+}

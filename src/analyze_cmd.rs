@@ -145,7 +145,9 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
     if v.unknown > 0 {
         let _ = writeln!(s, "  without ground truth: {}", v.unknown);
     }
-    let _ = writeln!(s, "model requests: {}, tokens: {}", a.model_requests, a.model_tokens);
+    for (role, m) in &a.models {
+        let _ = writeln!(s, "model calls, {role}: {} ({} failed), {} tokens", m.calls, m.failed, m.tokens);
+    }
     s
 }
 

@@ -7,13 +7,14 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::eval::{EvalConfig, EvalSummary, PointerKind, PolicyKind, TaskOutcome, VerifierKind, run_eval};
+use capstan_agent::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
 use capstan_sim::PickSceneConfig;
 use capstan_sim::articulated::ArticulatedSceneConfig;
 use capstan_sim::furniture::PartFilter;
 use capstan_skills::{CancelToken, CapTask};
 use capstan_verifier::RetryPolicy;
-use capstan_vlm::PointingNoise;
+
+use crate::model_args::{ModelLimits, PointerArgs, VerifierArgs};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -282,61 +283,10 @@ struct SceneArgs {
     attempts: usize,
     #[command(flatten)]
     verifier: VerifierArgs,
-    /// Pointer choosing the contact point: the oracle, or the oracle with a VLM's mistakes.
-    #[arg(long, value_enum, default_value_t = PointerArg::Oracle)]
-    pointer: PointerArg,
-}
-
-/// How skill attempts are judged: `--verifier`, `--fp`, `--fn`.
-#[derive(Debug, Args)]
-pub(crate) struct VerifierArgs {
-    /// Verifier judging each attempt (and so deciding whether to retry).
-    #[arg(long, value_enum, default_value_t = VerifierArg::GroundTruth)]
-    verifier: VerifierArg,
-    /// Noisy verifier: probability of calling a failure a success.
-    #[arg(long = "fp", default_value = "0.1", value_parser = parse_probability)]
-    false_positive_rate: f64,
-    /// Noisy verifier: probability of calling a success a failure.
-    #[arg(long = "fn", default_value = "0.1", value_parser = parse_probability)]
-    false_negative_rate: f64,
-}
-
-impl VerifierArgs {
-    /// The verifier these options name.
-    pub(crate) fn kind(&self) -> VerifierKind {
-        match self.verifier {
-            VerifierArg::GroundTruth => VerifierKind::GroundTruth,
-            VerifierArg::Noisy => VerifierKind::Noisy {
-                false_positive_rate: self.false_positive_rate,
-                false_negative_rate: self.false_negative_rate,
-            },
-        }
-    }
-
-    /// The verifier in words, for reports.
-    pub(crate) fn label(&self) -> String {
-        match self.verifier {
-            VerifierArg::GroundTruth => "ground truth".into(),
-            VerifierArg::Noisy => format!("noisy (fp {}, fn {})", self.false_positive_rate, self.false_negative_rate),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum VerifierArg {
-    /// The simulator's ground truth.
-    GroundTruth,
-    /// Ground truth flipped at the --fp and --fn rates.
-    Noisy,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum PointerArg {
-    /// Centre of the target's visible segmentation.
-    Oracle,
-    /// The oracle with 4 px noise and a chance of pointing at a distractor that grows with the
-    /// number of distractors in view.
-    Noisy,
+    #[command(flatten)]
+    pointer: PointerArgs,
+    #[command(flatten)]
+    limits: ModelLimits,
 }
 
 #[derive(Debug, Args)]
@@ -407,11 +357,8 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         jobs,
         horizon_steps: scene.horizon,
         retry: RetryPolicy { max_attempts: scene.attempts, ..RetryPolicy::default() },
-        verifier: scene.verifier.kind(),
-        pointer: match scene.pointer {
-            PointerArg::Oracle => PointerKind::Oracle,
-            PointerArg::Noisy => PointerKind::Noisy(PointingNoise::default()),
-        },
+        verifier: scene.verifier.kind(&scene.limits)?,
+        pointer: scene.pointer.kind(&scene.limits)?,
         ..defaults
     })
 }

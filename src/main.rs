@@ -7,7 +7,7 @@ mod demo;
 mod images;
 mod label_cmd;
 mod mission_cmd;
-mod planner_args;
+mod model_args;
 mod providers_cmd;
 mod robots_cmd;
 

@@ -11,8 +11,10 @@ use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
 use capstan_agent::mission::{MissionFile, TrialReport, run_trial_with};
 use clap::Args;
 
+use crate::model_args::{ModelLimits, PlannerArgs, PointerArgs, VerifierArgs};
+
 use crate::cli::{
-    LiveViewArgs, RecordingOutcome, VerifierArgs, cancel_on_ctrl_c, check_writable, finish_recording, parse_positive,
+    LiveViewArgs, RecordingOutcome, cancel_on_ctrl_c, check_writable, finish_recording, parse_positive,
     report_recording, start_recording, write_json,
 };
 
@@ -42,7 +44,11 @@ pub(crate) struct TrialArgs {
     #[command(flatten)]
     live: LiveViewArgs,
     #[command(flatten)]
-    planner: crate::planner_args::PlannerArgs,
+    planner: PlannerArgs,
+    #[command(flatten)]
+    pointer: PointerArgs,
+    #[command(flatten)]
+    limits: ModelLimits,
 }
 
 /// `capstan run`.
@@ -73,11 +79,13 @@ pub(crate) struct MissionArgs {
 }
 
 impl TrialArgs {
-    fn config(&self) -> ExecutorConfig {
+    /// The executor's settings, every model in them checked (keys, options).
+    fn config(&self) -> Result<ExecutorConfig> {
         let mut config = ExecutorConfig::default();
         config.retry.max_attempts = self.attempts;
-        config.verifier = self.verifier.kind();
-        config
+        config.verifier = self.verifier.kind(&self.limits)?;
+        config.pointer = self.pointer.kind(&self.limits)?;
+        Ok(config)
     }
 }
 
@@ -148,9 +156,9 @@ fn run_trials(
         }
         None => None,
     };
-    let config = args.config();
-    // A planner model is checked (its key, its options) before anything runs or is recorded.
-    let factory = args.planner.factory()?;
+    // Every model is checked (its key, its options) before anything runs or is recorded.
+    let config = args.config()?;
+    let factory = args.planner.factory(&args.limits)?;
     let mut recorder = start_recording(
         (!args.no_record).then_some(args.record.as_path()),
         &mission.name,

@@ -1,10 +1,15 @@
+//! `capstan providers check`: which models the options name and whether they answer; and
 //! `capstan providers bench`: what the framework adds around a model call, without the model.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
+use capstan_agent::eval::{PointerKind, VerifierKind};
 use capstan_agent::llm_planner::planner_tools;
+use capstan_vlm::Protocol;
+use capstan_vlm::endpoint::key_is_set;
 use capstan_vlm::gemini::GeminiProvider;
 use capstan_vlm::openai::OpenAiProvider;
 use capstan_vlm::provider::{ChatMessage, ChatProvider, ChatRequest, ToolCall};
@@ -12,9 +17,15 @@ use capstan_vlm::replay::{Reply, gemini_tool_call, openai_tool_call, serve};
 use clap::{Args, Subcommand};
 use serde_json::json;
 
+use crate::model_args::{ModelLimits, PlannerArgs, PointerArgs, VerifierArgs};
+
 /// `capstan providers ...`.
 #[derive(Debug, Subcommand)]
 pub(crate) enum ProvidersCommand {
+    /// Tell which models the planner, pointer and verifier options name, whether their keys
+    /// are set (never what they are), and whether each endpoint answers (it lists its models:
+    /// no tokens are spent). Takes the same model options as run, mission and eval.
+    Check(Box<ProvidersCheckArgs>),
     /// Time what the framework adds to a model call: building the request and reading the
     /// answer in process, and a whole call over loopback to a local server that answers at once.
     Bench(ProvidersBenchArgs),
@@ -28,11 +39,108 @@ pub(crate) struct ProvidersBenchArgs {
     calls: usize,
 }
 
+/// `capstan providers check`.
+#[derive(Debug, Args)]
+pub(crate) struct ProvidersCheckArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    #[command(flatten)]
+    pointer: PointerArgs,
+    #[command(flatten)]
+    verifier: VerifierArgs,
+    #[command(flatten)]
+    limits: ModelLimits,
+    /// Also write the findings as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
 /// Runs `capstan providers ...`.
 pub(crate) fn run(command: &ProvidersCommand) -> Result<ExitCode> {
     match command {
+        ProvidersCommand::Check(args) => check(args),
         ProvidersCommand::Bench(args) => bench(args),
     }
+}
+
+/// `capstan providers check`.
+fn check(args: &ProvidersCheckArgs) -> Result<ExitCode> {
+    let limits = &args.limits;
+    let pointer = args.pointer.kind(limits).map(|k| match k {
+        PointerKind::Model { model, .. } => Some(model.endpoint),
+        _ => None,
+    });
+    let verifier = args.verifier.kind(limits).map(|k| match k {
+        VerifierKind::Model(model) => Some(model.endpoint),
+        _ => None,
+    });
+    let roles = [("planner", args.planner.endpoint(limits)), ("pointer", pointer), ("verifier", verifier)];
+    println!("keys in the environment (values never shown):");
+    let mut keys = serde_json::Map::new();
+    for protocol in [Protocol::OpenAi, Protocol::Gemini] {
+        let var = protocol.default_key_var();
+        let set = key_is_set(var);
+        println!("  {var:16} {}", if set { "set" } else { "not set" });
+        keys.insert(var.to_string(), set.into());
+    }
+    let mut findings = Vec::new();
+    let mut all_ok = true;
+    for (role, endpoint) in roles {
+        let finding = match endpoint {
+            Err(error) => {
+                let error = format!("{error:#}");
+                all_ok = false;
+                println!("{role:9} NOT USABLE: {error}");
+                json!({"role": role, "ok": false, "error": error})
+            }
+            Ok(None) => {
+                println!("{role:9} built in (no model, no network)");
+                json!({"role": role, "ok": true, "model": null})
+            }
+            Ok(Some(endpoint)) => {
+                let key = if endpoint.has_key() { format!("key from {}", endpoint.key_var) } else { "no key".into() };
+                let started = Instant::now();
+                let listed = endpoint.connect().and_then(|mut p| p.list_models());
+                let ms = started.elapsed().as_secs_f64() * 1e3;
+                match listed {
+                    Ok(models) => {
+                        // Some servers list nothing, or list under other names: only a list
+                        // that lacks the model is reported as such.
+                        let served = models.is_empty().then_some("not listed by the server").unwrap_or_else(|| {
+                            if models.iter().any(|m| m == &endpoint.model) {
+                                "served"
+                            } else {
+                                "NOT in the server's list"
+                            }
+                        });
+                        println!(
+                            "{role:9} {} ({key}): reachable in {ms:.0} ms, {} model(s), {} {served}",
+                            endpoint.label(),
+                            models.len(),
+                            endpoint.model
+                        );
+                        json!({"role": role, "ok": true, "endpoint": endpoint, "key_set": endpoint.has_key(),
+                               "latency_ms": ms, "models": models.len(), "model_listed": models.iter().any(|m| m == &endpoint.model)})
+                    }
+                    Err(e) => {
+                        all_ok = false;
+                        let kind = match &e {
+                            capstan_vlm::VlmError::Provider { kind, .. } => format!("{kind:?}"),
+                            _ => "other".into(),
+                        };
+                        println!("{role:9} {} ({key}): NOT REACHABLE after {ms:.0} ms: {e}", endpoint.label());
+                        json!({"role": role, "ok": false, "endpoint": endpoint, "key_set": endpoint.has_key(),
+                               "error": e.to_string(), "error_kind": kind})
+                    }
+                }
+            }
+        };
+        findings.push(finding);
+    }
+    if let Some(path) = &args.json {
+        crate::cli::write_json(path, &json!({"keys": keys, "roles": findings}))?;
+    }
+    Ok(if all_ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// A planner conversation of typical size: instructions, the request, three calls made and

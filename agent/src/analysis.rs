@@ -137,10 +137,19 @@ pub struct Analysis {
     pub verifier: Confusion,
     /// By task (pick, open, close).
     pub evals: BTreeMap<String, EvalStats>,
-    /// Model requests recorded (zero offline).
-    pub model_requests: usize,
-    /// Tokens the recorded model responses report using.
-    pub model_tokens: u64,
+    /// Model calls recorded, by who made them (planner, pointer, verifier); none offline.
+    pub models: BTreeMap<String, ModelCalls>,
+}
+
+/// The recorded calls of one model role.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct ModelCalls {
+    /// Calls made, retries included.
+    pub calls: usize,
+    /// Calls that failed (and were retried or surfaced).
+    pub failed: usize,
+    /// Tokens the answers report using.
+    pub tokens: u64,
 }
 
 /// The inputs under `paths`: files as given, folders searched (recursively) for `.mcap`,
@@ -326,8 +335,12 @@ impl Analysis {
                 }
                 Topic::Verdict => self.verifier.add(&m["judgement"]),
                 Topic::Model => {
-                    self.model_requests += usize::from(m["kind"] == "request");
-                    self.model_tokens += m["usage"]["total_tokens"].as_u64().unwrap_or(0);
+                    let calls = self.models.entry(m["role"].as_str().unwrap_or("planner").to_string()).or_default();
+                    calls.calls += 1;
+                    calls.failed += usize::from(m.get("error").is_some());
+                    let usage = &m["usage"];
+                    calls.tokens +=
+                        usage["input_tokens"].as_u64().unwrap_or(0) + usage["output_tokens"].as_u64().unwrap_or(0);
                 }
                 _ => {}
             }

@@ -21,9 +21,11 @@ use capstan_skills::{
     GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
 };
 use capstan_verifier::{
-    BetweenAttempts, Check, Evidence, GroundTruthVerifier, Judgement, NoisyVerifier, RetryPolicy, Verdict, Verifier,
+    BetweenAttempts, Check, Evidence, GroundTruthVerifier, Judgement, ModelVerifier, NoisyVerifier, RetryPolicy,
+    Verdict, Verifier,
 };
-use capstan_vlm::{NoisyOraclePointer, OraclePointer, Pointer, PointingNoise};
+use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
+use capstan_vlm::{Endpoint, ModelPointer, NoisyOraclePointer, OraclePointer, PointFormat, Pointer, PointingNoise};
 use serde::{Serialize, Serializer};
 
 use crate::recording::{Recorder, Topic};
@@ -61,8 +63,23 @@ impl PolicyKind {
     }
 }
 
+/// A model behind an endpoint, and how many calls it may take per episode or trial.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelChoice {
+    /// Where the model is.
+    pub endpoint: Endpoint,
+    /// Most calls per episode (eval) or trial (missions), retries included.
+    pub max_calls: u64,
+}
+
+impl ModelChoice {
+    fn budget(&self) -> Budget {
+        Budget::new(Some(self.max_calls), None)
+    }
+}
+
 /// Which verifier judges each attempt.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum VerifierKind {
     /// The simulator's ground truth.
@@ -74,15 +91,24 @@ pub enum VerifierKind {
         /// Probability of calling a success a failure.
         false_negative_rate: f64,
     },
+    /// A VLM shown the frames before, during and after.
+    Model(ModelChoice),
 }
 
 /// Which pointer picks the contact point.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum PointerKind {
     /// The centre of the target's visible segmentation.
     Oracle,
     /// The oracle with a VLM's mistakes.
     Noisy(PointingNoise),
+    /// A VLM asked in its family's format.
+    Model {
+        /// The family's pointing format.
+        format: PointFormat,
+        /// The model.
+        model: ModelChoice,
+    },
 }
 
 /// An evaluation run.
@@ -176,6 +202,8 @@ impl EvalConfig {
         if let VerifierKind::Noisy { false_positive_rate, false_negative_rate } = self.verifier {
             NoisyVerifier::new(GroundTruthVerifier, false_positive_rate, false_negative_rate, 0)?;
         }
+        self.pointer.check()?;
+        self.verifier.check()?;
         match self.task {
             CapTask::Pick => self.pick_scene().validate()?,
             CapTask::Open => self.articulated_scene(ArticulatedTask::Open).validate()?,
@@ -186,27 +214,56 @@ impl EvalConfig {
 }
 
 impl PointerKind {
-    /// The pointer of this kind; `seed` drives its noise.
-    pub fn build(self, seed: u64) -> Box<dyn Pointer> {
-        match self {
+    /// The pointer of this kind; `seed` drives its noise and its retries' jitter.
+    pub fn build(&self, seed: u64) -> Result<Box<dyn Pointer>> {
+        Ok(match self {
             PointerKind::Oracle => Box::new(OraclePointer::new()),
-            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(noise, seed ^ 0x5eed_0001)),
+            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(*noise, seed ^ 0x5eed_0001)),
+            PointerKind::Model { format, model } => Box::new(ModelPointer::new(
+                model.endpoint.connect()?,
+                *format,
+                ModelRetry::default(),
+                model.budget(),
+                seed ^ 0x5eed_0003,
+            )),
+        })
+    }
+
+    /// Checks what can be checked before a run (a model's key and timeout).
+    pub fn check(&self) -> Result<()> {
+        if let PointerKind::Model { model, .. } = self {
+            model.endpoint.check()?;
         }
+        Ok(())
     }
 }
 
 impl VerifierKind {
-    /// The verifier of this kind; `seed` drives its noise.
-    pub fn build(self, seed: u64) -> Result<Box<dyn Verifier>> {
+    /// The verifier of this kind; `seed` drives its noise and its retries' jitter.
+    pub fn build(&self, seed: u64) -> Result<Box<dyn Verifier>> {
         Ok(match self {
             VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
             VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
                 GroundTruthVerifier,
-                false_positive_rate,
-                false_negative_rate,
+                *false_positive_rate,
+                *false_negative_rate,
                 seed ^ 0x5eed_0002,
             )?),
+            VerifierKind::Model(model) => Box::new(ModelVerifier::new(
+                model.endpoint.connect()?,
+                ModelRetry::default(),
+                model.budget(),
+                seed ^ 0x5eed_0004,
+            )),
         })
+    }
+
+    /// Checks what can be checked before a run (a model's key and timeout).
+    pub fn check(&self) -> Result<()> {
+        if let VerifierKind::Model(model) = self {
+            model.endpoint.check()?;
+        }
+        Ok(())
     }
 }
 
@@ -306,6 +363,9 @@ pub struct EpisodeResult {
     pub status: Option<SkillStatus>,
     /// An error that ended the episode early (pointing or skill), if any.
     pub error: Option<String>,
+    /// The model calls of the pointer and verifier (recorded on `/model`, not in the summary).
+    #[serde(skip)]
+    pub model_exchanges: Vec<serde_json::Value>,
     /// Time spent in physics, s (wall clock, informational).
     pub physics_s: f64,
     /// Time spent rendering, s (wall clock, informational).
@@ -331,6 +391,7 @@ struct Attempts {
     error: Option<String>,
     judgements: Vec<Judgement>,
     attempts: usize,
+    model_exchanges: Vec<serde_json::Value>,
 }
 
 /// Whether the task holds now, from the simulator: what the ground-truth verifier reports.
@@ -352,7 +413,7 @@ fn run_attempts(
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
 ) -> Result<Attempts> {
-    let mut pointer = config.pointer.build(seed);
+    let mut pointer = config.pointer.build(seed)?;
     let mut verifier = config.verifier.build(seed)?;
     let check = Check::new(config.task.name(), truth_target);
     let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
@@ -370,8 +431,18 @@ fn run_attempts(
         }
         let first = robot.observe()?;
         let before = first.clone();
-        let (status, steps, error) = match pointer.point(&first, pointing_target) {
-            Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, observer) {
+        // The frame at contact, for a verifier that looks.
+        let mut during: Option<capstan_robots::Observation> = None;
+        let mut watch = |e: &StepEvent<'_>| {
+            if during.is_none() && e.anchor_frozen {
+                during = Some(e.observation.clone());
+            }
+            observer(e);
+        };
+        let pointed = pointer.point(&first, pointing_target);
+        out.model_exchanges.extend(pointer.take_exchanges());
+        let (status, steps, error) = match pointed {
+            Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, &mut watch) {
                 Ok(report) => (Some(report.status), report.steps, None),
                 Err(e) => (None, 0, Some(e.to_string())),
             },
@@ -381,8 +452,11 @@ fn run_attempts(
         out.steps += steps;
         let after = robot.observe()?;
         let truth = task_holds(config.task, robot.world(), truth_target, target_id);
-        let judgement =
-            verifier.verify(&check, &Evidence { before: Some(&before), after: &after, ground_truth: Some(truth) })?;
+        let evidence =
+            Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
+        let judged = verifier.verify(&check, &evidence);
+        out.model_exchanges.extend(verifier.take_exchanges());
+        let judgement = judged?;
         let verdict = judgement.verdict;
         out.judgements.push(judgement);
         if !config.retry.should_retry(attempt, verdict) {
@@ -426,6 +500,7 @@ pub fn run_episode(
         judgements: Vec::new(),
         status: None,
         error: None,
+        model_exchanges: Vec::new(),
         physics_s: 0.0,
         render_s: 0.0,
         frames: 0,
@@ -445,6 +520,7 @@ pub fn run_episode(
                 judgements: a.judgements,
                 status: a.status,
                 error: a.error,
+                model_exchanges: a.model_exchanges,
                 ..blank(target.name.clone(), scene.num_distractors(), outcome)
             };
             Ok(timed(&robot, r))
@@ -471,6 +547,7 @@ pub fn run_episode(
                 judgements: a.judgements,
                 status: a.status,
                 error: a.error,
+                model_exchanges: a.model_exchanges,
                 ..blank(part.name.clone(), scene.objects.len(), outcome)
             };
             Ok(timed(&robot, r))
@@ -675,6 +752,9 @@ fn record_episode(
         }
     }
     let end_s = steps.last().map_or(0.0, |s| s.observation.timestamp_s);
+    for exchange in &result.model_exchanges {
+        r.log(Topic::Model, end_s, exchange.clone());
+    }
     for (attempt, j) in result.judgements.iter().enumerate() {
         r.log(
             Topic::Verdict,

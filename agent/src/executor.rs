@@ -251,7 +251,7 @@ impl Executor {
     pub fn new(scene: MissionScene, config: ExecutorConfig, seed: u64, cancel: CancelToken) -> Result<Self> {
         let mut robot = scene.build_stretch(capstan_sim::SimParams::default())?;
         robot.set_target(None);
-        let pointer = config.pointer.build(seed);
+        let pointer = config.pointer.build(seed)?;
         let verifier = config.verifier.build(seed)?;
         Ok(Self {
             at_place: Some(scene.start_place.clone()),
@@ -285,6 +285,24 @@ impl Executor {
         if let Some(r) = self.recorder.as_mut() {
             r.log(topic, t, message);
         }
+    }
+
+    /// A contact pixel for `target` from the pointer, its model calls recorded.
+    fn point(&mut self, observation: &capstan_robots::Observation, target: &str) -> capstan_vlm::Result<Pixel> {
+        let pointed = self.pointer.point(observation, target);
+        for exchange in self.pointer.take_exchanges() {
+            self.record(Topic::Model, exchange);
+        }
+        pointed
+    }
+
+    /// The verifier's judgement, its model calls recorded.
+    fn judge(&mut self, check: &Check, evidence: &Evidence<'_>) -> capstan_verifier::Result<Judgement> {
+        let judged = self.verifier.verify(check, evidence);
+        for exchange in self.verifier.take_exchanges() {
+            self.record(Topic::Model, exchange);
+        }
+        judged
     }
 
     /// Records a call's result: the result, each verdict with its truth, the simulator's ground
@@ -708,7 +726,7 @@ impl Executor {
         // every arm motion with an object held by friction risks it.
         if self.holding.is_some() {
             let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
-            if let Ok(px) = self.pointer.point(&obs, target) {
+            if let Ok(px) = self.point(&obs, target) {
                 return Ok((obs, px));
             }
         }
@@ -732,7 +750,7 @@ impl Executor {
                 let _ = self.robot.home();
             }
             let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
-            match self.pointer.point(&obs, target) {
+            match self.point(&obs, target) {
                 Ok(px) => return Ok((obs, px)),
                 Err(e) => last_error = e.to_string(),
             }
@@ -903,7 +921,7 @@ impl Executor {
                     Ok(o) => o,
                     Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
                 };
-                match self.pointer.point(&obs, handle) {
+                match self.point(&obs, handle) {
                     Ok(px) => {
                         found = Self::point_world(&obs, px);
                         break;
@@ -979,7 +997,9 @@ impl Executor {
                 Ok(o) => o,
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
             };
-            let ran = match self.pointer.point(&before, pointing_target) {
+            // The frame at contact, for a verifier that looks.
+            let mut during: Option<capstan_robots::Observation> = None;
+            let ran = match self.point(&before, pointing_target) {
                 Ok(px) => run_cap_skill(
                     &mut self.robot,
                     policy.as_mut(),
@@ -988,6 +1008,9 @@ impl Executor {
                     &skill,
                     &self.cancel,
                     &mut |event: &StepEvent<'_>| {
+                        if during.is_none() && event.anchor_frozen {
+                            during = Some(event.observation.clone());
+                        }
                         if let Some(r) = self.recorder.as_mut() {
                             r.log_step(event);
                         }
@@ -1009,10 +1032,9 @@ impl Executor {
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
             };
             let truth = self.truth(task, truth_target);
-            let judgement = match self
-                .verifier
-                .verify(&check, &Evidence { before: Some(&before), after: &after, ground_truth: Some(truth) })
-            {
+            let evidence =
+                Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
+            let judgement = match self.judge(&check, &evidence) {
                 Ok(j) => j,
                 Err(e) => return r.failed(ReasonCode::RobotError, format!("verifier failed: {e}")),
             };

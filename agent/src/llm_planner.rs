@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use capstan_vlm::provider::{
     Budget, ChatMessage, ChatProvider, ChatRequest, ChatResponse, RetryPolicy, ToolCall, ToolChoice, ToolDefinition,
-    call_with_retries,
+    call_with_retries, exchange_record,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -156,18 +156,7 @@ impl LlmPlanner {
             &mut self.rng,
             &mut |d| sleep(d),
             &mut |attempt, outcome| {
-                let last = request.messages.last().map(ChatMessage::text).unwrap_or_default();
-                let record = match outcome {
-                    Ok(r) => {
-                        json!({"attempt": attempt, "request_messages": request.messages.len(), "last_message": last,
-                                    "response": r.message, "finish": r.finish, "usage": r.usage, "model": r.model})
-                    }
-                    Err(e) => {
-                        json!({"attempt": attempt, "request_messages": request.messages.len(), "last_message": last,
-                                     "error": e.to_string()})
-                    }
-                };
-                exchanges.push(record);
+                exchanges.push(exchange_record("planner", attempt, &request, outcome));
             },
         )
     }

@@ -195,21 +195,7 @@ fn stamp(time_s: f64) -> Value {
     json!({"sec": sec, "nsec": nsec})
 }
 
-/// Encodes an image as PNG in memory (8-bit RGB or grey, or 16-bit grey with big-endian samples).
-pub fn png_bytes(width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    {
-        let mut enc = png::Encoder::new(&mut out, width, height);
-        enc.set_color(color);
-        enc.set_depth(depth);
-        enc.set_compression(png::Compression::Fast);
-        // Writing into memory fails only on a size mismatch, which the callers rule out.
-        if let Ok(mut w) = enc.write_header() {
-            let _ = w.write_image_data(data);
-        }
-    }
-    out
-}
+pub use capstan_robots::png_bytes;
 
 /// Depth as a 16-bit PNG in millimetres (0 where there is no measurement).
 pub fn depth_png_mm(depth: &DepthImage) -> Vec<u8> {

@@ -94,3 +94,24 @@ impl DepthImage {
         (d.is_finite() && d > 0.0).then_some(f64::from(d))
     }
 }
+
+/// Encodes an image as PNG in memory (8-bit RGB or grey, or 16-bit grey with big-endian samples).
+pub fn png_bytes(width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, width, height);
+        enc.set_color(color);
+        enc.set_depth(depth);
+        enc.set_compression(png::Compression::Fast);
+        // Writing into memory fails only on a size mismatch, which the callers rule out.
+        if let Ok(mut w) = enc.write_header() {
+            let _ = w.write_image_data(data);
+        }
+    }
+    out
+}
+
+/// A colour image as an 8-bit RGB PNG (what a model is shown).
+pub fn rgb_png(image: &RgbImage) -> Vec<u8> {
+    png_bytes(image.width(), image.height(), png::ColorType::Rgb, png::BitDepth::Eight, image.as_slice())
+}

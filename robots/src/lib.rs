@@ -34,7 +34,7 @@ pub use camera::{CameraIntrinsics, DepthConvention, Pixel};
 pub use command::{CapAction, EndEffectorCommand};
 pub use dummy::DummyRobot;
 pub use error::{Error, Result};
-pub use image::{DepthImage, Image, RgbImage, SegmentationImage};
+pub use image::{DepthImage, Image, RgbImage, SegmentationImage, png_bytes, rgb_png};
 pub use observation::{
     ArticulationJoint, FingerContact, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
     PrivilegedSimData,

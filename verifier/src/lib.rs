@@ -8,6 +8,8 @@
 //!   and false-negative rates, to study how a real VLM verifier's mistakes propagate (the paper
 //!   names verifier false positives as the main remaining failure of long-horizon runs).
 //! - [`RetryPolicy`]: a plain value: how many attempts, and what happens between them.
+//! - [`ModelVerifier`]: a VLM shown the frames before, during and after, asked the check's
+//!   question.
 //! - [`parse_yes_no`]: a verifier model's answer read as a verdict, uncertain when unclear.
 
 use capstan_robots::Observation;
@@ -16,8 +18,10 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 mod answer;
+mod model;
 
 pub use answer::parse_yes_no;
+pub use model::ModelVerifier;
 
 /// Errors of verification.
 #[derive(Debug, thiserror::Error)]
@@ -29,6 +33,9 @@ pub enum VerifierError {
     /// A rate or limit is outside its range.
     #[error("invalid verifier configuration: {0}")]
     InvalidConfig(String),
+    /// The verifier's model could not be asked (after retries), or the call budget is spent.
+    #[error("the verifier model failed: {0}")]
+    Model(String),
 }
 
 /// Result alias for this crate.
@@ -67,6 +74,8 @@ impl Check {
 pub struct Evidence<'a> {
     /// The observation before the skill ran.
     pub before: Option<&'a Observation>,
+    /// An observation while it ran (at contact, where there was one).
+    pub during: Option<&'a Observation>,
     /// The observation after.
     pub after: &'a Observation,
     /// Simulator ground truth of the check, when the run is simulated.
@@ -119,6 +128,11 @@ pub trait Verifier: Send {
     fn name(&self) -> &str;
     /// The judgement of `check` on `evidence`.
     fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement>;
+    /// The model calls made since the last take, as recording records (none for verifiers
+    /// that call no model).
+    fn take_exchanges(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
 }
 
 /// The simulator's ground truth as a verifier.
@@ -272,10 +286,11 @@ mod tests {
         let o = obs();
         let check = Check::new("pick", "red mug");
         let mut v = GroundTruthVerifier;
-        let j = v.verify(&check, &Evidence { before: None, after: &o, ground_truth: Some(true) }).unwrap();
+        let j =
+            v.verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: Some(true) }).unwrap();
         assert_eq!((j.verdict, j.is_wrong()), (Verdict::Pass, Some(false)));
         assert!(matches!(
-            v.verify(&check, &Evidence { before: None, after: &o, ground_truth: None }),
+            v.verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: None }),
             Err(VerifierError::NoGroundTruth(_))
         ));
         assert!(check.question.contains("red mug"));
@@ -291,7 +306,9 @@ mod tests {
         let mut false_neg = 0;
         for i in 0..n {
             let truth = i % 2 == 0;
-            let j = v.verify(&check, &Evidence { before: None, after: &o, ground_truth: Some(truth) }).unwrap();
+            let j = v
+                .verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: Some(truth) })
+                .unwrap();
             if j.is_wrong() == Some(true) {
                 if truth { false_neg += 1 } else { false_pos += 1 }
             }

@@ -28,6 +28,7 @@ pub const GEMINI_BASE_URL: &str = "https://generativelanguage.googleapis.com/v1b
 pub struct GeminiProvider {
     client: JsonClient,
     url: String,
+    models_url: String,
     model: String,
     key: Option<Secret>,
     name: String,
@@ -45,6 +46,7 @@ impl GeminiProvider {
         Self {
             client: JsonClient::new(&name, timeout),
             url: format!("{}/models/{model}:generateContent", base_url.trim_end_matches('/')),
+            models_url: format!("{}/models", base_url.trim_end_matches('/')),
             model: model.to_string(),
             key: key.map(Secret),
             name,
@@ -212,5 +214,22 @@ impl ChatProvider for GeminiProvider {
             self.key.as_ref().map(|k| ("x-goog-api-key", k.0.as_str())).into_iter().collect();
         let body = self.client.post(&self.url, &headers, &self.body(request))?;
         self.parse(&body)
+    }
+
+    fn list_models(&mut self) -> Result<Vec<String>> {
+        let headers: Vec<(&str, &str)> =
+            self.key.as_ref().map(|k| ("x-goog-api-key", k.0.as_str())).into_iter().collect();
+        let body = self.client.get(&self.models_url, &headers)?;
+        let Some(models) = body["models"].as_array() else {
+            return Err(VlmError::Provider {
+                provider: self.name.clone(),
+                kind: ProviderErrorKind::BadResponse,
+                message: "the model list has no \"models\" array".into(),
+            });
+        };
+        Ok(models
+            .iter()
+            .filter_map(|m| m["name"].as_str().map(|n| n.trim_start_matches("models/").to_string()))
+            .collect())
     }
 }

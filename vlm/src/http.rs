@@ -39,7 +39,22 @@ impl JsonClient {
         for (k, v) in headers {
             request = request.header(*k, *v);
         }
-        let mut response = request.send(body.to_string()).map_err(|e| self.transport(e))?;
+        let response = request.send(body.to_string()).map_err(|e| self.transport(e))?;
+        self.read(response)
+    }
+
+    /// GETs `url` with `headers`; the answer's JSON, or a classified error.
+    pub(crate) fn get(&self, url: &str, headers: &[(&str, &str)]) -> Result<Value> {
+        let mut request = self.agent.get(url);
+        for (k, v) in headers {
+            request = request.header(*k, *v);
+        }
+        let response = request.call().map_err(|e| self.transport(e))?;
+        self.read(response)
+    }
+
+    /// The JSON of a 2xx answer, or the failure its status says.
+    fn read(&self, mut response: ureq::http::Response<ureq::Body>) -> Result<Value> {
         let status = response.status().as_u16();
         let retry_after = response
             .headers()

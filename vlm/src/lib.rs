@@ -4,11 +4,14 @@
 //! the target's visible segmentation, and a noisy variant that errs like a VLM (pixel noise, the
 //! wrong object more often among more distractors); and the pointing formats of the VLM families
 //! (`pointing`): how to ask each for a contact point, how to read its native answer, and how to
-//! check the answer against the observation; and the model-provider contract (`provider`): chat
+//! check the answer against the observation; a pointer that asks a VLM over any provider
+//! ([`ModelPointer`]); and the model-provider contract (`provider`, `endpoint`): chat
 //! messages, tools, capabilities, classified errors, retries with backoff, budgets.
 
+pub mod endpoint;
 pub mod gemini;
 mod http;
+mod model_pointer;
 mod noisy;
 pub mod openai;
 mod oracle;
@@ -16,6 +19,8 @@ pub mod pointing;
 pub mod provider;
 pub mod replay;
 
+pub use endpoint::{Endpoint, Protocol};
+pub use model_pointer::ModelPointer;
 pub use noisy::{NoisyOraclePointer, PointingNoise};
 pub use oracle::OraclePointer;
 pub use pointing::{PointFormat, choose_point};
@@ -97,7 +102,7 @@ pub enum VlmError {
 }
 
 /// The first `max_chars` characters of a model's or server's text, for error messages.
-pub(crate) fn excerpt(text: &str, max_chars: usize) -> String {
+pub fn excerpt(text: &str, max_chars: usize) -> String {
     let mut s: String = text.chars().take(max_chars).collect();
     if text.chars().count() > max_chars {
         s.push('…');
@@ -114,4 +119,9 @@ pub trait Pointer: Send {
     fn name(&self) -> &str;
     /// A contact pixel for `target` in `observation`'s image.
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel>;
+    /// The model calls made since the last take, as recording records (none for pointers that
+    /// call no model).
+    fn take_exchanges(&mut self) -> Vec<serde_json::Value> {
+        Vec::new()
+    }
 }

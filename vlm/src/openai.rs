@@ -23,6 +23,7 @@ pub const OPENAI_KEY_VAR: &str = "OPENAI_API_KEY";
 pub struct OpenAiProvider {
     client: JsonClient,
     url: String,
+    models_url: String,
     model: String,
     key: Option<Secret>,
     name: String,
@@ -43,6 +44,7 @@ impl OpenAiProvider {
         Self {
             client: JsonClient::new(&name, timeout),
             url: format!("{}/chat/completions", base_url.trim_end_matches('/')),
+            models_url: format!("{}/models", base_url.trim_end_matches('/')),
             model: model.to_string(),
             key: key.map(Secret),
             name,
@@ -201,5 +203,19 @@ impl ChatProvider for OpenAiProvider {
         let headers: Vec<(&str, &str)> = auth.as_deref().map(|a| ("authorization", a)).into_iter().collect();
         let body = self.client.post(&self.url, &headers, &self.body(request))?;
         self.parse(&body)
+    }
+
+    fn list_models(&mut self) -> Result<Vec<String>> {
+        let auth = self.key.as_ref().map(|k| format!("Bearer {}", k.0));
+        let headers: Vec<(&str, &str)> = auth.as_deref().map(|a| ("authorization", a)).into_iter().collect();
+        let body = self.client.get(&self.models_url, &headers)?;
+        let Some(models) = body["data"].as_array() else {
+            return Err(VlmError::Provider {
+                provider: self.name.clone(),
+                kind: ProviderErrorKind::BadResponse,
+                message: "the model list has no \"data\" array".into(),
+            });
+        };
+        Ok(models.iter().filter_map(|m| m["id"].as_str().map(str::to_string)).collect())
     }
 }

@@ -67,6 +67,27 @@ impl PointFormat {
         }
     }
 
+    /// The answer the family gives for `pixel` of a `width x height` image, in its native
+    /// format: the inverse of [`PointFormat::parse_answer`], for fixtures and local test servers.
+    pub fn answer_for(self, pixel: Pixel, width: u32, height: u32) -> String {
+        let (x, y) = (pixel.u / f64::from(width), pixel.v / f64::from(height));
+        match self {
+            PointFormat::GeminiEr => {
+                format!("```json\n[{{\"point\": [{:.0}, {:.0}], \"label\": \"target\"}}]\n```", y * 1000.0, x * 1000.0)
+            }
+            PointFormat::Molmo => {
+                format!("<point x=\"{:.1}\" y=\"{:.1}\" alt=\"target\">target</point>", x * 100.0, y * 100.0)
+            }
+            PointFormat::Molmo2 => {
+                format!("<points coords=\"1 1 {:.0} {:.0}\">target</points>", x * 1000.0, y * 1000.0)
+            }
+            PointFormat::Moondream => format!("{{\"points\": [{{\"x\": {x}, \"y\": {y}}}]}}"),
+            PointFormat::Qwen => {
+                format!("[{{\"point_2d\": [{:.0}, {:.0}], \"label\": \"target\"}}]", pixel.u, pixel.v)
+            }
+        }
+    }
+
     /// The points of an answer, as pixels of the `width x height` image the model was shown.
     /// An answer with no points is `Ok(vec![])`; an answer that cannot be read, or a point
     /// outside the family's coordinate range, is an error.
@@ -297,20 +318,7 @@ mod tests {
 
     /// The point (U, V) as each family writes it.
     fn native_answer(f: PointFormat) -> String {
-        let (x, y) = (U / f64::from(W), V / f64::from(H));
-        match f {
-            PointFormat::GeminiEr => format!(
-                "Here you go:\n```json\n[{{\"point\": [{:.0}, {:.0}], \"label\": \"mug\"}}]\n```",
-                y * 1000.0,
-                x * 1000.0
-            ),
-            PointFormat::Molmo => {
-                format!("<point x=\"{:.1}\" y=\"{:.1}\" alt=\"mug\">mug</point>", x * 100.0, y * 100.0)
-            }
-            PointFormat::Molmo2 => format!("<points coords=\"1 1 {:.0} {:.0}\">mug</points>", x * 1000.0, y * 1000.0),
-            PointFormat::Moondream => format!("{{\"points\": [{{\"x\": {x}, \"y\": {y}}}]}}"),
-            PointFormat::Qwen => format!("```json\n[{{\"point_2d\": [{U}, {V}], \"label\": \"mug\"}}]\n```"),
-        }
+        f.answer_for(Pixel::new(U, V), W, H)
     }
 
     #[test]

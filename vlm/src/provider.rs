@@ -114,6 +114,19 @@ impl ChatMessage {
         self
     }
 
+    /// Adds a camera image, as PNG.
+    pub fn with_rgb(self, image: &capstan_robots::RgbImage) -> Self {
+        use base64::Engine;
+        let data = base64::engine::general_purpose::STANDARD.encode(capstan_robots::rgb_png(image));
+        self.with_image("image/png", data, image.width(), image.height())
+    }
+
+    /// Adds a text part (between images, for example).
+    pub fn with_text(mut self, text: &str) -> Self {
+        self.content.push(ContentPart::Text { text: text.to_string() });
+        self
+    }
+
     /// The message's text, parts joined.
     pub fn text(&self) -> String {
         let texts: Vec<&str> = self
@@ -301,6 +314,36 @@ pub trait ChatProvider: Send {
     fn capabilities(&self) -> Capabilities;
     /// One request, one answer; no retries (those are [`call_with_retries`]'s).
     fn chat(&mut self, request: &ChatRequest) -> Result<ChatResponse>;
+    /// The models the endpoint serves: the cheapest call that proves it is reachable and the
+    /// key is accepted (`capstan providers check`).
+    fn list_models(&mut self) -> Result<Vec<String>> {
+        Err(VlmError::Provider {
+            provider: self.name().to_string(),
+            kind: ProviderErrorKind::InvalidRequest,
+            message: "this provider cannot list its models".into(),
+        })
+    }
+}
+
+/// One attempt of a model call as the recording's `/model` channel holds it: who asked
+/// (`role`: planner, pointer, verifier), the attempt number, the request's size and the text
+/// of its last message (images are left out: the camera channels hold them), and the answer
+/// with its usage, or the error.
+pub fn exchange_record(role: &str, attempt: u32, request: &ChatRequest, outcome: &Result<ChatResponse>) -> Value {
+    let last = request.messages.last().map(ChatMessage::text).unwrap_or_default();
+    let images: usize = request.messages.iter().map(ChatMessage::image_count).sum();
+    let mut record = serde_json::json!({"role": role, "attempt": attempt, "request_messages": request.messages.len(),
+                                        "request_images": images, "last_message": last});
+    match outcome {
+        Ok(r) => {
+            record["response"] = serde_json::json!(r.message);
+            record["finish"] = serde_json::json!(r.finish);
+            record["usage"] = serde_json::json!(r.usage);
+            record["model"] = r.model.clone().into();
+        }
+        Err(e) => record["error"] = e.to_string().into(),
+    }
+    record
 }
 
 /// Retries of failed calls: exponential backoff with jitter, `Retry-After` honoured.

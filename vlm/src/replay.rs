@@ -106,3 +106,17 @@ pub fn gemini_tool_call(name: &str, args: &Value) -> String {
         "usageMetadata": {"promptTokenCount": 50, "candidatesTokenCount": 5}})
     .to_string()
 }
+
+/// An OpenAI chat-completions answer of plain text (a pointing or verifier answer).
+pub fn openai_text(text: &str) -> String {
+    serde_json::json!({"choices": [{"finish_reason": "stop", "message": {"role": "assistant", "content": text}}],
+        "usage": {"prompt_tokens": 300, "completion_tokens": 10}})
+    .to_string()
+}
+
+/// A Gemini generateContent answer of plain text.
+pub fn gemini_text(text: &str) -> String {
+    serde_json::json!({"candidates": [{"finishReason": "STOP", "content": {"role": "model", "parts": [{"text": text}]}}],
+        "usageMetadata": {"promptTokenCount": 300, "candidatesTokenCount": 10}})
+    .to_string()
+}

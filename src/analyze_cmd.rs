@@ -142,6 +142,9 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
         "  said fail               {:10}  {:10}  (false negatives: {})",
         v.false_fail, v.true_fail, v.false_fail
     );
+    if v.uncertain > 0 {
+        let _ = writeln!(s, "  said uncertain: {} (retried as failures)", v.uncertain);
+    }
     if v.unknown > 0 {
         let _ = writeln!(s, "  without ground truth: {}", v.unknown);
     }

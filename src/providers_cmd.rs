@@ -106,13 +106,14 @@ fn check(args: &ProvidersCheckArgs) -> Result<ExitCode> {
                     Ok(models) => {
                         // Some servers list nothing, or list under other names: only a list
                         // that lacks the model is reported as such.
-                        let served = models.is_empty().then_some("not listed by the server").unwrap_or_else(|| {
-                            if models.iter().any(|m| m == &endpoint.model) {
-                                "served"
-                            } else {
-                                "NOT in the server's list"
-                            }
-                        });
+                        let listed = models.iter().any(|m| m == &endpoint.model);
+                        let served = if models.is_empty() {
+                            "not listed by the server"
+                        } else if listed {
+                            "served"
+                        } else {
+                            "NOT in the server's list"
+                        };
                         println!(
                             "{role:9} {} ({key}): reachable in {ms:.0} ms, {} model(s), {} {served}",
                             endpoint.label(),
@@ -120,7 +121,7 @@ fn check(args: &ProvidersCheckArgs) -> Result<ExitCode> {
                             endpoint.model
                         );
                         json!({"role": role, "ok": true, "endpoint": endpoint, "key_set": endpoint.has_key(),
-                               "latency_ms": ms, "models": models.len(), "model_listed": models.iter().any(|m| m == &endpoint.model)})
+                               "latency_ms": ms, "models": models.len(), "model_listed": listed})
                     }
                     Err(e) => {
                         all_ok = false;

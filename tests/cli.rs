@@ -342,6 +342,33 @@ fn run_plans_with_a_model_over_openai_and_gemini_and_never_shows_the_key() {
 }
 
 #[test]
+fn providers_check_tells_what_is_configured_and_what_answers() {
+    use capstan_vlm::replay::{Reply, serve};
+    let models = serde_json::json!({"data": [{"id": "scripted"}, {"id": "other"}]}).to_string();
+    let server = serve(vec![Reply::Http(200, Vec::new(), models)]).unwrap();
+    // A port nothing listens on: bind one, then let it go.
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap();
+    let secret = "sk-check-never-printed-51ab";
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["providers", "check", "--planner", "openai", "--model", "scripted", "--base-url", &server.url])
+        .args(["--vlm", "gemini-er", "--verifier", "vlm", "--verifier-base-url", &format!("http://{dead}/v1")])
+        .env("OPENAI_API_KEY", secret)
+        .env_remove("GEMINI_API_KEY")
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{out}{}", stderr(&o));
+    assert!(out.contains("OPENAI_API_KEY   set") && out.contains("GEMINI_API_KEY   not set"), "{out}");
+    assert!(out.contains("2 model(s), scripted served"), "{out}");
+    assert!(out.contains("pointer   NOT USABLE") && out.contains("set GEMINI_API_KEY"), "{out}");
+    assert!(out.contains("verifier  openai gpt-4o") && out.contains("NOT REACHABLE"), "{out}");
+    assert!(!out.contains(secret), "the key was printed");
+    // The listing was asked with the key, as a GET of /models.
+    let head = server.requests.lock().unwrap()[0].0.clone();
+    assert!(head.starts_with("GET /v1/models") && head.contains(secret), "{head}");
+}
+
+#[test]
 fn providers_bench_times_both_protocols() {
     let o = capstan(&["providers", "bench", "--calls", "3"]);
     let out = String::from_utf8_lossy(&o.stdout);

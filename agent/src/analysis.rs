@@ -107,7 +107,9 @@ pub struct Confusion {
     pub false_fail: usize,
     /// Said fail, truth fail.
     pub true_fail: usize,
-    /// Verdicts without a ground truth, or undecided.
+    /// The verifier could not tell (its answer was neither yes nor no).
+    pub uncertain: usize,
+    /// Verdicts without a ground truth.
     pub unknown: usize,
 }
 
@@ -362,6 +364,7 @@ impl Confusion {
             (Some("pass"), Some(false)) => self.false_pass += 1,
             (Some("fail"), Some(true)) => self.false_fail += 1,
             (Some("fail"), Some(false)) => self.true_fail += 1,
+            (Some("uncertain"), _) => self.uncertain += 1,
             _ => self.unknown += 1,
         }
     }

@@ -441,6 +441,7 @@ fn run_attempts(
         };
         let pointed = pointer.point(&first, pointing_target);
         out.model_exchanges.extend(pointer.take_exchanges());
+        let not_pointed = pointed.as_ref().err().map(ToString::to_string);
         let (status, steps, error) = match pointed {
             Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, &mut watch) {
                 Ok(report) => (Some(report.status), report.steps, None),
@@ -454,9 +455,14 @@ fn run_attempts(
         let truth = task_holds(config.task, robot.world(), truth_target, target_id);
         let evidence =
             Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
-        let judged = verifier.verify(&check, &evidence);
-        out.model_exchanges.extend(verifier.take_exchanges());
-        let judgement = judged?;
+        let judgement = match &not_pointed {
+            Some(why) => Judgement::not_run(why, Some(truth)),
+            None => {
+                let judged = verifier.verify(&check, &evidence);
+                out.model_exchanges.extend(verifier.take_exchanges());
+                judged?
+            }
+        };
         let verdict = judgement.verdict;
         out.judgements.push(judgement);
         if !config.retry.should_retry(attempt, verdict) {

@@ -136,6 +136,8 @@ pub enum ReasonCode {
     Stopped,
     /// The robot or simulator failed.
     RobotError,
+    /// The verifier could not judge (its model failed after retries, or its budget is spent).
+    VerifierFailed,
 }
 
 /// The result of one tool call, as returned to the planner and recorded.
@@ -999,6 +1001,7 @@ impl Executor {
             };
             // The frame at contact, for a verifier that looks.
             let mut during: Option<capstan_robots::Observation> = None;
+            let mut not_pointed = None;
             let ran = match self.point(&before, pointing_target) {
                 Ok(px) => run_cap_skill(
                     &mut self.robot,
@@ -1018,7 +1021,10 @@ impl Executor {
                 )
                 .map(|_| ())
                 .map_err(|e| e.to_string()),
-                Err(e) => Err(e.to_string()),
+                Err(e) => {
+                    not_pointed = Some(e.to_string());
+                    Err(e.to_string())
+                }
             };
             if let Err(e) = ran {
                 last_error = e;
@@ -1034,9 +1040,13 @@ impl Executor {
             let truth = self.truth(task, truth_target);
             let evidence =
                 Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
-            let judgement = match self.judge(&check, &evidence) {
+            let judged = match &not_pointed {
+                Some(why) => Ok(Judgement::not_run(why, Some(truth))),
+                None => self.judge(&check, &evidence),
+            };
+            let judgement = match judged {
                 Ok(j) => j,
-                Err(e) => return r.failed(ReasonCode::RobotError, format!("verifier failed: {e}")),
+                Err(e) => return r.failed(ReasonCode::VerifierFailed, e.to_string()),
             };
             let verdict = judgement.verdict;
             r.judgements.push(judgement);

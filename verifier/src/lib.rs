@@ -111,6 +111,18 @@ pub struct Judgement {
 }
 
 impl Judgement {
+    /// The judgement of an attempt whose skill never ran (no contact point could be had): a
+    /// failure, without asking a verifier about a scene nothing happened in.
+    pub fn not_run(why: &str, ground_truth: Option<bool>) -> Self {
+        Self {
+            verdict: Verdict::Fail,
+            confidence: 1.0,
+            rationale: format!("the skill did not run: {why}"),
+            raw: None,
+            ground_truth,
+        }
+    }
+
     /// Whether the verdict disagrees with the ground truth (a false positive or negative).
     pub fn is_wrong(&self) -> Option<bool> {
         let said = match self.verdict {

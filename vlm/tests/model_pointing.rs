@@ -83,7 +83,8 @@ fn every_family_points_at_the_right_pixel_over_http() {
 #[test]
 fn bad_points_are_typed_errors_and_server_faults_are_retried() {
     let o = observation();
-    let cases: Vec<(&str, fn(&VlmError) -> bool)> = vec![
+    type Expect = fn(&VlmError) -> bool;
+    let cases: Vec<(&str, Expect)> = vec![
         // Outside 0..1000.
         ("[{\"point\": [400, 1400]}]", |e| matches!(e, VlmError::UnreadableAnswer { .. })),
         // In the corner without depth.

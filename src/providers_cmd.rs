@@ -8,12 +8,14 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use capstan_agent::eval::{PointerKind, VerifierKind};
 use capstan_agent::llm_planner::planner_tools;
-use capstan_vlm::Protocol;
+use capstan_verifier::ModelVerifier;
 use capstan_vlm::endpoint::key_is_set;
 use capstan_vlm::gemini::GeminiProvider;
 use capstan_vlm::openai::OpenAiProvider;
+use capstan_vlm::provider::{Budget, RetryPolicy};
 use capstan_vlm::provider::{ChatMessage, ChatProvider, ChatRequest, ToolCall};
 use capstan_vlm::replay::{Reply, gemini_tool_call, openai_tool_call, serve};
+use capstan_vlm::{ModelPointer, PointFormat, Pointer, Protocol};
 use clap::{Args, Subcommand};
 use serde_json::json;
 
@@ -228,5 +230,57 @@ fn bench(args: &ProvidersBenchArgs) -> Result<ExitCode> {
         println!("{protocol:7} request and answer in process: median {e50:7.1} µs  p95 {e95:7.1} µs");
         println!("{protocol:7} whole call over loopback:       median {r50:7.1} µs  p95 {r95:7.1} µs");
     }
+    bench_images(args.calls, timeout)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The pointer's and the verifier's calls, which carry camera frames: a rendered 224x224 view of
+/// a pick scene, encoded as PNG and base64 into an OpenAI request (one frame for pointing, three
+/// for verifying), and a whole pointing call over loopback (answer parsed, point checked).
+fn bench_images(calls: usize, timeout: Duration) -> Result<()> {
+    let (_, mut robot) = capstan_sim::pick_task(0, &capstan_sim::PickSceneConfig::default(), Default::default())?;
+    let frame = capstan_robots::Observe::observe(&mut robot)?;
+    let openai = OpenAiProvider::new("http://127.0.0.1:9/v1", "bench", None, timeout);
+    let pointer_request = |p: &ModelPointer| openai.body(&p.request(&frame, "target")).to_string();
+    let check = capstan_verifier::Check::new("pick", "target");
+    let evidence =
+        capstan_verifier::Evidence { before: Some(&frame), during: Some(&frame), after: &frame, ground_truth: None };
+    let (w, h) = (frame.rgb.width(), frame.rgb.height());
+    let answer = capstan_vlm::replay::openai_text(&PointFormat::GeminiEr.answer_for(
+        capstan_robots::Pixel::new(f64::from(w) / 2.0, f64::from(h) / 2.0),
+        w,
+        h,
+    ));
+    let server = serve((0..calls).map(|_| Reply::Http(200, Vec::new(), answer.clone())).collect())?;
+    let provider = Box::new(OpenAiProvider::new(&server.url, "bench", None, timeout));
+    let mut pointer = ModelPointer::new(provider, PointFormat::GeminiEr, RetryPolicy::default(), Budget::default(), 0);
+    let time = |f: &mut dyn FnMut() -> Result<usize>| -> Result<(Vec<Duration>, usize)> {
+        let mut times = Vec::with_capacity(calls);
+        let mut bytes = 0;
+        for _ in 0..calls {
+            let t = Instant::now();
+            bytes = f()?;
+            times.push(t.elapsed());
+        }
+        Ok((times, bytes))
+    };
+    let (point_encode, point_bytes) = time(&mut || Ok(pointer_request(&pointer).len()))?;
+    let (verify_encode, verify_bytes) =
+        time(&mut || Ok(openai.body(&ModelVerifier::request(&check, &evidence)).to_string().len()))?;
+    let (point_whole, _) = time(&mut || {
+        pointer.point(&frame, "target")?;
+        pointer.take_exchanges();
+        Ok(0)
+    })?;
+    println!("{w}x{h} camera frames, OpenAI protocol:");
+    for (what, times, bytes) in [
+        ("pointer request (1 frame) in process", &point_encode, Some(point_bytes)),
+        ("verifier request (3 frames) in process", &verify_encode, Some(verify_bytes)),
+        ("whole pointing call over loopback", &point_whole, None),
+    ] {
+        let (q50, q95) = quantiles_us(times);
+        let size = bytes.map(|b| format!("  ({:.0} kB)", b as f64 / 1e3)).unwrap_or_default();
+        println!("  {what:40} median {q50:8.1} µs  p95 {q95:8.1} µs{size}");
+    }
+    Ok(())
 }

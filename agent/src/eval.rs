@@ -460,7 +460,14 @@ fn run_attempts(
             None => {
                 let judged = verifier.verify(&check, &evidence);
                 out.model_exchanges.extend(verifier.take_exchanges());
-                judged?
+                match judged {
+                    Ok(j) => j,
+                    // The episode is still scored by the simulator; it just cannot go on.
+                    Err(e) => {
+                        out.error = Some(e.to_string());
+                        break;
+                    }
+                }
             }
         };
         let verdict = judgement.verdict;

@@ -52,10 +52,11 @@ enum Command {
     Bench(BenchArgs),
     /// Show the plan the offline planner makes for a request, without moving anything.
     Plan(PlanArgs),
-    /// Kinematics of a robot description (URDF): forward kinematics, IK and an IK benchmark.
+    /// The robots: the built-in embodiments, forward kinematics, IK and an IK benchmark, for a
+    /// built-in robot or any URDF.
     Robots {
         #[command(subcommand)]
-        command: RobotsCommand,
+        command: crate::robots_cmd::RobotsCommand,
     },
     /// Model providers: what the framework adds around a model call.
     Providers {
@@ -66,52 +67,6 @@ enum Command {
     Tools {
         #[command(subcommand)]
         command: ToolsCommand,
-    },
-}
-
-#[derive(Debug, Args)]
-pub(crate) struct ChainArgs {
-    /// Path to the robot's URDF.
-    pub(crate) urdf: PathBuf,
-    /// The chain's base link.
-    #[arg(long)]
-    pub(crate) base: String,
-    /// The chain's tip link (end effector).
-    #[arg(long)]
-    pub(crate) link: String,
-}
-
-#[derive(Debug, Subcommand)]
-pub(crate) enum RobotsCommand {
-    /// The pose of the tip in the base for joint values (movable joints, base to tip; missing ones 0).
-    Fk {
-        #[command(flatten)]
-        chain: ChainArgs,
-        /// Joint values, comma-separated, in the chain's order (see the output's joint list).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
-        joints: Vec<f64>,
-    },
-    /// Joint values that put the tip at a pose: x,y,z,qx,qy,qz,qw in the base frame.
-    Ik {
-        #[command(flatten)]
-        chain: ChainArgs,
-        /// Target pose x,y,z,qx,qy,qz,qw (metres; unit quaternion).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
-        pose: Vec<f64>,
-        /// Start of the search (default: the middle of every joint's range).
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
-        seed_joints: Vec<f64>,
-    },
-    /// IK success rate and solve time over random reachable targets.
-    IkBench {
-        #[command(flatten)]
-        chain: ChainArgs,
-        /// Number of targets.
-        #[arg(long, default_value = "10000", value_parser = parse_positive)]
-        targets: usize,
-        /// Random seed.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
     },
 }
 

@@ -414,21 +414,42 @@ fn robots_fk_and_ik_on_a_reference_urdf() {
         return;
     }
     let urdf = urdf_path.as_str();
-    let o =
-        capstan(&["robots", "fk", urdf, "--base", "link_base", "--link", "link_eef", "--joints", "0,0.2,-0.3,0,0.5,0"]);
+    // A URDF path works where a robot name does; its only tip is the default link.
+    let o = capstan(&["robots", "fk", urdf, "--joints", "0,0.2,-0.3,0,0.5,0", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let fk: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(fk["link"], "link_eef");
     let p: Vec<f64> = fk["pose"]["position"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     let q: Vec<f64> = fk["pose"]["quaternion_xyzw"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
     let pose = format!("{},{},{},{},{},{},{}", p[0], p[1], p[2], q[0], q[1], q[2], q[3]);
-    let o = capstan(&["robots", "ik", urdf, "--base", "link_base", "--link", "link_eef", "--pose", &pose]);
+    // The built-in xArm has the same kinematics: IK by name reaches the URDF's pose.
+    let o = capstan(&["robots", "ik", "xarm6", "--pose", &pose, "--json"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
-    // Bad input: wrong joint count, a missing file, an unreachable pose.
-    let o = capstan(&["robots", "fk", urdf, "--base", "link_base", "--link", "link_eef", "--joints", "0,0"]);
+    let ik: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let reached = &ik["pose"]["position"];
+    assert!((0..3).all(|i| (reached[i].as_f64().unwrap() - p[i]).abs() < 1e-3), "{ik}");
+    // Bad input: wrong joint count, a missing file, an unknown link, an unreachable pose, a singular one.
+    let o = capstan(&["robots", "fk", "fr3", "--joints", "0,0"]);
     assert!(!o.status.success() && stderr(&o).contains("joint values given"), "{}", stderr(&o));
-    let o = capstan(&["robots", "fk", "/no/such.urdf", "--base", "a", "--link", "b"]);
-    assert!(!o.status.success() && stderr(&o).contains("cannot read"), "{}", stderr(&o));
-    let o = capstan(&["robots", "ik", urdf, "--base", "link_base", "--link", "link_eef", "--pose", "5,0,0,0,0,0,1"]);
+    let o = capstan(&["robots", "fk", "/no/such.urdf"]);
+    assert!(!o.status.success() && stderr(&o).contains("neither a built-in robot"), "{}", stderr(&o));
+    let o = capstan(&["robots", "fk", "ur3e", "--link", "nose"]);
+    assert!(!o.status.success() && stderr(&o).contains("no link named \"nose\""), "{}", stderr(&o));
+    let o = capstan(&["robots", "ik", urdf, "--pose", "5,0,0,0,0,0,1", "--json"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("unreachable"));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"error_kind\": \"unreachable\""));
+    let o = capstan(&["robots", "fk", "xarm6", "--joints", "0,0,0,0,0,0", "--json"]);
+    let zero: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (p, q) = (&zero["pose"]["position"], &zero["pose"]["quaternion_xyzw"]);
+    let at_zero =
+        (0..3).map(|i| p[i].to_string()).chain((0..4).map(|i| q[i].to_string())).collect::<Vec<_>>().join(",");
+    let o = capstan(&["robots", "ik", "xarm6", "--pose", &at_zero, "--seed-joints", "0,0,0,0,0,0", "--json"]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"error_kind\": \"singular\""));
+    // The list names all four, with their mounts and caps.
+    let o = capstan(&["robots", "list", "--json"]);
+    let list: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let names: Vec<&str> = list.as_array().unwrap().iter().map(|r| r["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["stretch3", "fr3", "xarm6", "ur3e"]);
+    assert!(list.as_array().unwrap().iter().all(|r| r["max_speed_m_per_s"] == 0.15));
 }

@@ -65,6 +65,12 @@ pub enum Error {
         /// Remaining orientation error, rad.
         rotation_error_rad: f64,
     },
+    /// IK found joints only at a singularity, where the arm cannot move freely.
+    #[error("the solution is at a singularity (smallest Jacobian singular value {min_singular_value:.2e})")]
+    Singular {
+        /// The Jacobian's smallest singular value there.
+        min_singular_value: f64,
+    },
     /// The robot was stopped and refuses motion until it is homed.
     #[error("robot is stopped; home it before commanding motion")]
     Stopped,

@@ -75,6 +75,24 @@ fn origin(pose: &urdf_rs::Pose) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(roll, pitch, yaw))
 }
 
+/// The root link of a URDF (the one that is no joint's child) and its leaf links (those that are
+/// no joint's parent): where chains can start and end.
+pub fn urdf_root_and_leaves(urdf: &str) -> Result<(String, Vec<String>)> {
+    let robot = urdf_rs::read_from_string(urdf).map_err(|e| Error::Urdf(e.to_string()))?;
+    let is_child = |l: &str| robot.joints.iter().any(|j| j.child.link == l);
+    let is_parent = |l: &str| robot.joints.iter().any(|j| j.parent.link == l);
+    let roots: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).filter(|l| !is_child(l)).collect();
+    let [root] = roots[..] else {
+        return Err(Error::Urdf(format!(
+            "robot {:?} has {} root links, one expected: {roots:?}",
+            robot.name,
+            roots.len()
+        )));
+    };
+    let leaves = robot.links.iter().map(|l| l.name.clone()).filter(|l| !is_parent(l)).collect();
+    Ok((root.to_string(), leaves))
+}
+
 impl Chain {
     /// Parses URDF text and extracts the chain from `base_link` to `tip_link`.
     pub fn from_urdf_str(urdf: &str, base_link: &str, tip_link: &str) -> Result<Self> {
@@ -190,6 +208,16 @@ impl Chain {
             col += 1;
         }
         Ok(jac)
+    }
+
+    /// The smallest singular value of the Jacobian at `q`: near zero at a singularity, where
+    /// some tip motion needs unbounded joint speed (m/rad-scaled, mixed units as in the Jacobian).
+    pub fn min_singular_value(&self, q: &[f64]) -> Result<f64> {
+        let jac = self.jacobian(q)?;
+        let values = jac.svd(false, false).singular_values;
+        // A chain with fewer than six joints has a rank-deficient 6 x n Jacobian by construction:
+        // only its n values say anything.
+        Ok(values.iter().take(self.dof().min(6)).copied().fold(f64::INFINITY, f64::min))
     }
 
     /// Limits of the movable joints.

@@ -44,17 +44,6 @@ fn fk(urdf: &str, root: &str, base: &str, link: &str, q: &HashMap<String, f64>) 
     to_base.forward(&values(&to_base)).unwrap().inverse() * to_link.forward(&values(&to_link)).unwrap()
 }
 
-fn root_link(urdf: &str) -> String {
-    // The root is the link that is nobody's child.
-    let children: Vec<&str> = urdf.split("<child link=\"").skip(1).map(|s| s.split('"').next().unwrap()).collect();
-    urdf.split("<link name=\"")
-        .skip(1)
-        .map(|s| s.split('"').next().unwrap())
-        .find(|l| !children.contains(l))
-        .unwrap()
-        .to_string()
-}
-
 #[test]
 fn forward_kinematics_matches_the_reference_cases() {
     let Some(dir) = reference_dir() else { return };
@@ -63,7 +52,7 @@ fn forward_kinematics_matches_the_reference_cases() {
     let (mut worst_m, mut worst_rad) = (0.0f64, 0.0f64);
     for (robot, spec) in cases["robots"].as_object().unwrap() {
         let urdf = std::fs::read_to_string(dir.join(spec["urdf"].as_str().unwrap())).unwrap();
-        let root = root_link(&urdf);
+        let (root, _) = capstan_robots::kinematics::urdf_root_and_leaves(&urdf).unwrap();
         for case in spec["cases"].as_array().unwrap() {
             let q: HashMap<String, f64> =
                 case["q"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_f64().unwrap())).collect();
@@ -119,23 +108,39 @@ fn stretch_arm_segments_add_up() {
 }
 
 #[test]
-fn the_shipped_stretch_description_matches_the_reference() {
+fn the_shipped_descriptions_match_the_reference() {
+    use capstan_robots::embodiment::{FR3_URDF, STRETCH3_URDF, UR3E_URDF, XARM6_URDF};
     let Some(dir) = reference_dir() else { return };
     let cases: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("fk_cases.json")).unwrap()).unwrap();
-    let urdf = capstan_robots::embodiment::STRETCH3_URDF;
-    let mut checked = 0;
-    for case in cases["robots"]["stretch3"]["cases"].as_array().unwrap() {
-        let q: HashMap<String, f64> =
-            case["q"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_f64().unwrap())).collect();
-        let mut frames = vec![("link_grasp_center", case)];
-        frames.push(("link_gripper_s3_body", &case["extra_frames"]["link_gripper_s3_body"]));
-        for (link, expected) in frames {
-            let got = fk(urdf, "virtual_base", "virtual_base", link, &q);
-            let want = pose(expected);
-            assert!((got.translation.vector - want.translation.vector).norm() < 1e-9, "{link}");
-            assert!(got.rotation.angle_to(&want.rotation) < 1e-9, "{link}");
-            checked += 1;
+    let shipped = [("stretch3", STRETCH3_URDF), ("fr3", FR3_URDF), ("xarm6", XARM6_URDF), ("ur3e", UR3E_URDF)];
+    let (mut worst_m, mut worst_rad) = (0.0f64, 0.0f64);
+    for (robot, urdf) in shipped {
+        let spec = &cases["robots"][robot];
+        let (root, _) = capstan_robots::kinematics::urdf_root_and_leaves(urdf).unwrap();
+        let mut checked = 0;
+        for case in spec["cases"].as_array().unwrap() {
+            let q: HashMap<String, f64> =
+                case["q"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), v.as_f64().unwrap())).collect();
+            let mut frames = vec![(spec["base_link"].as_str().unwrap(), spec["ee_link"].as_str().unwrap(), case)];
+            for (name, f) in case["extra_frames"].as_object().into_iter().flatten() {
+                let link = f["link"].as_str().unwrap_or(name);
+                // CAP's raised-gripper frame is not part of the Stretch's published description.
+                if link != "link_raised_gripper" {
+                    frames.push((f["base_link"].as_str().unwrap_or(spec["base_link"].as_str().unwrap()), link, f));
+                }
+            }
+            for (base, link, expected) in frames {
+                let got = fk(urdf, &root, base, link, &q);
+                let want = pose(expected);
+                let dp = (got.translation.vector - want.translation.vector).norm();
+                let dr = got.rotation.angle_to(&want.rotation);
+                assert!(dp < 1e-9 && dr < 1e-9, "{robot} {} {base}->{link}: {dp:e} m, {dr:e} rad", case["name"]);
+                (worst_m, worst_rad) = (worst_m.max(dp), worst_rad.max(dr));
+                checked += 1;
+            }
         }
+        assert!(checked >= 5, "{robot}: only {checked} frames");
+        println!("{robot}: {checked} frames");
     }
-    assert!(checked >= 10);
+    println!("shipped descriptions: worst {worst_m:e} m, {worst_rad:e} rad");
 }

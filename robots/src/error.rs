@@ -71,6 +71,12 @@ pub enum Error {
         /// The Jacobian's smallest singular value there.
         min_singular_value: f64,
     },
+    /// A bridge message could not be read (bad frame, unknown version, missing field).
+    #[error("bridge protocol: {0}")]
+    Protocol(String),
+    /// The robot server did not answer, or the link to it is gone.
+    #[error("robot link: {0}")]
+    Link(String),
     /// The robot was stopped and refuses motion until it is homed.
     #[error("robot is stopped; home it before commanding motion")]
     Stopped,

@@ -16,6 +16,7 @@
 //! is OpenCV optical (x right, y down, z forward). Gripper aperture: 0 = closed, 1 = open.
 
 mod anchor;
+pub mod bridge;
 mod camera;
 mod command;
 mod dummy;

@@ -78,7 +78,7 @@ pub struct PrivilegedSimData {
 }
 
 /// One point where a finger touches something.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FingerContact {
     /// Which finger: 0 and 1.
     pub finger: u8,
@@ -91,7 +91,7 @@ pub struct FingerContact {
 }
 
 /// Ground truth about a fixed place.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PrivilegedPlace {
     /// Segmentation id.
     pub id: u16,
@@ -150,7 +150,7 @@ impl PrivilegedSimData {
 }
 
 /// How a door or drawer moves, in the world.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum ArticulationJoint {
     /// A hinge: a positive rotation about `axis_world` through `hinge_point_world` opens it.
     Revolute {
@@ -167,7 +167,7 @@ pub enum ArticulationJoint {
 }
 
 /// Ground truth about a door or drawer.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PrivilegedArticulation {
     /// Segmentation id of the front.
     pub id: u16,
@@ -192,7 +192,7 @@ pub struct PrivilegedArticulation {
 }
 
 /// Ground truth about one object.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PrivilegedObject {
     /// Segmentation id.
     pub id: u16,

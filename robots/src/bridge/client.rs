@@ -1,0 +1,212 @@
+//! The client: a robot on the other side of the bridge, driven through the same traits as one in
+//! process. Every request has a timeout; a server that does not answer is [`Error::Link`].
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::sample::Sample;
+
+use super::protocol::{Frame, ImageEncoding, PoseMsg, Request, error_from_reply, observation_from_frame};
+use crate::command::EndEffectorCommand;
+use crate::observation::Observation;
+use crate::traits::{EndEffector, Gripper, Home, Observe, Stop};
+use crate::{Error, Result};
+
+/// How a client connects.
+#[derive(Debug, Clone)]
+pub struct ClientConfig {
+    /// The server's endpoint (`tcp/127.0.0.1:7447`).
+    pub endpoint: String,
+    /// Key prefix (default [`super::DEFAULT_PREFIX`]).
+    pub prefix: String,
+    /// Longest wait for one answer (default 10 s: an episode reset builds a scene).
+    pub timeout: Duration,
+    /// How observations should carry their images.
+    pub images: ImageEncoding,
+    /// A zenoh configuration file (TLS, authentication) under the settings above.
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl ClientConfig {
+    /// Connecting to `endpoint` with the defaults.
+    pub fn new(endpoint: &str) -> Self {
+        Self {
+            endpoint: endpoint.to_string(),
+            prefix: super::DEFAULT_PREFIX.to_string(),
+            timeout: Duration::from_secs(10),
+            images: ImageEncoding::Png,
+            zenoh_config: None,
+        }
+    }
+}
+
+/// A robot served by a robot server.
+pub struct RemoteRobot {
+    session: zenoh::Session,
+    config: ClientConfig,
+    rpc_key: String,
+    next_id: u64,
+    /// Tells the server this client is alive; dropped (with the process), it tells it the
+    /// client is gone, and the server holds the robot.
+    _alive: LivelinessToken,
+}
+
+impl std::fmt::Debug for RemoteRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RemoteRobot")
+            .field("endpoint", &self.config.endpoint)
+            .field("prefix", &self.config.prefix)
+            .finish()
+    }
+}
+
+/// Observations as the server publishes them.
+pub struct ObservationStream {
+    subscriber: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+}
+
+impl std::fmt::Debug for ObservationStream {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ObservationStream")
+    }
+}
+
+impl ObservationStream {
+    /// The next published observation and its sequence number (0 for those requests produced),
+    /// or `None` after `timeout`.
+    pub fn next(&self, timeout: Duration) -> Result<Option<(u64, Observation)>> {
+        match self.subscriber.recv_timeout(timeout) {
+            Ok(Some(sample)) => {
+                let frame = Frame::decode(&sample.payload().to_bytes())?;
+                let seq = frame.header["seq"].as_u64().unwrap_or(0);
+                Ok(Some((seq, observation_from_frame(&frame)?)))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(Error::Link(format!("the observation stream closed: {e}"))),
+        }
+    }
+}
+
+impl RemoteRobot {
+    /// Connects; fails with [`Error::Link`] if no server answers at the endpoint.
+    pub fn connect(config: ClientConfig) -> Result<Self> {
+        let session =
+            super::session::open("client", std::slice::from_ref(&config.endpoint), config.zenoh_config.as_deref())?;
+        let prefix = config.prefix.trim_end_matches('/').to_string();
+        let alive = session
+            .liveliness()
+            .declare_token(format!("{prefix}/clients/{}", session.zid()))
+            .wait()
+            .map_err(|e| Error::Link(format!("cannot announce this client: {e}")))?;
+        let mut robot = Self { rpc_key: format!("{prefix}/rpc"), session, config, next_id: 1, _alive: alive };
+        // Fail now, not at the first skill step, if nothing serves this prefix.
+        robot.call(&Request::State)?;
+        Ok(robot)
+    }
+
+    /// Sends `request`; the reply frame if it succeeded, its error otherwise.
+    fn call(&mut self, request: &Request) -> Result<Frame> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let started = Instant::now();
+        let replies = self
+            .session
+            .get(&self.rpc_key)
+            .payload(request.to_frame(id).encode())
+            .timeout(self.config.timeout)
+            .wait()
+            .map_err(|e| Error::Link(format!("cannot send to the robot server at {}: {e}", self.config.endpoint)))?;
+        let no_answer = || {
+            Error::Link(format!(
+                "no answer from the robot server at {} after {:.1} s (the timeout is {:.1} s): is it running?",
+                self.config.endpoint,
+                started.elapsed().as_secs_f64(),
+                self.config.timeout.as_secs_f64()
+            ))
+        };
+        let reply = replies.recv().map_err(|_| no_answer())?;
+        let sample = reply.result().map_err(|e| Error::Link(format!("the robot server failed: {e:?}")))?;
+        let frame = Frame::decode(&sample.payload().to_bytes())?;
+        if frame.header["ok"] != true {
+            return Err(error_from_reply(&frame.header));
+        }
+        if frame.header["id"].as_u64() != Some(id) {
+            return Err(Error::Protocol(format!("reply to request {} came for {id}", frame.header["id"])));
+        }
+        Ok(frame)
+    }
+
+    /// A backend request of the server (`ext`), and its result.
+    pub fn extension(&mut self, name: &str, body: Value) -> Result<Value> {
+        Ok(self.call(&Request::Ext { name: name.to_string(), body })?.header["result"].clone())
+    }
+
+    /// The server's state: e-stop, hold, counters.
+    pub fn server_state(&mut self) -> Result<Value> {
+        Ok(self.call(&Request::State)?.header["result"].clone())
+    }
+
+    /// Presses the server's e-stop.
+    pub fn estop(&mut self) -> Result<()> {
+        self.call(&Request::Estop).map(|_| ())
+    }
+
+    /// Releases it.
+    pub fn release(&mut self) -> Result<()> {
+        self.call(&Request::Release).map(|_| ())
+    }
+
+    /// Subscribes to the observations the server publishes.
+    pub fn observations(&self) -> Result<ObservationStream> {
+        let key = format!("{}/observation", self.config.prefix.trim_end_matches('/'));
+        let subscriber = self
+            .session
+            .declare_subscriber(key)
+            .wait()
+            .map_err(|e| Error::Link(format!("cannot subscribe to observations: {e}")))?;
+        Ok(ObservationStream { subscriber })
+    }
+}
+
+impl Observe for RemoteRobot {
+    fn observe(&mut self) -> Result<Observation> {
+        let images = self.config.images;
+        observation_from_frame(&self.call(&Request::Observe { images })?)
+    }
+}
+
+impl EndEffector for RemoteRobot {
+    fn command_end_effector(&mut self, command: &EndEffectorCommand) -> Result<()> {
+        command.validate()?;
+        let pose = PoseMsg::from_isometry(&command.camera_from_target_camera);
+        self.call(&Request::Command { camera_from_target_camera: pose, gripper: command.gripper }).map(|_| ())
+    }
+}
+
+impl Gripper for RemoteRobot {
+    fn gripper_aperture(&mut self) -> Result<f64> {
+        self.server_state()?["gripper_aperture"]
+            .as_f64()
+            .ok_or_else(|| Error::Protocol("the server's state has no gripper aperture".into()))
+    }
+
+    fn command_gripper(&mut self, gripper: f64) -> Result<()> {
+        self.call(&Request::Gripper { aperture: gripper }).map(|_| ())
+    }
+}
+
+impl Home for RemoteRobot {
+    fn home(&mut self) -> Result<()> {
+        self.call(&Request::Home).map(|_| ())
+    }
+}
+
+impl Stop for RemoteRobot {
+    fn stop(&mut self) -> Result<()> {
+        self.call(&Request::Stop).map(|_| ())
+    }
+}

@@ -58,6 +58,14 @@ enum Command {
         #[command(subcommand)]
         command: crate::robots_cmd::RobotsCommand,
     },
+    /// Serve a robot over zenoh for clients elsewhere (`--robot zenoh:ENDPOINT`): observations,
+    /// commands, home, stop, state, a watchdog and a latching e-stop. Ctrl-C stops it.
+    RobotServer(crate::bridge_cmd::RobotServerArgs),
+    /// The robot bridge's own figures.
+    Bridge {
+        #[command(subcommand)]
+        command: BridgeCommand,
+    },
     /// Model providers: what the framework adds around a model call.
     Providers {
         #[command(subcommand)]
@@ -68,6 +76,14 @@ enum Command {
         #[command(subcommand)]
         command: ToolsCommand,
     },
+}
+
+/// `capstan bridge ...`.
+#[derive(Debug, Subcommand)]
+enum BridgeCommand {
+    /// Latency of requests and of published observations over loopback, and a streaming test
+    /// that counts dropped frames.
+    Bench(crate::bridge_cmd::BridgeBenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -242,6 +258,8 @@ struct SceneArgs {
     pointer: PointerArgs,
     #[command(flatten)]
     limits: ModelLimits,
+    #[command(flatten)]
+    robot: crate::bridge_cmd::RobotArgs,
 }
 
 #[derive(Debug, Args)]
@@ -314,6 +332,7 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         retry: RetryPolicy { max_attempts: scene.attempts, ..RetryPolicy::default() },
         verifier: scene.verifier.kind(&scene.limits)?,
         pointer: scene.pointer.kind(&scene.limits)?,
+        robot: scene.robot.eval_robot()?,
         ..defaults
     })
 }
@@ -542,6 +561,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Label(args) => crate::label_cmd::label(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
         Command::Providers { command } => crate::providers_cmd::run(&command),
+        Command::RobotServer(args) => crate::bridge_cmd::robot_server(&args),
+        Command::Bridge { command: BridgeCommand::Bench(args) } => crate::bridge_cmd::bench(&args),
     }
 }
 

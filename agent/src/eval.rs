@@ -6,16 +6,9 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use capstan_robots::{Home, Observe};
-use capstan_sim::articulated::{
-    ArticulatedSceneConfig, ArticulatedTask, CLOSE_SUCCESS_FRACTION, CloseOutcome, OPEN_SUCCESS_FRACTION, OpenOutcome,
-    articulated_facts, classify_close, classify_open,
-};
+use capstan_sim::articulated::{ArticulatedTask, CloseOutcome, OpenOutcome, classify_close, classify_open};
 use capstan_sim::furniture::{HingeSide, PartFilter};
-use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
-use capstan_sim::{
-    PickOutcome, PickSceneConfig, SimParams, SimRobot, SimWorld, articulated_task, classify_pick, pick_facts, pick_task,
-};
+use capstan_sim::{PickOutcome, SimParams, classify_pick};
 use capstan_skills::{
     ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricArticulatedPolicy,
     GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
@@ -28,6 +21,9 @@ use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
 use capstan_vlm::{Endpoint, ModelPointer, NoisyOraclePointer, OraclePointer, PointFormat, Pointer, PointingNoise};
 use serde::{Serialize, Serializer};
 
+#[cfg(feature = "zenoh")]
+use crate::episode_world::RemoteWorld;
+use crate::episode_world::{EpisodeFacts, EpisodeScene, EpisodeSpec, EpisodeWorld, LocalWorld};
 use crate::recording::{Recorder, Topic};
 use crate::{AgentError, Result, wilson_interval};
 
@@ -111,6 +107,56 @@ pub enum PointerKind {
     },
 }
 
+/// Where an evaluation's episodes run.
+#[derive(Debug, Clone, Default)]
+pub enum EvalRobot {
+    /// The simulator in this process.
+    #[default]
+    Sim,
+    /// The simulator behind a robot server (`capstan robot-server --backend sim`).
+    #[cfg(feature = "zenoh")]
+    Remote(std::sync::Arc<RemoteHost>),
+}
+
+/// A robot server's connection, kept between episodes.
+#[cfg(feature = "zenoh")]
+pub struct RemoteHost {
+    config: capstan_robots::bridge::ClientConfig,
+    idle: Mutex<Option<capstan_robots::bridge::RemoteRobot>>,
+}
+
+#[cfg(feature = "zenoh")]
+impl std::fmt::Debug for RemoteHost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RemoteHost").field("endpoint", &self.config.endpoint).finish()
+    }
+}
+
+#[cfg(feature = "zenoh")]
+impl RemoteHost {
+    /// Connects to the server now, so that a wrong endpoint fails before any episode.
+    pub fn connect(config: capstan_robots::bridge::ClientConfig) -> Result<Self> {
+        let robot = capstan_robots::bridge::RemoteRobot::connect(config.clone())?;
+        Ok(Self { config, idle: Mutex::new(Some(robot)) })
+    }
+
+    /// The connection (a new one if the last episode lost it).
+    fn take(&self) -> Result<capstan_robots::bridge::RemoteRobot> {
+        let idle = self.idle.lock().ok().and_then(|mut slot| slot.take());
+        match idle {
+            Some(r) => Ok(r),
+            None => Ok(capstan_robots::bridge::RemoteRobot::connect(self.config.clone())?),
+        }
+    }
+
+    /// Keeps the connection for the next episode.
+    fn put(&self, robot: capstan_robots::bridge::RemoteRobot) {
+        if let Ok(mut slot) = self.idle.lock() {
+            *slot = Some(robot);
+        }
+    }
+}
+
 /// An evaluation run.
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
@@ -143,6 +189,8 @@ pub struct EvalConfig {
     pub verifier: VerifierKind,
     /// The pointer (default: the oracle).
     pub pointer: PointerKind,
+    /// Where the episodes run (default: the simulator in this process).
+    pub robot: EvalRobot,
 }
 
 impl EvalConfig {
@@ -164,24 +212,19 @@ impl EvalConfig {
             retry: RetryPolicy { max_attempts: 1, between: BetweenAttempts::PerturbStart },
             verifier: VerifierKind::GroundTruth,
             pointer: PointerKind::Oracle,
+            robot: EvalRobot::Sim,
         }
     }
 
-    fn pick_scene(&self) -> PickSceneConfig {
-        PickSceneConfig {
+    /// Episode `index`'s set-up.
+    pub fn episode_spec(&self, index: usize) -> EpisodeSpec {
+        EpisodeSpec {
+            task: self.task,
+            seed: episode_seed(self.seed, index),
             distractors_min: self.distractors_min,
             distractors_max: self.distractors_max,
-            ..PickSceneConfig::default()
-        }
-    }
-
-    fn articulated_scene(&self, task: ArticulatedTask) -> ArticulatedSceneConfig {
-        ArticulatedSceneConfig {
-            filter: self.part_filter,
-            distractors_min: self.distractors_min,
-            distractors_max: self.distractors_max,
+            part_filter: self.part_filter,
             already_done_probability: self.already_done_probability,
-            ..ArticulatedSceneConfig::new(task)
         }
     }
 
@@ -204,10 +247,14 @@ impl EvalConfig {
         }
         self.pointer.check()?;
         self.verifier.check()?;
+        #[cfg(feature = "zenoh")]
+        if matches!(self.robot, EvalRobot::Remote(_)) && self.jobs > 1 {
+            return Err(AgentError::InvalidConfig("a remote robot runs one episode at a time: use --jobs 1".into()));
+        }
         match self.task {
-            CapTask::Pick => self.pick_scene().validate()?,
-            CapTask::Open => self.articulated_scene(ArticulatedTask::Open).validate()?,
-            CapTask::Close => self.articulated_scene(ArticulatedTask::Close).validate()?,
+            CapTask::Pick => self.episode_spec(0).pick_scene().validate()?,
+            CapTask::Open => self.episode_spec(0).articulated_scene(ArticulatedTask::Open).validate()?,
+            CapTask::Close => self.episode_spec(0).articulated_scene(ArticulatedTask::Close).validate()?,
         }
         Ok(())
     }
@@ -394,28 +441,19 @@ struct Attempts {
     model_exchanges: Vec<serde_json::Value>,
 }
 
-/// Whether the task holds now, from the simulator: what the ground-truth verifier reports.
-fn task_holds(task: CapTask, world: &SimWorld, target: &str, target_id: u16) -> bool {
-    match task {
-        CapTask::Pick => world.object_states().iter().any(|s| s.id == target_id && s.lift_m > PICK_SUCCESS_LIFT_M),
-        CapTask::Open => world.part_states().iter().any(|s| s.name == target && s.fraction >= OPEN_SUCCESS_FRACTION),
-        CapTask::Close => world.part_states().iter().any(|s| s.name == target && s.fraction <= CLOSE_SUCCESS_FRACTION),
-    }
-}
-
 /// Runs up to `config.retry.max_attempts` attempts of the skill: point, run, verify, and on a
 /// failed verdict go back to a (perturbed) start and try again.
 fn run_attempts(
-    robot: &mut SimRobot,
+    world: &mut dyn EpisodeWorld,
     config: &EvalConfig,
     seed: u64,
-    (pointing_target, truth_target, target_id): (&str, &str, u16),
+    scene: &EpisodeScene,
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
 ) -> Result<Attempts> {
     let mut pointer = config.pointer.build(seed)?;
     let mut verifier = config.verifier.build(seed)?;
-    let check = Check::new(config.task.name(), truth_target);
+    let check = Check::new(config.task.name(), &scene.target);
     let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
     let mut policy = config.policy.build(config.task);
     let mut out = Attempts::default();
@@ -426,10 +464,10 @@ fn run_attempts(
         out.attempts = attempt;
         if attempt > 1 {
             let (side, up) = config.retry.start_offset_m(attempt);
-            robot.set_home_offset(side, up);
-            robot.home()?;
+            world.set_home_offset(side, up)?;
+            world.robot().home()?;
         }
-        let first = robot.observe()?;
+        let first = world.robot().observe()?;
         let before = first.clone();
         // The frame at contact, for a verifier that looks.
         let mut during: Option<capstan_robots::Observation> = None;
@@ -439,20 +477,22 @@ fn run_attempts(
             }
             observer(e);
         };
-        let pointed = pointer.point(&first, pointing_target);
+        let pointed = pointer.point(&first, &scene.pointing_target);
         out.model_exchanges.extend(pointer.take_exchanges());
         let not_pointed = pointed.as_ref().err().map(ToString::to_string);
         let (status, steps, error) = match pointed {
-            Ok(pixel) => match run_cap_skill(robot, policy.as_mut(), first, pixel, &skill, cancel, &mut watch) {
-                Ok(report) => (Some(report.status), report.steps, None),
-                Err(e) => (None, 0, Some(e.to_string())),
-            },
+            Ok(pixel) => {
+                match run_cap_skill(world.robot(), policy.as_mut(), first, pixel, &skill, cancel, &mut watch) {
+                    Ok(report) => (Some(report.status), report.steps, None),
+                    Err(e) => (None, 0, Some(e.to_string())),
+                }
+            }
             Err(e) => (None, 0, Some(e.to_string())),
         };
         (out.status, out.error) = (status, error);
         out.steps += steps;
-        let after = robot.observe()?;
-        let truth = task_holds(config.task, robot.world(), truth_target, target_id);
+        let after = world.robot().observe()?;
+        let truth = world.task_holds()?;
         let evidence =
             Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
         let judgement = match &not_pointed {
@@ -486,86 +526,81 @@ pub fn run_episode(
     cancel: &CancelToken,
     observer: &mut dyn FnMut(&StepEvent<'_>),
 ) -> Result<EpisodeResult> {
-    let seed = episode_seed(config.seed, index);
-    let timed = |robot: &SimRobot, partial: EpisodeResult| {
-        let timing = robot.world().timing();
-        EpisodeResult {
-            physics_s: timing.physics.as_secs_f64(),
-            render_s: timing.render.as_secs_f64(),
-            frames: timing.frames,
-            physics_steps: robot.world().physics_steps(),
-            ..partial
+    let spec = config.episode_spec(index);
+    match &config.robot {
+        EvalRobot::Sim => {
+            let (scene, mut world) = LocalWorld::start(&spec, config.sim.clone())?;
+            episode_in(&mut world, &scene, index, config, cancel, observer)
         }
-    };
-    let blank = |target: String, distractors: usize, outcome: TaskOutcome| EpisodeResult {
+        #[cfg(feature = "zenoh")]
+        EvalRobot::Remote(host) => {
+            let (scene, mut world) = RemoteWorld::start(host.take()?, &spec)?;
+            let result = episode_in(&mut world, &scene, index, config, cancel, observer);
+            host.put(world.into_robot());
+            result
+        }
+    }
+}
+
+/// One episode in `world`, from its scene to its classified result.
+fn episode_in(
+    world: &mut dyn EpisodeWorld,
+    scene: &EpisodeScene,
+    index: usize,
+    config: &EvalConfig,
+    cancel: &CancelToken,
+    observer: &mut dyn FnMut(&StepEvent<'_>),
+) -> Result<EpisodeResult> {
+    let seed = episode_seed(config.seed, index);
+    let a = run_attempts(world, config, seed, scene, cancel, observer)?;
+    let facts = world.facts()?;
+    let timing = world.timing()?;
+    let mut r = EpisodeResult {
         index,
         seed,
-        distractors,
-        target,
+        distractors: scene.distractors,
+        target: scene.target.clone(),
         kind: None,
         hinge_side: None,
-        outcome,
+        outcome: TaskOutcome::Pick(PickOutcome::DidNotGrasp),
         max_lift_m: None,
         initial_fraction: None,
         final_fraction: None,
-        steps: 0,
-        attempts: 0,
-        judgements: Vec::new(),
-        status: None,
-        error: None,
-        model_exchanges: Vec::new(),
-        physics_s: 0.0,
-        render_s: 0.0,
-        frames: 0,
-        physics_steps: 0,
+        steps: a.steps,
+        attempts: a.attempts,
+        judgements: a.judgements,
+        status: a.status,
+        error: a.error,
+        model_exchanges: a.model_exchanges,
+        physics_s: timing.physics_s,
+        render_s: timing.render_s,
+        frames: timing.frames,
+        physics_steps: timing.physics_steps,
     };
-    match config.task {
-        CapTask::Pick => {
-            let (scene, mut robot) = pick_task(seed, &config.pick_scene(), config.sim.clone())?;
-            let target = scene.target();
-            let a = run_attempts(&mut robot, config, seed, (&target.name, &target.name, target.id), cancel, observer)?;
-            let facts = pick_facts(robot.world(), target.id);
-            let outcome = TaskOutcome::Pick(classify_pick(&facts));
-            let r = EpisodeResult {
-                max_lift_m: Some(facts.target_max_lift_m),
-                steps: a.steps,
-                attempts: a.attempts,
-                judgements: a.judgements,
-                status: a.status,
-                error: a.error,
-                model_exchanges: a.model_exchanges,
-                ..blank(target.name.clone(), scene.num_distractors(), outcome)
-            };
-            Ok(timed(&robot, r))
+    match (config.task, facts) {
+        (CapTask::Pick, EpisodeFacts::Pick(f)) => {
+            r.outcome = TaskOutcome::Pick(classify_pick(&f));
+            r.max_lift_m = Some(f.target_max_lift_m);
         }
-        CapTask::Open | CapTask::Close => {
-            let task = if config.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
-            let (scene, mut robot) = articulated_task(seed, &config.articulated_scene(task), config.sim.clone())?;
-            let part = scene.target();
-            let a =
-                run_attempts(&mut robot, config, seed, (&part.handle_name(), &part.name, part.id), cancel, observer)?;
-            let facts = articulated_facts(robot.world(), &part.name)
-                .ok_or_else(|| AgentError::InvalidConfig(format!("the scene lost its target {:?}", part.name)))?;
-            let outcome = match task {
-                ArticulatedTask::Open => TaskOutcome::Open(classify_open(&facts)),
-                ArticulatedTask::Close => TaskOutcome::Close(classify_close(&facts)),
+        (CapTask::Open | CapTask::Close, EpisodeFacts::Articulated(f)) => {
+            r.outcome = if config.task == CapTask::Open {
+                TaskOutcome::Open(classify_open(&f))
+            } else {
+                TaskOutcome::Close(classify_close(&f))
             };
-            let r = EpisodeResult {
-                kind: Some(facts.kind.to_string()),
-                hinge_side: facts.hinge_side,
-                initial_fraction: Some(facts.initial_fraction),
-                final_fraction: Some(facts.final_fraction),
-                steps: a.steps,
-                attempts: a.attempts,
-                judgements: a.judgements,
-                status: a.status,
-                error: a.error,
-                model_exchanges: a.model_exchanges,
-                ..blank(part.name.clone(), scene.objects.len(), outcome)
-            };
-            Ok(timed(&robot, r))
+            r.kind = Some(f.kind.to_string());
+            r.hinge_side = f.hinge_side;
+            r.initial_fraction = Some(f.initial_fraction);
+            r.final_fraction = Some(f.final_fraction);
+        }
+        (task, _) => {
+            return Err(AgentError::InvalidConfig(format!(
+                "the world sent facts of another task than {}",
+                task.name()
+            )));
         }
     }
+    Ok(r)
 }
 
 /// Success counts for one group of episodes.

@@ -4,6 +4,7 @@
 
 pub mod analysis;
 pub mod episode;
+pub mod episode_world;
 pub mod eval;
 pub mod executor;
 pub mod labelling;

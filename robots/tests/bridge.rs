@@ -21,6 +21,9 @@ impl BridgeBackend for Dummy {
     fn robot(&mut self) -> capstan_robots::Result<&mut dyn Robot> {
         Ok(&mut self.0)
     }
+    fn simulated(&self) -> bool {
+        true
+    }
 }
 
 fn free_endpoint() -> String {

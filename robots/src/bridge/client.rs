@@ -29,6 +29,8 @@ pub struct ClientConfig {
     pub images: ImageEncoding,
     /// A zenoh configuration file (TLS, authentication) under the settings above.
     pub zenoh_config: Option<PathBuf>,
+    /// Connect to a server that drives real hardware (default false: only simulators).
+    pub allow_hardware: bool,
 }
 
 impl ClientConfig {
@@ -40,6 +42,7 @@ impl ClientConfig {
             timeout: Duration::from_secs(10),
             images: ImageEncoding::Png,
             zenoh_config: None,
+            allow_hardware: false,
         }
     }
 }
@@ -75,15 +78,29 @@ impl std::fmt::Debug for ObservationStream {
     }
 }
 
+/// A published observation.
+#[derive(Debug)]
+pub struct Published {
+    /// Its number in the server's stream (0 for those requests produced).
+    pub seq: u64,
+    /// Seconds from its publication to its arrival, when the server stamped it (same-machine
+    /// clocks).
+    pub latency_s: Option<f64>,
+    /// The observation.
+    pub observation: Observation,
+}
+
 impl ObservationStream {
-    /// The next published observation and its sequence number (0 for those requests produced),
-    /// or `None` after `timeout`.
-    pub fn next(&self, timeout: Duration) -> Result<Option<(u64, Observation)>> {
+    /// The next published observation, or `None` after `timeout`.
+    pub fn next(&self, timeout: Duration) -> Result<Option<Published>> {
         match self.subscriber.recv_timeout(timeout) {
             Ok(Some(sample)) => {
                 let frame = Frame::decode(&sample.payload().to_bytes())?;
                 let seq = frame.header["seq"].as_u64().unwrap_or(0);
-                Ok(Some((seq, observation_from_frame(&frame)?)))
+                let latency_s = frame.header["published_unix_ns"]
+                    .as_u64()
+                    .map(|t| super::server::unix_ns().saturating_sub(t) as f64 / 1e9);
+                Ok(Some(Published { seq, latency_s, observation: observation_from_frame(&frame)? }))
             }
             Ok(None) => Ok(None),
             Err(e) => Err(Error::Link(format!("the observation stream closed: {e}"))),
@@ -104,7 +121,14 @@ impl RemoteRobot {
             .map_err(|e| Error::Link(format!("cannot announce this client: {e}")))?;
         let mut robot = Self { rpc_key: format!("{prefix}/rpc"), session, config, next_id: 1, _alive: alive };
         // Fail now, not at the first skill step, if nothing serves this prefix.
-        robot.call(&Request::State)?;
+        let state = robot.server_state()?;
+        if state["simulated"] != true && !robot.config.allow_hardware {
+            return Err(Error::Link(format!(
+                "the robot server at {} drives real hardware; moving it needs the explicit opt-in \
+                 (--allow-hardware-motion)",
+                robot.config.endpoint
+            )));
+        }
         Ok(robot)
     }
 
@@ -129,7 +153,11 @@ impl RemoteRobot {
             ))
         };
         let reply = replies.recv().map_err(|_| no_answer())?;
-        let sample = reply.result().map_err(|e| Error::Link(format!("the robot server failed: {e:?}")))?;
+        let sample = reply.result().map_err(|e| {
+            // zenoh answers for a server that is gone with an error reply ("Timeout").
+            let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();
+            Error::Link(format!("{} ({why})", no_answer()))
+        })?;
         let frame = Frame::decode(&sample.payload().to_bytes())?;
         if frame.header["ok"] != true {
             return Err(error_from_reply(&frame.header));

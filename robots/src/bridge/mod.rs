@@ -19,7 +19,7 @@ mod server;
 mod session;
 
 #[cfg(feature = "zenoh")]
-pub use client::{ClientConfig, ObservationStream, RemoteRobot};
+pub use client::{ClientConfig, ObservationStream, Published, RemoteRobot};
 #[cfg(feature = "zenoh")]
 pub use server::{BridgeBackend, ServerConfig, ServerStats, serve};
 

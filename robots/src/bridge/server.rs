@@ -25,6 +25,11 @@ pub trait BridgeBackend: Send {
     fn extension(&mut self, name: &str, _body: &Value) -> Result<Value> {
         Err(Error::Backend(format!("this robot server has no request {name:?}")))
     }
+    /// Whether the robot is simulated. A backend that is not says so, and clients refuse to
+    /// move it unless their user opted in to motion on real hardware.
+    fn simulated(&self) -> bool {
+        false
+    }
 }
 
 /// How a server runs.
@@ -97,7 +102,7 @@ struct Served<'a> {
 impl Served<'_> {
     fn state(&mut self) -> Value {
         let aperture = self.backend.robot().ok().and_then(|r| r.gripper_aperture().ok());
-        json!({"estop": self.estop, "held": self.held, "moving": self.moving_since.is_some(),
+        json!({"simulated": self.backend.simulated(), "estop": self.estop, "held": self.held, "moving": self.moving_since.is_some(),
                "gripper_aperture": aperture, "stats": self.stats})
     }
 
@@ -186,6 +191,13 @@ impl Served<'_> {
         }
         bytes
     }
+}
+
+/// Nanoseconds since the Unix epoch (for latency across processes on one machine).
+pub(crate) fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 /// Serves `backend` until `shutdown` is set (or the session fails), calling `on_event` with a
@@ -281,6 +293,7 @@ pub fn serve(
                 served.seq += 1;
                 let mut frame = observation_frame(0, &o, config.images);
                 frame.header["seq"] = served.seq.into();
+                frame.header["published_unix_ns"] = unix_ns().into();
                 if observations.put(frame.encode()).wait().is_ok() {
                     served.stats.observations_published += 1;
                 }

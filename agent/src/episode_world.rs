@@ -1,0 +1,365 @@
+//! Where an evaluation episode runs: the simulator in this process, or a simulator served by a
+//! robot server over the bridge. The episode loop (point, run the skill, verify, retry) is the
+//! same for both; only this seam differs. The policy and pointer never see more than an
+//! observation; the ground truth here scores the episode and feeds the ground-truth verifier.
+
+use capstan_robots::Robot;
+use capstan_sim::articulated::{ArticulatedFacts, ArticulatedSceneConfig, ArticulatedTask, articulated_facts};
+use capstan_sim::furniture::PartFilter;
+use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
+use capstan_sim::{
+    PickFacts, PickSceneConfig, SimParams, SimRobot, articulated::CLOSE_SUCCESS_FRACTION,
+    articulated::OPEN_SUCCESS_FRACTION, articulated_task, pick_facts, pick_task,
+};
+use capstan_skills::CapTask;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use crate::{AgentError, Result};
+
+/// One episode to set up: the task, its seed, and the scene's knobs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeSpec {
+    /// The skill.
+    pub task: CapTask,
+    /// The episode's seed (already derived from the run's seed and the episode index).
+    pub seed: u64,
+    /// Fewest distractors.
+    pub distractors_min: usize,
+    /// Most distractors.
+    pub distractors_max: usize,
+    /// Open/Close: doors, drawers or both.
+    pub part_filter: PartFilter,
+    /// Open/Close: probability that the task is already done at the start.
+    pub already_done_probability: f64,
+}
+
+impl EpisodeSpec {
+    /// The Pick scene's configuration.
+    pub fn pick_scene(&self) -> PickSceneConfig {
+        PickSceneConfig {
+            distractors_min: self.distractors_min,
+            distractors_max: self.distractors_max,
+            ..PickSceneConfig::default()
+        }
+    }
+
+    /// The Open or Close scene's configuration.
+    pub fn articulated_scene(&self, task: ArticulatedTask) -> ArticulatedSceneConfig {
+        ArticulatedSceneConfig {
+            filter: self.part_filter,
+            distractors_min: self.distractors_min,
+            distractors_max: self.distractors_max,
+            already_done_probability: self.already_done_probability,
+            ..ArticulatedSceneConfig::new(task)
+        }
+    }
+}
+
+/// What the episode loop needs to know of the scene it got.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EpisodeScene {
+    /// What the pointer is asked for (an object, or a door's or drawer's handle).
+    pub pointing_target: String,
+    /// What the task is about (the object, or the door or drawer).
+    pub target: String,
+    /// The target's id in the ground truth.
+    pub target_id: u16,
+    /// Distractors in the scene.
+    pub distractors: usize,
+}
+
+/// The ground truth at an episode's end, for its classification.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EpisodeFacts {
+    /// A Pick episode's.
+    Pick(PickFacts),
+    /// An Open or Close episode's.
+    Articulated(ArticulatedFacts),
+}
+
+/// Where the simulator spent its time in an episode.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct WorldTiming {
+    /// Wall time in physics, s.
+    pub physics_s: f64,
+    /// Wall time rendering, s.
+    pub render_s: f64,
+    /// Frames rendered.
+    pub frames: u64,
+    /// Physics steps taken.
+    pub physics_steps: u64,
+}
+
+/// One episode's world: the robot in it, and the simulator's ground truth.
+pub trait EpisodeWorld {
+    /// The robot.
+    fn robot(&mut self) -> &mut dyn Robot;
+    /// Moves the home pose (retries start from a perturbed pose).
+    fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()>;
+    /// Whether the task holds now.
+    fn task_holds(&mut self) -> Result<bool>;
+    /// The facts the outcome is classified from.
+    fn facts(&mut self) -> Result<EpisodeFacts>;
+    /// Where the simulator spent its time.
+    fn timing(&mut self) -> Result<WorldTiming>;
+}
+
+/// The simulator in this process.
+#[derive(Debug)]
+pub struct LocalWorld {
+    robot: SimRobot,
+    task: CapTask,
+    scene: EpisodeScene,
+}
+
+impl LocalWorld {
+    /// Builds the episode's scene in process.
+    pub fn start(spec: &EpisodeSpec, params: SimParams) -> Result<(EpisodeScene, Self)> {
+        let (scene, robot) = match spec.task {
+            CapTask::Pick => {
+                let (scene, robot) = pick_task(spec.seed, &spec.pick_scene(), params)?;
+                let t = scene.target();
+                let s = EpisodeScene {
+                    pointing_target: t.name.clone(),
+                    target: t.name.clone(),
+                    target_id: t.id,
+                    distractors: scene.num_distractors(),
+                };
+                (s, robot)
+            }
+            CapTask::Open | CapTask::Close => {
+                let task = if spec.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
+                let (scene, robot) = articulated_task(spec.seed, &spec.articulated_scene(task), params)?;
+                let part = scene.target();
+                let s = EpisodeScene {
+                    pointing_target: part.handle_name(),
+                    target: part.name.clone(),
+                    target_id: part.id,
+                    distractors: scene.objects.len(),
+                };
+                (s, robot)
+            }
+        };
+        Ok((scene.clone(), Self { robot, task: spec.task, scene }))
+    }
+}
+
+impl EpisodeWorld for LocalWorld {
+    fn robot(&mut self) -> &mut dyn Robot {
+        &mut self.robot
+    }
+
+    fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
+        self.robot.set_home_offset(sideways_m, up_m);
+        Ok(())
+    }
+
+    fn task_holds(&mut self) -> Result<bool> {
+        let world = self.robot.world();
+        let (target, id) = (&self.scene.target, self.scene.target_id);
+        Ok(match self.task {
+            CapTask::Pick => world.object_states().iter().any(|s| s.id == id && s.lift_m > PICK_SUCCESS_LIFT_M),
+            CapTask::Open => {
+                world.part_states().iter().any(|s| &s.name == target && s.fraction >= OPEN_SUCCESS_FRACTION)
+            }
+            CapTask::Close => {
+                world.part_states().iter().any(|s| &s.name == target && s.fraction <= CLOSE_SUCCESS_FRACTION)
+            }
+        })
+    }
+
+    fn facts(&mut self) -> Result<EpisodeFacts> {
+        let world = self.robot.world();
+        Ok(match self.task {
+            CapTask::Pick => EpisodeFacts::Pick(pick_facts(world, self.scene.target_id)),
+            CapTask::Open | CapTask::Close => {
+                EpisodeFacts::Articulated(articulated_facts(world, &self.scene.target).ok_or_else(|| {
+                    AgentError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target))
+                })?)
+            }
+        })
+    }
+
+    fn timing(&mut self) -> Result<WorldTiming> {
+        let t = self.robot.world().timing();
+        Ok(WorldTiming {
+            physics_s: t.physics.as_secs_f64(),
+            render_s: t.render.as_secs_f64(),
+            frames: t.frames,
+            physics_steps: self.robot.world().physics_steps(),
+        })
+    }
+}
+
+/// Facts as they cross the bridge.
+fn facts_json(f: &EpisodeFacts) -> Value {
+    match f {
+        EpisodeFacts::Pick(p) => json!({"pick": p}),
+        EpisodeFacts::Articulated(a) => json!({"articulated": a}),
+    }
+}
+
+fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
+    let bad = |why: &str| AgentError::InvalidConfig(format!("the robot server sent unreadable facts ({why}): {v}"));
+    if let Some(p) = v.get("pick") {
+        return Ok(EpisodeFacts::Pick(serde_json::from_value(p.clone()).map_err(|e| bad(&e.to_string()))?));
+    }
+    let a = v.get("articulated").ok_or_else(|| bad("neither pick nor articulated"))?;
+    let number = |k: &str| a[k].as_f64().ok_or_else(|| bad(k));
+    let flag = |k: &str| a[k].as_bool().ok_or_else(|| bad(k));
+    Ok(EpisodeFacts::Articulated(ArticulatedFacts {
+        initial_fraction: number("initial_fraction")?,
+        final_fraction: number("final_fraction")?,
+        max_fraction: number("max_fraction")?,
+        min_fraction: number("min_fraction")?,
+        touched_handle: flag("touched_handle")?,
+        touched_front: flag("touched_front")?,
+        touched_other: flag("touched_other")?,
+        kind: match a["kind"].as_str() {
+            Some("door") => "door",
+            Some("drawer") => "drawer",
+            _ => return Err(bad("kind")),
+        },
+        hinge_side: serde_json::from_value(a["hinge_side"].clone()).map_err(|e| bad(&e.to_string()))?,
+    }))
+}
+
+/// A robot server's backend that serves the simulator episode by episode: a client resets it to
+/// an [`EpisodeSpec`] (`ext reset`) and asks for its ground truth (`ext task_holds`, `facts`,
+/// `timing`, `home_offset`) as it goes.
+#[cfg(feature = "zenoh")]
+#[derive(Debug, Default)]
+pub struct SimBackend {
+    params: SimParams,
+    world: Option<LocalWorld>,
+}
+
+#[cfg(feature = "zenoh")]
+impl SimBackend {
+    /// A backend with no episode yet.
+    pub fn new(params: SimParams) -> Self {
+        Self { params, world: None }
+    }
+
+    fn world(&mut self) -> capstan_robots::Result<&mut LocalWorld> {
+        self.world
+            .as_mut()
+            .ok_or_else(|| capstan_robots::Error::Backend("no episode yet: send `ext reset` first".into()))
+    }
+}
+
+#[cfg(feature = "zenoh")]
+fn backend_error(e: AgentError) -> capstan_robots::Error {
+    capstan_robots::Error::Backend(e.to_string())
+}
+
+#[cfg(feature = "zenoh")]
+impl capstan_robots::bridge::BridgeBackend for SimBackend {
+    fn robot(&mut self) -> capstan_robots::Result<&mut dyn Robot> {
+        Ok(self.world()?.robot())
+    }
+
+    fn extension(&mut self, name: &str, body: &Value) -> capstan_robots::Result<Value> {
+        match name {
+            "reset" => {
+                let spec: EpisodeSpec = serde_json::from_value(body.clone())
+                    .map_err(|e| capstan_robots::Error::Protocol(format!("bad episode spec: {e}")))?;
+                let (scene, world) = LocalWorld::start(&spec, self.params.clone()).map_err(backend_error)?;
+                self.world = Some(world);
+                Ok(json!(scene))
+            }
+            "home_offset" => {
+                let (side, up) = (body["sideways_m"].as_f64(), body["up_m"].as_f64());
+                let (Some(side), Some(up)) = (side, up) else {
+                    return Err(capstan_robots::Error::Protocol("home_offset needs sideways_m and up_m".into()));
+                };
+                self.world()?.set_home_offset(side, up).map_err(backend_error)?;
+                Ok(Value::Null)
+            }
+            "task_holds" => Ok(json!(self.world()?.task_holds().map_err(backend_error)?)),
+            "facts" => Ok(facts_json(&self.world()?.facts().map_err(backend_error)?)),
+            "timing" => Ok(json!(self.world()?.timing().map_err(backend_error)?)),
+            other => Err(capstan_robots::Error::Backend(format!("the simulator backend has no request {other:?}"))),
+        }
+    }
+
+    fn simulated(&self) -> bool {
+        true
+    }
+}
+
+/// The simulator behind a robot server.
+#[cfg(feature = "zenoh")]
+#[derive(Debug)]
+pub struct RemoteWorld {
+    robot: capstan_robots::bridge::RemoteRobot,
+}
+
+#[cfg(feature = "zenoh")]
+impl RemoteWorld {
+    /// Resets the server's simulator to `spec` over `robot`'s connection.
+    pub fn start(mut robot: capstan_robots::bridge::RemoteRobot, spec: &EpisodeSpec) -> Result<(EpisodeScene, Self)> {
+        let scene = robot.extension("reset", json!(spec))?;
+        let scene = serde_json::from_value(scene.clone()).map_err(|e| {
+            AgentError::InvalidConfig(format!("the robot server sent an unreadable scene ({e}): {scene}"))
+        })?;
+        Ok((scene, Self { robot }))
+    }
+
+    /// The connection, for the next episode.
+    pub fn into_robot(self) -> capstan_robots::bridge::RemoteRobot {
+        self.robot
+    }
+}
+
+#[cfg(feature = "zenoh")]
+impl EpisodeWorld for RemoteWorld {
+    fn robot(&mut self) -> &mut dyn Robot {
+        &mut self.robot
+    }
+
+    fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
+        self.robot.extension("home_offset", json!({"sideways_m": sideways_m, "up_m": up_m}))?;
+        Ok(())
+    }
+
+    fn task_holds(&mut self) -> Result<bool> {
+        let v = self.robot.extension("task_holds", Value::Null)?;
+        v.as_bool().ok_or_else(|| AgentError::InvalidConfig(format!("task_holds answered {v}")))
+    }
+
+    fn facts(&mut self) -> Result<EpisodeFacts> {
+        facts_from_json(&self.robot.extension("facts", Value::Null)?)
+    }
+
+    fn timing(&mut self) -> Result<WorldTiming> {
+        let v = self.robot.extension("timing", Value::Null)?;
+        serde_json::from_value(v.clone())
+            .map_err(|e| AgentError::InvalidConfig(format!("the robot server sent unreadable timing ({e}): {v}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn articulated_facts_cross_the_wire_unchanged() {
+        let f = ArticulatedFacts {
+            initial_fraction: 0.1,
+            final_fraction: 0.75,
+            max_fraction: 0.8,
+            min_fraction: 0.05,
+            touched_handle: true,
+            touched_front: false,
+            touched_other: true,
+            kind: "door",
+            hinge_side: Some(capstan_sim::furniture::HingeSide::Left),
+        };
+        let back =
+            facts_from_json(&serde_json::from_str(&facts_json(&EpisodeFacts::Articulated(f)).to_string()).unwrap());
+        assert_eq!(back.unwrap(), EpisodeFacts::Articulated(f));
+        assert!(facts_from_json(&json!({"articulated": {"kind": "window"}})).is_err());
+    }
+}

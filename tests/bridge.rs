@@ -1,0 +1,143 @@
+//! The robot bridge between processes: `capstan robot-server --backend sim` and `capstan eval
+//! --robot zenoh:...` give the same episodes as in process; a client killed mid-skill gets its
+//! robot held within 200 ms; a server killed mid-run fails the client with a clear error.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use capstan_robots::bridge::{ClientConfig, RemoteRobot};
+
+fn free_endpoint() -> String {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A robot server process, up and listening.
+struct Server(Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn server(endpoint: &str) -> Server {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["robot-server", "--backend", "sim", "--listen", endpoint])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let line = lines.next().unwrap().unwrap();
+    assert!(line.contains("serving on"), "{line}");
+    // Keep reading so the server never blocks on a full pipe.
+    std::thread::spawn(move || for _ in lines {});
+    Server(child)
+}
+
+fn eval(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_capstan")).arg("eval").args(args).output().unwrap()
+}
+
+fn episodes(path: &std::path::Path) -> Vec<serde_json::Value> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v["episodes_detail"].as_array().unwrap().clone()
+}
+
+#[test]
+fn eval_over_the_bridge_gives_the_same_episodes_as_in_process() {
+    let endpoint = free_endpoint();
+    let _server = server(&endpoint);
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for (task, n) in [("pick", "12"), ("open", "4")] {
+        let (remote, local) = (dir.join(format!("{task}-remote.json")), dir.join(format!("{task}-local.json")));
+        let robot = format!("zenoh:{endpoint}");
+        let o = eval(&[
+            task,
+            "--episodes",
+            n,
+            "--seed",
+            "3",
+            "--attempts",
+            "2",
+            "--robot",
+            &robot,
+            "--json",
+            &remote.to_string_lossy(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let o = eval(&[task, "--episodes", n, "--seed", "3", "--attempts", "2", "--json", &local.to_string_lossy()]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (a, b) = (episodes(&remote), episodes(&local));
+        assert_eq!(a.len(), b.len());
+        for (x, y) in a.iter().zip(&b) {
+            for key in [
+                "seed",
+                "target",
+                "outcome",
+                "steps",
+                "attempts",
+                "max_lift_m",
+                "final_fraction",
+                "judgements",
+                "error",
+            ] {
+                assert_eq!(x[key], y[key], "{task} episode {}: {key}", x["index"]);
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the_client() {
+    let endpoint = free_endpoint();
+    let mut srv = server(&endpoint);
+    let robot = format!("zenoh:{endpoint}");
+    let mut client = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["eval", "pick", "--episodes", "500", "--robot", &robot])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Let it get well into its skills, then kill it without warning.
+    std::thread::sleep(Duration::from_millis(1500));
+    client.kill().unwrap();
+    client.wait().unwrap();
+    let mut watcher = RemoteRobot::connect(ClientConfig::new(&endpoint)).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let state = loop {
+        let s = watcher.server_state().unwrap();
+        if s["held"].is_string() || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let after_ms = state["stats"]["last_hold_after_ms"].as_f64().unwrap_or(f64::INFINITY);
+    assert!(state["held"].as_str().unwrap_or("").contains("went away"), "{state}");
+    assert!(after_ms < 200.0, "held {after_ms} ms after the last command");
+    eprintln!("client killed: robot held {after_ms:.1} ms after its last command");
+    drop(watcher);
+
+    // Now the other way round: the server dies under a running evaluation.
+    let client = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["eval", "pick", "--episodes", "500", "--robot", &robot, "--robot-timeout-s", "2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    srv.0.kill().unwrap();
+    srv.0.wait().unwrap();
+    let started = Instant::now();
+    let out = client.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("robot") && !err.contains("panicked"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(60), "the client took {:?} to give up", started.elapsed());
+    eprintln!("server killed: client gave up after {:?}: {}", started.elapsed(), err.lines().last().unwrap_or(""));
+}

@@ -73,8 +73,9 @@ pub(crate) struct RobotServerArgs {
 /// `--robot` and its connection options on `eval`, `demo` and `bench`.
 #[derive(Debug, Clone, Args)]
 pub(crate) struct RobotArgs {
-    /// Where the episodes run: `sim` (the built-in simulator, in this process) or
-    /// `zenoh:ENDPOINT` (a `capstan robot-server` at, e.g., zenoh:tcp/127.0.0.1:7447).
+    /// Where the episodes run: `sim` (the built-in simulator, the CAP gripper floating), `fr3`,
+    /// `xarm6` or `ur3e` (the simulator, the gripper on that arm, every command through its IK),
+    /// or `zenoh:ENDPOINT` (a `capstan robot-server` at, e.g., zenoh:tcp/127.0.0.1:7447).
     #[arg(long, default_value = "sim")]
     robot: String,
     /// Remote robot: longest wait for one answer, s.
@@ -97,8 +98,14 @@ impl RobotArgs {
         if self.robot == "sim" {
             return Ok(EvalRobot::Sim);
         }
+        if ["fr3", "xarm6", "ur3e"].contains(&self.robot.as_str()) {
+            return Ok(EvalRobot::Arm(self.robot.clone()));
+        }
         let Some(endpoint) = self.robot.strip_prefix("zenoh:") else {
-            bail!("--robot takes `sim` or `zenoh:ENDPOINT` (such as zenoh:tcp/127.0.0.1:7447), not {:?}", self.robot);
+            bail!(
+                "--robot takes sim, fr3, xarm6, ur3e or zenoh:ENDPOINT (such as zenoh:tcp/127.0.0.1:7447), not {:?}",
+                self.robot
+            );
         };
         if !(self.robot_timeout_s.is_finite() && self.robot_timeout_s > 0.0) {
             bail!("--robot-timeout-s must be a positive number of seconds");

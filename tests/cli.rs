@@ -453,3 +453,22 @@ fn robots_fk_and_ik_on_a_reference_urdf() {
     assert_eq!(names, ["stretch3", "fr3", "xarm6", "ur3e"]);
     assert!(list.as_array().unwrap().iter().all(|r| r["max_speed_m_per_s"] == 0.15));
 }
+
+#[test]
+fn eval_on_an_arm_runs_the_pick_cap_through_its_ik() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-arm-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut successes = Vec::new();
+    for robot in ["sim", "fr3"] {
+        let json = dir.join(format!("{robot}.json"));
+        let o = capstan(&["eval", "pick", "--episodes", "8", "--robot", robot, "--json", &json.to_string_lossy()]);
+        assert!(o.status.success(), "{robot}: {}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        successes.push(v["success_rate"].as_f64().unwrap());
+    }
+    // The same seeds on the arm: the Pick CAP transfers (the paper: 79% on a real FR3).
+    assert!(successes[1] >= successes[0] - 0.25, "{successes:?}");
+    let o = capstan(&["eval", "pick", "--episodes", "1", "--robot", "pr2"]);
+    assert!(!o.status.success() && stderr(&o).contains("--robot takes sim, fr3, xarm6, ur3e"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}

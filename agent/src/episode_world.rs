@@ -4,6 +4,7 @@
 //! observation; the ground truth here scores the episode and feeds the ground-truth verifier.
 
 use capstan_robots::Robot;
+use capstan_sim::arm::ArmMountedRobot;
 use capstan_sim::articulated::{ArticulatedFacts, ArticulatedSceneConfig, ArticulatedTask, articulated_facts};
 use capstan_sim::furniture::PartFilter;
 use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
@@ -105,15 +106,41 @@ pub trait EpisodeWorld {
     fn timing(&mut self) -> Result<WorldTiming>;
 }
 
+/// The simulated gripper, floating (EgoGym's CAP gripper) or on an arm.
+#[derive(Debug)]
+enum LocalRobot {
+    Floating(Box<SimRobot>),
+    Arm(Box<ArmMountedRobot>),
+}
+
 /// The simulator in this process.
 #[derive(Debug)]
 pub struct LocalWorld {
-    robot: SimRobot,
+    robot: LocalRobot,
     task: CapTask,
     scene: EpisodeScene,
 }
 
 impl LocalWorld {
+    fn sim(&self) -> &SimRobot {
+        match &self.robot {
+            LocalRobot::Floating(r) => r,
+            LocalRobot::Arm(a) => a.sim(),
+        }
+    }
+
+    /// Builds the episode's scene in process, the gripper floating or, with `arm` (a built-in
+    /// arm's name), mounted on that arm.
+    pub fn start_on(spec: &EpisodeSpec, params: SimParams, arm: Option<&str>) -> Result<(EpisodeScene, Self)> {
+        let (scene, mut world) = Self::start(spec, params)?;
+        if let Some(name) = arm {
+            let LocalRobot::Floating(sim) = world.robot else { unreachable!("start builds a floating gripper") };
+            let embodiment = capstan_robots::embodiment::Embodiment::builtin(name)?;
+            world.robot = LocalRobot::Arm(Box::new(ArmMountedRobot::new(*sim, embodiment)?));
+        }
+        Ok((scene, world))
+    }
+
     /// Builds the episode's scene in process.
     pub fn start(spec: &EpisodeSpec, params: SimParams) -> Result<(EpisodeScene, Self)> {
         let (scene, robot) = match spec.task {
@@ -141,22 +168,28 @@ impl LocalWorld {
                 (s, robot)
             }
         };
-        Ok((scene.clone(), Self { robot, task: spec.task, scene }))
+        Ok((scene.clone(), Self { robot: LocalRobot::Floating(Box::new(robot)), task: spec.task, scene }))
     }
 }
 
 impl EpisodeWorld for LocalWorld {
     fn robot(&mut self) -> &mut dyn Robot {
-        &mut self.robot
+        match &mut self.robot {
+            LocalRobot::Floating(r) => r.as_mut(),
+            LocalRobot::Arm(a) => a.as_mut(),
+        }
     }
 
     fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
-        self.robot.set_home_offset(sideways_m, up_m);
+        match &mut self.robot {
+            LocalRobot::Floating(r) => r.set_home_offset(sideways_m, up_m),
+            LocalRobot::Arm(a) => a.sim_mut().set_home_offset(sideways_m, up_m),
+        }
         Ok(())
     }
 
     fn task_holds(&mut self) -> Result<bool> {
-        let world = self.robot.world();
+        let world = self.sim().world();
         let (target, id) = (&self.scene.target, self.scene.target_id);
         Ok(match self.task {
             CapTask::Pick => world.object_states().iter().any(|s| s.id == id && s.lift_m > PICK_SUCCESS_LIFT_M),
@@ -170,7 +203,7 @@ impl EpisodeWorld for LocalWorld {
     }
 
     fn facts(&mut self) -> Result<EpisodeFacts> {
-        let world = self.robot.world();
+        let world = self.sim().world();
         Ok(match self.task {
             CapTask::Pick => EpisodeFacts::Pick(pick_facts(world, self.scene.target_id)),
             CapTask::Open | CapTask::Close => {
@@ -182,12 +215,13 @@ impl EpisodeWorld for LocalWorld {
     }
 
     fn timing(&mut self) -> Result<WorldTiming> {
-        let t = self.robot.world().timing();
+        let world = self.sim().world();
+        let t = world.timing();
         Ok(WorldTiming {
             physics_s: t.physics.as_secs_f64(),
             render_s: t.render.as_secs_f64(),
             frames: t.frames,
-            physics_steps: self.robot.world().physics_steps(),
+            physics_steps: world.physics_steps(),
         })
     }
 }

@@ -110,9 +110,12 @@ pub enum PointerKind {
 /// Where an evaluation's episodes run.
 #[derive(Debug, Clone, Default)]
 pub enum EvalRobot {
-    /// The simulator in this process.
+    /// The simulator in this process, the CAP gripper floating (EgoGym's).
     #[default]
     Sim,
+    /// The simulator in this process, the CAP gripper on a built-in arm ("fr3", "xarm6",
+    /// "ur3e"), every command through the arm's IK.
+    Arm(String),
     /// The simulator behind a robot server (`capstan robot-server --backend sim`).
     #[cfg(feature = "zenoh")]
     Remote(std::sync::Arc<RemoteHost>),
@@ -530,6 +533,10 @@ pub fn run_episode(
     match &config.robot {
         EvalRobot::Sim => {
             let (scene, mut world) = LocalWorld::start(&spec, config.sim.clone())?;
+            episode_in(&mut world, &scene, index, config, cancel, observer)
+        }
+        EvalRobot::Arm(arm) => {
+            let (scene, mut world) = LocalWorld::start_on(&spec, config.sim.clone(), Some(arm))?;
             episode_in(&mut world, &scene, index, config, cancel, observer)
         }
         #[cfg(feature = "zenoh")]

@@ -140,6 +140,12 @@ fn a_client_gone_mid_motion_gets_its_robot_held_and_a_dead_server_fails_requests
     let served = start(Duration::from_secs(5));
     let mut robot = client(&served.endpoint);
     robot.command_end_effector(&step()).unwrap();
+    // A bystander that only looked comes and goes: the robot keeps moving.
+    let mut bystander = client(&served.endpoint);
+    bystander.observe().unwrap();
+    drop(bystander);
+    std::thread::sleep(Duration::from_millis(100));
+    robot.command_end_effector(&step()).unwrap();
     // The client goes away without a word (its session closes, as when the process dies).
     drop(robot);
     let deadline = std::time::Instant::now() + Duration::from_secs(3);

@@ -8,6 +8,7 @@
 //!
 //! rapier 0.36 uses glam f32 types; conversions to our nalgebra f64 types live in [`util`].
 
+pub mod arm;
 pub mod articulated;
 mod error;
 pub mod furniture;

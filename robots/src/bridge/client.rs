@@ -140,7 +140,11 @@ impl RemoteRobot {
         let replies = self
             .session
             .get(&self.rpc_key)
-            .payload(request.to_frame(id).encode())
+            .payload({
+                let mut frame = request.to_frame(id);
+                frame.header["client"] = self.session.zid().to_string().into();
+                frame.encode()
+            })
             .timeout(self.config.timeout)
             .wait()
             .map_err(|e| Error::Link(format!("cannot send to the robot server at {}: {e}", self.config.endpoint)))?;

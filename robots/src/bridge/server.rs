@@ -94,6 +94,8 @@ struct Served<'a> {
     held: Option<String>,
     /// When the last motion command came, while the robot may still be moving.
     moving_since: Option<Instant>,
+    /// The client that sent it, if it said (the `client` field of a request).
+    moving_client: Option<String>,
     seq: u64,
     /// The last reply if it was an observation: published as produced.
     to_publish: Option<Vec<u8>>,
@@ -171,7 +173,14 @@ impl Served<'_> {
     /// The reply to one request's bytes: never a panic, whatever they hold.
     fn reply(&mut self, bytes: &[u8]) -> Vec<u8> {
         self.stats.requests += 1;
-        let parsed = Frame::decode(bytes).and_then(|f| Request::from_frame(&f));
+        let frame = Frame::decode(bytes);
+        let client = frame.as_ref().ok().and_then(|f| f.header["client"].as_str().map(str::to_string));
+        let parsed = frame.and_then(|f| Request::from_frame(&f));
+        if let Ok((_, request)) = &parsed
+            && request.moves()
+        {
+            self.moving_client = client;
+        }
         let frame = match parsed {
             Err(e) => {
                 self.stats.malformed += 1;
@@ -230,6 +239,7 @@ pub fn serve(
         estop: false,
         held: None,
         moving_since: None,
+        moving_client: None,
         seq: 0,
         to_publish: None,
     };
@@ -240,8 +250,12 @@ pub fn serve(
         while let Ok(Some(sample)) = clients.try_recv() {
             if sample.kind() == SampleKind::Delete {
                 served.stats.clients_lost += 1;
-                on_event(&format!("client gone: {}", sample.key_expr()));
-                if served.moving_since.is_some() {
+                let gone = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                on_event(&format!("client gone: {gone}"));
+                // Only the client that was moving the robot matters; one that never said who it
+                // was counts as that client.
+                let was_moving = served.moving_client.as_ref().is_none_or(|c| *c == gone);
+                if served.moving_since.is_some() && was_moving {
                     served.stats.holds_client_lost += 1;
                     served.hold("its client went away mid-motion");
                     on_event(&format!(

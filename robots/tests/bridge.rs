@@ -193,3 +193,50 @@ fn the_watchdog_holds_a_robot_whose_commands_stop_mid_motion() {
             .unwrap_err();
     assert!(e.to_string().contains("127.0.0.1"), "{e}");
 }
+
+#[test]
+fn authentication_comes_from_the_zenoh_configuration() {
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-auth-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dictionary = dir.join("users.txt");
+    std::fs::write(&dictionary, "operator:op-secret-1\n").unwrap();
+    let server_config = dir.join("server.json5");
+    std::fs::write(
+        &server_config,
+        format!("{{transport: {{auth: {{usrpwd: {{dictionary_file: \"{}\"}}}}}}}}", dictionary.display()),
+    )
+    .unwrap();
+    let (good, bad) = (dir.join("good.json5"), dir.join("bad.json5"));
+    std::fs::write(&good, "{transport: {auth: {usrpwd: {user: \"operator\", password: \"op-secret-1\"}}}}").unwrap();
+    std::fs::write(&bad, "{transport: {auth: {usrpwd: {user: \"operator\", password: \"guess\"}}}}").unwrap();
+
+    let endpoint = free_endpoint();
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let config = ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) };
+    let (flag, (ready_tx, ready)) = (shutdown.clone(), std::sync::mpsc::channel());
+    let thread = std::thread::spawn(move || {
+        let mut backend = Dummy(DummyRobot::new(Isometry3::identity()));
+        serve(&mut backend, &config, &flag, &mut |e| {
+            if e.starts_with("serving") {
+                let _ = ready_tx.send(());
+            }
+        })
+        .unwrap()
+    });
+    ready.recv_timeout(Duration::from_secs(20)).unwrap();
+    let connect = |file: Option<std::path::PathBuf>| {
+        RemoteRobot::connect(ClientConfig {
+            timeout: Duration::from_secs(2),
+            zenoh_config: file,
+            ..ClientConfig::new(&endpoint)
+        })
+    };
+    assert!(connect(None).is_err(), "no credentials");
+    assert!(connect(Some(bad)).is_err(), "a wrong password");
+    let mut robot = connect(Some(good)).unwrap();
+    robot.observe().unwrap();
+    drop(robot);
+    shutdown.store(true, Ordering::SeqCst);
+    thread.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

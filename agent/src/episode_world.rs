@@ -318,6 +318,10 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
         }
     }
 
+    fn replaces_robot(&self, name: &str) -> bool {
+        name == "reset"
+    }
+
     fn simulated(&self) -> bool {
         true
     }

@@ -25,6 +25,11 @@ pub trait BridgeBackend: Send {
     fn extension(&mut self, name: &str, _body: &Value) -> Result<Value> {
         Err(Error::Backend(format!("this robot server has no request {name:?}")))
     }
+    /// Whether the `ext` request `name` puts a fresh robot in place (a simulator's episode
+    /// reset): a hold or a motion in progress then no longer applies.
+    fn replaces_robot(&self, _name: &str) -> bool {
+        false
+    }
     /// Whether the robot is simulated. A backend that is not says so, and clients refuse to
     /// move it unless their user opted in to motion on real hardware.
     fn simulated(&self) -> bool {
@@ -164,7 +169,9 @@ impl Served<'_> {
             }
             Request::Ext { name, body } => {
                 let result = self.backend.extension(&name, &body)?;
-                (self.moving_since, self.held) = (None, None);
+                if self.backend.replaces_robot(&name) {
+                    (self.moving_since, self.held) = (None, None);
+                }
                 Ok(ok(result))
             }
         }

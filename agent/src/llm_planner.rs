@@ -14,11 +14,9 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use capstan_vlm::provider::{
-    Budget, ChatMessage, ChatProvider, ChatRequest, ChatResponse, RetryPolicy, ToolCall, ToolChoice, ToolDefinition,
-    call_with_retries, exchange_record,
+    Budget, ChatMessage, ChatProvider, ChatRequest, ChatResponse, ModelClient, RetryPolicy, ToolCall, ToolChoice,
+    ToolDefinition,
 };
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
 
 use crate::episode::{Planner, PlannerStep, RawCall};
@@ -50,12 +48,8 @@ fn result_text(r: &ToolResult) -> String {
 
 /// A planner that asks a chat model which tool to call next.
 pub struct LlmPlanner {
-    provider: Box<dyn ChatProvider>,
+    client: ModelClient,
     name: String,
-    retry: RetryPolicy,
-    budget: Budget,
-    rng: ChaCha8Rng,
-    sleep: Box<dyn FnMut(Duration) + Send>,
     messages: Vec<ChatMessage>,
     tools: Vec<ToolDefinition>,
     /// Calls of the model's last answer not yet run.
@@ -64,8 +58,6 @@ pub struct LlmPlanner {
     issued: Vec<ToolCall>,
     /// Results already in the conversation.
     answered: usize,
-    /// Requests and responses not yet taken by the recorder.
-    exchanges: Vec<Value>,
 }
 
 impl std::fmt::Debug for LlmPlanner {
@@ -94,23 +86,18 @@ impl LlmPlanner {
         );
         Self {
             name: provider.name().to_string(),
-            provider,
-            retry,
-            budget,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            sleep: Box::new(std::thread::sleep),
+            client: ModelClient::new(provider, "planner", retry, budget, seed),
             messages: vec![ChatMessage::system(SYSTEM_PROMPT), ChatMessage::user(&user)],
             tools: planner_tools(),
             pending: VecDeque::new(),
             issued: Vec::new(),
             answered: 0,
-            exchanges: Vec::new(),
         }
     }
 
     /// Waits between retries with `sleep` instead of the thread sleeping (tests).
     pub fn with_sleep(mut self, sleep: Box<dyn FnMut(Duration) + Send>) -> Self {
-        self.sleep = sleep;
+        self.client = self.client.with_sleep(sleep);
         self
     }
 
@@ -121,7 +108,7 @@ impl LlmPlanner {
 
     /// Model calls and tokens used.
     pub fn budget(&self) -> &Budget {
-        &self.budget
+        self.client.budget()
     }
 
     /// Adds the results of the calls run since the last step to the conversation.
@@ -146,19 +133,7 @@ impl LlmPlanner {
             tool_choice: ToolChoice::Auto,
             ..ChatRequest::new(self.messages.clone())
         };
-        let exchanges = &mut self.exchanges;
-        let sleep = &mut self.sleep;
-        call_with_retries(
-            self.provider.as_mut(),
-            &request,
-            &self.retry,
-            &mut self.budget,
-            &mut self.rng,
-            &mut |d| sleep(d),
-            &mut |attempt, outcome| {
-                exchanges.push(exchange_record("planner", attempt, &request, outcome));
-            },
-        )
+        self.client.call(&request, &[])
     }
 
     fn issue(&mut self, call: ToolCall) -> PlannerStep {
@@ -205,6 +180,6 @@ impl Planner for LlmPlanner {
     }
 
     fn take_exchanges(&mut self) -> Vec<Value> {
-        std::mem::take(&mut self.exchanges)
+        self.client.take_exchanges()
     }
 }

@@ -5,11 +5,7 @@
 
 use std::time::Duration;
 
-use capstan_vlm::provider::{
-    Budget, ChatMessage, ChatProvider, ChatRequest, RetryPolicy, call_with_retries, exchange_record,
-};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use capstan_vlm::provider::{Budget, ChatMessage, ChatProvider, ChatRequest, ModelClient, RetryPolicy};
 use serde_json::Value;
 
 use crate::{Check, Evidence, Judgement, Result, Verdict, Verifier, VerifierError, parse_yes_no};
@@ -21,13 +17,8 @@ const MODEL_CONFIDENCE: f64 = 0.8;
 
 /// A VLM's judgement, through any [`ChatProvider`].
 pub struct ModelVerifier {
-    provider: Box<dyn ChatProvider>,
+    client: ModelClient,
     name: String,
-    retry: RetryPolicy,
-    budget: Budget,
-    rng: ChaCha8Rng,
-    sleep: Box<dyn FnMut(Duration) + Send>,
-    exchanges: Vec<Value>,
 }
 
 impl std::fmt::Debug for ModelVerifier {
@@ -41,18 +32,13 @@ impl ModelVerifier {
     pub fn new(provider: Box<dyn ChatProvider>, retry: RetryPolicy, budget: Budget, seed: u64) -> Self {
         Self {
             name: format!("vlm ({})", provider.name()),
-            provider,
-            retry,
-            budget,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            sleep: Box::new(std::thread::sleep),
-            exchanges: Vec::new(),
+            client: ModelClient::new(provider, "verifier", retry, budget, seed),
         }
     }
 
     /// Waits between retries with `sleep` instead of the thread sleeping (tests).
     pub fn with_sleep(mut self, sleep: Box<dyn FnMut(Duration) + Send>) -> Self {
-        self.sleep = sleep;
+        self.client = self.client.with_sleep(sleep);
         self
     }
 
@@ -86,25 +72,13 @@ impl Verifier for ModelVerifier {
 
     fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement> {
         let request = Self::request(check, evidence);
-        let exchanges = &mut self.exchanges;
-        let sleep = &mut self.sleep;
-        let response = call_with_retries(
-            self.provider.as_mut(),
-            &request,
-            &self.retry,
-            &mut self.budget,
-            &mut self.rng,
-            &mut |d| sleep(d),
-            &mut |attempt, outcome| {
-                let mut record = exchange_record("verifier", attempt, &request, outcome);
-                record["check"] = check.question.clone().into();
-                exchanges.push(record);
-            },
-        )
-        .map_err(|e| VerifierError::Model(e.to_string()))?;
+        let response = self
+            .client
+            .call(&request, &[("check", check.question.clone().into())])
+            .map_err(|e| VerifierError::Model(e.to_string()))?;
         let raw = response.message.text();
         let verdict = parse_yes_no(&raw);
-        if let Some(last) = self.exchanges.last_mut() {
+        if let Some(last) = self.client.last_exchange_mut() {
             last["verdict"] = serde_json::json!(verdict);
         }
         Ok(Judgement {
@@ -117,7 +91,7 @@ impl Verifier for ModelVerifier {
     }
 
     fn take_exchanges(&mut self) -> Vec<Value> {
-        std::mem::take(&mut self.exchanges)
+        self.client.take_exchanges()
     }
 }
 

@@ -5,14 +5,10 @@
 use std::time::Duration;
 
 use capstan_robots::{Observation, Pixel};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
 use crate::pointing::{PointFormat, choose_point};
-use crate::provider::{
-    Budget, ChatMessage, ChatProvider, ChatRequest, RetryPolicy, call_with_retries, exchange_record,
-};
+use crate::provider::{Budget, ChatMessage, ChatProvider, ChatRequest, ModelClient, RetryPolicy};
 use crate::{Pointer, Result};
 
 /// Points asked for.
@@ -27,14 +23,9 @@ const MAX_ANSWER_TOKENS: u32 = 512;
 
 /// A VLM's contact points, through any [`ChatProvider`].
 pub struct ModelPointer {
-    provider: Box<dyn ChatProvider>,
+    client: ModelClient,
     format: PointFormat,
     name: String,
-    retry: RetryPolicy,
-    budget: Budget,
-    rng: ChaCha8Rng,
-    sleep: Box<dyn FnMut(Duration) + Send>,
-    exchanges: Vec<Value>,
 }
 
 impl std::fmt::Debug for ModelPointer {
@@ -55,25 +46,20 @@ impl ModelPointer {
     ) -> Self {
         Self {
             name: format!("{} ({})", format.name(), provider.name()),
-            provider,
+            client: ModelClient::new(provider, "pointer", retry, budget, seed),
             format,
-            retry,
-            budget,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            sleep: Box::new(std::thread::sleep),
-            exchanges: Vec::new(),
         }
     }
 
     /// Waits between retries with `sleep` instead of the thread sleeping (tests).
     pub fn with_sleep(mut self, sleep: Box<dyn FnMut(Duration) + Send>) -> Self {
-        self.sleep = sleep;
+        self.client = self.client.with_sleep(sleep);
         self
     }
 
     /// Model calls and tokens used.
     pub fn budget(&self) -> &Budget {
-        &self.budget
+        self.client.budget()
     }
 
     /// The request for a contact point on `target` in `observation`'s image.
@@ -94,28 +80,14 @@ impl Pointer for ModelPointer {
 
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel> {
         let request = self.request(observation, target);
-        let exchanges = &mut self.exchanges;
-        let sleep = &mut self.sleep;
-        let response = call_with_retries(
-            self.provider.as_mut(),
-            &request,
-            &self.retry,
-            &mut self.budget,
-            &mut self.rng,
-            &mut |d| sleep(d),
-            &mut |attempt, outcome| {
-                let mut record = exchange_record("pointer", attempt, &request, outcome);
-                record["target"] = target.into();
-                exchanges.push(record);
-            },
-        )?;
+        let response = self.client.call(&request, &[("target", target.into())])?;
         let (width, height) = (observation.rgb.width(), observation.rgb.height());
         let checked = self
             .format
             .parse_answer(&response.message.text(), width, height)
             .and_then(|points| choose_point(&points, observation, MAX_POINTS_ACCEPTED, DEPTH_SEARCH_RADIUS_PX));
         // What became of the answer goes beside it in the recording.
-        if let Some(last) = self.exchanges.last_mut() {
+        if let Some(last) = self.client.last_exchange_mut() {
             match &checked {
                 Ok(px) => last["pixel"] = serde_json::json!([px.u, px.v]),
                 Err(e) => last["rejected"] = e.to_string().into(),
@@ -125,7 +97,7 @@ impl Pointer for ModelPointer {
     }
 
     fn take_exchanges(&mut self) -> Vec<Value> {
-        std::mem::take(&mut self.exchanges)
+        self.client.take_exchanges()
     }
 }
 

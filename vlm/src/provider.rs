@@ -460,6 +460,94 @@ pub fn call_with_retries(
     }
 }
 
+/// A provider with what every call of a planner, pointer or verifier needs around it: retries
+/// with repeatable jitter, the run's budget, and the record of every attempt for the
+/// recording's `/model` channel (under `role`).
+pub struct ModelClient {
+    provider: Box<dyn ChatProvider>,
+    role: &'static str,
+    retry: RetryPolicy,
+    budget: Budget,
+    rng: rand_chacha::ChaCha8Rng,
+    sleep: Box<dyn FnMut(Duration) + Send>,
+    exchanges: Vec<Value>,
+}
+
+impl std::fmt::Debug for ModelClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModelClient").field("provider", &self.provider.name()).field("role", &self.role).finish()
+    }
+}
+
+impl ModelClient {
+    /// Calls to `provider` for `role`; `seed` makes the retries' jitter repeatable.
+    pub fn new(
+        provider: Box<dyn ChatProvider>,
+        role: &'static str,
+        retry: RetryPolicy,
+        budget: Budget,
+        seed: u64,
+    ) -> Self {
+        use rand::SeedableRng;
+        Self {
+            provider,
+            role,
+            retry,
+            budget,
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(seed),
+            sleep: Box::new(std::thread::sleep),
+            exchanges: Vec::new(),
+        }
+    }
+
+    /// Waits between retries with `sleep` instead of the thread sleeping (tests).
+    pub fn with_sleep(mut self, sleep: Box<dyn FnMut(Duration) + Send>) -> Self {
+        self.sleep = sleep;
+        self
+    }
+
+    /// The provider and model.
+    pub fn name(&self) -> &str {
+        self.provider.name()
+    }
+
+    /// Model calls and tokens used.
+    pub fn budget(&self) -> &Budget {
+        &self.budget
+    }
+
+    /// `request` through [`call_with_retries`], every attempt recorded with the fields of
+    /// `annotate` added.
+    pub fn call(&mut self, request: &ChatRequest, annotate: &[(&str, Value)]) -> Result<ChatResponse> {
+        let (exchanges, sleep, role) = (&mut self.exchanges, &mut self.sleep, self.role);
+        call_with_retries(
+            self.provider.as_mut(),
+            request,
+            &self.retry,
+            &mut self.budget,
+            &mut self.rng,
+            &mut |d| sleep(d),
+            &mut |attempt, outcome| {
+                let mut record = exchange_record(role, attempt, request, outcome);
+                for (k, v) in annotate {
+                    record[*k] = v.clone();
+                }
+                exchanges.push(record);
+            },
+        )
+    }
+
+    /// The record of the last attempt, to add what became of its answer.
+    pub fn last_exchange_mut(&mut self) -> Option<&mut Value> {
+        self.exchanges.last_mut()
+    }
+
+    /// The records not yet taken.
+    pub fn take_exchanges(&mut self) -> Vec<Value> {
+        std::mem::take(&mut self.exchanges)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use rand::SeedableRng;

@@ -99,37 +99,11 @@ impl Verifier for ModelVerifier {
 mod tests {
     use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, Observation};
     use capstan_vlm::VlmError;
-    use capstan_vlm::provider::{Capabilities, ChatResponse, FinishReason, ProviderErrorKind, Role, Usage};
+    use capstan_vlm::provider::ProviderErrorKind;
+    use capstan_vlm::replay::ScriptedText;
     use nalgebra::Isometry3;
 
     use super::*;
-
-    struct Scripted(Vec<capstan_vlm::Result<String>>);
-
-    impl ChatProvider for Scripted {
-        fn name(&self) -> &str {
-            "scripted"
-        }
-        fn capabilities(&self) -> Capabilities {
-            Capabilities {
-                vision: true,
-                tools: false,
-                images_in_tool_results: false,
-                json_mode: false,
-                max_images: 3,
-                max_image_side_px: 1024,
-            }
-        }
-        fn chat(&mut self, _: &ChatRequest) -> capstan_vlm::Result<ChatResponse> {
-            let text = self.0.remove(0)?;
-            Ok(ChatResponse {
-                message: ChatMessage { role: Role::Assistant, ..ChatMessage::user(&text) },
-                finish: FinishReason::Stop,
-                usage: Usage::default(),
-                model: "m".into(),
-            })
-        }
-    }
 
     fn obs() -> Observation {
         let depth = DepthImage { depth_m: Image::filled(8, 6, 1.0), convention: DepthConvention::ZDepth };
@@ -167,7 +141,7 @@ mod tests {
             message: "slow".into(),
         };
         let answers = vec![Ok("**Yes.** The drawer is open.".into()), Err(timeout), Ok("Maybe".into())];
-        let mut v = ModelVerifier::new(Box::new(Scripted(answers)), RetryPolicy::default(), Budget::default(), 0)
+        let mut v = ModelVerifier::new(Box::new(ScriptedText(answers)), RetryPolicy::default(), Budget::default(), 0)
             .with_sleep(Box::new(|_| {}));
         let j = v.verify(&check, &evidence).unwrap();
         assert_eq!(
@@ -181,7 +155,7 @@ mod tests {
         assert_eq!(ex.len(), 3);
         assert!(ex[1]["error"].is_string() && ex[2]["verdict"] == "uncertain");
         let mut broken =
-            ModelVerifier::new(Box::new(Scripted(vec![])), RetryPolicy::default(), Budget::new(Some(0), None), 0);
+            ModelVerifier::new(Box::new(ScriptedText(vec![])), RetryPolicy::default(), Budget::new(Some(0), None), 0);
         assert!(matches!(broken.verify(&check, &evidence), Err(VerifierError::Model(_))));
     }
 }

@@ -108,36 +108,7 @@ mod tests {
 
     use super::*;
     use crate::VlmError;
-    use crate::provider::{Capabilities, ChatResponse, FinishReason, ProviderErrorKind, Role, Usage};
-
-    /// Answers from a script, and keeps the requests.
-    struct Scripted(Vec<Result<String>>, Vec<ChatRequest>);
-
-    impl ChatProvider for Scripted {
-        fn name(&self) -> &str {
-            "scripted"
-        }
-        fn capabilities(&self) -> Capabilities {
-            Capabilities {
-                vision: true,
-                tools: false,
-                images_in_tool_results: false,
-                json_mode: false,
-                max_images: 1,
-                max_image_side_px: 1024,
-            }
-        }
-        fn chat(&mut self, request: &ChatRequest) -> Result<ChatResponse> {
-            self.1.push(request.clone());
-            let text = self.0.remove(0)?;
-            Ok(ChatResponse {
-                message: ChatMessage { role: Role::Assistant, ..ChatMessage::user(&text) },
-                finish: FinishReason::Stop,
-                usage: Usage { input_tokens: 300, output_tokens: 10 },
-                model: "m".into(),
-            })
-        }
-    }
+    use crate::provider::ProviderErrorKind;
 
     fn observation() -> Observation {
         let (w, h) = (320, 200);
@@ -162,7 +133,7 @@ mod tests {
     }
 
     fn pointer(answers: Vec<Result<String>>) -> ModelPointer {
-        let provider = Box::new(Scripted(answers, Vec::new()));
+        let provider = Box::new(crate::replay::ScriptedText(answers));
         ModelPointer::new(provider, PointFormat::GeminiEr, RetryPolicy::default(), Budget::default(), 1)
             .with_sleep(Box::new(|_| {}))
     }

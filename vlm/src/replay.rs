@@ -120,3 +120,43 @@ pub fn gemini_text(text: &str) -> String {
         "usageMetadata": {"promptTokenCount": 300, "candidatesTokenCount": 10}})
     .to_string()
 }
+
+/// A provider in process that answers every chat with the next scripted outcome, as assistant
+/// text (pointer and verifier tests that need no HTTP).
+#[derive(Debug, Default)]
+pub struct ScriptedText(pub Vec<crate::Result<String>>);
+
+impl crate::provider::ChatProvider for ScriptedText {
+    fn name(&self) -> &str {
+        "scripted"
+    }
+
+    fn capabilities(&self) -> crate::provider::Capabilities {
+        crate::provider::Capabilities {
+            vision: true,
+            tools: false,
+            images_in_tool_results: false,
+            json_mode: false,
+            max_images: 16,
+            max_image_side_px: 1024,
+        }
+    }
+
+    fn chat(&mut self, _: &crate::provider::ChatRequest) -> crate::Result<crate::provider::ChatResponse> {
+        use crate::provider::{ChatMessage, ChatResponse, FinishReason, Role, Usage};
+        if self.0.is_empty() {
+            return Err(crate::VlmError::Provider {
+                provider: "scripted".into(),
+                kind: crate::provider::ProviderErrorKind::InvalidRequest,
+                message: "the script has no more answers".into(),
+            });
+        }
+        let text = self.0.remove(0)?;
+        Ok(ChatResponse {
+            message: ChatMessage { role: Role::Assistant, ..ChatMessage::user(&text) },
+            finish: FinishReason::Stop,
+            usage: Usage { input_tokens: 300, output_tokens: 10 },
+            model: "scripted".into(),
+        })
+    }
+}

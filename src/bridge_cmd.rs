@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use capstan_agent::episode_world::SimBackend;
 use capstan_agent::eval::{EvalRobot, RemoteHost};
+use capstan_agent::mission_world::MissionRobot;
 use capstan_robots::bridge::protocol::ImageEncoding;
 use capstan_robots::bridge::{BridgeBackend, ClientConfig, RemoteRobot, ServerConfig, serve};
 use capstan_robots::{EndEffector, EndEffectorCommand, Gripper, Home, Observation, Observe, Robot, Stop};
@@ -70,12 +71,13 @@ pub(crate) struct RobotServerArgs {
     zenoh_config: Option<PathBuf>,
 }
 
-/// `--robot` and its connection options on `eval`, `demo` and `bench`.
+/// `--robot` and its connection options on `run`, `mission`, `eval`, `demo` and `bench`.
 #[derive(Debug, Clone, Args)]
 pub(crate) struct RobotArgs {
-    /// Where the episodes run: `sim` (the built-in simulator, the CAP gripper floating), `fr3`,
-    /// `xarm6` or `ur3e` (the simulator, the gripper on that arm, every command through its IK),
-    /// or `zenoh:ENDPOINT` (a `capstan robot-server` at, e.g., zenoh:tcp/127.0.0.1:7447).
+    /// Where it runs: `sim` (the built-in simulator: the Stretch for `run` and `mission`, the CAP
+    /// gripper floating for `eval`), `fr3`, `xarm6` or `ur3e` (`eval`, `demo` and `bench` only: the
+    /// simulator with the gripper on that arm, every command through its IK), or `zenoh:ENDPOINT`
+    /// (a `capstan robot-server` at, e.g., zenoh:tcp/127.0.0.1:7447).
     #[arg(long, default_value = "sim")]
     robot: String,
     /// Remote robot: longest wait for one answer, s.
@@ -107,6 +109,34 @@ impl RobotArgs {
                 self.robot
             );
         };
+        Ok(EvalRobot::Remote(self.remote_host(endpoint)?))
+    }
+
+    /// Where a mission's Stretch is; a remote robot is connected to now.
+    pub(crate) fn mission_robot(&self) -> Result<MissionRobot> {
+        match self.robot.as_str() {
+            "sim" => Ok(MissionRobot::Sim),
+            "fr3" | "xarm6" | "ur3e" => bail!(
+                "--robot {}: missions need a mobile manipulator, and the simulator's is the Stretch \
+                 (--robot sim, or zenoh:ENDPOINT for one behind a robot server); the arms run `eval`, `demo` and `bench`",
+                self.robot
+            ),
+            other => match other.strip_prefix("zenoh:") {
+                Some(endpoint) => Ok(MissionRobot::Remote(self.remote_host(endpoint)?)),
+                None => {
+                    bail!("--robot takes sim or zenoh:ENDPOINT (such as zenoh:tcp/127.0.0.1:7447) here, not {other:?}")
+                }
+            },
+        }
+    }
+
+    /// What `--robot` says, for a recording's metadata.
+    pub(crate) fn label(&self) -> &str {
+        &self.robot
+    }
+
+    /// The robot server at `endpoint`, connected to now so that a wrong endpoint fails first.
+    fn remote_host(&self, endpoint: &str) -> Result<Arc<RemoteHost>> {
         if !(self.robot_timeout_s.is_finite() && self.robot_timeout_s > 0.0) {
             bail!("--robot-timeout-s must be a positive number of seconds");
         }
@@ -117,7 +147,7 @@ impl RobotArgs {
             allow_hardware: self.allow_hardware_motion,
             ..ClientConfig::new(endpoint)
         };
-        Ok(EvalRobot::Remote(Arc::new(RemoteHost::connect(config)?)))
+        Ok(Arc::new(RemoteHost::connect(config)?))
     }
 }
 

@@ -49,6 +49,8 @@ pub(crate) struct TrialArgs {
     pointer: PointerArgs,
     #[command(flatten)]
     limits: ModelLimits,
+    #[command(flatten)]
+    robot: crate::bridge_cmd::RobotArgs,
 }
 
 /// `capstan run`.
@@ -85,6 +87,7 @@ impl TrialArgs {
         config.retry.max_attempts = self.attempts;
         config.verifier = self.verifier.kind(&self.limits)?;
         config.pointer = self.pointer.kind(&self.limits)?;
+        config.robot = self.robot.mission_robot()?;
         Ok(config)
     }
 }
@@ -168,6 +171,7 @@ fn run_trials(
             ("trials", trials.to_string()),
             ("verifier", args.verifier.label()),
             ("planner", args.planner.label()),
+            ("robot", args.robot.label().to_string()),
         ],
         &args.live,
     )?;

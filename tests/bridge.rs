@@ -1,6 +1,7 @@
-//! The robot bridge between processes: `capstan robot-server --backend sim` and `capstan eval
-//! --robot zenoh:...` give the same episodes as in process; a client killed mid-skill gets its
-//! robot held within 200 ms; a server killed mid-run fails the client with a clear error.
+//! The robot bridge between processes: `capstan robot-server --backend sim` with `capstan eval`,
+//! `run` and `mission --robot zenoh:...` gives the same episodes and trials as in process; a
+//! client killed mid-skill gets its robot held within 200 ms; a server killed mid-run fails the
+//! client with a clear error.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{BufRead, BufReader};
@@ -89,6 +90,56 @@ fn eval_over_the_bridge_gives_the_same_episodes_as_in_process() {
                 assert_eq!(x[key], y[key], "{task} episode {}: {key}", x["index"]);
             }
         }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A run's trials as JSON, without their wall-clock times.
+fn trials(path: &std::path::Path) -> serde_json::Value {
+    fn strip(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(o) => {
+                o.remove("wall_s");
+                o.values_mut().for_each(strip);
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    strip(&mut v);
+    v["trials"].take()
+}
+
+#[test]
+fn run_and_mission_over_the_bridge_give_the_same_trials_as_in_process() {
+    let endpoint = free_endpoint();
+    let _server = server(&endpoint);
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-mission-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let robot = format!("zenoh:{endpoint}");
+    let commands: [&[&str]; 2] = [
+        &["mission", "coffee", "--trials", "2", "--seed", "1"],
+        &["run", "put the yellow can in the bin", "--scene", "clear_table"],
+    ];
+    for (k, command) in commands.iter().enumerate() {
+        let mut runs = Vec::new();
+        for remote in [true, false] {
+            let json = dir.join(format!("{k}-{remote}.json"));
+            let mut args: Vec<&str> = command.to_vec();
+            args.extend(["--no-record", "--json", json.to_str().unwrap()]);
+            if remote {
+                args.extend(["--robot", &robot]);
+            }
+            let o = Command::new(env!("CARGO_BIN_EXE_capstan")).args(&args).output().unwrap();
+            assert!(o.status.success(), "{args:?}: {}", String::from_utf8_lossy(&o.stderr));
+            runs.push(trials(&json));
+        }
+        let calls: usize =
+            runs[1].as_array().unwrap().iter().map(|t| t["episode"]["calls"].as_array().unwrap().len()).sum();
+        assert!(calls >= 2, "{command:?} made {calls} calls");
+        // Every call, attempt, verdict, step count and stage, as in process.
+        assert_eq!(runs[0], runs[1], "{command:?}");
     }
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -43,6 +43,12 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         (&["mission", "coffee", "--trials", "1", "--record", "/proc/no/such/dir/run.mcap"], "recording: /proc/no/such"),
         (&["eval", "pick", "--episodes", "1", "--record", "/proc/no/such/dir/run.mcap"], "recording: /proc/no/such"),
         (&["analyze", "/proc/no/such/run.mcap"], "does not exist"),
+        // Missions need the Stretch: an arm is refused before anything runs.
+        (
+            &["mission", "coffee", "--trials", "1", "--no-record", "--robot", "fr3"],
+            "missions need a mobile manipulator",
+        ),
+        (&["run", "open the cabinet door", "--no-record", "--robot", "pr2"], "--robot takes sim or zenoh:ENDPOINT"),
     ];
     for (args, needle) in cases {
         let o = capstan(args);

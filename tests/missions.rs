@@ -110,7 +110,7 @@ proptest! {
             // Names what there is, so the planner can correct itself.
             prop_assert!(r.message.contains("cabinet door") || r.message.contains("table"), "{}", r.message);
         }
-        prop_assert_eq!(ex.robot().actions(), 0);
+        prop_assert_eq!(ex.actions(), 0);
     }
 }
 

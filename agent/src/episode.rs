@@ -202,7 +202,7 @@ pub struct EpisodeLog {
 pub fn run_episode(
     executor: &mut Executor,
     planner: &mut dyn Planner,
-    after_call: &mut dyn FnMut(&Executor, &ToolResult),
+    after_call: &mut dyn FnMut(&mut Executor, &ToolResult),
 ) -> EpisodeLog {
     let start = Instant::now();
     let (max_calls, wall_budget): (usize, Duration) = (executor.config().max_calls, executor.config().wall_budget);

@@ -14,6 +14,7 @@ use capstan_sim::{
 };
 use capstan_skills::CapTask;
 use serde::{Deserialize, Serialize};
+#[cfg(any(feature = "zenoh", test))]
 use serde_json::{Value, json};
 
 use crate::{AgentError, Result};
@@ -104,6 +105,9 @@ pub trait EpisodeWorld {
     fn facts(&mut self) -> Result<EpisodeFacts>;
     /// Where the simulator spent its time.
     fn timing(&mut self) -> Result<WorldTiming>;
+    /// The robot waits while the client thinks (a model call): a remote robot's watchdog then
+    /// stands down. Nothing to do in process.
+    fn rest(&mut self) {}
 }
 
 /// The simulated gripper, floating (EgoGym's CAP gripper) or on an arm.
@@ -227,6 +231,7 @@ impl EpisodeWorld for LocalWorld {
 }
 
 /// Facts as they cross the bridge.
+#[cfg(any(feature = "zenoh", test))]
 fn facts_json(f: &EpisodeFacts) -> Value {
     match f {
         EpisodeFacts::Pick(p) => json!({"pick": p}),
@@ -234,6 +239,7 @@ fn facts_json(f: &EpisodeFacts) -> Value {
     }
 }
 
+#[cfg(any(feature = "zenoh", test))]
 fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
     let bad = |why: &str| AgentError::InvalidConfig(format!("the robot server sent unreadable facts ({why}): {v}"));
     if let Some(p) = v.get("pick") {
@@ -259,27 +265,44 @@ fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
     }))
 }
 
-/// A robot server's backend that serves the simulator episode by episode: a client resets it to
-/// an [`EpisodeSpec`] (`ext reset`) and asks for its ground truth (`ext task_holds`, `facts`,
-/// `timing`, `home_offset`) as it goes.
+/// A robot server's backend that serves the simulator: episode by episode for evaluations (a
+/// client resets it to an [`EpisodeSpec`] with `ext reset` and asks for its ground truth with
+/// `ext task_holds`, `facts`, `timing`, `home_offset`), or a mission scene with the Stretch in it
+/// (`ext mission_reset`, then `proprio`, `reaches`, `obstacles`, `mission_truth`).
 #[cfg(feature = "zenoh")]
 #[derive(Debug, Default)]
 pub struct SimBackend {
     params: SimParams,
-    world: Option<LocalWorld>,
+    served: Option<ServedWorld>,
+}
+
+/// What a [`SimBackend`] serves now.
+#[cfg(feature = "zenoh")]
+#[derive(Debug)]
+enum ServedWorld {
+    Episode(LocalWorld),
+    Mission(Box<crate::mission_world::LocalMission>),
 }
 
 #[cfg(feature = "zenoh")]
 impl SimBackend {
     /// A backend with no episode yet.
     pub fn new(params: SimParams) -> Self {
-        Self { params, world: None }
+        Self { params, served: None }
     }
 
     fn world(&mut self) -> capstan_robots::Result<&mut LocalWorld> {
-        self.world
-            .as_mut()
-            .ok_or_else(|| capstan_robots::Error::Backend("no episode yet: send `ext reset` first".into()))
+        match self.served.as_mut() {
+            Some(ServedWorld::Episode(w)) => Ok(w),
+            _ => Err(capstan_robots::Error::Backend("no episode yet: send `ext reset` first".into())),
+        }
+    }
+
+    fn mission(&mut self) -> capstan_robots::Result<&mut crate::mission_world::LocalMission> {
+        match self.served.as_mut() {
+            Some(ServedWorld::Mission(m)) => Ok(m),
+            _ => Err(capstan_robots::Error::Backend("no mission scene yet: send `ext mission_reset` first".into())),
+        }
     }
 }
 
@@ -291,7 +314,19 @@ fn backend_error(e: AgentError) -> capstan_robots::Error {
 #[cfg(feature = "zenoh")]
 impl capstan_robots::bridge::BridgeBackend for SimBackend {
     fn robot(&mut self) -> capstan_robots::Result<&mut dyn Robot> {
-        Ok(self.world()?.robot())
+        use crate::mission_world::MissionWorld;
+        match self.served.as_mut() {
+            Some(ServedWorld::Mission(m)) => Ok(m.robot()),
+            Some(ServedWorld::Episode(w)) => Ok(w.robot()),
+            None => Err(capstan_robots::Error::Backend(
+                "no episode or mission scene yet: send `ext reset` or `ext mission_reset` first".into(),
+            )),
+        }
+    }
+
+    fn mobile(&mut self) -> capstan_robots::Result<&mut dyn capstan_robots::MobileManipulator> {
+        use crate::mission_world::MissionWorld;
+        Ok(self.mission()?.robot())
     }
 
     fn extension(&mut self, name: &str, body: &Value) -> capstan_robots::Result<Value> {
@@ -300,8 +335,18 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
                 let spec: EpisodeSpec = serde_json::from_value(body.clone())
                     .map_err(|e| capstan_robots::Error::Protocol(format!("bad episode spec: {e}")))?;
                 let (scene, world) = LocalWorld::start(&spec, self.params.clone()).map_err(backend_error)?;
-                self.world = Some(world);
+                self.served = Some(ServedWorld::Episode(world));
                 Ok(json!(scene))
+            }
+            "mission_reset" => {
+                let spec: crate::mission_world::MissionSpec = serde_json::from_value(body.clone())
+                    .map_err(|e| capstan_robots::Error::Protocol(format!("bad mission spec: {e}")))?;
+                let scene = capstan_sim::mission::generate_mission_scene(&spec.scene, spec.seed)
+                    .map_err(|e| capstan_robots::Error::Backend(e.to_string()))?;
+                let world = crate::mission_world::LocalMission::with_params(&scene, self.params.clone())
+                    .map_err(backend_error)?;
+                self.served = Some(ServedWorld::Mission(Box::new(world)));
+                Ok(json!(crate::mission_world::SceneDigest::of(&scene)))
             }
             "home_offset" => {
                 let (side, up) = (body["sideways_m"].as_f64(), body["up_m"].as_f64());
@@ -314,12 +359,19 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
             "task_holds" => Ok(json!(self.world()?.task_holds().map_err(backend_error)?)),
             "facts" => Ok(facts_json(&self.world()?.facts().map_err(backend_error)?)),
             "timing" => Ok(json!(self.world()?.timing().map_err(backend_error)?)),
-            other => Err(capstan_robots::Error::Backend(format!("the simulator backend has no request {other:?}"))),
+            other => {
+                let mission = self.mission().map_err(|_| {
+                    capstan_robots::Error::Backend(format!("the simulator backend has no request {other:?} here"))
+                })?;
+                crate::mission_world::serve_mission_request(mission, other, body).unwrap_or_else(|| {
+                    Err(capstan_robots::Error::Backend(format!("the simulator backend has no request {other:?}")))
+                })
+            }
         }
     }
 
     fn replaces_robot(&self, name: &str) -> bool {
-        name == "reset"
+        name == "reset" || name == "mission_reset"
     }
 
     fn simulated(&self) -> bool {
@@ -369,6 +421,11 @@ impl EpisodeWorld for RemoteWorld {
 
     fn facts(&mut self) -> Result<EpisodeFacts> {
         facts_from_json(&self.robot.extension("facts", Value::Null)?)
+    }
+
+    fn rest(&mut self) {
+        // A failed rest shows at the next motion, as any link failure does.
+        let _ = self.robot.rest();
     }
 
     fn timing(&mut self) -> Result<WorldTiming> {

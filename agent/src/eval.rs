@@ -144,7 +144,7 @@ impl RemoteHost {
     }
 
     /// The connection (a new one if the last episode lost it).
-    fn take(&self) -> Result<capstan_robots::bridge::RemoteRobot> {
+    pub(crate) fn take(&self) -> Result<capstan_robots::bridge::RemoteRobot> {
         let idle = self.idle.lock().ok().and_then(|mut slot| slot.take());
         match idle {
             Some(r) => Ok(r),
@@ -153,7 +153,7 @@ impl RemoteHost {
     }
 
     /// Keeps the connection for the next episode.
-    fn put(&self, robot: capstan_robots::bridge::RemoteRobot) {
+    pub(crate) fn put(&self, robot: capstan_robots::bridge::RemoteRobot) {
         if let Ok(mut slot) = self.idle.lock() {
             *slot = Some(robot);
         }
@@ -501,6 +501,8 @@ fn run_attempts(
         let judgement = match &not_pointed {
             Some(why) => Judgement::not_run(why, Some(truth)),
             None => {
+                // A model's verdict can take seconds: the robot waits meanwhile.
+                world.rest();
                 let judged = verifier.verify(&check, &evidence);
                 out.model_exchanges.extend(verifier.take_exchanges());
                 match judged {

@@ -2,19 +2,20 @@
 //! retry per the retry policy; return a typed result to the planner. Motions run strictly one at a
 //! time (a call returns only when the robot is still).
 //!
-//! It drives a simulated Stretch ([`StretchSimRobot`]) in a [`MissionScene`]: the map (named
-//! places with their base stations) comes from the scene; where each object is comes from the
-//! scene at the start and from the executor's own drops afterwards. Skills see only the camera;
-//! ground truth is used by the ground-truth verifier and recorded beside every verdict.
+//! It drives a Stretch in a [`MissionScene`] through a [`MissionWorld`]: the simulator in this
+//! process, or one served over the bridge. The map (named places with their base stations) comes
+//! from the scene; where each object is comes from the scene at the start and from the
+//! executor's own drops afterwards. Skills see only the camera; ground truth is used by the
+//! ground-truth verifier and recorded beside every verdict.
 
 use std::f64::consts::PI;
 use std::time::Duration;
 
+use capstan_robots::Pixel;
 use capstan_robots::map::BaseFootprint;
-use capstan_robots::{Home, MobileBase, Observe, Pixel, StartPose};
+use capstan_sim::mission::MissionTruth;
 use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
 use capstan_sim::scene::look_at;
-use capstan_sim::stretch::StretchSimRobot;
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
 use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
 use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
@@ -27,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::eval::{PointerKind, PolicyKind, VerifierKind};
+use crate::mission_world::{LocalMission, MissionRobot, MissionWorld};
 use crate::recording::{Recorder, Topic};
 
 /// Lift above which a picked object counts as held, m (the Pick success threshold).
@@ -97,6 +99,8 @@ pub struct ExecutorConfig {
     pub max_calls: usize,
     /// Wall-clock budget per task.
     pub wall_budget: Duration,
+    /// Where the robot is: the simulator in process, or a robot server.
+    pub robot: MissionRobot,
 }
 
 impl Default for ExecutorConfig {
@@ -108,6 +112,7 @@ impl Default for ExecutorConfig {
             retry: RetryPolicy::default(),
             max_calls: 40,
             wall_budget: Duration::from_secs(600),
+            robot: MissionRobot::Sim,
         }
     }
 }
@@ -209,9 +214,9 @@ pub fn call_arguments(call: &ToolCall) -> serde_json::Value {
         .unwrap_or(serde_json::Value::Null)
 }
 
-/// Runs tool calls on a simulated Stretch in a mission scene.
+/// Runs tool calls on a Stretch in a mission scene.
 pub struct Executor {
-    robot: StretchSimRobot,
+    world: Box<dyn MissionWorld>,
     scene: MissionScene,
     config: ExecutorConfig,
     pointer: Box<dyn Pointer>,
@@ -249,16 +254,20 @@ impl std::fmt::Debug for Executor {
 }
 
 impl Executor {
-    /// An executor over a freshly built scene; `seed` drives the noisy pointer and verifier.
+    /// An executor over a freshly built scene, on the robot `config.robot` names; `seed` drives
+    /// the noisy pointer and verifier.
     pub fn new(scene: MissionScene, config: ExecutorConfig, seed: u64, cancel: CancelToken) -> Result<Self> {
-        let mut robot = scene.build_stretch(capstan_sim::SimParams::default())?;
-        robot.set_target(None);
+        let world: Box<dyn MissionWorld> = match &config.robot {
+            MissionRobot::Sim => Box::new(LocalMission::new(&scene)?),
+            #[cfg(feature = "zenoh")]
+            MissionRobot::Remote(host) => Box::new(crate::mission_world::RemoteMission::start(host.clone(), &scene)?),
+        };
         let pointer = config.pointer.build(seed)?;
         let verifier = config.verifier.build(seed)?;
         Ok(Self {
             at_place: Some(scene.start_place.clone()),
             object_places: scene.object_places.clone(),
-            robot,
+            world,
             scene,
             config,
             pointer,
@@ -283,7 +292,10 @@ impl Executor {
 
     /// Records a message at the simulator's current time, if recording.
     pub fn record(&mut self, topic: Topic, message: serde_json::Value) {
-        let t = self.robot.world().time_s();
+        if self.recorder.is_none() {
+            return;
+        }
+        let t = self.world.proprioception().time_s;
         if let Some(r) = self.recorder.as_mut() {
             r.log(topic, t, message);
         }
@@ -291,6 +303,7 @@ impl Executor {
 
     /// A contact pixel for `target` from the pointer, its model calls recorded.
     fn point(&mut self, observation: &capstan_robots::Observation, target: &str) -> capstan_vlm::Result<Pixel> {
+        self.world.rest();
         let pointed = self.pointer.point(observation, target);
         for exchange in self.pointer.take_exchanges() {
             self.record(Topic::Model, exchange);
@@ -300,6 +313,7 @@ impl Executor {
 
     /// The verifier's judgement, its model calls recorded.
     fn judge(&mut self, check: &Check, evidence: &Evidence<'_>) -> capstan_verifier::Result<Judgement> {
+        self.world.rest();
         let judged = self.verifier.verify(check, evidence);
         for exchange in self.verifier.take_exchanges() {
             self.record(Topic::Model, exchange);
@@ -323,38 +337,44 @@ impl Executor {
                                     "judgement": j, "wrong": j.is_wrong()}),
             );
         }
-        let world = self.robot.world();
-        let objects: Vec<serde_json::Value> = world
-            .object_states()
+        let truth = self.world.truth().ok();
+        let objects: Vec<serde_json::Value> = truth
             .iter()
+            .flat_map(|t| &t.objects)
             .map(|o| {
                 let (t, q) = (o.world_from_object.translation.vector, o.world_from_object.rotation);
                 serde_json::json!({"name": o.name, "position_m": [t.x, t.y, t.z], "rotation_xyzw": [q.i, q.j, q.k, q.w],
-                                   "lift_m": o.lift_m, "in_finger_contact": o.in_finger_contact,
-                                   "in_bin": world.object_in_bin(o.id)})
+                                   "lift_m": o.lift_m, "in_finger_contact": o.in_finger_contact, "in_bin": o.in_bin})
             })
             .collect();
-        let parts: Vec<serde_json::Value> = world
-            .part_states()
+        let parts: Vec<serde_json::Value> = truth
             .iter()
-            .map(|p| serde_json::json!({"name": p.name, "open_fraction": p.fraction}))
+            .flat_map(|t| &t.parts)
+            .map(|p| serde_json::json!({"name": p.name, "open_fraction": p.open_fraction}))
             .collect();
-        let truth = serde_json::json!({"after_call": result.tool, "objects": objects, "parts": parts,
-                                       "holding": self.holding});
-        self.record(Topic::GroundTruth, truth);
-        let t = self.robot.world().time_s();
-        if let Ok(base) = self.robot.world_from_base()
+        if truth.is_some() {
+            let truth = serde_json::json!({"after_call": result.tool, "objects": objects, "parts": parts,
+                                           "holding": self.holding});
+            self.record(Topic::GroundTruth, truth);
+        }
+        let proprio = self.world.proprioception();
+        if let Ok(base) = self.world.robot().world_from_base()
             && let Some(r) = self.recorder.as_mut()
         {
-            r.log_base(t, &base);
-            r.log_camera(t, &self.robot.world().world_from_camera());
+            r.log_base(proprio.time_s, &base);
+            r.log_camera(proprio.time_s, &proprio.world_from_camera);
             r.flush();
         }
     }
 
-    /// The simulated robot.
-    pub fn robot(&self) -> &StretchSimRobot {
-        &self.robot
+    /// Motion commands the robot has taken so far (arm, gripper and base steps).
+    pub fn actions(&mut self) -> u64 {
+        self.world.proprioception().actions
+    }
+
+    /// The simulator's ground truth now, if the robot has one.
+    pub fn ground_truth(&mut self) -> Option<MissionTruth> {
+        self.world.truth().ok()
     }
 
     /// The scene.
@@ -389,7 +409,7 @@ impl Executor {
 
     /// Stops the robot where it is (the episode is ending).
     pub fn stop_robot(&mut self) {
-        let _ = capstan_robots::Stop::stop(&mut self.robot);
+        let _ = self.world.robot().stop();
     }
 
     /// Validates a raw call (as a model sends it) and runs it.
@@ -402,7 +422,7 @@ impl Executor {
 
     /// Runs one validated call to its end.
     pub fn execute(&mut self, call: &ToolCall) -> ToolResult {
-        let before = self.robot.actions();
+        let before = self.actions();
         let mut result = match call {
             ToolCall::Pick(a) => self.pick(call, &a.target),
             ToolCall::Open(a) => self.articulated(call, CapTask::Open, &a.target),
@@ -418,14 +438,16 @@ impl Executor {
             }
             _ => ToolResult::new(call).failed(ReasonCode::InvalidCall, "this tool is not supported by this executor"),
         };
-        result.steps = self.robot.actions() - before;
+        result.steps = self.actions().saturating_sub(before);
+        // The planner thinks next: the robot waits.
+        self.world.rest();
         result
     }
 
     fn look(&mut self, call: &ToolCall) -> ToolResult {
         let mut r = ToolResult::new(call);
         let mut seen: Vec<String> = Vec::new();
-        if let Ok(obs) = self.robot.observe()
+        if let Ok(obs) = self.world.robot().observe()
             && let Some(p) = obs.privileged()
         {
             // What is visible: the names of the segments in view (the oracle stands in for a VLM).
@@ -461,20 +483,18 @@ impl Executor {
         names.join(", ")
     }
 
-    /// Ground truth of a skill's check, from the simulator.
-    fn truth(&self, task: CapTask, target: &str) -> bool {
-        let world = self.robot.world();
-        match task {
-            CapTask::Pick => world.object_states().iter().any(|s| s.name == target && s.lift_m > HELD_LIFT_M),
-            CapTask::Open => world
-                .part_states()
-                .iter()
-                .any(|s| s.name == target && s.fraction >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION),
-            CapTask::Close => world
-                .part_states()
-                .iter()
-                .any(|s| s.name == target && s.fraction <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION),
-        }
+    /// Ground truth of a skill's check, from the simulator (none from a robot without one).
+    fn truth(&mut self, task: CapTask, target: &str) -> Option<bool> {
+        let truth = self.world.truth().ok()?;
+        Some(match task {
+            CapTask::Pick => truth.object(target).is_some_and(|o| o.lift_m > HELD_LIFT_M),
+            CapTask::Open => {
+                truth.open_fraction(target).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION)
+            }
+            CapTask::Close => {
+                truth.open_fraction(target).is_some_and(|f| f <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION)
+            }
+        })
     }
 
     /// Drives to a place's station if the base is not there: first the arm pulls back out of
@@ -488,19 +508,19 @@ impl Executor {
 
     /// Drives to a base pose at a place (arm pulled back and raised first), unless already there.
     fn drive_to(&mut self, place: &MapPlace, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
-        if let Ok(here) = self.robot.world_from_base()
+        if let Ok(here) = self.world.robot().world_from_base()
             && (here.translation.vector - goal.translation.vector).norm() < 0.03
             && here.rotation.angle_to(&goal.rotation) < 0.05
         {
             self.at_place = Some(place.name.clone());
             return Ok(());
         }
-        let gripper = self.robot.world().commanded_gripper();
+        let gripper = self.world.proprioception().commanded_gripper;
         // Before turning, tuck the arm in (a held object rides close to the base) and rise out
         // of whatever it reached into. Driving straight along an open front (from a table to the
         // bin beside it) the arm stays as it is: every arm motion with an object held by
         // friction risks it. Out of a cabinet it always pulls back first.
-        let turning_rad = self.robot.world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
+        let turning_rad = self.world.robot().world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
         let reached_into =
             self.at_place.as_deref().and_then(|p| self.scene.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
         if !(self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into) {
@@ -519,8 +539,8 @@ impl Executor {
         reached_into: bool,
         gripper: f64,
     ) -> std::result::Result<(), (ReasonCode, String)> {
-        let here = self.robot.world().world_from_camera();
-        if let Ok(base) = self.robot.world_from_base() {
+        let here = self.world.proprioception().world_from_camera;
+        if let Ok(base) = self.world.robot().world_from_base() {
             let arm_out = base.rotation * -Vector3::y();
             let reach_m = (here.translation.vector - base.translation.vector).dot(&arm_out);
             // Out of a cabinet all the way in, so that what is held clears the front.
@@ -534,7 +554,7 @@ impl Executor {
             carry.translation.vector -= arm_out * tuck_m;
             self.move_camera(&carry, gripper, 20);
         }
-        let mut raised = self.robot.world().world_from_camera();
+        let mut raised = self.world.proprioception().world_from_camera;
         raised.translation.vector.z += 0.1;
         if self.holding.is_some() && place.kind != PlaceKind::Cabinet {
             // Carry high enough that the object arrives over the top it goes onto, not under its
@@ -547,7 +567,7 @@ impl Executor {
         if reached_into
             && self.holding.is_some()
             && let Some(at) = self.at_place.as_deref().and_then(|p| self.scene.place(p)).cloned()
-            && let Ok(here) = self.robot.world_from_base()
+            && let Ok(here) = self.world.robot().world_from_base()
         {
             let along_m = at.along_m(&Point3::from(here.translation.vector));
             let standoff_m = at.out_m(&Point3::from(here.translation.vector));
@@ -561,10 +581,10 @@ impl Executor {
 
     /// Drives the base to `goal` with MoveBase (slower when holding something).
     fn run_base(&mut self, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
-        let obstacles = self.robot.world().obstacle_footprints(BASE_HEIGHT_M);
+        let obstacles = self.world.obstacles(BASE_HEIGHT_M).map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
         let config = if self.holding.is_some() { MoveBaseConfig::carrying() } else { MoveBaseConfig::default() };
         let report =
-            run_move_base(&mut self.robot, goal, &BaseFootprint::stretch3(), &obstacles, &config, &self.cancel)
+            run_move_base(self.world.robot(), goal, &BaseFootprint::stretch3(), &obstacles, &config, &self.cancel)
                 .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
         match report.outcome {
             MoveBaseOutcome::Reached => Ok(()),
@@ -634,7 +654,7 @@ impl Executor {
         } else {
             (ArmSpeed::FREE, free_steps)
         };
-        let _ = move_camera_at(&mut self.robot, goal, gripper, steps, speed, &self.cancel);
+        let _ = move_camera_at(self.world.robot(), goal, gripper, steps, speed, &self.cancel);
     }
 
     /// Moves the camera to `goal` at a place. In front of a cabinet the way goes over the top of
@@ -647,7 +667,7 @@ impl Executor {
         };
         // Row heights are in the cabinet's frame, which stands on the floor.
         if let Some(z) = safe_z {
-            let mut up = self.robot.world().world_from_camera();
+            let mut up = self.world.proprioception().world_from_camera;
             if up.translation.z < z {
                 up.translation.z = z;
                 self.move_camera(&up, gripper, 24);
@@ -664,17 +684,17 @@ impl Executor {
     /// door or drawer back.
     fn back_off(&mut self, place: &MapPlace) {
         for _ in 0..3 {
-            let _ = capstan_robots::Gripper::command_gripper(&mut self.robot, 1.0);
+            let _ = self.world.robot().command_gripper(1.0);
         }
-        let back = self.robot.world().world_from_camera() * Isometry3::translation(0.0, 0.0, -0.15);
-        let _ = move_camera_to(&mut self.robot, &back, 1.0, 10, &self.cancel);
-        let mut away = self.robot.world().world_from_camera();
+        let back = self.world.proprioception().world_from_camera * Isometry3::translation(0.0, 0.0, -0.15);
+        let _ = move_camera_to(self.world.robot(), &back, 1.0, 10, &self.cancel);
+        let mut away = self.world.proprioception().world_from_camera;
         let out_m = place.out_m(&Point3::from(away.translation.vector));
-        let base_out_m = self.robot.world_from_base().map(|b| place.out_m(&Point3::from(b.translation.vector)));
+        let base_out_m = self.world.robot().world_from_base().map(|b| place.out_m(&Point3::from(b.translation.vector)));
         let reachable_out_m = base_out_m.map_or(out_m, |b| b - MIN_CAMERA_REACH_M);
         if reachable_out_m > out_m {
             away.translation.vector += place.towards_robot * (reachable_out_m - out_m);
-            let _ = move_camera_to(&mut self.robot, &away, 1.0, 16, &self.cancel);
+            let _ = move_camera_to(self.world.robot(), &away, 1.0, 16, &self.cancel);
         }
     }
 
@@ -699,7 +719,7 @@ impl Executor {
         let mid = (a + b) / 2.0;
         let station = place.work_station(mid, standoff_m);
         if self.holding.is_some()
-            && let Ok(here) = self.robot.world_from_base()
+            && let Ok(here) = self.world.robot().world_from_base()
             && (here.translation.vector - station.translation.vector).norm() < HOLDING_STATION_TOLERANCE_M
             && here.rotation.angle_to(&station.rotation) < 0.1
         {
@@ -727,31 +747,32 @@ impl Executor {
         // Holding something, point from where the camera already is if the target is in view:
         // every arm motion with an object held by friction risks it.
         if self.holding.is_some() {
-            let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+            let obs = self.world.robot().observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
             if let Ok(px) = self.point(&obs, target) {
                 return Ok((obs, px));
             }
         }
-        let base_out_m = self.robot.world_from_base().map_or(place.standoff_m, |b| {
+        let base_out_m = self.world.robot().world_from_base().map_or(place.standoff_m, |b| {
             place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
         });
         for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
             // Above the lift's reach (a view of a tall object), look from lower at the same point.
             let aim = view * Point3::new(0.0, 0.0, (view.translation.vector - look_at_world.coords).norm());
             let lowered = |by_m: f64| look_at(&(Point3::from(view.translation.vector) - Vector3::z() * by_m), &aim);
-            if !VIEW_LOWERINGS_M.iter().any(|by_m| self.robot.set_start_pose(&lowered(*by_m)).is_ok()) {
+            if !VIEW_LOWERINGS_M.iter().any(|by_m| self.world.robot().set_start_pose(&lowered(*by_m)).is_ok()) {
                 last_error = "the viewing pose is out of the arm's reach".into();
                 continue;
             }
-            let goal = self.robot.start_pose();
+            let goal = self.world.robot().start_pose();
             self.transit(place, &goal, gripper);
             // A straight path the arm cannot follow (a wrist at its limits after a drop): go
             // there in joint space instead, the joints for the view being known.
-            let off_m = (self.robot.world().world_from_camera().translation.vector - goal.translation.vector).norm();
+            let off_m =
+                (self.world.proprioception().world_from_camera.translation.vector - goal.translation.vector).norm();
             if off_m > 0.02 && place.kind != PlaceKind::Cabinet && self.holding.is_none() {
-                let _ = self.robot.home();
+                let _ = self.world.robot().home();
             }
-            let obs = self.robot.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+            let obs = self.world.robot().observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
             match self.point(&obs, target) {
                 Ok(px) => return Ok((obs, px)),
                 Err(e) => last_error = e.to_string(),
@@ -793,7 +814,8 @@ impl Executor {
         // Closer to the base than the arm's shortest reach, the start moves up instead of back.
         let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
         let base_out_m = self
-            .robot
+            .world
+            .robot()
             .world_from_base()
             .map_or(place.standoff_m, |b| place.out_m(&Point3::from(b.translation.vector)) - place.out_m(&p));
         let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
@@ -820,7 +842,7 @@ impl Executor {
         if r.success {
             self.holding = Some(target.to_string());
             self.object_places.retain(|(o, _)| o != target);
-        } else if self.truth(CapTask::Pick, target) {
+        } else if self.truth(CapTask::Pick, target) == Some(true) {
             // The verifier said no but the object is in the hand: the executor's account follows
             // the verifier (it knows nothing better), and the ground truth is recorded beside it.
             r.message.push_str(" (the simulator says it is held)");
@@ -914,12 +936,12 @@ impl Executor {
                 let candidate = Point3::new(on_arc.x, on_arc.y, closed.z);
                 let outward = towards * angle.cos() - along * (side * angle.sin());
                 let eye = candidate + outward * OPEN_DOOR_VIEW_M + Vector3::z() * 0.05;
-                if self.robot.set_start_pose(&look_at(&eye, &candidate)).is_err() {
+                if self.world.robot().set_start_pose(&look_at(&eye, &candidate)).is_err() {
                     continue;
                 }
-                let goal = self.robot.start_pose();
+                let goal = self.world.robot().start_pose();
                 self.transit(place, &goal, 1.0);
-                let obs = match self.robot.observe() {
+                let obs = match self.world.robot().observe() {
                     Ok(o) => o,
                     Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
                 };
@@ -985,17 +1007,17 @@ impl Executor {
             // the middle of the view.
             let mut placed = Err(capstan_robots::Error::Unreachable { position_error_m: 0.0, rotation_error_rad: 0.0 });
             for closer_m in [0.0, 0.05, 0.1] {
-                placed = self.robot.set_start_pose(&(pose * Isometry3::translation(0.0, 0.0, closer_m)));
+                placed = self.world.robot().set_start_pose(&(pose * Isometry3::translation(0.0, 0.0, closer_m)));
                 if placed.is_ok() {
                     break;
                 }
             }
-            if let Err(e) = placed.and_then(|()| self.robot.home()) {
+            if let Err(e) = placed.and_then(|()| self.world.robot().home()) {
                 last_error = e.to_string();
                 continue;
             }
             started = true;
-            let before = match self.robot.observe() {
+            let before = match self.world.robot().observe() {
                 Ok(o) => o,
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
             };
@@ -1004,7 +1026,7 @@ impl Executor {
             let mut not_pointed = None;
             let ran = match self.point(&before, pointing_target) {
                 Ok(px) => run_cap_skill(
-                    &mut self.robot,
+                    self.world.robot(),
                     policy.as_mut(),
                     before.clone(),
                     px,
@@ -1033,15 +1055,15 @@ impl Executor {
             if let Some(place) = back_off_from {
                 self.back_off(place);
             }
-            let after = match self.robot.observe() {
+            let after = match self.world.robot().observe() {
                 Ok(o) => o,
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
             };
             let truth = self.truth(task, truth_target);
             let evidence =
-                Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
+                Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: truth };
             let judged = match &not_pointed {
-                Some(why) => Ok(Judgement::not_run(why, Some(truth))),
+                Some(why) => Ok(Judgement::not_run(why, truth)),
                 None => self.judge(&check, &evidence),
             };
             let judgement = match judged {
@@ -1050,7 +1072,7 @@ impl Executor {
             };
             let verdict = judgement.verdict;
             r.judgements.push(judgement);
-            r.ground_truth = Some(truth);
+            r.ground_truth = truth;
             if verdict == Verdict::Pass {
                 r.success = true;
                 r.reason = None;
@@ -1102,7 +1124,7 @@ impl Executor {
                     Err((code, msg)) => return r.failed(code, msg),
                 },
             };
-            match run_drop(&mut self.robot, release, &config, &self.cancel) {
+            match run_drop(self.world.robot(), release, &config, &self.cancel) {
                 Ok(_) => break,
                 Err(capstan_skills::SkillError::Robot(e @ capstan_robots::Error::Unreachable { .. })) => {
                     if place.is_none() || k + 1 == DROP_STANDOFF_SHIFTS_M.len() {
@@ -1115,15 +1137,15 @@ impl Executor {
         // Let it land, and draw the open hand back towards the base, clear of what was released
         // (an arm with no lift left cannot rise away from it).
         for _ in 0..4 {
-            let _ = capstan_robots::Gripper::command_gripper(&mut self.robot, 1.0);
+            let _ = self.world.robot().command_gripper(1.0);
         }
-        if let Ok(base) = self.robot.world_from_base() {
-            let mut back = self.robot.world().world_from_camera();
+        if let Ok(base) = self.world.robot().world_from_base() {
+            let mut back = self.world.proprioception().world_from_camera;
             back.translation.vector -= base.rotation * -Vector3::y() * RELEASE_WITHDRAW_M;
             self.move_camera(&back, 1.0, 6);
         }
         self.holding = None;
-        let landed = place.as_ref().map(|p| self.object_at_place(&object, p));
+        let landed = place.as_ref().and_then(|p| self.object_at_place(&object, p));
         if let Some(p) = &place {
             self.object_places.push((object.clone(), p.name.clone()));
         }
@@ -1154,8 +1176,7 @@ impl Executor {
 
     /// Whether the arm reaches a camera pose from where the base stands now.
     fn reachable(&mut self, world_from_camera: &Isometry3<f64>) -> bool {
-        let Ok(base) = self.robot.world_from_base() else { return false };
-        self.robot.embodiment().solve_camera(&(base.inverse() * world_from_camera), self.robot.joints()).is_ok()
+        self.world.reaches(world_from_camera)
     }
 
     /// Looks at a place from its station for a drop there, `standoff_m` out (`restation`: drive
@@ -1166,7 +1187,7 @@ impl Executor {
         standoff_m: f64,
         restation: bool,
     ) -> std::result::Result<Point3<f64>, (ReasonCode, String)> {
-        if restation && let Ok(here) = self.robot.world_from_base() {
+        if restation && let Ok(here) = self.world.robot().world_from_base() {
             let station = place.work_station(place.along_m(&Point3::from(here.translation.vector)), standoff_m);
             self.drive_to(place, &station)?;
         }
@@ -1191,23 +1212,10 @@ impl Executor {
     }
 
     /// Whether an object is at a place now (simulator truth): in the bin, or resting on the table
-    /// top.
-    pub fn object_at_place(&self, object: &str, place: &MapPlace) -> bool {
-        let world = self.robot.world();
-        let Some(state) = world.object_states().into_iter().find(|s| s.name == object) else { return false };
-        match place.kind {
-            PlaceKind::Container => world.object_in_bin(state.id),
-            PlaceKind::Surface => world.table().is_some_and(|t| {
-                // Resting on the top (its centre no higher than its largest half extent above it),
-                // even if an open finger still touches it; otherwise out of the hand.
-                let centre = Point3::from(state.world_from_object.translation.vector);
-                let largest_half_m =
-                    self.scene.objects.iter().find(|o| o.name == object).map_or(0.1, |o| o.model.half_extents_m.max());
-                let resting = centre.z - t.top_height_m <= largest_half_m + 0.02;
-                t.holds(&centre, 0.0, 0.25) && (resting || !state.in_finger_contact)
-            }),
-            PlaceKind::Cabinet => false,
-        }
+    /// top. `None` without ground truth.
+    pub fn object_at_place(&mut self, object: &str, place: &MapPlace) -> Option<bool> {
+        let truth = self.world.truth().ok()?;
+        Some(object_at_place(&truth, object, place))
     }
 
     fn move_base(
@@ -1238,7 +1246,7 @@ impl Executor {
                 Err((code, msg)) => r.failed(code, msg),
             };
         }
-        let here = match self.robot.world_from_base() {
+        let here = match self.world.robot().world_from_base() {
             Ok(h) => h,
             Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
         };
@@ -1246,9 +1254,12 @@ impl Executor {
         let mut goal = here;
         goal.translation.vector += here.rotation * Vector3::x() * forward_m.unwrap_or(0.0);
         goal.rotation = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn) * here.rotation;
-        let obstacles = self.robot.world().obstacle_footprints(BASE_HEIGHT_M);
+        let obstacles = match self.world.obstacles(BASE_HEIGHT_M) {
+            Ok(o) => o,
+            Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+        };
         match run_move_base(
-            &mut self.robot,
+            self.world.robot(),
             &goal,
             &BaseFootprint::stretch3(),
             &obstacles,
@@ -1265,6 +1276,15 @@ impl Executor {
             Err(e) => r.failed(ReasonCode::RobotError, e.to_string()),
         }
     }
+}
+
+/// Whether the ground truth has `object` at `place`: in the bin, or on the table.
+pub fn object_at_place(truth: &MissionTruth, object: &str, place: &MapPlace) -> bool {
+    truth.object(object).is_some_and(|o| match place.kind {
+        PlaceKind::Container => o.in_bin,
+        PlaceKind::Surface => o.on_table,
+        PlaceKind::Cabinet => false,
+    })
 }
 
 /// Height of the Stretch base, m: fronts whose bottom is above it swing over the base.
@@ -1300,7 +1320,7 @@ mod tests {
             turn_rad: None,
         }));
         assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
-        assert_eq!(ex.robot().actions(), 0);
+        assert_eq!(ex.actions(), 0);
     }
 
     #[test]
@@ -1313,7 +1333,7 @@ mod tests {
         }));
         assert!(r.success, "{r:?}");
         let table = ex.scene().place("table").unwrap().world_from_station;
-        let here = capstan_robots::MobileBase::world_from_base(&mut ex.robot).unwrap();
+        let here = ex.world.robot().world_from_base().unwrap();
         assert!((here.translation.vector - table.translation.vector).norm() < 0.06);
     }
 }

@@ -12,6 +12,7 @@ pub mod labelling;
 pub mod live_view;
 pub mod llm_planner;
 pub mod mission;
+pub mod mission_world;
 pub mod planner;
 pub mod recording;
 mod stats;

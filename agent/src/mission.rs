@@ -17,12 +17,12 @@
 
 use std::path::{Path, PathBuf};
 
-use capstan_sim::mission::{MissionScene, PlaceKind, SceneFile, generate_mission_scene};
+use capstan_sim::mission::{MissionScene, MissionTruth, PlaceKind, SceneFile, generate_mission_scene};
 use capstan_skills::runner::CancelToken;
 use serde::{Deserialize, Serialize};
 
 use crate::episode::{EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
-use crate::executor::{Executor, ExecutorConfig, ToolResult};
+use crate::executor::{Executor, ExecutorConfig, ToolResult, object_at_place};
 use crate::planner::SceneVocabulary;
 use crate::recording::{Recorder, Topic};
 use crate::{AgentError, Result};
@@ -210,25 +210,21 @@ pub fn vocabulary(scene: &MissionScene) -> SceneVocabulary {
     }
 }
 
-/// Whether a stage's check holds now in the executor's simulator.
-pub fn check_holds(executor: &Executor, check: &StageCheck) -> bool {
-    let world = executor.robot().world();
-    let place = |kind: PlaceKind| executor.scene().places.iter().find(|p| p.kind == kind);
-    let part_fraction = |name: &str| world.part_states().into_iter().find(|p| p.name == name).map(|p| p.fraction);
+/// Whether a stage's check holds in the simulator's ground truth of `scene`.
+pub fn check_holds(truth: &MissionTruth, scene: &MissionScene, check: &StageCheck) -> bool {
+    let place = |kind: PlaceKind| scene.places.iter().find(|p| p.kind == kind);
+    let at = |kind: PlaceKind, o: &str| place(kind).is_some_and(|p| object_at_place(truth, o, p));
     match check {
-        StageCheck::Open(p) => part_fraction(p).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION),
+        StageCheck::Open(p) => {
+            truth.open_fraction(p).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION)
+        }
         StageCheck::Closed(p) => {
-            part_fraction(p).is_some_and(|f| f <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION)
+            truth.open_fraction(p).is_some_and(|f| f <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION)
         }
-        StageCheck::Held(o) => {
-            world.object_states().iter().any(|s| s.name == *o && s.in_finger_contact && s.lift_m > 0.03)
-        }
-        StageCheck::OnTable(o) => place(PlaceKind::Surface).is_some_and(|p| executor.object_at_place(o, p)),
-        StageCheck::InBin(o) => place(PlaceKind::Container).is_some_and(|p| executor.object_at_place(o, p)),
-        StageCheck::InBinCount(n) => {
-            let in_bin = world.object_states().iter().filter(|s| world.object_in_bin(s.id)).count();
-            in_bin >= *n
-        }
+        StageCheck::Held(o) => truth.object(o).is_some_and(|s| s.in_finger_contact && s.lift_m > 0.03),
+        StageCheck::OnTable(o) => at(PlaceKind::Surface, o),
+        StageCheck::InBin(o) => at(PlaceKind::Container, o),
+        StageCheck::InBinCount(n) => truth.objects.iter().filter(|s| s.in_bin).count() >= *n,
     }
 }
 
@@ -281,7 +277,9 @@ impl StageTracker {
         }
     }
 
-    fn update(&mut self, checks: &[Stage], executor: &Executor, call_index: usize, result: &ToolResult) {
+    /// Marks the stages reached after a call; none without ground truth.
+    fn update(&mut self, checks: &[Stage], executor: &mut Executor, call_index: usize, result: &ToolResult) {
+        let Some(truth) = executor.ground_truth() else { return };
         for (i, stage) in checks.iter().enumerate() {
             if self.stages[i].reached {
                 continue;
@@ -289,7 +287,7 @@ impl StageTracker {
             if i > 0 && !self.stages[i - 1].reached {
                 break;
             }
-            if check_holds(executor, &stage.check) {
+            if check_holds(&truth, executor.scene(), &stage.check) {
                 self.stages[i].reached = true;
                 self.stages[i].at_call = Some(call_index);
                 self.stages[i].attempts = Some(result.attempts);

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use capstan_robots::bridge::protocol::{Frame, Request};
 use capstan_robots::bridge::{BridgeBackend, ClientConfig, RemoteRobot, ServerConfig, ServerStats, serve};
-use capstan_robots::{DummyRobot, EndEffector, EndEffectorCommand, Error, Home, Observe, Robot};
+use capstan_robots::{DummyRobot, EndEffector, EndEffectorCommand, Error, Home, MobileBase, Observe, Robot, StartPose};
 use nalgebra::Isometry3;
 use zenoh::Wait;
 
@@ -19,6 +19,9 @@ struct Dummy(DummyRobot);
 
 impl BridgeBackend for Dummy {
     fn robot(&mut self) -> capstan_robots::Result<&mut dyn Robot> {
+        Ok(&mut self.0)
+    }
+    fn mobile(&mut self) -> capstan_robots::Result<&mut dyn capstan_robots::MobileManipulator> {
         Ok(&mut self.0)
     }
     fn simulated(&self) -> bool {
@@ -239,4 +242,43 @@ fn authentication_comes_from_the_zenoh_configuration() {
     shutdown.store(true, Ordering::SeqCst);
     thread.join().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_mobile_manipulator_drives_homes_and_rests_over_the_bridge() {
+    let served = start(Duration::from_millis(100));
+    let mut robot = client(&served.endpoint);
+    let mut local = DummyRobot::new(Isometry3::translation(0.0, 0.0, 1.0));
+    // The base and the start pose behave as in process.
+    for (forward_m, turn_rad) in [(0.1, 0.0), (0.05, 0.3), (0.0, -0.2)] {
+        robot.step_base(forward_m, turn_rad).unwrap();
+        local.step_base(forward_m, turn_rad).unwrap();
+    }
+    assert_eq!(robot.world_from_base().unwrap(), local.world_from_base);
+    assert_eq!(robot.observe().unwrap().world_from_camera, local.world_from_camera);
+    let start = Isometry3::translation(0.3, -0.2, 0.9);
+    robot.set_start_pose(&start).unwrap();
+    assert_eq!(robot.start_pose(), start);
+    robot.home().unwrap();
+    assert_eq!(robot.observe().unwrap().world_from_camera, start);
+    // Out of reach is the same typed error as in process, with the IK's remaining error.
+    let e = robot.set_start_pose(&Isometry3::translation(3.0, 0.0, 0.0)).unwrap_err();
+    assert!(matches!(e, Error::Unreachable { position_error_m, .. } if position_error_m > 1.0), "{e}");
+    assert!(robot.step_base(f64::NAN, 0.0).is_err());
+    // A client that rests after moving is waiting, not gone quiet mid-motion: no hold.
+    robot.step_base(0.05, 0.0).unwrap();
+    robot.rest().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(robot.server_state().unwrap()["held"].is_null());
+    // Without the rest the watchdog holds it, and a held robot's base does not move until homed.
+    robot.step_base(0.05, 0.0).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(robot.server_state().unwrap()["held"].is_string());
+    let e = robot.step_base(0.05, 0.0).unwrap_err();
+    assert!(e.to_string().contains("held"), "{e}");
+    robot.home().unwrap();
+    robot.step_base(0.05, 0.0).unwrap();
+    robot.rest().unwrap();
+    let (_, stats, _) = stop(served);
+    assert_eq!(stats.holds_watchdog, 1);
 }

@@ -319,6 +319,9 @@ impl MapPlace {
 /// A generated mission scene.
 #[derive(Debug, Clone)]
 pub struct MissionScene {
+    /// The file it was generated from (with `seed`, all it takes to generate it again, as a
+    /// robot server does).
+    pub file: SceneFile,
     /// Seed it was generated from.
     pub seed: u64,
     /// Name from the file.
@@ -591,6 +594,7 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
         pattern: Pattern::Checker { cell_m: rng.random_range(0.2..0.5) },
     };
     Ok(MissionScene {
+        file: file.clone(),
         seed,
         name: file.name.clone(),
         table,
@@ -605,6 +609,57 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     })
 }
 
+/// What the simulator says of one loose object of a mission scene (ground truth).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectTruth {
+    /// Its name ("red mug").
+    pub name: String,
+    /// Its segmentation id.
+    pub id: u16,
+    /// Its pose now.
+    pub world_from_object: Isometry3<f64>,
+    /// Height of its centre above where it settled, m.
+    pub lift_m: f64,
+    /// Whether a finger touches it now.
+    pub in_finger_contact: bool,
+    /// Whether it is in the bin.
+    pub in_bin: bool,
+    /// Whether it rests on the table top (its centre no higher than its largest half extent, and
+    /// 2 cm, above it; an open finger may still touch it), or lies there out of the hand.
+    pub on_table: bool,
+}
+
+/// A door's or drawer's opening now (ground truth).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartTruth {
+    /// Its name ("cabinet door").
+    pub name: String,
+    /// Opening, fraction of its range (0 closed, 1 fully open).
+    pub open_fraction: f64,
+}
+
+/// The simulator's ground truth of a mission scene at one moment: what missions are scored by
+/// and what the ground-truth verifier reads. It crosses the bridge as it is.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MissionTruth {
+    /// Every loose object.
+    pub objects: Vec<ObjectTruth>,
+    /// Every door and drawer.
+    pub parts: Vec<PartTruth>,
+}
+
+impl MissionTruth {
+    /// An object by name.
+    pub fn object(&self, name: &str) -> Option<&ObjectTruth> {
+        self.objects.iter().find(|o| o.name == name)
+    }
+
+    /// A door's or drawer's opening by name.
+    pub fn open_fraction(&self, name: &str) -> Option<f64> {
+        self.parts.iter().find(|p| p.name == name).map(|p| p.open_fraction)
+    }
+}
+
 impl MissionScene {
     /// A place of the map by name.
     pub fn place(&self, name: &str) -> Option<&MapPlace> {
@@ -614,6 +669,35 @@ impl MissionScene {
     /// The names of the loose objects.
     pub fn names_of_objects(&self) -> Vec<String> {
         self.objects.iter().map(|o| o.name.clone()).collect()
+    }
+
+    /// The ground truth of this scene in `world` now.
+    pub fn truth(&self, world: &SimWorld) -> MissionTruth {
+        let objects = world
+            .object_states()
+            .into_iter()
+            .map(|o| {
+                let centre = Point3::from(o.world_from_object.translation.vector);
+                let largest_half_m =
+                    self.objects.iter().find(|p| p.name == o.name).map_or(0.1, |p| p.model.half_extents_m.max());
+                let on_table = world.table().is_some_and(|t| {
+                    let resting = centre.z - t.top_height_m <= largest_half_m + 0.02;
+                    t.holds(&centre, 0.0, 0.25) && (resting || !o.in_finger_contact)
+                });
+                ObjectTruth {
+                    in_bin: world.object_in_bin(o.id),
+                    on_table,
+                    name: o.name,
+                    id: o.id,
+                    world_from_object: o.world_from_object,
+                    lift_m: o.lift_m,
+                    in_finger_contact: o.in_finger_contact,
+                }
+            })
+            .collect();
+        let parts =
+            world.part_states().into_iter().map(|p| PartTruth { name: p.name, open_fraction: p.fraction }).collect();
+        MissionTruth { objects, parts }
     }
 
     /// Builds the world with a Stretch at the start place's station, arm at home.

@@ -2,7 +2,11 @@
 //! process. Every request has a timeout; a server that does not answer is [`Error::Link`].
 
 use std::path::PathBuf;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+
+use nalgebra::Isometry3;
 
 use serde_json::Value;
 use zenoh::Wait;
@@ -13,7 +17,7 @@ use zenoh::sample::Sample;
 use super::protocol::{Frame, ImageEncoding, PoseMsg, Request, error_from_reply, observation_from_frame};
 use crate::command::EndEffectorCommand;
 use crate::observation::Observation;
-use crate::traits::{EndEffector, Gripper, Home, Observe, Stop};
+use crate::traits::{EndEffector, Gripper, Home, MobileBase, Observe, StartPose, Stop};
 use crate::{Error, Result};
 
 /// How a client connects.
@@ -52,7 +56,9 @@ pub struct RemoteRobot {
     session: zenoh::Session,
     config: ClientConfig,
     rpc_key: String,
-    next_id: u64,
+    next_id: AtomicU64,
+    /// The start pose the server last reported, for [`StartPose::start_pose`] when the link fails.
+    last_start_pose: Mutex<Isometry3<f64>>,
     /// Tells the server this client is alive; dropped (with the process), it tells it the
     /// client is gone, and the server holds the robot.
     _alive: LivelinessToken,
@@ -119,7 +125,14 @@ impl RemoteRobot {
             .declare_token(format!("{prefix}/clients/{}", session.zid()))
             .wait()
             .map_err(|e| Error::Link(format!("cannot announce this client: {e}")))?;
-        let mut robot = Self { rpc_key: format!("{prefix}/rpc"), session, config, next_id: 1, _alive: alive };
+        let mut robot = Self {
+            rpc_key: format!("{prefix}/rpc"),
+            session,
+            config,
+            next_id: AtomicU64::new(1),
+            last_start_pose: Mutex::new(Isometry3::identity()),
+            _alive: alive,
+        };
         // Fail now, not at the first skill step, if nothing serves this prefix.
         let state = robot.server_state()?;
         if state["simulated"] != true && !robot.config.allow_hardware {
@@ -133,9 +146,8 @@ impl RemoteRobot {
     }
 
     /// Sends `request`; the reply frame if it succeeded, its error otherwise.
-    fn call(&mut self, request: &Request) -> Result<Frame> {
-        let id = self.next_id;
-        self.next_id += 1;
+    fn call(&self, request: &Request) -> Result<Frame> {
+        let id = self.next_id.fetch_add(1, Ordering::Relaxed);
         let started = Instant::now();
         let replies = self
             .session
@@ -175,6 +187,13 @@ impl RemoteRobot {
     /// A backend request of the server (`ext`), and its result.
     pub fn extension(&mut self, name: &str, body: Value) -> Result<Value> {
         Ok(self.call(&Request::Ext { name: name.to_string(), body })?.header["result"].clone())
+    }
+
+    /// Tells the server the robot is at rest until the next motion request: call it before
+    /// anything slow (a model call), so that the watchdog does not hold a robot that is only
+    /// waiting.
+    pub fn rest(&mut self) -> Result<()> {
+        self.call(&Request::Rest).map(|_| ())
     }
 
     /// The server's state: e-stop, hold, counters.
@@ -240,5 +259,51 @@ impl Home for RemoteRobot {
 impl Stop for RemoteRobot {
     fn stop(&mut self) -> Result<()> {
         self.call(&Request::Stop).map(|_| ())
+    }
+}
+
+/// A pose in a reply's result.
+fn result_pose(frame: &Frame) -> Result<Isometry3<f64>> {
+    let pose: PoseMsg = serde_json::from_value(frame.header["result"].clone())
+        .map_err(|e| Error::Protocol(format!("the server sent no pose ({e}): {}", frame.header["result"])))?;
+    pose.to_isometry()
+}
+
+impl StartPose for RemoteRobot {
+    fn set_start_pose(&mut self, world_from_camera: &Isometry3<f64>) -> Result<()> {
+        let pose = PoseMsg::from_isometry(world_from_camera);
+        let start = result_pose(&self.call(&Request::SetStartPose { world_from_camera: pose })?)?;
+        if let Ok(mut last) = self.last_start_pose.lock() {
+            *last = start;
+        }
+        Ok(())
+    }
+
+    /// The server's start pose; if the link fails, the last one it reported (the failure then
+    /// shows at the next motion request).
+    fn start_pose(&self) -> Isometry3<f64> {
+        let last = || self.last_start_pose.lock().map_or_else(|_| Isometry3::identity(), |p| *p);
+        match self.call(&Request::StartPose).and_then(|f| result_pose(&f)) {
+            Ok(pose) => {
+                if let Ok(mut l) = self.last_start_pose.lock() {
+                    *l = pose;
+                }
+                pose
+            }
+            Err(_) => last(),
+        }
+    }
+}
+
+impl MobileBase for RemoteRobot {
+    fn world_from_base(&mut self) -> Result<Isometry3<f64>> {
+        result_pose(&self.call(&Request::BasePose)?)
+    }
+
+    fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> Result<()> {
+        if !(forward_m.is_finite() && turn_rad.is_finite()) {
+            return Err(Error::InvalidCommand { reason: "non-finite base motion".into() });
+        }
+        self.call(&Request::Base { forward_m, turn_rad }).map(|_| ())
     }
 }

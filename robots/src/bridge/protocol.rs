@@ -152,7 +152,8 @@ impl PoseMsg {
         Self { translation_m: [t.x, t.y, t.z], rotation_xyzw: [q.i, q.j, q.k, q.w] }
     }
 
-    /// The isometry; a quaternion far from unit length is refused.
+    /// The isometry. A quaternion more than 1e-6 from unit length is refused; one within it is
+    /// taken as it is.
     pub fn to_isometry(&self) -> Result<nalgebra::Isometry3<f64>> {
         let [x, y, z, w] = self.rotation_xyzw;
         let q = nalgebra::Quaternion::new(w, x, y, z);
@@ -160,13 +161,9 @@ impl PoseMsg {
             return Err(Error::Protocol(format!("not a pose: {self:?}")));
         }
         let [tx, ty, tz] = self.translation_m;
-        // A quaternion that is unit to rounding is taken as it is, so poses cross the bridge
-        // bit for bit; one a little further off is normalised.
-        let rotation = if (q.norm() - 1.0).abs() < 1e-12 {
-            nalgebra::UnitQuaternion::new_unchecked(q)
-        } else {
-            nalgebra::UnitQuaternion::new_normalize(q)
-        };
+        // Taken as it is, not normalised: poses then cross the bridge bit for bit, as they are in
+        // process, where quaternions from the f32 physics carry rounding of this order.
+        let rotation = nalgebra::UnitQuaternion::new_unchecked(q);
         Ok(nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(tx, ty, tz), rotation))
     }
 }
@@ -203,6 +200,29 @@ pub enum Request {
     Estop,
     /// Release the e-stop.
     Release,
+    /// Set the camera pose (world frame) that `home` returns to. Refused as `unreachable` when
+    /// the arm cannot reach it from where the base stands; the result is the pose homing now goes
+    /// to (a mobile manipulator's request, for missions).
+    SetStartPose {
+        /// The camera pose in the world frame.
+        world_from_camera: PoseMsg,
+    },
+    /// The camera pose `home` returns to now.
+    StartPose,
+    /// One control step of base motion (about 0.27 s): drive `forward_m` along the heading while
+    /// turning by `turn_rad`; the arm keeps its joints.
+    Base {
+        /// Distance along the heading, m.
+        forward_m: f64,
+        /// Turn about the vertical, rad (counter-clockwise seen from above).
+        turn_rad: f64,
+    },
+    /// Where the base stands: its frame in the world (x forward, z up).
+    BasePose,
+    /// The client is done moving the robot for now (it plans, points or judges next): the robot
+    /// is at rest until the next motion request, and the watchdog and the client-lost hold stand
+    /// down until then.
+    Rest,
     /// A backend's own request (a simulator's episode reset or ground truth).
     Ext {
         /// Its name.
@@ -235,7 +255,12 @@ impl Request {
 
     /// Whether it moves the robot (and so is refused under an e-stop).
     pub fn moves(&self) -> bool {
-        matches!(self, Request::Command { .. } | Request::Gripper { .. } | Request::Home)
+        matches!(self, Request::Command { .. } | Request::Gripper { .. } | Request::Base { .. } | Request::Home)
+    }
+
+    /// Whether it moves the robot from where it is held (refused while held; homing lifts a hold).
+    pub fn moves_on(&self) -> bool {
+        matches!(self, Request::Command { .. } | Request::Gripper { .. } | Request::Base { .. })
     }
 }
 
@@ -262,6 +287,24 @@ pub fn error_frame(id: u64, kind: ErrorKind, message: &str) -> Frame {
     Frame::new(json!({"id": id, "ok": false, "error": {"kind": kind, "message": message}}))
 }
 
+/// The error reply for request `id` that failed with `e`: its kind and message, and for an
+/// unreachable pose the IK's remaining errors (`position_error_m`, `rotation_error_rad`) or the
+/// singularity (`min_singular_value`), so that a client gets the same typed error as in process.
+pub fn error_reply(id: u64, e: &Error) -> Frame {
+    let mut frame = error_frame(id, error_kind(e), &e.to_string());
+    match e {
+        Error::Unreachable { position_error_m, rotation_error_rad } => {
+            frame.header["error"]["position_error_m"] = json!(position_error_m);
+            frame.header["error"]["rotation_error_rad"] = json!(rotation_error_rad);
+        }
+        Error::Singular { min_singular_value } => {
+            frame.header["error"]["min_singular_value"] = json!(min_singular_value);
+        }
+        _ => {}
+    }
+    frame
+}
+
 /// The error kind of a robot error.
 pub fn error_kind(e: &Error) -> ErrorKind {
     match e {
@@ -279,7 +322,16 @@ pub fn error_from_reply(header: &Value) -> Error {
     match serde_json::from_value::<ErrorKind>(header["error"]["kind"].clone()) {
         Ok(ErrorKind::Stopped) => Error::Stopped,
         Ok(ErrorKind::InvalidCommand) => Error::InvalidCommand { reason: message },
-        Ok(ErrorKind::Unreachable) => Error::Backend(format!("unreachable: {message}")),
+        Ok(ErrorKind::Unreachable) => {
+            let detail = |k: &str| header["error"][k].as_f64();
+            match (detail("position_error_m"), detail("rotation_error_rad"), detail("min_singular_value")) {
+                (Some(position_error_m), Some(rotation_error_rad), _) => {
+                    Error::Unreachable { position_error_m, rotation_error_rad }
+                }
+                (_, _, Some(min_singular_value)) => Error::Singular { min_singular_value },
+                _ => Error::Backend(format!("unreachable: {message}")),
+            }
+        }
         Ok(ErrorKind::Malformed) => Error::Protocol(format!("the server could not read the request: {message}")),
         _ => Error::Backend(message),
     }

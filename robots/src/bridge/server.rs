@@ -12,15 +12,20 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 use super::protocol::{
-    ErrorKind, Frame, ImageEncoding, Request, command_of, error_frame, error_kind, observation_frame,
+    ErrorKind, Frame, ImageEncoding, PoseMsg, Request, command_of, error_frame, error_reply, observation_frame,
 };
-use crate::traits::Robot;
+use crate::traits::{MobileManipulator, Robot};
 use crate::{Error, Result};
 
 /// What a robot server serves: a robot, and optionally requests of its own.
 pub trait BridgeBackend: Send {
     /// The robot, or an error if there is none yet (a simulator before its first episode).
     fn robot(&mut self) -> Result<&mut dyn Robot>;
+    /// The robot as a mobile manipulator (a start pose to home to, a base that drives), for
+    /// missions; a backend without a base keeps this default, which refuses.
+    fn mobile(&mut self) -> Result<&mut dyn MobileManipulator> {
+        Err(Error::Backend("this robot server serves no mobile manipulator (no base, no start pose)".into()))
+    }
     /// A request the protocol does not define (`ext`), by name.
     fn extension(&mut self, name: &str, _body: &Value) -> Result<Value> {
         Err(Error::Backend(format!("this robot server has no request {name:?}")))
@@ -127,7 +132,9 @@ impl Served<'_> {
         if self.estop && request.moves() {
             return Err(Error::Stopped);
         }
-        if let (Some(why), Request::Command { .. } | Request::Gripper { .. }) = (&self.held, &request) {
+        if let Some(why) = &self.held
+            && request.moves_on()
+        {
             return Err(Error::InvalidCommand { reason: format!("the robot is held ({why}); home it first") });
         }
         let ok = |result: Value| Frame::new(json!({"id": id, "ok": true, "result": result}));
@@ -154,6 +161,22 @@ impl Served<'_> {
             }
             Request::Stop => {
                 self.backend.robot()?.stop()?;
+                self.moving_since = None;
+                Ok(ok(Value::Null))
+            }
+            Request::SetStartPose { world_from_camera } => {
+                let mobile = self.backend.mobile()?;
+                mobile.set_start_pose(&world_from_camera.to_isometry()?)?;
+                Ok(ok(json!(PoseMsg::from_isometry(&mobile.start_pose()))))
+            }
+            Request::StartPose => Ok(ok(json!(PoseMsg::from_isometry(&self.backend.mobile()?.start_pose())))),
+            Request::Base { forward_m, turn_rad } => {
+                self.moving_since = Some(Instant::now());
+                self.backend.mobile()?.step_base(forward_m, turn_rad)?;
+                Ok(ok(Value::Null))
+            }
+            Request::BasePose => Ok(ok(json!(PoseMsg::from_isometry(&self.backend.mobile()?.world_from_base()?)))),
+            Request::Rest => {
                 self.moving_since = None;
                 Ok(ok(Value::Null))
             }
@@ -197,7 +220,7 @@ impl Served<'_> {
                 Ok(f) => f,
                 Err(e) => {
                     self.stats.errors += 1;
-                    error_frame(id, error_kind(&e), &e.to_string())
+                    error_reply(id, &e)
                 }
             },
         };

@@ -10,15 +10,23 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::SimRobot;
 
-/// Where an arm's base stands relative to the start camera: (behind it along its horizontal
-/// heading, below it), m, in order of preference. The UR3e, with the shortest reach, stands
-/// closest.
-pub fn base_placements_m(arm: &str) -> &'static [(f64, f64)] {
+/// Where an arm's base may stand relative to the start camera: (behind it along its horizontal
+/// heading, to its left, below it), m, in order of preference. The arm takes the first from
+/// which it reaches the start and the line of sight towards what the camera looks at.
+pub fn base_placements_m(arm: &str) -> &'static [(f64, f64, f64)] {
     match arm {
-        "ur3e" => &[(0.15, 0.15), (0.2, 0.2), (0.25, 0.2), (0.35, 0.3)],
-        _ => &[(0.35, 0.3), (0.3, 0.25), (0.4, 0.35)],
+        // The UR3e, with the shortest reach, stands close and 20 cm to the side: straight behind
+        // the camera its wrist passes over the shoulder's axis (a singularity), and further back
+        // the object is at the edge of its reach (20 seeds: 100% from here, 15% from 35 cm
+        // straight behind).
+        "ur3e" => &[(0.15, 0.2, 0.2), (0.1, 0.2, 0.3), (0.0, 0.25, 0.3)],
+        _ => &[(0.35, 0.0, 0.3), (0.3, 0.0, 0.25), (0.4, 0.0, 0.35)],
     }
 }
+
+/// How far along the optical axis the arm must also reach from its placement, m: the approach
+/// towards what the camera looks at (a Pick start is about 0.39 m from its object).
+const APPROACH_ALONG_AXIS_M: [f64; 2] = [0.1, 0.2];
 
 /// The simulated gripper driven by an arm.
 #[derive(Debug)]
@@ -33,19 +41,32 @@ pub struct ArmMountedRobot {
 
 impl ArmMountedRobot {
     /// Mounts `inner`'s gripper on `arm`, its base upright behind and below the current camera
-    /// (the first of [`base_placements_m`] from which the arm can hold the camera where it is),
-    /// facing where the camera looks. Fails if the arm cannot hold it from any.
+    /// (the first of [`base_placements_m`] from which the arm can hold the camera where it is and
+    /// move it 0.1 and 0.2 m along its optical axis), facing where the camera looks. Fails if the
+    /// arm cannot from any.
     pub fn new(inner: SimRobot, arm: Embodiment) -> capstan_robots::Result<Self> {
         let camera = inner.world().world_from_camera();
         let look = camera.rotation * Vector3::z();
         let heading = Vector3::new(look.x, look.y, 0.0).try_normalize(1e-6).unwrap_or_else(Vector3::x);
         let facing = UnitQuaternion::from_euler_angles(0.0, 0.0, heading.y.atan2(heading.x));
+        let left = Vector3::z().cross(&heading);
         let mut last = None;
-        for (behind_m, below_m) in base_placements_m(arm.name) {
-            let at = camera.translation.vector - heading * *behind_m - Vector3::z() * *below_m;
+        for &(behind_m, left_m, below_m) in base_placements_m(arm.name) {
+            let at = camera.translation.vector - heading * behind_m + left * left_m - Vector3::z() * below_m;
             let world_from_base = Isometry3::from_parts(Translation3::from(at), facing);
-            match arm.solve_camera(&(world_from_base.inverse() * camera), &arm.home_joints.clone()) {
-                Ok(joints) => return Ok(Self { inner, arm, world_from_base, joints, refused: 0 }),
+            let base_from_camera = world_from_base.inverse() * camera;
+            let joints = match arm.solve_camera(&base_from_camera, &arm.home_joints.clone()) {
+                Ok(q) => q,
+                Err(e) => {
+                    last = Some(e);
+                    continue;
+                }
+            };
+            let approach = APPROACH_ALONG_AXIS_M.iter().try_fold(joints.clone(), |q, d| {
+                arm.solve_camera(&(base_from_camera * Translation3::new(0.0, 0.0, *d)), &q)
+            });
+            match approach {
+                Ok(_) => return Ok(Self { inner, arm, world_from_base, joints, refused: 0 }),
                 Err(e) => last = Some(e),
             }
         }

@@ -282,3 +282,59 @@ fn a_mobile_manipulator_drives_homes_and_rests_over_the_bridge() {
     let (_, stats, _) = stop(served);
     assert_eq!(stats.holds_watchdog, 1);
 }
+
+#[test]
+fn tls_comes_from_the_zenoh_configuration() {
+    let tls = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tls");
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = |name: &str| tls.join(name).display().to_string();
+    let server_config = dir.join("server.json5");
+    std::fs::write(
+        &server_config,
+        format!(
+            "{{transport: {{link: {{tls: {{listen_private_key: \"{}\", listen_certificate: \"{}\"}}}}}}}}",
+            file("server.key"),
+            file("server.pem")
+        ),
+    )
+    .unwrap();
+    let client_config = dir.join("client.json5");
+    std::fs::write(
+        &client_config,
+        format!("{{transport: {{link: {{tls: {{root_ca_certificate: \"{}\"}}}}}}}}", file("ca.pem")),
+    )
+    .unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let endpoint = format!("tls/localhost:{port}");
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let config = ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) };
+    let (flag, (ready_tx, ready)) = (shutdown.clone(), std::sync::mpsc::channel());
+    let thread = std::thread::spawn(move || {
+        let mut backend = Dummy(DummyRobot::new(Isometry3::identity()));
+        serve(&mut backend, &config, &flag, &mut |e| {
+            if e.starts_with("serving") {
+                let _ = ready_tx.send(());
+            }
+        })
+        .unwrap()
+    });
+    ready.recv_timeout(Duration::from_secs(20)).unwrap();
+    let connect = |file: Option<std::path::PathBuf>, endpoint: &str| {
+        RemoteRobot::connect(ClientConfig {
+            timeout: Duration::from_secs(2),
+            zenoh_config: file,
+            ..ClientConfig::new(endpoint)
+        })
+    };
+    // Without the CA the server's certificate is not trusted; plain TCP finds no one there.
+    assert!(connect(None, &endpoint).is_err(), "a client that does not trust the CA");
+    assert!(connect(Some(client_config.clone()), &format!("tcp/127.0.0.1:{port}")).is_err(), "plain TCP");
+    let mut robot = connect(Some(client_config), &endpoint).unwrap();
+    robot.command_end_effector(&step()).unwrap();
+    assert!((robot.observe().unwrap().world_from_camera.translation.z - 0.02).abs() < 1e-12);
+    drop(robot);
+    shutdown.store(true, Ordering::SeqCst);
+    thread.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::episode_world::SimBackend;
+use capstan_agent::episode_world::{ArmChoice, SimBackend};
 use capstan_agent::eval::{EvalRobot, RemoteHost};
 use capstan_agent::mission_world::MissionRobot;
 use capstan_robots::bridge::protocol::ImageEncoding;
@@ -92,6 +92,10 @@ pub(crate) struct RobotArgs {
     /// Allow motion on a server that drives real hardware (refused otherwise).
     #[arg(long)]
     allow_hardware_motion: bool,
+    /// Arms: move without the embodiment's speed caps (150 mm/s, 45 deg/s). With them, a faster
+    /// step is carried out at the capped speed in sub-steps, as the authors' xArm controller does.
+    #[arg(long)]
+    no_speed_caps: bool,
 }
 
 impl RobotArgs {
@@ -101,7 +105,8 @@ impl RobotArgs {
             return Ok(EvalRobot::Sim);
         }
         if ["fr3", "xarm6", "ur3e"].contains(&self.robot.as_str()) {
-            return Ok(EvalRobot::Arm(self.robot.clone()));
+            let arm = ArmChoice { name: self.robot.clone(), speed_caps: !self.no_speed_caps };
+            return Ok(EvalRobot::Arm(arm));
         }
         let Some(endpoint) = self.robot.strip_prefix("zenoh:") else {
             bail!(

@@ -4,6 +4,7 @@
 //! observation; the ground truth here scores the episode and feeds the ground-truth verifier.
 
 use capstan_robots::Robot;
+use capstan_robots::safety::{EStop, OverSpeed, SafeRobot, SafetyLimits};
 use capstan_sim::arm::ArmMountedRobot;
 use capstan_sim::articulated::{ArticulatedFacts, ArticulatedSceneConfig, ArticulatedTask, articulated_facts};
 use capstan_sim::furniture::PartFilter;
@@ -110,11 +111,22 @@ pub trait EpisodeWorld {
     fn rest(&mut self) {}
 }
 
-/// The simulated gripper, floating (EgoGym's CAP gripper) or on an arm.
+/// An arm the simulated gripper goes on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ArmChoice {
+    /// A built-in arm's name (`fr3`, `xarm6`, `ur3e`).
+    pub name: String,
+    /// Whether the arm keeps to its embodiment's speed caps (150 mm/s and 45 deg/s): a faster
+    /// step is then carried out at the capped speed, in sub-steps, as the authors' xArm controller
+    /// does.
+    pub speed_caps: bool,
+}
+
+/// The simulated gripper, floating (EgoGym's CAP gripper) or on an arm behind its speed caps.
 #[derive(Debug)]
 enum LocalRobot {
     Floating(Box<SimRobot>),
-    Arm(Box<ArmMountedRobot>),
+    Arm(Box<SafeRobot<ArmMountedRobot>>),
 }
 
 /// The simulator in this process.
@@ -129,18 +141,24 @@ impl LocalWorld {
     fn sim(&self) -> &SimRobot {
         match &self.robot {
             LocalRobot::Floating(r) => r,
-            LocalRobot::Arm(a) => a.sim(),
+            LocalRobot::Arm(a) => a.inner().sim(),
         }
     }
 
-    /// Builds the episode's scene in process, the gripper floating or, with `arm` (a built-in
-    /// arm's name), mounted on that arm.
-    pub fn start_on(spec: &EpisodeSpec, params: SimParams, arm: Option<&str>) -> Result<(EpisodeScene, Self)> {
+    /// Builds the episode's scene in process, the gripper floating or mounted on `arm`.
+    pub fn start_on(spec: &EpisodeSpec, params: SimParams, arm: Option<&ArmChoice>) -> Result<(EpisodeScene, Self)> {
         let (scene, mut world) = Self::start(spec, params)?;
-        if let Some(name) = arm {
+        if let Some(arm) = arm {
             let LocalRobot::Floating(sim) = world.robot else { unreachable!("start builds a floating gripper") };
-            let embodiment = capstan_robots::embodiment::Embodiment::builtin(name)?;
-            world.robot = LocalRobot::Arm(Box::new(ArmMountedRobot::new(*sim, embodiment)?));
+            let embodiment = capstan_robots::embodiment::Embodiment::builtin(&arm.name)?;
+            let (speed, turn) = if arm.speed_caps {
+                (embodiment.max_speed_m_per_s, embodiment.max_turn_rad_per_s)
+            } else {
+                (f64::INFINITY, f64::INFINITY)
+            };
+            let limits = SafetyLimits::speed_caps(speed, turn, OverSpeed::SlowDown);
+            let mounted = ArmMountedRobot::new(*sim, embodiment)?;
+            world.robot = LocalRobot::Arm(Box::new(SafeRobot::new(mounted, limits, EStop::new())));
         }
         Ok((scene, world))
     }
@@ -187,7 +205,7 @@ impl EpisodeWorld for LocalWorld {
     fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
         match &mut self.robot {
             LocalRobot::Floating(r) => r.set_home_offset(sideways_m, up_m),
-            LocalRobot::Arm(a) => a.sim_mut().set_home_offset(sideways_m, up_m),
+            LocalRobot::Arm(a) => a.inner_mut().sim_mut().set_home_offset(sideways_m, up_m),
         }
         Ok(())
     }

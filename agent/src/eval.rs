@@ -114,8 +114,8 @@ pub enum EvalRobot {
     #[default]
     Sim,
     /// The simulator in this process, the CAP gripper on a built-in arm ("fr3", "xarm6",
-    /// "ur3e"), every command through the arm's IK.
-    Arm(String),
+    /// "ur3e"), every command through the arm's IK (and its speed caps).
+    Arm(crate::episode_world::ArmChoice),
     /// The simulator behind a robot server (`capstan robot-server --backend sim`).
     #[cfg(feature = "zenoh")]
     Remote(std::sync::Arc<RemoteHost>),

@@ -1,6 +1,8 @@
 //! Safety as a wrapper around any robot: a workspace box for the camera, Cartesian speed limits
 //! per step, and an e-stop that latches. Commands that would break a limit are refused with a
-//! typed error, never clamped silently; the robot is left where it was.
+//! typed error, never clamped silently; the robot is left where it was. A command faster than the
+//! speed caps is either refused or, as the authors' xArm controller does, carried out at the capped
+//! speed: in equal sub-steps that take longer than one step ([`OverSpeed`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,6 +27,19 @@ pub struct SafetyLimits {
     pub max_turn_rad_per_s: f64,
     /// Duration of one command, s (default 8/30, one CAP step).
     pub step_duration_s: f64,
+    /// What a command faster than the caps gets (default: refused).
+    pub over_speed: OverSpeed,
+}
+
+/// What [`SafeRobot`] does with a command that would move faster than its caps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OverSpeed {
+    /// Refuse it with [`Error::InvalidCommand`]; the robot stays where it was.
+    #[default]
+    Refuse,
+    /// Carry it out at the capped speed: in the fewest equal sub-steps (along the same path) that
+    /// keep within the caps, each one step long. The target is reached, later.
+    SlowDown,
 }
 
 impl SafetyLimits {
@@ -36,7 +51,27 @@ impl SafetyLimits {
             max_speed_m_per_s: 0.15,
             max_turn_rad_per_s: 45f64.to_radians(),
             step_duration_s: 8.0 / 30.0,
+            over_speed: OverSpeed::Refuse,
         }
+    }
+
+    /// Speed caps alone, no workspace box (an arm whose IK bounds its reach), with `over_speed`.
+    pub fn speed_caps(max_speed_m_per_s: f64, max_turn_rad_per_s: f64, over_speed: OverSpeed) -> Self {
+        let far = Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        Self { max_speed_m_per_s, max_turn_rad_per_s, over_speed, ..Self::new(-far, far) }
+    }
+
+    /// Sub-steps a motion of `camera_from_target_camera` needs to keep within the caps (1 when it
+    /// already does).
+    pub fn substeps(&self, camera_from_target_camera: &nalgebra::Isometry3<f64>) -> usize {
+        let along =
+            camera_from_target_camera.translation.vector.norm() / (self.max_speed_m_per_s * self.step_duration_s);
+        let turn = camera_from_target_camera.rotation.angle() / (self.max_turn_rad_per_s * self.step_duration_s);
+        // Rounding off what is within the cap to a part per million keeps an exact-cap step whole.
+        let needed = along.max(turn) - 1e-6;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let n = needed.ceil().max(1.0) as usize;
+        n
     }
 }
 
@@ -74,17 +109,24 @@ pub struct SafeRobot<R> {
     estop: EStop,
     /// Refusals so far, for logs.
     pub refusals: u64,
+    /// Commands carried out slower than asked ([`OverSpeed::SlowDown`]), for logs.
+    pub slowed: u64,
 }
 
 impl<R: Observe + EndEffector + Gripper + Home + Stop> SafeRobot<R> {
     /// Wraps `inner`.
     pub fn new(inner: R, limits: SafetyLimits, estop: EStop) -> Self {
-        Self { inner, limits, estop, refusals: 0 }
+        Self { inner, limits, estop, refusals: 0, slowed: 0 }
     }
 
     /// The wrapped robot.
     pub fn inner(&self) -> &R {
         &self.inner
+    }
+
+    /// The wrapped robot, mutably (a simulator's own settings; commands go through the wrapper).
+    pub fn inner_mut(&mut self) -> &mut R {
+        &mut self.inner
     }
 
     fn refuse(&mut self, reason: String) -> Error {
@@ -100,17 +142,25 @@ impl<R: Observe + EndEffector + Gripper + Home + Stop> SafeRobot<R> {
         }
         let l = self.limits;
         let d = &command.camera_from_target_camera;
-        let speed = d.translation.vector.norm() / l.step_duration_s;
-        if speed > l.max_speed_m_per_s + 1e-12 {
-            return Err(self.refuse(format!("{:.3} m/s exceeds the {:.3} m/s limit", speed, l.max_speed_m_per_s)));
+        if l.over_speed == OverSpeed::Refuse {
+            let speed = d.translation.vector.norm() / l.step_duration_s;
+            if speed > l.max_speed_m_per_s + 1e-12 {
+                return Err(self.refuse(format!("{:.3} m/s exceeds the {:.3} m/s limit", speed, l.max_speed_m_per_s)));
+            }
+            let turn = d.rotation.angle() / l.step_duration_s;
+            if turn > l.max_turn_rad_per_s + 1e-12 {
+                return Err(
+                    self.refuse(format!("{:.3} rad/s exceeds the {:.3} rad/s limit", turn, l.max_turn_rad_per_s))
+                );
+            }
         }
-        let turn = d.rotation.angle() / l.step_duration_s;
-        if turn > l.max_turn_rad_per_s + 1e-12 {
-            return Err(self.refuse(format!("{:.3} rad/s exceeds the {:.3} rad/s limit", turn, l.max_turn_rad_per_s)));
+        let (lo, hi) = (l.workspace_min_m.coords, l.workspace_max_m.coords);
+        if lo.iter().chain(hi.iter()).all(|v| v.is_infinite()) {
+            // No box: nothing to look up.
+            return Ok(());
         }
         let now = self.inner.observe()?.world_from_camera;
         let next = (now * d).translation.vector;
-        let (lo, hi) = (l.workspace_min_m.coords, l.workspace_max_m.coords);
         if (0..3).any(|i| next[i] < lo[i] || next[i] > hi[i]) {
             return Err(self.refuse(format!(
                 "the camera would leave the workspace box at ({:.3}, {:.3}, {:.3}) m",
@@ -130,7 +180,27 @@ impl<R: Observe> Observe for SafeRobot<R> {
 impl<R: Observe + EndEffector + Gripper + Home + Stop> EndEffector for SafeRobot<R> {
     fn command_end_effector(&mut self, command: &EndEffectorCommand) -> Result<()> {
         self.check(command)?;
-        self.inner.command_end_effector(command)
+        let n = self.limits.substeps(&command.camera_from_target_camera);
+        if n == 1 || self.limits.over_speed == OverSpeed::Refuse {
+            return self.inner.command_end_effector(command);
+        }
+        // The same straight path in n equal parts, each relative to where the last one ended.
+        self.slowed += 1;
+        let whole = command.camera_from_target_camera;
+        let part = |k: usize| {
+            #[allow(clippy::cast_precision_loss)]
+            let s = k as f64 / n as f64;
+            nalgebra::Isometry3::identity().lerp_slerp(&whole, s)
+        };
+        for k in 1..=n {
+            if self.estop.is_pressed() {
+                self.inner.stop()?;
+                return Err(Error::Stopped);
+            }
+            let step = part(k - 1).inverse() * part(k);
+            self.inner.command_end_effector(&EndEffectorCommand { camera_from_target_camera: step, ..*command })?;
+        }
+        Ok(())
     }
 }
 
@@ -191,6 +261,30 @@ mod tests {
         assert!(r.command_end_effector(&moving(0.0, 0.3)).is_err());
         assert_eq!(r.inner().commands.len(), 1, "a refused command must not reach the robot");
         assert_eq!(r.refusals, 2);
+    }
+
+    #[test]
+    fn slowing_down_reaches_the_target_in_steps_within_the_caps() {
+        let limits = SafetyLimits::speed_caps(0.15, 45f64.to_radians(), OverSpeed::SlowDown);
+        let start = Isometry3::translation(0.0, 0.0, 1.0);
+        let mut r = SafeRobot::new(DummyRobot::new(start), limits, EStop::new());
+        // 9 cm and 0.3 rad at once: 3 sub-steps by distance (4 cm each at most), 2 by turn.
+        let command = moving(0.09, 0.3);
+        r.command_end_effector(&command).unwrap();
+        let sent = &r.inner().commands;
+        assert_eq!(sent.len(), 3);
+        for c in sent {
+            assert!(c.camera_from_target_camera.translation.vector.norm() <= 0.04 + 1e-12);
+            assert!(c.camera_from_target_camera.rotation.angle() <= 45f64.to_radians() * 8.0 / 30.0 + 1e-12);
+        }
+        let reached = r.inner().world_from_camera;
+        let wanted = start * command.camera_from_target_camera;
+        assert!((reached.translation.vector - wanted.translation.vector).norm() < 1e-12);
+        assert!(reached.rotation.angle_to(&wanted.rotation) < 1e-12);
+        assert_eq!((r.slowed, r.refusals), (1, 0));
+        // A step within the caps goes as it is.
+        r.command_end_effector(&moving(0.02, 0.0)).unwrap();
+        assert_eq!((r.inner().commands.len(), r.slowed), (4, 1));
     }
 
     #[test]

@@ -105,7 +105,7 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         dir: None,
     };
     let show_calls = args.trials == 1;
-    let (reports, recorded) = run_trials(&mission, args.trials, &args.trial, show_calls)?;
+    let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, show_calls)?;
     let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
     println!();
     println!(
@@ -114,21 +114,30 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         args.request,
         args.trial.verifier.label()
     );
-    finish(&reports, args.trials, recorded)
+    finish(&reports, args.trials, recorded, failure)
 }
 
 /// `capstan mission FILE`.
 pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
     let mission = MissionFile::load(&args.mission)?;
     println!("mission {}: {}", mission.name, mission.description);
-    let (reports, recorded) = run_trials(&mission, args.trials, &args.trial, false)?;
+    let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, false)?;
     print_stage_table(&mission, &reports, &args.trial);
-    finish(&reports, args.trials, recorded)
+    finish(&reports, args.trials, recorded, failure)
 }
 
-fn finish(reports: &[TrialReport], asked: usize, recorded: Option<RecordingOutcome>) -> Result<ExitCode> {
+/// Says where the recording is; then the error that stopped the trials, if one did.
+fn finish(
+    reports: &[TrialReport],
+    asked: usize,
+    recorded: Option<RecordingOutcome>,
+    failure: Option<anyhow::Error>,
+) -> Result<ExitCode> {
     if let Some(r) = &recorded {
         report_recording(r);
+    }
+    if let Some(e) = failure {
+        return Err(e.context(format!("stopped after {} of {asked} trial(s)", reports.len())));
     }
     Ok(if reports.len() < asked { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
@@ -144,13 +153,13 @@ fn reason_name(code: ReasonCode) -> String {
     serde_json::to_value(code).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
 }
 
-/// Runs the trials; returns their reports and the line that says where the recording is.
-fn run_trials(
-    mission: &MissionFile,
-    trials: usize,
-    args: &TrialArgs,
-    show_calls: bool,
-) -> Result<(Vec<TrialReport>, Option<RecordingOutcome>)> {
+/// What a run of trials gave: the reports of those that finished, where the recording is, and
+/// the error that stopped the rest (a robot server gone), if one did.
+type TrialsOutcome = (Vec<TrialReport>, Option<RecordingOutcome>, Option<anyhow::Error>);
+
+/// Runs the trials. A trial that cannot run stops the rest, but what finished is still written:
+/// the JSON, the recording's summary.
+fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls: bool) -> Result<TrialsOutcome> {
     let mut jsonl = match &args.json {
         Some(p) => {
             check_writable(p)?;
@@ -178,6 +187,7 @@ fn run_trials(
     let cancel = cancel_on_ctrl_c();
     let bar = (!show_calls).then(|| crate::cli::progress_bar(trials, &mission.name, "trials"));
     let mut reports = Vec::new();
+    let mut failure = None;
     for k in 0..trials {
         if cancel.is_cancelled() {
             break;
@@ -191,7 +201,14 @@ fn run_trials(
                 print_call(r);
             }
         };
-        let report = run_trial_with(mission, seed, &config, &cancel, &mut recorder, &mut show, factory.as_deref())?;
+        let report = match run_trial_with(mission, seed, &config, &cancel, &mut recorder, &mut show, factory.as_deref())
+        {
+            Ok(r) => r,
+            Err(e) => {
+                failure = Some(anyhow::Error::new(e).context(format!("trial {} (seed {seed})", k + 1)));
+                break;
+            }
+        };
         if let Some(f) = jsonl.as_mut() {
             writeln!(f, "{}", serde_json::to_string(&report)?)?;
             f.flush()?;
@@ -223,7 +240,7 @@ fn run_trials(
         });
         recorded = Some(finish_recording(r, &summary, &args.live));
     }
-    Ok((reports, recorded))
+    Ok((reports, recorded, failure))
 }
 
 fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs) {

@@ -145,6 +145,43 @@ fn run_and_mission_over_the_bridge_give_the_same_trials_as_in_process() {
 }
 
 #[test]
+fn a_mission_whose_server_dies_keeps_its_finished_trials_and_says_why_it_stopped() {
+    let endpoint = free_endpoint();
+    let mut srv = server(&endpoint);
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-killed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (json, mcap) = (dir.join("killed.json"), dir.join("killed.mcap"));
+    let robot = format!("zenoh:{endpoint}");
+    let client = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["mission", "coffee", "--trials", "50", "--robot", &robot, "--robot-timeout-s", "2"])
+        .args(["--json", json.to_str().unwrap(), "--record", mcap.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let a trial or more finish, then kill the server under the next.
+    let lines = json.with_extension("trials.jsonl");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while std::fs::read_to_string(&lines).map_or(0, |t| t.lines().count()) == 0 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    srv.0.kill().unwrap();
+    let started = Instant::now();
+    let o = client.wait_with_output().unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(!o.status.success() && !err.contains("panicked"), "{out}\n{err}");
+    assert!(err.contains("stopped after") && err.contains("robot server"), "{err}");
+    assert!(started.elapsed() < Duration::from_secs(60), "{:?}", started.elapsed());
+    // The finished trials are printed, written and recorded.
+    assert!(out.contains("overall"), "{out}");
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(!written["trials"].as_array().unwrap().is_empty());
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan")).args(["analyze", mcap.to_str().unwrap()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the_client() {
     let endpoint = free_endpoint();
     let mut srv = server(&endpoint);

@@ -161,12 +161,20 @@ impl RemoteRobot {
             .wait()
             .map_err(|e| Error::Link(format!("cannot send to the robot server at {}: {e}", self.config.endpoint)))?;
         let no_answer = || {
-            Error::Link(format!(
-                "no answer from the robot server at {} after {:.1} s (the timeout is {:.1} s): is it running?",
-                self.config.endpoint,
-                started.elapsed().as_secs_f64(),
-                self.config.timeout.as_secs_f64()
-            ))
+            let waited_s = started.elapsed().as_secs_f64();
+            if waited_s < self.config.timeout.as_secs_f64() / 2.0 {
+                // zenoh gave up at once: nothing serves the key any more.
+                Error::Link(format!(
+                    "the robot server at {} is gone (no route to it after {waited_s:.2} s): is it running?",
+                    self.config.endpoint
+                ))
+            } else {
+                Error::Link(format!(
+                    "no answer from the robot server at {} after {waited_s:.1} s (the timeout is {:.1} s): is it running?",
+                    self.config.endpoint,
+                    self.config.timeout.as_secs_f64()
+                ))
+            }
         };
         let reply = replies.recv().map_err(|_| no_answer())?;
         let sample = reply.result().map_err(|e| {

@@ -684,6 +684,9 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         write_json(p, &value)?;
         println!("wrote {}", p.display());
     }
+    if let Some(why) = &summary.stopped_by {
+        bail!("stopped after {} of {} episodes: {why}", summary.episodes, summary.episodes_requested);
+    }
     Ok(if summary.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 

@@ -221,8 +221,10 @@ fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the
     drop(watcher);
 
     // Now the other way round: the server dies under a running evaluation.
+    let json = std::env::temp_dir().join(format!("capstan-bridge-eval-killed-{}.json", std::process::id()));
     let client = Command::new(env!("CARGO_BIN_EXE_capstan"))
         .args(["eval", "pick", "--episodes", "500", "--robot", &robot, "--robot-timeout-s", "2"])
+        .args(["--json", json.to_str().unwrap()])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -234,7 +236,12 @@ fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the
     let out = client.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{err}");
-    assert!(err.contains("robot") && !err.contains("panicked"), "{err}");
+    assert!(err.contains("robot") && err.contains("stopped after") && !err.contains("panicked"), "{err}");
     assert!(started.elapsed() < Duration::from_secs(60), "the client took {:?} to give up", started.elapsed());
+    // The episodes before the server died are summarised and written, with what stopped the rest.
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(written["stopped_by"].as_str().unwrap_or("").contains("robot server"), "{}", written["stopped_by"]);
+    assert_eq!(written["episodes"], written["episodes_detail"].as_array().unwrap().len());
+    let _ = std::fs::remove_file(&json);
     eprintln!("server killed: client gave up after {:?}: {}", started.elapsed(), err.lines().last().unwrap_or(""));
 }

@@ -674,6 +674,10 @@ pub struct EvalSummary {
     pub wall_s: f64,
     /// Whether the run was interrupted before all episodes finished.
     pub interrupted: bool,
+    /// The error that stopped the run early, if one did (its robot server went away): the
+    /// episodes before it are all here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stopped_by: Option<String>,
 }
 
 /// Summarises finished episodes.
@@ -744,6 +748,7 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         jobs: config.jobs,
         wall_s,
         interrupted,
+        stopped_by: None,
     }
 }
 
@@ -840,12 +845,14 @@ pub fn run_eval_recorded(
     let start = Instant::now();
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
+    // A robot link gone ends the run for every worker: no episode after it could run.
+    let link_lost = std::sync::atomic::AtomicBool::new(false);
     let slots: Mutex<Vec<Option<Result<EpisodeResult>>>> = Mutex::new((0..config.episodes).map(|_| None).collect());
     std::thread::scope(|s| {
         for _ in 0..config.jobs.min(config.episodes) {
             s.spawn(|| {
                 loop {
-                    if cancel.is_cancelled() {
+                    if cancel.is_cancelled() || link_lost.load(Ordering::SeqCst) {
                         break;
                     }
                     let i = next.fetch_add(1, Ordering::SeqCst);
@@ -899,6 +906,9 @@ pub fn run_eval_recorded(
                     if cancel.is_cancelled() {
                         break;
                     }
+                    if matches!(r, Err(AgentError::Robot(capstan_robots::Error::Link(_)))) {
+                        link_lost.store(true, Ordering::SeqCst);
+                    }
                     on_done(finished.fetch_add(1, Ordering::SeqCst) + 1, r.as_ref().ok());
                     slots.lock().expect("no worker panics while holding the lock")[i] = Some(r);
                 }
@@ -907,10 +917,19 @@ pub fn run_eval_recorded(
     });
     let slots = slots.into_inner().expect("workers finished");
     let mut results = Vec::with_capacity(config.episodes);
+    let mut stopped_by = None;
     for slot in slots.into_iter().flatten() {
-        results.push(slot?);
+        match slot {
+            Ok(r) => results.push(r),
+            // The episodes that finished are kept; the summary says what stopped the rest.
+            Err(e @ AgentError::Robot(capstan_robots::Error::Link(_))) => {
+                stopped_by.get_or_insert_with(|| e.to_string());
+            }
+            Err(e) => return Err(e),
+        }
     }
     let interrupted = results.len() < config.episodes;
-    let summary = summarise(config, &results, start.elapsed(), interrupted);
+    let mut summary = summarise(config, &results, start.elapsed(), interrupted);
+    summary.stopped_by = stopped_by;
     Ok((results, summary))
 }

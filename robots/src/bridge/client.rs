@@ -164,19 +164,19 @@ impl RemoteRobot {
             let waited_s = started.elapsed().as_secs_f64();
             if waited_s < self.config.timeout.as_secs_f64() / 2.0 {
                 // zenoh gave up at once: nothing serves the key any more.
-                Error::Link(format!(
+                format!(
                     "the robot server at {} is gone (no route to it after {waited_s:.2} s): is it running?",
                     self.config.endpoint
-                ))
+                )
             } else {
-                Error::Link(format!(
+                format!(
                     "no answer from the robot server at {} after {waited_s:.1} s (the timeout is {:.1} s): is it running?",
                     self.config.endpoint,
                     self.config.timeout.as_secs_f64()
-                ))
+                )
             }
         };
-        let reply = replies.recv().map_err(|_| no_answer())?;
+        let reply = replies.recv().map_err(|_| Error::Link(no_answer()))?;
         let sample = reply.result().map_err(|e| {
             // zenoh answers for a server that is gone with an error reply ("Timeout").
             let why = String::from_utf8_lossy(&e.payload().to_bytes()).into_owned();

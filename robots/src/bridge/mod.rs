@@ -7,7 +7,8 @@
 //! - `server` (feature `zenoh`): [`serve`] answers requests for a [`BridgeBackend`], with a
 //!   watchdog that holds the robot when its client goes away or stops commanding mid-motion,
 //!   and a latching e-stop.
-//! - `client` (feature `zenoh`): [`RemoteRobot`], a [`crate::Robot`] on the other side.
+//! - `client` (feature `zenoh`): [`RemoteRobot`], a [`crate::Robot`] on the other side, and a
+//!   [`crate::MobileManipulator`] where the server serves one (start pose and base, for missions).
 
 pub mod protocol;
 

@@ -106,14 +106,17 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
     };
     let show_calls = args.trials == 1;
     let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, show_calls)?;
-    let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
-    println!();
-    println!(
-        "{done}/{} trial(s) did every step ({}), verifier: {}",
-        reports.len(),
-        args.request,
-        args.trial.verifier.label()
-    );
+    // Nothing ran: the error alone says why.
+    if !reports.is_empty() || failure.is_none() {
+        let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
+        println!();
+        println!(
+            "{done}/{} trial(s) did every step ({}), verifier: {}",
+            reports.len(),
+            args.request,
+            args.trial.verifier.label()
+        );
+    }
     finish(&reports, args.trials, recorded, failure)
 }
 
@@ -122,7 +125,9 @@ pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
     let mission = MissionFile::load(&args.mission)?;
     println!("mission {}: {}", mission.name, mission.description);
     let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, false)?;
-    print_stage_table(&mission, &reports, &args.trial);
+    if !reports.is_empty() || failure.is_none() {
+        print_stage_table(&mission, &reports, &args.trial);
+    }
     finish(&reports, args.trials, recorded, failure)
 }
 

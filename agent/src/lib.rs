@@ -41,8 +41,9 @@ pub enum AgentError {
     /// A recording could not be written or read.
     #[error("recording: {0}")]
     Recording(String),
-    /// An evaluation configuration is invalid.
-    #[error("invalid evaluation configuration: {0}")]
+    /// A configuration is invalid (an evaluation's, a mission's, a planner's), or a robot
+    /// server sent something this client cannot read.
+    #[error("invalid configuration: {0}")]
     InvalidConfig(String),
 }
 

@@ -43,17 +43,27 @@ fn eval(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_capstan")).arg("eval").args(args).output().unwrap()
 }
 
+/// A JSON file a command wrote.
+fn read_json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A fresh scratch directory for one test.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("capstan-bridge-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 fn episodes(path: &std::path::Path) -> Vec<serde_json::Value> {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v["episodes_detail"].as_array().unwrap().clone()
+    read_json(path)["episodes_detail"].as_array().unwrap().clone()
 }
 
 #[test]
 fn eval_over_the_bridge_gives_the_same_episodes_as_in_process() {
     let endpoint = free_endpoint();
     let _server = server(&endpoint);
-    let dir = std::env::temp_dir().join(format!("capstan-bridge-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("eval");
     for (task, n) in [("pick", "12"), ("open", "4")] {
         let (remote, local) = (dir.join(format!("{task}-remote.json")), dir.join(format!("{task}-local.json")));
         let robot = format!("zenoh:{endpoint}");
@@ -106,7 +116,7 @@ fn trials(path: &std::path::Path) -> serde_json::Value {
             _ => {}
         }
     }
-    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut v = read_json(path);
     strip(&mut v);
     v["trials"].take()
 }
@@ -115,8 +125,7 @@ fn trials(path: &std::path::Path) -> serde_json::Value {
 fn run_and_mission_over_the_bridge_give_the_same_trials_as_in_process() {
     let endpoint = free_endpoint();
     let _server = server(&endpoint);
-    let dir = std::env::temp_dir().join(format!("capstan-bridge-mission-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("mission");
     let robot = format!("zenoh:{endpoint}");
     let commands: [&[&str]; 2] = [
         &["mission", "coffee", "--trials", "2", "--seed", "1"],
@@ -148,8 +157,7 @@ fn run_and_mission_over_the_bridge_give_the_same_trials_as_in_process() {
 fn a_mission_whose_server_dies_keeps_its_finished_trials_and_says_why_it_stopped() {
     let endpoint = free_endpoint();
     let mut srv = server(&endpoint);
-    let dir = std::env::temp_dir().join(format!("capstan-bridge-killed-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("killed");
     let (json, mcap) = (dir.join("killed.json"), dir.join("killed.mcap"));
     let robot = format!("zenoh:{endpoint}");
     let client = Command::new(env!("CARGO_BIN_EXE_capstan"))
@@ -174,7 +182,7 @@ fn a_mission_whose_server_dies_keeps_its_finished_trials_and_says_why_it_stopped
     assert!(started.elapsed() < Duration::from_secs(60), "{:?}", started.elapsed());
     // The finished trials are printed, written and recorded.
     assert!(out.contains("overall"), "{out}");
-    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let written = read_json(&json);
     assert!(!written["trials"].as_array().unwrap().is_empty());
     let o = Command::new(env!("CARGO_BIN_EXE_capstan")).args(["analyze", mcap.to_str().unwrap()]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -221,7 +229,8 @@ fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the
     drop(watcher);
 
     // Now the other way round: the server dies under a running evaluation.
-    let json = std::env::temp_dir().join(format!("capstan-bridge-eval-killed-{}.json", std::process::id()));
+    let dir = scratch("eval-killed");
+    let json = dir.join("eval.json");
     let client = Command::new(env!("CARGO_BIN_EXE_capstan"))
         .args(["eval", "pick", "--episodes", "500", "--robot", &robot, "--robot-timeout-s", "2"])
         .args(["--json", json.to_str().unwrap()])
@@ -239,9 +248,9 @@ fn killing_the_client_mid_skill_holds_the_robot_and_killing_the_server_fails_the
     assert!(err.contains("robot") && err.contains("stopped after") && !err.contains("panicked"), "{err}");
     assert!(started.elapsed() < Duration::from_secs(60), "the client took {:?} to give up", started.elapsed());
     // The episodes before the server died are summarised and written, with what stopped the rest.
-    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let written = read_json(&json);
     assert!(written["stopped_by"].as_str().unwrap_or("").contains("robot server"), "{}", written["stopped_by"]);
     assert_eq!(written["episodes"], written["episodes_detail"].as_array().unwrap().len());
-    let _ = std::fs::remove_file(&json);
+    let _ = std::fs::remove_dir_all(&dir);
     eprintln!("server killed: client gave up after {:?}: {}", started.elapsed(), err.lines().last().unwrap_or(""));
 }

@@ -397,6 +397,13 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
     }
 }
 
+/// A robot server's answer read as `T`; `what` names it in the error.
+#[cfg(feature = "zenoh")]
+pub(crate) fn from_server<T: serde::de::DeserializeOwned>(what: &str, v: Value) -> Result<T> {
+    serde_json::from_value(v.clone())
+        .map_err(|e| AgentError::InvalidConfig(format!("the robot server sent unreadable {what} ({e}): {v}")))
+}
+
 /// The simulator behind a robot server.
 #[cfg(feature = "zenoh")]
 #[derive(Debug)]
@@ -408,10 +415,7 @@ pub struct RemoteWorld {
 impl RemoteWorld {
     /// Resets the server's simulator to `spec` over `robot`'s connection.
     pub fn start(mut robot: capstan_robots::bridge::RemoteRobot, spec: &EpisodeSpec) -> Result<(EpisodeScene, Self)> {
-        let scene = robot.extension("reset", json!(spec))?;
-        let scene = serde_json::from_value(scene.clone()).map_err(|e| {
-            AgentError::InvalidConfig(format!("the robot server sent an unreadable scene ({e}): {scene}"))
-        })?;
+        let scene = from_server("scene", robot.extension("reset", json!(spec))?)?;
         Ok((scene, Self { robot }))
     }
 
@@ -447,9 +451,7 @@ impl EpisodeWorld for RemoteWorld {
     }
 
     fn timing(&mut self) -> Result<WorldTiming> {
-        let v = self.robot.extension("timing", Value::Null)?;
-        serde_json::from_value(v.clone())
-            .map_err(|e| AgentError::InvalidConfig(format!("the robot server sent unreadable timing ({e}): {v}")))
+        from_server("timing", self.robot.extension("timing", Value::Null)?)
     }
 }
 

@@ -906,7 +906,7 @@ pub fn run_eval_recorded(
                     if cancel.is_cancelled() {
                         break;
                     }
-                    if matches!(r, Err(AgentError::Robot(capstan_robots::Error::Link(_)))) {
+                    if r.as_ref().is_err_and(AgentError::is_link_lost) {
                         link_lost.store(true, Ordering::SeqCst);
                     }
                     on_done(finished.fetch_add(1, Ordering::SeqCst) + 1, r.as_ref().ok());
@@ -922,7 +922,7 @@ pub fn run_eval_recorded(
         match slot {
             Ok(r) => results.push(r),
             // The episodes that finished are kept; the summary says what stopped the rest.
-            Err(e @ AgentError::Robot(capstan_robots::Error::Link(_))) => {
+            Err(e) if e.is_link_lost() => {
                 stopped_by.get_or_insert_with(|| e.to_string());
             }
             Err(e) => return Err(e),

@@ -47,5 +47,12 @@ pub enum AgentError {
     InvalidConfig(String),
 }
 
+impl AgentError {
+    /// Whether the link to a robot server is gone: no episode or trial after it can run.
+    pub fn is_link_lost(&self) -> bool {
+        matches!(self, AgentError::Robot(capstan_robots::Error::Link(_)))
+    }
+}
+
 /// Result alias for this crate.
 pub type Result<T, E = AgentError> = std::result::Result<T, E>;

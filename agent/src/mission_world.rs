@@ -159,30 +159,14 @@ pub struct RemoteMission {
 }
 
 #[cfg(feature = "zenoh")]
+use crate::episode_world::from_server;
+
+#[cfg(feature = "zenoh")]
 impl RemoteMission {
     /// Has the server build `scene` (from its file and seed) and checks that it built the same.
     pub fn start(host: std::sync::Arc<crate::eval::RemoteHost>, scene: &MissionScene) -> Result<Self> {
-        let mut robot = host.take()?;
-        let spec = MissionSpec { scene: scene.file.clone(), seed: scene.seed };
-        let answer = robot.extension("mission_reset", serde_json::json!(spec));
-        let answer = match answer {
-            Ok(a) => a,
-            Err(e) => {
-                host.put(robot);
-                return Err(e.into());
-            }
-        };
-        let digest: SceneDigest = serde_json::from_value(answer.clone()).map_err(|e| {
-            crate::AgentError::InvalidConfig(format!("the robot server sent an unreadable scene ({e}): {answer}"))
-        })?;
-        let mine = SceneDigest::of(scene);
-        if digest != mine {
-            host.put(robot);
-            return Err(crate::AgentError::InvalidConfig(format!(
-                "the robot server built another scene ({digest:?}) than this client ({mine:?}): \
-                 are both the same capstan version?"
-            )));
-        }
+        let robot = host.take()?;
+        // Built first, so that every way out hands the connection back (on drop).
         let mut world = Self {
             robot: Some(robot),
             host,
@@ -193,6 +177,15 @@ impl RemoteMission {
                 time_s: 0.0,
             },
         };
+        let spec = MissionSpec { scene: scene.file.clone(), seed: scene.seed };
+        let digest: SceneDigest = from_server("scene", world.ask("mission_reset", serde_json::json!(spec))?)?;
+        let mine = SceneDigest::of(scene);
+        if digest != mine {
+            return Err(crate::AgentError::InvalidConfig(format!(
+                "the robot server built another scene ({digest:?}) than this client ({mine:?}): \
+                 are both the same capstan version?"
+            )));
+        }
         world.last = world.ask_proprioception()?;
         Ok(world)
     }
@@ -247,17 +240,11 @@ impl MissionWorld for RemoteMission {
     }
 
     fn obstacles(&mut self, base_height_m: f64) -> Result<Vec<Obstacle2d>> {
-        let v = self.ask("obstacles", serde_json::json!({"base_height_m": base_height_m}))?;
-        serde_json::from_value(v.clone()).map_err(|e| {
-            crate::AgentError::InvalidConfig(format!("the robot server sent unreadable obstacles ({e}): {v}"))
-        })
+        from_server("obstacles", self.ask("obstacles", serde_json::json!({"base_height_m": base_height_m}))?)
     }
 
     fn truth(&mut self) -> Result<MissionTruth> {
-        let v = self.ask("mission_truth", serde_json::Value::Null)?;
-        serde_json::from_value(v.clone()).map_err(|e| {
-            crate::AgentError::InvalidConfig(format!("the robot server sent unreadable ground truth ({e}): {v}"))
-        })
+        from_server("ground truth", self.ask("mission_truth", serde_json::Value::Null)?)
     }
 
     fn rest(&mut self) {

@@ -41,13 +41,18 @@ struct Served {
 }
 
 fn start(watchdog: Duration) -> Served {
-    let endpoint = free_endpoint();
+    let config = ServerConfig { watchdog, ..ServerConfig::new(&free_endpoint()) };
+    serve_dummy(config, Isometry3::translation(0.0, 0.0, 1.0))
+}
+
+/// A dummy robot with its camera at `world_from_camera`, served with `config` on a thread.
+fn serve_dummy(config: ServerConfig, world_from_camera: Isometry3<f64>) -> Served {
+    let endpoint = config.listen[0].clone();
     let shutdown = Arc::new(AtomicBool::new(false));
-    let config = ServerConfig { watchdog, ..ServerConfig::new(&endpoint) };
     let flag = shutdown.clone();
     let (ready_tx, ready) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
-        let mut backend = Dummy(DummyRobot::new(Isometry3::translation(0.0, 0.0, 1.0)));
+        let mut backend = Dummy(DummyRobot::new(world_from_camera));
         let mut events = Vec::new();
         let stats = serve(&mut backend, &config, &flag, &mut |e| {
             if e.starts_with("serving") {
@@ -68,7 +73,12 @@ fn stop(s: Served) -> (Dummy, ServerStats, Vec<String>) {
 }
 
 fn client(endpoint: &str) -> RemoteRobot {
-    RemoteRobot::connect(ClientConfig { timeout: Duration::from_secs(2), ..ClientConfig::new(endpoint) }).unwrap()
+    connect_with(endpoint, None).unwrap()
+}
+
+/// A client of `endpoint` on top of the zenoh configuration file `zenoh_config`, if given.
+fn connect_with(endpoint: &str, zenoh_config: Option<std::path::PathBuf>) -> capstan_robots::Result<RemoteRobot> {
+    RemoteRobot::connect(ClientConfig { timeout: Duration::from_secs(2), zenoh_config, ..ClientConfig::new(endpoint) })
 }
 
 fn step() -> EndEffectorCommand {
@@ -214,33 +224,17 @@ fn authentication_comes_from_the_zenoh_configuration() {
     std::fs::write(&bad, "{transport: {auth: {usrpwd: {user: \"operator\", password: \"guess\"}}}}").unwrap();
 
     let endpoint = free_endpoint();
-    let shutdown = Arc::new(AtomicBool::new(false));
-    let config = ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) };
-    let (flag, (ready_tx, ready)) = (shutdown.clone(), std::sync::mpsc::channel());
-    let thread = std::thread::spawn(move || {
-        let mut backend = Dummy(DummyRobot::new(Isometry3::identity()));
-        serve(&mut backend, &config, &flag, &mut |e| {
-            if e.starts_with("serving") {
-                let _ = ready_tx.send(());
-            }
-        })
-        .unwrap()
-    });
-    ready.recv_timeout(Duration::from_secs(20)).unwrap();
-    let connect = |file: Option<std::path::PathBuf>| {
-        RemoteRobot::connect(ClientConfig {
-            timeout: Duration::from_secs(2),
-            zenoh_config: file,
-            ..ClientConfig::new(&endpoint)
-        })
-    };
+    let served = serve_dummy(
+        ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) },
+        Isometry3::identity(),
+    );
+    let connect = |file| connect_with(&endpoint, file);
     assert!(connect(None).is_err(), "no credentials");
     assert!(connect(Some(bad)).is_err(), "a wrong password");
     let mut robot = connect(Some(good)).unwrap();
     robot.observe().unwrap();
     drop(robot);
-    shutdown.store(true, Ordering::SeqCst);
-    thread.join().unwrap();
+    stop(served);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -307,34 +301,17 @@ fn tls_comes_from_the_zenoh_configuration() {
     .unwrap();
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let endpoint = format!("tls/localhost:{port}");
-    let shutdown = Arc::new(AtomicBool::new(false));
-    let config = ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) };
-    let (flag, (ready_tx, ready)) = (shutdown.clone(), std::sync::mpsc::channel());
-    let thread = std::thread::spawn(move || {
-        let mut backend = Dummy(DummyRobot::new(Isometry3::identity()));
-        serve(&mut backend, &config, &flag, &mut |e| {
-            if e.starts_with("serving") {
-                let _ = ready_tx.send(());
-            }
-        })
-        .unwrap()
-    });
-    ready.recv_timeout(Duration::from_secs(20)).unwrap();
-    let connect = |file: Option<std::path::PathBuf>, endpoint: &str| {
-        RemoteRobot::connect(ClientConfig {
-            timeout: Duration::from_secs(2),
-            zenoh_config: file,
-            ..ClientConfig::new(endpoint)
-        })
-    };
+    let served = serve_dummy(
+        ServerConfig { zenoh_config: Some(server_config), ..ServerConfig::new(&endpoint) },
+        Isometry3::identity(),
+    );
     // Without the CA the server's certificate is not trusted; plain TCP finds no one there.
-    assert!(connect(None, &endpoint).is_err(), "a client that does not trust the CA");
-    assert!(connect(Some(client_config.clone()), &format!("tcp/127.0.0.1:{port}")).is_err(), "plain TCP");
-    let mut robot = connect(Some(client_config), &endpoint).unwrap();
+    assert!(connect_with(&endpoint, None).is_err(), "a client that does not trust the CA");
+    assert!(connect_with(&format!("tcp/127.0.0.1:{port}"), Some(client_config.clone())).is_err(), "plain TCP");
+    let mut robot = connect_with(&endpoint, Some(client_config)).unwrap();
     robot.command_end_effector(&step()).unwrap();
     assert!((robot.observe().unwrap().world_from_camera.translation.z - 0.02).abs() < 1e-12);
     drop(robot);
-    shutdown.store(true, Ordering::SeqCst);
-    thread.join().unwrap();
+    stop(served);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -260,7 +260,7 @@ impl Request {
 
     /// Whether it moves the robot from where it is held (refused while held; homing lifts a hold).
     pub fn moves_on(&self) -> bool {
-        matches!(self, Request::Command { .. } | Request::Gripper { .. } | Request::Base { .. })
+        self.moves() && !matches!(self, Request::Home)
     }
 }
 

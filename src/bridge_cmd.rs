@@ -8,9 +8,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::episode_world::{ArmChoice, SimBackend};
-use capstan_agent::eval::{EvalRobot, RemoteHost};
-use capstan_agent::mission_world::MissionRobot;
+use capstan_harness::episode_world::{ArmChoice, SimBackend};
+use capstan_harness::eval::{EvalRobot, RemoteHost};
+use capstan_harness::mission_world::MissionRobot;
 use capstan_robots::bridge::protocol::ImageEncoding;
 use capstan_robots::bridge::{BridgeBackend, ClientConfig, RemoteRobot, ServerConfig, serve};
 use capstan_robots::{EndEffector, EndEffectorCommand, Gripper, Home, Observation, Observe, Robot, Stop};
@@ -254,7 +254,7 @@ pub(crate) fn bench(args: &BridgeBenchArgs) -> Result<ExitCode> {
         bail!("--stream-s and --stream-hz must be positive");
     }
     let (_, mut sim) = capstan_sim::pick_task(0, &capstan_sim::PickSceneConfig::default(), Default::default())?;
-    let frame = sim.observe()?.without_privileged();
+    let frame = sim.observe()?;
     let (w, h) = (frame.rgb.width(), frame.rgb.height());
     let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");

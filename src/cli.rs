@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_agent::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
+use capstan_harness::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
 use capstan_sim::PickSceneConfig;
 use capstan_sim::articulated::ArticulatedSceneConfig;
 use capstan_sim::furniture::PartFilter;
@@ -567,8 +567,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
 }
 
 fn plan(args: &PlanArgs) -> Result<ExitCode> {
-    use capstan_agent::eval::episode_seed;
     use capstan_agent::planner::{SceneVocabulary, plan};
+    use capstan_harness::eval::episode_seed;
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
@@ -592,8 +592,10 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
             }
         }
         other => {
-            let file = capstan_agent::mission::load_scene(other, None)?;
-            capstan_agent::mission::vocabulary(&capstan_sim::mission::generate_mission_scene(&file, args.seed)?)
+            let file = capstan_harness::mission::load_scene(other, None)?;
+            capstan_harness::mission::vocabulary(
+                &capstan_sim::mission::generate_mission_scene(&file, args.seed)?.robot_map(),
+            )
         }
     };
     match plan(&args.request, &vocab) {
@@ -655,7 +657,7 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         )),
         None => None,
     };
-    let on_done = |done: usize, episode: Option<&capstan_agent::eval::EpisodeResult>| {
+    let on_done = |done: usize, episode: Option<&capstan_harness::eval::EpisodeResult>| {
         bar.set_position(done as u64);
         if let (Some(stream), Some(e)) = (&stream, episode)
             && let (Ok(mut f), Ok(line)) = (stream.lock(), serde_json::to_string(e))
@@ -671,7 +673,7 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         &args.live,
     )?
     .map(std::sync::Mutex::new);
-    let (results, summary) = capstan_agent::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
+    let (results, summary) = capstan_harness::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
     bar.finish_and_clear();
     print_summary(&summary);
     if let Some(r) = recorder {

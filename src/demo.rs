@@ -4,7 +4,7 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use capstan_agent::eval::{EvalConfig, run_episode};
+use capstan_harness::eval::{EvalConfig, run_episode};
 use capstan_skills::CancelToken;
 
 use crate::images::{write_depth, write_rgb_with_anchor, write_segmentation};
@@ -17,7 +17,7 @@ pub fn demo(config: &EvalConfig, episode: usize, out: &Path) -> Result<ExitCode>
     let mut write_error: Option<anyhow::Error> = None;
     let mut frames = 0usize;
     let cancel = CancelToken::new();
-    let result = run_episode(episode, config, &cancel, &mut |ev| {
+    let result = run_episode(episode, config, &cancel, &mut |ev, truth| {
         if write_error.is_some() {
             return;
         }
@@ -26,8 +26,9 @@ pub fn demo(config: &EvalConfig, episode: usize, out: &Path) -> Result<ExitCode>
             let obs = ev.observation;
             write_rgb_with_anchor(&out.join(format!("rgb_{n:03}.png")), &obs.rgb, ev.anchor_pixel, ev.anchor_frozen)?;
             write_depth(&out.join(format!("depth_{n:03}.png")), &out.join(format!("depth_mm_{n:03}.png")), &obs.depth)?;
-            if let Some(p) = obs.privileged() {
-                write_segmentation(&out.join(format!("seg_{n:03}.png")), &p.segmentation)?;
+            // The segmentation is the simulator's truth of the frame, drawn for people.
+            if let Ok(frame) = truth.frame_of(obs) {
+                write_segmentation(&out.join(format!("seg_{n:03}.png")), &frame.segmentation)?;
             }
             Ok(())
         })();

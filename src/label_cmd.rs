@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use capstan_agent::analysis::collect_inputs;
-use capstan_agent::labelling::{DatasetWriter, LabelConfig, LabelReport};
+use capstan_harness::labelling::{DatasetWriter, LabelConfig, LabelReport};
 use clap::Args;
 
 use crate::cli::write_json;

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use capstan_agent::executor::{ExecutorConfig, ReasonCode, ToolResult};
-use capstan_agent::mission::{MissionFile, TrialReport, run_trial_with};
+use capstan_agent::executor::{ReasonCode, ToolResult};
+use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial_with};
 use clap::Args;
 
 use crate::model_args::{ModelLimits, PlannerArgs, PointerArgs, VerifierArgs};
@@ -82,9 +82,9 @@ pub(crate) struct MissionArgs {
 
 impl TrialArgs {
     /// The executor's settings, every model in them checked (keys, options).
-    fn config(&self) -> Result<ExecutorConfig> {
-        let mut config = ExecutorConfig::default();
-        config.retry.max_attempts = self.attempts;
+    fn config(&self) -> Result<TrialConfig> {
+        let mut config = TrialConfig::default();
+        config.executor.retry.max_attempts = self.attempts;
         config.verifier = self.verifier.kind(&self.limits)?;
         config.pointer = self.pointer.kind(&self.limits)?;
         config.robot = self.robot.mission_robot()?;
@@ -261,7 +261,7 @@ fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &Tria
     let width = mission.stages.iter().map(|s| s.name.len()).max().unwrap_or(5).max(7);
     println!("{:width$}  {:>7}  {:>13}", "stage", "reached", "mean attempts");
     for (i, stage) in mission.stages.iter().enumerate() {
-        let reached: Vec<&capstan_agent::mission::StageOutcome> =
+        let reached: Vec<&capstan_harness::mission::StageOutcome> =
             reports.iter().map(|r| &r.stages[i]).filter(|s| s.reached).collect();
         let attempts: Vec<usize> = reached.iter().filter_map(|s| s.attempts).collect();
         let mean = if attempts.is_empty() {

@@ -7,12 +7,13 @@
 
 use anyhow::{Result, bail};
 use capstan_agent::episode::Planner;
-use capstan_agent::eval::{ModelChoice, PointerKind, VerifierKind};
 use capstan_agent::llm_planner::LlmPlanner;
-use capstan_agent::mission::PlannerFactory;
 use capstan_agent::planner::SceneVocabulary;
+use capstan_harness::eval::{ModelChoice, PointerKind, VerifierKind};
+use capstan_harness::mission::PlannerFactory;
+use capstan_harness::oracles::PointingNoise;
 use capstan_vlm::provider::{Budget, RetryPolicy};
-use capstan_vlm::{Endpoint, PointFormat, PointingNoise, Protocol};
+use capstan_vlm::{Endpoint, PointFormat, Protocol};
 use clap::{Args, ValueEnum};
 
 use crate::cli::parse_probability;

@@ -3,7 +3,7 @@
 //! reported as such.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use capstan_agent::eval::{EvalConfig, PolicyKind, run_episode, run_eval};
+use capstan_harness::eval::{EvalConfig, PolicyKind, run_episode, run_eval};
 use capstan_sim::furniture::{HingeSide, PartFilter};
 use capstan_skills::{CancelToken, CapTask};
 
@@ -63,7 +63,7 @@ fn an_already_done_task_is_reported_as_such_not_as_a_failure() {
 #[test]
 fn open_episodes_are_deterministic() {
     let cfg = config(CapTask::Open, PolicyKind::Geometric, 3, 2);
-    let a = run_episode(2, &cfg, &CancelToken::new(), &mut |_| {}).unwrap();
-    let b = run_episode(2, &cfg, &CancelToken::new(), &mut |_| {}).unwrap();
+    let a = run_episode(2, &cfg, &CancelToken::new(), &mut |_, _| {}).unwrap();
+    let b = run_episode(2, &cfg, &CancelToken::new(), &mut |_, _| {}).unwrap();
     assert_eq!((a.final_fraction, a.steps, a.outcome), (b.final_fraction, b.steps, b.outcome));
 }

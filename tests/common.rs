@@ -1,7 +1,7 @@
 //! Shared helpers for the workspace tests.
 #![allow(dead_code)]
 
-use capstan_agent::eval::{EvalConfig, PolicyKind};
+use capstan_harness::eval::{EvalConfig, PolicyKind};
 use capstan_skills::CapTask;
 
 /// A Pick evaluation config for tests.

@@ -2,17 +2,17 @@
 //! into it, by physics.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use capstan_harness::oracles::{OraclePointer, PickExpert};
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::{EndEffector, EndEffectorCommand, Observe};
-use capstan_robots::{Home, StartPose};
+use capstan_robots::{Home, StartPose, look_at};
 use capstan_sim::mission::{SceneFile, generate_mission_scene};
-use capstan_sim::scene::look_at;
 use capstan_sim::{PickSceneConfig, SimParams, pick_task};
 use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, run_move_base};
 use capstan_skills::{
-    CancelToken, CapSkillConfig, DropConfig, PickExpert, container_opening, release_point, run_cap_skill, run_drop,
+    CancelToken, CapSkillConfig, DropConfig, container_opening, release_point, run_cap_skill, run_drop,
 };
-use capstan_vlm::{OraclePointer, Pointer};
+use capstan_vlm::Pointer;
 use nalgebra::{Point3, Vector3};
 
 /// Picks the target with the expert, then drops it over the bin's centre (or where it is).
@@ -22,11 +22,12 @@ fn pick_then_drop(seed: u64, into_bin: bool) -> (bool, bool) {
         PickSceneConfig { distractors_min: 0, distractors_max: 0, with_bin: true, ..PickSceneConfig::default() };
     let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
     let target = scene.target();
+    let truth = robot.truth_handle();
     let first = robot.observe().unwrap();
-    let pixel = OraclePointer::new().point(&first, &target.name).unwrap();
+    let pixel = OraclePointer::new(truth.clone()).point(&first, &target.name).unwrap();
     let cancel = CancelToken::new();
-    run_cap_skill(&mut robot, &mut PickExpert::new(), first, pixel, &CapSkillConfig::pick(), &cancel, &mut |_| {})
-        .unwrap();
+    let mut expert = PickExpert::new(truth);
+    run_cap_skill(&mut robot, &mut expert, first, pixel, &CapSkillConfig::pick(), &cancel, &mut |_| {}).unwrap();
     let held = robot.world().object_states().iter().any(|s| s.id == target.id && s.lift_m > 0.03);
     let bin = scene.bin.as_ref().unwrap();
     // The place is given here from the scene; finding the opening from a pointed pixel is the
@@ -65,12 +66,13 @@ fn the_opening_of_a_pointed_bin_is_found_from_depth() {
     for seed in 0..4 {
         let scene = generate_mission_scene(&SceneFile::builtin("clear_table").unwrap(), seed).unwrap();
         let mut robot = scene.build_stretch(SimParams::default()).unwrap();
+        let truth = robot.truth_handle();
         let place = scene.place("bin").unwrap().clone();
         let obstacles = robot.world().obstacle_footprints(0.25);
         let config = MoveBaseConfig::default();
         let report = run_move_base(
             &mut robot,
-            &place.world_from_station,
+            &place.world_from_station(),
             &BaseFootprint::stretch3(),
             &obstacles,
             &config,
@@ -78,11 +80,11 @@ fn the_opening_of_a_pointed_bin_is_found_from_depth() {
         )
         .unwrap();
         assert_eq!(report.outcome, MoveBaseOutcome::Reached, "seed {seed}");
-        let eye = place.look_at_world + place.towards_robot * 0.3 + Vector3::z() * 0.35;
-        robot.set_start_pose(&look_at(&eye, &place.look_at_world)).unwrap();
+        let eye = place.look_at_world() + place.towards_robot() * 0.3 + Vector3::z() * 0.35;
+        robot.set_start_pose(&look_at(&eye, &place.look_at_world())).unwrap();
         robot.home().unwrap();
         let obs = robot.observe().unwrap();
-        let pixel = OraclePointer::new().point(&obs, "bin").unwrap();
+        let pixel = OraclePointer::new(truth).point(&obs, "bin").unwrap();
         let bin = scene.bin.as_ref().unwrap();
         let opening = container_opening(&obs, pixel, 0.25).unwrap();
         let pointed = release_point(&obs, pixel, 0.1).unwrap();

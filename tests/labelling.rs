@@ -6,9 +6,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use capstan_agent::eval::{EvalConfig, PolicyKind, run_eval_recorded};
-use capstan_agent::labelling::{DatasetWriter, LabelConfig};
 use capstan_agent::recording::Recorder;
+use capstan_harness::eval::{EvalConfig, PolicyKind, run_eval_recorded};
+use capstan_harness::labelling::{DatasetWriter, LabelConfig};
 use capstan_skills::{CancelToken, CapTask};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde_json::Value;

@@ -6,9 +6,10 @@
 use std::sync::{Arc, Mutex};
 
 use capstan_agent::episode::{EpisodeEnd, EpisodeLog, run_episode};
-use capstan_agent::executor::{Executor, ExecutorConfig, ReasonCode};
+use capstan_agent::executor::ReasonCode;
 use capstan_agent::llm_planner::LlmPlanner;
-use capstan_agent::mission::vocabulary;
+use capstan_harness::mission::{TrialConfig, scene_executor, vocabulary};
+use capstan_harness::scoring::TruthLog;
 use capstan_sim::mission::{SceneFile, generate_mission_scene};
 use capstan_skills::CancelToken;
 use capstan_vlm::provider::{
@@ -83,12 +84,20 @@ fn reply(tool_calls: Vec<ToolCall>, text: &str) -> ChatResponse {
 
 fn run(turns: Vec<Turn>, request: &str) -> (EpisodeLog, Vec<ChatRequest>) {
     let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-    let vocab = vocabulary(&scene);
+    let vocab = vocabulary(&scene.robot_map());
     let requests = Arc::new(Mutex::new(Vec::new()));
     let model = ScriptedModel { turns, requests: requests.clone(), next_id: 0 };
     let mut planner = LlmPlanner::new(Box::new(model), request, &vocab, RetryPolicy::default(), Budget::default(), 0)
         .with_sleep(Box::new(|_| {}));
-    let mut executor = Executor::new(scene, ExecutorConfig::default(), 0, CancelToken::new()).unwrap();
+    let (mut executor, _) = scene_executor(
+        &scene,
+        scene.robot_map(),
+        &TrialConfig::default(),
+        0,
+        &CancelToken::new(),
+        &TruthLog::default(),
+    )
+    .unwrap();
     let log = run_episode(&mut executor, &mut planner, &mut |_, _| {});
     let requests = requests.lock().unwrap().clone();
     (log, requests)

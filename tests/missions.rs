@@ -3,15 +3,15 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use capstan_agent::episode::EpisodeEnd;
-use capstan_agent::executor::{Executor, ExecutorConfig, ReasonCode};
-use capstan_agent::mission::{MissionFile, TrialReport, run_trial};
+use capstan_agent::executor::ReasonCode;
+use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial, scene_executor};
 use capstan_sim::mission::{SceneFile, generate_mission_scene};
 use capstan_skills::CancelToken;
 use proptest::prelude::*;
 
 fn trial(mission: &str, seed: u64) -> TrialReport {
     let mission = MissionFile::builtin(mission).unwrap();
-    run_trial(&mission, seed, &ExecutorConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap()
+    run_trial(&mission, seed, &TrialConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap()
 }
 
 /// A report without its timings, to compare runs.
@@ -101,7 +101,8 @@ proptest! {
     #[test]
     fn malformed_calls_get_field_level_errors_and_move_nothing((tool, arguments) in malformed_call()) {
         let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-        let mut ex = Executor::new(scene, ExecutorConfig::default(), 0, CancelToken::new()).unwrap();
+        let log = capstan_harness::scoring::TruthLog::default();
+        let (mut ex, _) = scene_executor(&scene, scene.robot_map(), &TrialConfig::default(), 0, &CancelToken::new(), &log).unwrap();
         let r = ex.execute_raw(&tool, &arguments);
         prop_assert!(!r.success, "{r:?}");
         prop_assert!(matches!(r.reason, Some(ReasonCode::InvalidCall | ReasonCode::UnknownTarget)), "{r:?}");
@@ -120,12 +121,13 @@ fn ctrl_c_ends_the_episode_after_the_call_in_progress_and_budgets_end_it_too() {
     // Ctrl-C during the first call: that call finishes, the robot stops, nothing else runs.
     let cancel = CancelToken::new();
     let c = cancel.clone();
-    let r = run_trial(&mission, 0, &ExecutorConfig::default(), &cancel, &mut None, &mut |_| c.cancel()).unwrap();
+    let r = run_trial(&mission, 0, &TrialConfig::default(), &cancel, &mut None, &mut |_| c.cancel()).unwrap();
     assert_eq!(r.episode.end, EpisodeEnd::Cancelled);
     assert_eq!(r.episode.calls.len(), 1);
     assert!(!r.success);
     // A budget of two calls ends the episode after two.
-    let config = ExecutorConfig { max_calls: 2, ..ExecutorConfig::default() };
+    let mut config = TrialConfig::default();
+    config.executor.max_calls = 2;
     let r = run_trial(&mission, 0, &config, &CancelToken::new(), &mut None, &mut |_| {}).unwrap();
     assert_eq!(r.episode.end, EpisodeEnd::CallBudget);
     assert_eq!(r.episode.calls.len(), 2);

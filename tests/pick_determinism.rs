@@ -3,13 +3,13 @@
 
 mod common;
 
-use capstan_agent::eval::{PolicyKind, run_episode, run_eval};
+use capstan_harness::eval::{PolicyKind, run_episode, run_eval};
 use capstan_skills::CancelToken;
 
-fn trace(policy: PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_agent::eval::EpisodeResult) {
+fn trace(policy: PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_harness::eval::EpisodeResult) {
     let cfg = common::config(policy, index + 1, (0, 4), 7);
     let mut steps = Vec::new();
-    let result = run_episode(index, &cfg, &CancelToken::new(), &mut |ev| {
+    let result = run_episode(index, &cfg, &CancelToken::new(), &mut |ev, _| {
         let p = ev.observation.world_from_camera;
         let t = p.translation.vector;
         let q = p.rotation.coords;
@@ -27,7 +27,7 @@ fn same_seed_gives_a_bit_identical_episode() {
         assert!(!a.is_empty());
         assert_eq!(a, b, "{policy:?} episode {index} diverged");
         // Everything but the wall-clock timings must match.
-        let untimed = |r: capstan_agent::eval::EpisodeResult| capstan_agent::eval::EpisodeResult {
+        let untimed = |r: capstan_harness::eval::EpisodeResult| capstan_harness::eval::EpisodeResult {
             physics_s: 0.0,
             render_s: 0.0,
             ..r
@@ -49,7 +49,7 @@ fn results_do_not_depend_on_the_number_of_workers() {
     let (one, s1) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     cfg.jobs = 2;
     let (two, s2) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
-    let strip = |v: &[capstan_agent::eval::EpisodeResult]| {
+    let strip = |v: &[capstan_harness::eval::EpisodeResult]| {
         v.iter().map(|r| (r.index, r.seed, r.outcome, r.max_lift_m.map(f64::to_bits), r.steps)).collect::<Vec<_>>()
     };
     assert_eq!(strip(&one), strip(&two));

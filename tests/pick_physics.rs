@@ -4,11 +4,12 @@
 
 mod common;
 
-use capstan_agent::eval::{PolicyKind, run_eval};
+use capstan_harness::eval::{PolicyKind, run_eval};
+use capstan_harness::oracles::{OraclePointer, PickExpert};
 use capstan_robots::{CapAction, EndEffector, EndEffectorCommand, Observe};
 use capstan_sim::{PickOutcome, PickSceneConfig, SimParams, classify_pick, pick_facts, pick_task};
 use capstan_skills::{CancelToken, CapSkillConfig, ContactPolicy, PolicyInput, SkillError, run_cap_skill};
-use capstan_vlm::{OraclePointer, Pointer};
+use capstan_vlm::Pointer;
 use nalgebra::{Isometry3, Vector3};
 
 #[test]
@@ -38,8 +39,7 @@ impl ContactPolicy for CloseNow {
         "close-now"
     }
     fn reset(&mut self) {}
-    fn act(&mut self, input: &PolicyInput<'_>) -> capstan_skills::Result<CapAction> {
-        assert!(input.privileged().is_none(), "an unprivileged policy was handed ground truth");
+    fn act(&mut self, _input: &PolicyInput<'_>) -> capstan_skills::Result<CapAction> {
         Ok(CapAction::from_camera_delta(&Isometry3::identity(), 0.0))
     }
 }
@@ -50,8 +50,9 @@ fn pick_pointed(
     scene: &capstan_sim::PickScene,
     policy: &mut dyn ContactPolicy,
 ) -> capstan_skills::Result<capstan_skills::SkillReport> {
+    let truth = robot.truth_handle();
     let first = robot.observe().unwrap();
-    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
+    let pixel = OraclePointer::new(truth).point(&first, &scene.target().name).unwrap();
     run_cap_skill(robot, policy, first, pixel, &CapSkillConfig::pick(), &CancelToken::new(), &mut |_| {})
 }
 
@@ -87,22 +88,17 @@ fn the_gripper_cannot_be_driven_through_the_table() {
 }
 
 #[test]
-fn a_privileged_policy_refuses_to_run_without_ground_truth() {
+fn an_expert_without_the_truth_of_the_frame_refuses_to_run() {
     let (scene, mut robot) = pick_task(1, &PickSceneConfig::default(), SimParams::default()).unwrap();
+    let truth = robot.truth_handle();
     let first = robot.observe().unwrap();
-    let pixel = OraclePointer::new().point(&first, &scene.target().name).unwrap();
-    let mut expert = capstan_skills::PickExpert::new();
-    let err = run_cap_skill(
-        &mut robot,
-        &mut expert,
-        first.without_privileged(),
-        pixel,
-        &CapSkillConfig::pick(),
-        &CancelToken::new(),
-        &mut |_| {},
-    );
-    // The runner attaches the privileged data of later observations, but the first one has none.
-    assert!(matches!(err, Err(SkillError::PrivilegedDataMissing(_))), "{err:?}");
+    let pixel = OraclePointer::new(truth).point(&first, &scene.target().name).unwrap();
+    // The expert's handle reads another world, which has rendered no frame.
+    let (_, mut other) = pick_task(2, &PickSceneConfig::default(), SimParams::default()).unwrap();
+    let mut expert = PickExpert::new(other.truth_handle());
+    let err =
+        run_cap_skill(&mut robot, &mut expert, first, pixel, &CapSkillConfig::pick(), &CancelToken::new(), &mut |_| {});
+    assert!(matches!(&err, Err(SkillError::Policy { reason, .. }) if reason.contains("no frame")), "{err:?}");
 }
 
 #[test]
@@ -145,7 +141,8 @@ fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
         let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
         let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
         let id = scene.target().id;
-        let _ = pick_pointed(&mut robot, &scene, &mut capstan_skills::PickExpert::new());
+        let mut expert = PickExpert::new(robot.truth_handle());
+        let _ = pick_pointed(&mut robot, &scene, &mut expert);
         let in_hand = |robot: &capstan_sim::SimRobot| {
             let w = robot.world();
             let o = w.object_states().into_iter().find(|o| o.id == id).unwrap();

@@ -5,9 +5,8 @@
 use std::collections::BTreeMap;
 
 use base64::Engine;
-use capstan_agent::executor::ExecutorConfig;
-use capstan_agent::mission::{MissionFile, run_trial};
 use capstan_agent::recording::{Recorder, Topic, read_recording};
+use capstan_harness::mission::{MissionFile, TrialConfig, run_trial};
 use capstan_skills::CancelToken;
 
 #[test]
@@ -18,7 +17,7 @@ fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chu
     let mut recorder = Some(Recorder::create(&path, &meta).unwrap());
     let mission = MissionFile::builtin("coffee").unwrap();
     let report =
-        run_trial(&mission, 3, &ExecutorConfig::default(), &CancelToken::new(), &mut recorder, &mut |_| {}).unwrap();
+        run_trial(&mission, 3, &TrialConfig::default(), &CancelToken::new(), &mut recorder, &mut |_| {}).unwrap();
     let written = recorder.as_ref().unwrap().messages();
     recorder.take().unwrap().finish(&serde_json::json!({"trials": 1})).unwrap();
 
@@ -80,13 +79,14 @@ fn an_evaluation_records_each_episode_in_one_piece_with_any_number_of_workers() 
     for jobs in [1, 2] {
         let path = dir.join(format!("eval-{jobs}.mcap"));
         let recorder = std::sync::Mutex::new(Recorder::create(&path, &BTreeMap::new()).unwrap());
-        let config = capstan_agent::eval::EvalConfig {
+        let config = capstan_harness::eval::EvalConfig {
             episodes: 4,
             jobs,
-            ..capstan_agent::eval::EvalConfig::new(capstan_skills::CapTask::Pick)
+            ..capstan_harness::eval::EvalConfig::new(capstan_skills::CapTask::Pick)
         };
         let (results, _) =
-            capstan_agent::eval::run_eval_recorded(&config, &CancelToken::new(), &|_, _| {}, Some(&recorder)).unwrap();
+            capstan_harness::eval::run_eval_recorded(&config, &CancelToken::new(), &|_, _| {}, Some(&recorder))
+                .unwrap();
         recorder.into_inner().unwrap().finish(&serde_json::json!({})).unwrap();
         let read = read_recording(&path, &|t| matches!(t, Topic::Episode | Topic::Command)).unwrap();
         // start, its steps, end; never another episode's step in between.

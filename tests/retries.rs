@@ -4,12 +4,12 @@
 
 mod common;
 
-use capstan_agent::eval::{PointerKind, PolicyKind, VerifierKind, run_eval};
+use capstan_harness::eval::{PointerKind, PolicyKind, VerifierKind, run_eval};
+use capstan_harness::oracles::PointingNoise;
 use capstan_skills::CancelToken;
 use capstan_verifier::{BetweenAttempts, RetryPolicy, Verdict};
-use capstan_vlm::PointingNoise;
 
-fn noisy_pointer(attempts: usize) -> capstan_agent::eval::EvalConfig {
+fn noisy_pointer(attempts: usize) -> capstan_harness::eval::EvalConfig {
     let mut cfg = common::config(PolicyKind::Geometric, 12, (3, 4), 4);
     // A pointer that often picks a distractor, so that first attempts fail.
     cfg.pointer = PointerKind::Noisy(PointingNoise {
@@ -30,8 +30,8 @@ fn retries_recover_from_bad_contact_points() {
     for r in &results {
         assert_eq!(r.judgements.len(), r.attempts);
         // The ground-truth verifier stops at the first pass and only there.
-        let passes = r.judgements.iter().filter(|j| j.verdict == Verdict::Pass).count();
-        assert!(passes <= 1 && (passes == 0 || r.judgements.last().unwrap().verdict == Verdict::Pass));
+        let passes = r.judgements.iter().filter(|j| j.judgement.verdict == Verdict::Pass).count();
+        assert!(passes <= 1 && (passes == 0 || r.judgements.last().unwrap().judgement.verdict == Verdict::Pass));
     }
 }
 

@@ -273,7 +273,6 @@ mod tests {
             message: String::new(),
             attempts: 1,
             judgements: Vec::new(),
-            ground_truth: None,
             steps: 0,
         }
     }

@@ -2,37 +2,30 @@
 //! retry per the retry policy; return a typed result to the planner. Motions run strictly one at a
 //! time (a call returns only when the robot is still).
 //!
-//! It drives a Stretch in a [`MissionScene`] through a [`MissionWorld`]: the simulator in this
-//! process, or one served over the bridge. The map (named places with their base stations) comes
-//! from the scene; where each object is comes from the scene at the start and from the
-//! executor's own drops afterwards. Skills see only the camera; ground truth is used by the
-//! ground-truth verifier and recorded beside every verdict.
+//! It drives a Stretch through a [`MissionWorld`] (the simulator in process, one served over the
+//! bridge, or a real robot) with the robot's [`Map`]: named places with their stations, doors and
+//! drawers, and where each object is stored, from the map at the start and from the executor's
+//! own drops afterwards. Everything it knows comes from the robot's sensors and kinematics, the
+//! map, and what the pointer (`look`, `point`) and the verifier answer.
 
 use std::f64::consts::PI;
 use std::time::Duration;
 
-use capstan_robots::Pixel;
-use capstan_robots::map::BaseFootprint;
-use capstan_sim::mission::MissionTruth;
-use capstan_sim::mission::{MapPlace, MissionScene, PlaceKind};
-use capstan_sim::scene::look_at;
+use capstan_robots::map::{BaseFootprint, Map, MapPlace, PlaceKind};
+use capstan_robots::{Pixel, look_at};
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
 use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
 use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
-use capstan_skills::{DropConfig, container_opening, release_point, run_drop};
+use capstan_skills::{ContactPolicy, DropConfig, container_opening, release_point, run_drop};
 use capstan_tools_schema::{ToolCall, parse_tool_call_value};
 use capstan_verifier::{Check, Evidence, Judgement, RetryPolicy, Verdict, Verifier};
 use capstan_vlm::Pointer;
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::Result;
-use crate::eval::{PointerKind, PolicyKind, VerifierKind};
-use crate::mission_world::{LocalMission, MissionRobot, MissionWorld};
+use crate::mission_world::MissionWorld;
 use crate::recording::{Recorder, Topic};
 
-/// Lift above which a picked object counts as held, m (the Pick success threshold).
-const HELD_LIFT_M: f64 = 0.03;
 /// How far above a cabinet's door row the camera passes between views, m (the fingers hang 4 cm
 /// below the optical axis).
 const TRANSIT_CLEARANCE_M: f64 = 0.2;
@@ -85,35 +78,43 @@ const VIEW_SHIFT_M: f64 = 0.2;
 const CABINET_PICK_STANDOFF_M: f64 = 0.44;
 
 /// Settings of an executor.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ExecutorConfig {
-    /// Which policy runs the CAP skills.
-    pub policy: PolicyKind,
-    /// Which verifier judges them.
-    pub verifier: VerifierKind,
-    /// Which pointer gives contact points.
-    pub pointer: PointerKind,
-    /// Attempts per skill and what happens between them.
+    /// Attempts per skill and what happens between them (default: the paper's 10, the start
+    /// perturbed between them).
     pub retry: RetryPolicy,
-    /// Most tool calls per task (the step budget).
+    /// Most tool calls per task, the step budget (default 40).
     pub max_calls: usize,
-    /// Wall-clock budget per task.
+    /// Wall-clock budget per task (default 600 s).
     pub wall_budget: Duration,
-    /// Where the robot is: the simulator in process, or a robot server.
-    pub robot: MissionRobot,
 }
 
 impl Default for ExecutorConfig {
     fn default() -> Self {
-        Self {
-            policy: PolicyKind::Geometric,
-            verifier: VerifierKind::GroundTruth,
-            pointer: PointerKind::Oracle,
-            retry: RetryPolicy::default(),
-            max_calls: 40,
-            wall_budget: Duration::from_secs(600),
-            robot: MissionRobot::Sim,
-        }
+        Self { retry: RetryPolicy::default(), max_calls: 40, wall_budget: Duration::from_secs(600) }
+    }
+}
+
+/// Makes a fresh contact policy for a CAP skill, once per skill call.
+pub type PolicyFactory = Box<dyn FnMut(CapTask) -> Box<dyn ContactPolicy> + Send>;
+
+/// What the executor perceives and acts with: a perception model, a verifier and the policies
+/// of the CAP skills.
+pub struct Components {
+    /// Points at targets and says what is in view.
+    pub pointer: Box<dyn Pointer>,
+    /// Judges every attempt.
+    pub verifier: Box<dyn Verifier>,
+    /// Runs Pick, Open and Close.
+    pub policies: PolicyFactory,
+}
+
+impl std::fmt::Debug for Components {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Components")
+            .field("pointer", &self.pointer.name())
+            .field("verifier", &self.verifier.name())
+            .finish()
     }
 }
 
@@ -160,10 +161,8 @@ pub struct ToolResult {
     pub message: String,
     /// Attempts made (0 when nothing ran).
     pub attempts: usize,
-    /// Every verdict, with its ground truth.
+    /// Every verdict, in order.
     pub judgements: Vec<Judgement>,
-    /// What the simulator says at the end of the call, where a check applies.
-    pub ground_truth: Option<bool>,
     /// Robot steps the call took (driving included).
     pub steps: u64,
 }
@@ -178,7 +177,6 @@ impl ToolResult {
             message: String::new(),
             attempts: 0,
             judgements: Vec::new(),
-            ground_truth: None,
             steps: 0,
         }
     }
@@ -200,7 +198,6 @@ impl ToolResult {
             message,
             attempts: 0,
             judgements: Vec::new(),
-            ground_truth: None,
             steps: 0,
         }
     }
@@ -214,13 +211,14 @@ pub fn call_arguments(call: &ToolCall) -> serde_json::Value {
         .unwrap_or(serde_json::Value::Null)
 }
 
-/// Runs tool calls on a Stretch in a mission scene.
+/// Runs tool calls on a Stretch with its map.
 pub struct Executor {
     world: Box<dyn MissionWorld>,
-    scene: MissionScene,
+    map: Map,
     config: ExecutorConfig,
     pointer: Box<dyn Pointer>,
     verifier: Box<dyn Verifier>,
+    policies: PolicyFactory,
     /// The place the base stands at, if at one.
     at_place: Option<String>,
     /// Where each object is now, by the executor's own account.
@@ -239,8 +237,8 @@ struct AttemptSpec<'a> {
     task: CapTask,
     /// The name pointed at (a handle, for Open and Close).
     pointing_target: &'a str,
-    /// The name the simulator's check is about.
-    truth_target: &'a str,
+    /// The name the check is about (the object, the door or drawer).
+    check_target: &'a str,
     /// The start pose before perturbation.
     start: Isometry3<f64>,
     /// Where to let go and back off from after each attempt (Open and Close).
@@ -249,35 +247,37 @@ struct AttemptSpec<'a> {
 
 impl std::fmt::Debug for Executor {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Executor").field("scene", &self.scene.name).field("at_place", &self.at_place).finish()
+        f.debug_struct("Executor").field("map", &self.map.name).field("at_place", &self.at_place).finish()
     }
 }
 
 impl Executor {
-    /// An executor over a freshly built scene, on the robot `config.robot` names; `seed` drives
-    /// the noisy pointer and verifier.
-    pub fn new(scene: MissionScene, config: ExecutorConfig, seed: u64, cancel: CancelToken) -> Result<Self> {
-        let world: Box<dyn MissionWorld> = match &config.robot {
-            MissionRobot::Sim => Box::new(LocalMission::new(&scene)?),
-            #[cfg(feature = "zenoh")]
-            MissionRobot::Remote(host) => Box::new(crate::mission_world::RemoteMission::start(host.clone(), &scene)?),
-        };
-        let pointer = config.pointer.build(seed)?;
-        let verifier = config.verifier.build(seed)?;
-        Ok(Self {
-            at_place: Some(scene.start_place.clone()),
-            object_places: scene.object_places.clone(),
+    /// An executor for the robot in `world` with its map, standing at the map's start place.
+    /// `seed` is the trial's, kept for the record.
+    pub fn new(
+        world: Box<dyn MissionWorld>,
+        map: Map,
+        components: Components,
+        config: ExecutorConfig,
+        seed: u64,
+        cancel: CancelToken,
+    ) -> Self {
+        let Components { pointer, verifier, policies } = components;
+        Self {
+            at_place: Some(map.start_place.clone()),
+            object_places: map.inventory.iter().map(|s| (s.object.clone(), s.place.clone())).collect(),
             world,
-            scene,
+            map,
             config,
             pointer,
             verifier,
+            policies,
             holding: None,
             closed_handles: Vec::new(),
             cancel,
             seed,
             recorder: None,
-        })
+        }
     }
 
     /// Records everything that happens from now on into `recorder` (or stops recording).
@@ -321,10 +321,9 @@ impl Executor {
         judged
     }
 
-    /// Records a call's result: the result, each verdict with its truth, the simulator's ground
-    /// truth (every object, every door) and where the base and camera are (poses only: images
-    /// come with skill steps, and rendering one per call would slow the run); then closes the
-    /// chunk so that a killed run keeps every finished call.
+    /// Records a call's result: the result, each verdict, and where the base and camera are
+    /// (poses only: images come with skill steps, and rendering one per call would slow the
+    /// run); then closes the chunk so that a killed run keeps every finished call.
     pub fn record_result(&mut self, result: &ToolResult) {
         if self.recorder.is_none() {
             return;
@@ -334,28 +333,8 @@ impl Executor {
             self.record(
                 Topic::Verdict,
                 serde_json::json!({"tool": result.tool, "arguments": result.arguments, "attempt": attempt + 1,
-                                    "judgement": j, "wrong": j.is_wrong()}),
+                                    "judgement": j}),
             );
-        }
-        let truth = self.world.truth().ok();
-        let objects: Vec<serde_json::Value> = truth
-            .iter()
-            .flat_map(|t| &t.objects)
-            .map(|o| {
-                let (t, q) = (o.world_from_object.translation.vector, o.world_from_object.rotation);
-                serde_json::json!({"name": o.name, "position_m": [t.x, t.y, t.z], "rotation_xyzw": [q.i, q.j, q.k, q.w],
-                                   "lift_m": o.lift_m, "in_finger_contact": o.in_finger_contact, "in_bin": o.in_bin})
-            })
-            .collect();
-        let parts: Vec<serde_json::Value> = truth
-            .iter()
-            .flat_map(|t| &t.parts)
-            .map(|p| serde_json::json!({"name": p.name, "open_fraction": p.open_fraction}))
-            .collect();
-        if truth.is_some() {
-            let truth = serde_json::json!({"after_call": result.tool, "objects": objects, "parts": parts,
-                                           "holding": self.holding});
-            self.record(Topic::GroundTruth, truth);
         }
         let proprio = self.world.proprioception();
         if let Ok(base) = self.world.robot().world_from_base()
@@ -372,14 +351,14 @@ impl Executor {
         self.world.proprioception().actions
     }
 
-    /// The simulator's ground truth now, if the robot has one.
-    pub fn ground_truth(&mut self) -> Option<MissionTruth> {
-        self.world.truth().ok()
+    /// The robot's map.
+    pub fn map(&self) -> &Map {
+        &self.map
     }
 
-    /// The scene.
-    pub fn scene(&self) -> &MissionScene {
-        &self.scene
+    /// Where the robot believes its base is (its odometry).
+    pub fn world_from_base(&mut self) -> capstan_robots::Result<Isometry3<f64>> {
+        self.world.robot().world_from_base()
     }
 
     /// The settings.
@@ -444,57 +423,42 @@ impl Executor {
         result
     }
 
+    /// What is in view, as the perception model says: the camera's current frame described.
     fn look(&mut self, call: &ToolCall) -> ToolResult {
-        let mut r = ToolResult::new(call);
-        let mut seen: Vec<String> = Vec::new();
-        if let Ok(obs) = self.world.robot().observe()
-            && let Some(p) = obs.privileged()
-        {
-            // What is visible: the names of the segments in view (the oracle stands in for a VLM).
-            let ids: std::collections::BTreeSet<u16> = p.segmentation.as_slice().iter().copied().collect();
-            for id in ids {
-                if let Some(o) = p.objects.iter().find(|o| o.id == id) {
-                    seen.push(o.name.clone());
-                }
-                if let Some(a) = p.articulations.iter().find(|a| a.id == id) {
-                    seen.push(a.name.clone());
-                }
-                if let Some(pl) = p.places.iter().find(|pl| pl.id == id) {
-                    seen.push(pl.name.clone());
-                }
-            }
+        let r = ToolResult::new(call);
+        let obs = match self.world.robot().observe() {
+            Ok(o) => o,
+            Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+        };
+        self.world.rest();
+        let seen = self.pointer.describe(&obs);
+        for exchange in self.pointer.take_exchanges() {
+            self.record(Topic::Model, exchange);
         }
-        r.success = true;
-        r.message =
-            if seen.is_empty() { "nothing recognisable in view".into() } else { format!("I see: {}", seen.join(", ")) };
-        r
+        match seen {
+            Ok(seen) => {
+                let mut r = r;
+                r.success = true;
+                r.message = if seen.is_empty() {
+                    "nothing recognisable in view".into()
+                } else {
+                    format!("I see: {}", seen.join(", "))
+                };
+                r
+            }
+            Err(e) => r.failed(ReasonCode::NotVisible, format!("could not tell what is in view: {e}")),
+        }
     }
 
     fn place(&self, name: &str) -> Option<MapPlace> {
-        self.scene.place(name).cloned()
+        self.map.place(name).cloned()
     }
 
     fn known_names(&self) -> String {
-        let mut names: Vec<String> = self.scene.objects.iter().map(|o| o.name.clone()).collect();
-        if let Some(c) = &self.scene.cabinet {
-            names.extend(c.parts.iter().map(|p| p.name.clone()));
-        }
-        names.extend(self.scene.places.iter().map(|p| p.name.clone()));
+        let mut names: Vec<&str> = self.map.inventory.iter().map(|s| s.object.as_str()).collect();
+        names.extend(self.map.parts.iter().map(|p| p.name.as_str()));
+        names.extend(self.map.places.iter().map(|p| p.name.as_str()));
         names.join(", ")
-    }
-
-    /// Ground truth of a skill's check, from the simulator (none from a robot without one).
-    fn truth(&mut self, task: CapTask, target: &str) -> Option<bool> {
-        let truth = self.world.truth().ok()?;
-        Some(match task {
-            CapTask::Pick => truth.object(target).is_some_and(|o| o.lift_m > HELD_LIFT_M),
-            CapTask::Open => {
-                truth.open_fraction(target).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION)
-            }
-            CapTask::Close => {
-                truth.open_fraction(target).is_some_and(|f| f <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION)
-            }
-        })
     }
 
     /// Drives to a place's station if the base is not there: first the arm pulls back out of
@@ -503,7 +467,7 @@ impl Executor {
         if self.at_place.as_deref() == Some(place.name.as_str()) {
             return Ok(());
         }
-        self.drive_to(place, &place.world_from_station)
+        self.drive_to(place, &place.world_from_station())
     }
 
     /// Drives to a base pose at a place (arm pulled back and raised first), unless already there.
@@ -522,7 +486,7 @@ impl Executor {
         // friction risks it. Out of a cabinet it always pulls back first.
         let turning_rad = self.world.robot().world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
         let reached_into =
-            self.at_place.as_deref().and_then(|p| self.scene.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
+            self.at_place.as_deref().and_then(|p| self.map.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
         if !(self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into) {
             self.stow_for_driving(place, reached_into, gripper)?;
         }
@@ -559,14 +523,14 @@ impl Executor {
         if self.holding.is_some() && place.kind != PlaceKind::Cabinet {
             // Carry high enough that the object arrives over the top it goes onto, not under its
             // edge.
-            raised.translation.vector.z = raised.translation.z.max(place.look_at_world.z + CARRY_ABOVE_PLACE_M);
+            raised.translation.vector.z = raised.translation.z.max(place.look_at_world().z + CARRY_ABOVE_PLACE_M);
         }
         self.move_camera(&raised, gripper, 16);
         // Holding something at a cabinet, back away from its front before going anywhere: a
         // drive along the front would carry the object into the open door.
         if reached_into
             && self.holding.is_some()
-            && let Some(at) = self.at_place.as_deref().and_then(|p| self.scene.place(p)).cloned()
+            && let Some(at) = self.at_place.as_deref().and_then(|p| self.map.place(p)).cloned()
             && let Ok(here) = self.world.robot().world_from_base()
         {
             let along_m = at.along_m(&Point3::from(here.translation.vector));
@@ -614,7 +578,7 @@ impl Executor {
         };
         let dist = dist.min(base_out_m - MIN_CAMERA_REACH_M);
         let side = place.along();
-        let eye = look_at_world + place.towards_robot * dist + Vector3::z() * up;
+        let eye = look_at_world + place.towards_robot() * dist + Vector3::z() * up;
         let shifted = |s: f64| look_at(&(eye + side * s), &(look_at_world + side * (s / 2.0)));
         let mut views = Vec::new();
         if first_shift_m != 0.0 {
@@ -661,11 +625,12 @@ impl Executor {
     /// its door row: an open door stands out from the front, and a straight line from the handle
     /// to a view would sweep it shut.
     fn transit(&mut self, place: &MapPlace, goal: &Isometry3<f64>, gripper: f64) {
-        let safe_z = match (place.kind, &self.scene.cabinet) {
-            (PlaceKind::Cabinet, Some(c)) => c.rows.first().map(|r| r.1 + TRANSIT_CLEARANCE_M),
+        // Over the lowest row of fronts (the door's).
+        let lowest_top_m = self.map.parts_of(&place.name).map(|p| p.top_height_m).reduce(f64::min);
+        let safe_z = match place.kind {
+            PlaceKind::Cabinet => lowest_top_m.map(|t| t + TRANSIT_CLEARANCE_M),
             _ => None,
         };
-        // Row heights are in the cabinet's frame, which stands on the floor.
         if let Some(z) = safe_z {
             let mut up = self.world.proprioception().world_from_camera;
             if up.translation.z < z {
@@ -693,7 +658,7 @@ impl Executor {
         let base_out_m = self.world.robot().world_from_base().map(|b| place.out_m(&Point3::from(b.translation.vector)));
         let reachable_out_m = base_out_m.map_or(out_m, |b| b - MIN_CAMERA_REACH_M);
         if reachable_out_m > out_m {
-            away.translation.vector += place.towards_robot * (reachable_out_m - out_m);
+            away.translation.vector += place.towards_robot() * (reachable_out_m - out_m);
             let _ = move_camera_to(self.world.robot(), &away, 1.0, 16, &self.cancel);
         }
     }
@@ -712,7 +677,7 @@ impl Executor {
         standoff_m: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         self.go_to(place)?;
-        let (obs, px) = self.look_for(place, &place.look_at_world, target, gripper)?;
+        let (obs, px) = self.look_for(place, &place.look_at_world(), target, gripper)?;
         // Stand where the arm works best for what was found, and look again from there.
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
         let (a, b) = work_span(place.along_m(&p));
@@ -731,7 +696,7 @@ impl Executor {
         // point on a bin's floor is seen over its rim).
         let mut again = p;
         if place.kind != PlaceKind::Cabinet {
-            again.z = again.z.max(place.look_at_world.z);
+            again.z = again.z.max(place.look_at_world().z);
         }
         self.look_for(place, &again, target, gripper)
     }
@@ -822,18 +787,18 @@ impl Executor {
         let up = up + (back - reachable_back) * 0.5;
         // A tall object (a bottle) puts that start above the lift's reach: look at it from
         // lower, more from the side, leaving the arm room to move above the start.
-        let start_at = |up: f64| look_at(&(p + place.towards_robot * reachable_back + Vector3::z() * up), &p);
+        let start_at = |up: f64| look_at(&(p + place.towards_robot() * reachable_back + Vector3::z() * up), &p);
         let start = START_LOWERINGS_M
             .iter()
             .map(|lower| start_at((up - lower).max(MIN_START_ABOVE_M)))
             .find(|s| self.reachable(&(Isometry3::translation(0.0, 0.0, START_HEADROOM_M) * s)))
             .unwrap_or_else(|| start_at(up));
-        let mut r = self.attempts(
+        let r = self.attempts(
             r,
             &AttemptSpec {
                 task: CapTask::Pick,
                 pointing_target: target,
-                truth_target: target,
+                check_target: target,
                 start,
                 back_off_from: None,
             },
@@ -842,18 +807,15 @@ impl Executor {
         if r.success {
             self.holding = Some(target.to_string());
             self.object_places.retain(|(o, _)| o != target);
-        } else if self.truth(CapTask::Pick, target) == Some(true) {
-            // The verifier said no but the object is in the hand: the executor's account follows
-            // the verifier (it knows nothing better), and the ground truth is recorded beside it.
-            r.message.push_str(" (the simulator says it is held)");
         }
         r
     }
 
     fn articulated(&mut self, call: &ToolCall, task: CapTask, target: &str) -> ToolResult {
         let r = ToolResult::new(call);
-        let part = self.scene.cabinet.as_ref().and_then(|c| c.parts.iter().find(|p| p.name == target)).cloned();
-        let (Some(part), Some(place)) = (part, self.place("cabinet")) else {
+        let part = self.map.part(target).cloned();
+        let place = part.as_ref().and_then(|p| self.place(&p.place));
+        let (Some(part), Some(place)) = (part, place) else {
             return r.failed(
                 ReasonCode::UnknownTarget,
                 format!("there is no {target:?} here; known: {}", self.known_names()),
@@ -869,7 +831,7 @@ impl Executor {
         let closed_at = closed_handle.map(|p| place.along_m(&p));
         // An open door's handle stands out to the side, outside every view from the front.
         if task == CapTask::Close
-            && matches!(part.joint, capstan_sim::furniture::PartJoint::Hinge(_))
+            && part.is_door()
             && let Some(closed) = closed_handle
         {
             return self.close_open_door(r, &place, &handle, target, &closed);
@@ -891,9 +853,9 @@ impl Executor {
             self.closed_handles.push((target.to_string(), h));
         }
         // In front of the handle, looking at it, as in the Open and Close evaluations.
-        let start = look_at(&(h + place.towards_robot * 0.37 + Vector3::z() * 0.05), &h);
+        let start = look_at(&(h + place.towards_robot() * 0.37 + Vector3::z() * 0.05), &h);
         let spec =
-            AttemptSpec { task, pointing_target: &handle, truth_target: target, start, back_off_from: Some(&place) };
+            AttemptSpec { task, pointing_target: &handle, check_target: target, start, back_off_from: Some(&place) };
         self.attempts(r, &spec, 1..=self.config.retry.max_attempts)
     }
 
@@ -915,8 +877,8 @@ impl Executor {
         // Handles sit about 5 cm in from a door's free edge.
         let hinge = -side * (a.abs() + 0.05);
         let radius = (a - hinge).abs();
-        let (along, towards) = (place.along(), place.towards_robot);
-        let front = place.front_world + along * hinge;
+        let (along, towards) = (place.along(), place.towards_robot());
+        let front = place.front_world() + along * hinge;
         let max_attempts = self.config.retry.max_attempts;
         let per_pass = max_attempts.div_ceil(CLOSE_PASSES);
         let mut next_attempt = 1;
@@ -963,7 +925,7 @@ impl Executor {
             let spec = AttemptSpec {
                 task: CapTask::Close,
                 pointing_target: handle,
-                truth_target: target,
+                check_target: target,
                 start,
                 back_off_from: Some(place),
             };
@@ -987,10 +949,10 @@ impl Executor {
         spec: &AttemptSpec<'_>,
         attempt_range: std::ops::RangeInclusive<usize>,
     ) -> ToolResult {
-        let AttemptSpec { task, pointing_target, truth_target, start, back_off_from } = *spec;
-        let check = Check::new(task.name(), truth_target);
+        let AttemptSpec { task, pointing_target, check_target, start, back_off_from } = *spec;
+        let check = Check::new(task.name(), check_target);
         let skill = CapSkillConfig::for_task(task);
-        let mut policy = self.config.policy.build(task);
+        let mut policy = (self.policies)(task);
         let side = start.rotation * Vector3::x();
         let side = Vector3::new(side.x, side.y, 0.0).try_normalize(1e-9).unwrap_or_else(Vector3::x);
         let mut last_error = String::new();
@@ -1059,11 +1021,9 @@ impl Executor {
                 Ok(o) => o,
                 Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
             };
-            let truth = self.truth(task, truth_target);
-            let evidence =
-                Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: truth };
+            let evidence = Evidence { before: Some(&before), during: during.as_ref(), after: &after };
             let judged = match &not_pointed {
-                Some(why) => Ok(Judgement::not_run(why, truth)),
+                Some(why) => Ok(self.verifier.judge_not_run(&check, why)),
                 None => self.judge(&check, &evidence),
             };
             let judgement = match judged {
@@ -1072,11 +1032,10 @@ impl Executor {
             };
             let verdict = judgement.verdict;
             r.judgements.push(judgement);
-            r.ground_truth = truth;
             if verdict == Verdict::Pass {
                 r.success = true;
                 r.reason = None;
-                r.message = format!("{} {truth_target}: done in {attempt} attempt(s)", task.name());
+                r.message = format!("{} {check_target}: done in {attempt} attempt(s)", task.name());
                 return r;
             }
             if !self.config.retry.should_retry(attempt, verdict) {
@@ -1087,7 +1046,7 @@ impl Executor {
             return r.failed(ReasonCode::Unreachable, format!("every start pose was out of reach: {last_error}"));
         }
         let detail = if last_error.is_empty() { String::new() } else { format!(" (last error: {last_error})") };
-        let message = format!("{} {truth_target} failed after {} attempts{detail}", task.name(), r.attempts);
+        let message = format!("{} {check_target} failed after {} attempts{detail}", task.name(), r.attempts);
         r.failed(ReasonCode::AttemptsExhausted, message)
     }
 
@@ -1106,13 +1065,15 @@ impl Executor {
                         ReasonCode::UnknownTarget,
                         format!(
                             "there is no place {name:?}; places: {}",
-                            self.scene.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+                            self.map.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
                         ),
                     );
                 }
             },
         };
         let config = DropConfig { point_down_before_release: true, ..DropConfig::default() };
+        // The frame the release point was found in, for the verifier.
+        let mut before = None;
         // The carry to a release point can run into a joint limit on the way: then stand a
         // little further back or closer and try again, the object still in the hand.
         for (k, shift_m) in DROP_STANDOFF_SHIFTS_M.iter().enumerate() {
@@ -1120,7 +1081,10 @@ impl Executor {
             let release = match &place {
                 None => None,
                 Some(p) => match self.release_point_at(p, p.standoff_m + shift_m, k > 0) {
-                    Ok(pt) => Some(pt),
+                    Ok((pt, seen)) => {
+                        before = Some(seen);
+                        Some(pt)
+                    }
                     Err((code, msg)) => return r.failed(code, msg),
                 },
             };
@@ -1145,32 +1109,36 @@ impl Executor {
             self.move_camera(&back, 1.0, 6);
         }
         self.holding = None;
-        let landed = place.as_ref().and_then(|p| self.object_at_place(&object, p));
-        if let Some(p) = &place {
-            self.object_places.push((object.clone(), p.name.clone()));
-        }
-        r.ground_truth = landed;
-        match (landed, &place) {
-            (Some(false), Some(p)) => r.failed(
+        let Some(p) = place else {
+            r.success = true;
+            r.message = format!("released the {object}");
+            return r;
+        };
+        self.object_places.push((object.clone(), p.name.clone()));
+        // The verifier judges the drop from the frames before and after the release, like every
+        // other skill.
+        let after = match self.world.robot().observe() {
+            Ok(o) => o,
+            Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
+        };
+        let into = p.kind == PlaceKind::Container;
+        let check = Check::drop(&object, &p.name, into);
+        let judged = self.judge(&check, &Evidence { before: before.as_ref(), during: None, after: &after });
+        let judgement = match judged {
+            Ok(j) => j,
+            Err(e) => return r.failed(ReasonCode::VerifierFailed, e.to_string()),
+        };
+        let verdict = judgement.verdict;
+        r.judgements.push(judgement);
+        if verdict == Verdict::Pass {
+            r.success = true;
+            r.message = format!("released the {object} {} the {}", if into { "into" } else { "onto" }, p.name);
+            r
+        } else {
+            r.failed(
                 ReasonCode::NotAchieved,
-                format!(
-                    "released the {object}, but it is not {} the {}",
-                    if p.kind == PlaceKind::Container { "in" } else { "on" },
-                    p.name
-                ),
-            ),
-            (_, p) => {
-                r.success = true;
-                r.message = match p {
-                    Some(p) => format!(
-                        "released the {object} {} the {}",
-                        if p.kind == PlaceKind::Container { "into" } else { "onto" },
-                        p.name
-                    ),
-                    None => format!("released the {object}"),
-                };
-                r
-            }
+                format!("released the {object}, but it is not {} the {}", if into { "in" } else { "on" }, p.name),
+            )
         }
     }
 
@@ -1186,7 +1154,7 @@ impl Executor {
         place: &MapPlace,
         standoff_m: f64,
         restation: bool,
-    ) -> std::result::Result<Point3<f64>, (ReasonCode, String)> {
+    ) -> std::result::Result<(Point3<f64>, capstan_robots::Observation), (ReasonCode, String)> {
         if restation && let Ok(here) = self.world.robot().world_from_base() {
             let station = place.work_station(place.along_m(&Point3::from(here.translation.vector)), standoff_m);
             self.drive_to(place, &station)?;
@@ -1197,7 +1165,9 @@ impl Executor {
         } else {
             release_point(&obs, px, 0.1)
         };
-        found.map(|pt| Self::within_reach(place, pt)).map_err(|e| (ReasonCode::NotVisible, e.to_string()))
+        let point =
+            found.map(|pt| Self::within_reach(place, pt)).map_err(|e| (ReasonCode::NotVisible, e.to_string()))?;
+        Ok((point, obs))
     }
 
     /// Moves a release point on a surface so that it lies between [`MIN_RELEASE_DEPTH_M`] and
@@ -1208,14 +1178,7 @@ impl Executor {
             return point;
         }
         let depth_m = -place.out_m(&point);
-        point + place.towards_robot * (depth_m - depth_m.clamp(MIN_RELEASE_DEPTH_M, MAX_RELEASE_DEPTH_M))
-    }
-
-    /// Whether an object is at a place now (simulator truth): in the bin, or resting on the table
-    /// top. `None` without ground truth.
-    pub fn object_at_place(&mut self, object: &str, place: &MapPlace) -> Option<bool> {
-        let truth = self.world.truth().ok()?;
-        Some(object_at_place(&truth, object, place))
+        point + place.towards_robot() * (depth_m - depth_m.clamp(MIN_RELEASE_DEPTH_M, MAX_RELEASE_DEPTH_M))
     }
 
     fn move_base(
@@ -1233,7 +1196,7 @@ impl Executor {
                     ReasonCode::UnknownTarget,
                     format!(
                         "there is no place {name:?}; places: {}",
-                        self.scene.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
+                        self.map.places.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", ")
                     ),
                 );
             };
@@ -1278,62 +1241,5 @@ impl Executor {
     }
 }
 
-/// Whether the ground truth has `object` at `place`: in the bin, or on the table.
-pub fn object_at_place(truth: &MissionTruth, object: &str, place: &MapPlace) -> bool {
-    truth.object(object).is_some_and(|o| match place.kind {
-        PlaceKind::Container => o.in_bin,
-        PlaceKind::Surface => o.on_table,
-        PlaceKind::Cabinet => false,
-    })
-}
-
 /// Height of the Stretch base, m: fronts whose bottom is above it swing over the base.
 pub const BASE_HEIGHT_M: f64 = 0.25;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use capstan_sim::mission::{SceneFile, generate_mission_scene};
-
-    fn executor() -> Executor {
-        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-        Executor::new(scene, ExecutorConfig::default(), 0, CancelToken::new()).unwrap()
-    }
-
-    #[test]
-    fn bad_calls_come_back_as_typed_results_and_move_nothing() {
-        let mut ex = executor();
-        let r = ex.execute_raw("fly", &serde_json::json!({}));
-        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
-        assert!(r.message.contains("fly"), "{}", r.message);
-        let r = ex.execute_raw("pick", &serde_json::json!({"target": 3}));
-        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
-        assert!(r.message.contains("target"), "{}", r.message);
-        let r = ex.execute(&ToolCall::Pick(capstan_tools_schema::PickArgs { target: "elephant".into() }));
-        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
-        assert!(r.message.contains("yellow bag of coffee beans"), "{}", r.message);
-        let r = ex.execute(&ToolCall::Drop(capstan_tools_schema::DropArgs { place: Some("table".into()) }));
-        assert_eq!(r.reason, Some(ReasonCode::WrongHandState));
-        let r = ex.execute(&ToolCall::MoveBase(capstan_tools_schema::MoveBaseArgs {
-            to: Some("garage".into()),
-            forward_m: None,
-            turn_rad: None,
-        }));
-        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
-        assert_eq!(ex.actions(), 0);
-    }
-
-    #[test]
-    fn move_base_drives_to_a_named_place() {
-        let mut ex = executor();
-        let r = ex.execute(&ToolCall::MoveBase(capstan_tools_schema::MoveBaseArgs {
-            to: Some("table".into()),
-            forward_m: None,
-            turn_rad: None,
-        }));
-        assert!(r.success, "{r:?}");
-        let table = ex.scene().place("table").unwrap().world_from_station;
-        let here = ex.world.robot().world_from_base().unwrap();
-        assert!((here.translation.vector - table.translation.vector).norm() < 0.06);
-    }
-}

@@ -1,17 +1,32 @@
-//! The agent layer: the EgoGym-style evaluation harness that runs seeded skill episodes in
-//! parallel (with verifier-driven retries) and summarises them; the planners, the executor that
-//! runs their tool calls, and missions.
+//! The agent layer, what runs on a robot: the planners (offline and LLM), the executor that runs
+//! their tool calls (validate, go to the place, look, point, run, verify, retry), the episode
+//! loop with its budgets, recording (MCAP) and the rerun live view, and analytics over
+//! recordings.
+//!
+//! It knows only what a real robot knows: its sensors and kinematics, its map and what
+//! perception models answer. It does not depend on the simulator, so it cannot reach the
+//! simulator's ground truth. Its own types are there:
+//!
+//! ```
+//! use capstan_agent::executor::Executor;
+//! use capstan_robots::Observation;
+//! ```
+//!
+//! and the same with the simulator's truth handle does not compile (`capstan-agent` has no path
+//! to `capstan-sim`, not even as a dev-dependency, so its doc tests cannot name it either):
+//!
+//! ```compile_fail
+//! use capstan_agent::executor::Executor;
+//! use capstan_robots::Observation;
+//! use capstan_sim::truth::TruthHandle;
+//! ```
 
 pub mod analysis;
 pub mod episode;
-pub mod episode_world;
-pub mod eval;
 pub mod executor;
-pub mod labelling;
 #[cfg(feature = "rerun")]
 pub mod live_view;
 pub mod llm_planner;
-pub mod mission;
 pub mod mission_world;
 pub mod planner;
 pub mod recording;
@@ -23,9 +38,6 @@ pub use stats::{percentile, wilson_interval};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum AgentError {
-    /// The simulator rejected a configuration.
-    #[error(transparent)]
-    Sim(#[from] capstan_sim::Error),
     /// A skill failed.
     #[error(transparent)]
     Skill(#[from] capstan_skills::SkillError),
@@ -41,8 +53,8 @@ pub enum AgentError {
     /// A recording could not be written or read.
     #[error("recording: {0}")]
     Recording(String),
-    /// A configuration is invalid (an evaluation's, a mission's, a planner's), or a robot
-    /// server sent something this client cannot read.
+    /// A configuration is invalid (a map's, a planner's, an executor's), or a robot server sent
+    /// something this client cannot read.
     #[error("invalid configuration: {0}")]
     InvalidConfig(String),
 }

@@ -1,35 +1,18 @@
-//! Where a mission runs: the simulated Stretch in this process, or one served by a robot server
-//! over the bridge. The executor drives either through [`MissionWorld`]; what it asks beyond the
-//! robot's own motions is proprioception (where the camera is, the gripper's command), the map's
-//! obstacles, an IK check, and the simulator's ground truth for scoring and the ground-truth
-//! verifier. Skills still see only observations.
+//! Where a mission runs, as the executor sees it: a mobile manipulator, what it knows of itself
+//! without a camera frame, the obstacles it keeps clear of and an IK check. The simulated
+//! Stretch in process and the one behind a robot server implement it in the simulator harness;
+//! a real robot's driver would too. Nothing here reaches the simulator's ground truth.
 
-use capstan_robots::MobileBase;
 use capstan_robots::MobileManipulator;
 use capstan_robots::map::Obstacle2d;
-use capstan_sim::mission::{MissionScene, MissionTruth};
-use capstan_sim::stretch::StretchSimRobot;
 use nalgebra::Isometry3;
-use serde::{Deserialize, Serialize};
 
 use crate::Result;
-
-/// Where a mission's robot is.
-#[derive(Debug, Clone, Default)]
-pub enum MissionRobot {
-    /// The simulated Stretch in this process.
-    #[default]
-    Sim,
-    /// A simulated Stretch behind a robot server (`capstan robot-server --backend sim`); trial by
-    /// trial on one connection.
-    #[cfg(feature = "zenoh")]
-    Remote(std::sync::Arc<crate::eval::RemoteHost>),
-}
 
 /// What the robot knows of itself without a camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Proprioception {
-    /// Where the camera is (the robot's kinematics), world frame.
+    /// Where the camera is (the robot's kinematics and odometry), world frame.
     pub world_from_camera: Isometry3<f64>,
     /// The gripper's last command, 0 = closed, 1 = open.
     pub commanded_gripper: f64,
@@ -39,8 +22,7 @@ pub struct Proprioception {
     pub time_s: f64,
 }
 
-/// One mission's world: a mobile manipulator, what it knows of itself, the map, and the
-/// simulator's ground truth.
+/// One mission's world: a mobile manipulator and what it knows of itself and the room.
 pub trait MissionWorld: Send {
     /// The robot.
     fn robot(&mut self) -> &mut dyn MobileManipulator;
@@ -49,244 +31,9 @@ pub trait MissionWorld: Send {
     fn proprioception(&mut self) -> Proprioception;
     /// Whether the arm reaches a camera pose (world frame) from where the base stands now.
     fn reaches(&mut self, world_from_camera: &Isometry3<f64>) -> bool;
-    /// What the base must keep out of (from the map), for a base `base_height_m` tall.
+    /// What the base must keep out of, for a base `base_height_m` tall.
     fn obstacles(&mut self, base_height_m: f64) -> Result<Vec<Obstacle2d>>;
-    /// The simulator's ground truth now.
-    fn truth(&mut self) -> Result<MissionTruth>;
     /// The robot waits while the client thinks (a model call): a remote robot's watchdog then
     /// stands down. Nothing to do in process.
     fn rest(&mut self) {}
-}
-
-/// The simulated Stretch in this process.
-#[derive(Debug)]
-pub struct LocalMission {
-    robot: StretchSimRobot,
-    scene: MissionScene,
-}
-
-impl LocalMission {
-    /// Builds `scene` with the Stretch at its start place.
-    pub fn new(scene: &MissionScene) -> Result<Self> {
-        Self::with_params(scene, capstan_sim::SimParams::default())
-    }
-
-    /// [`LocalMission::new`] with the simulator's parameters.
-    pub fn with_params(scene: &MissionScene, params: capstan_sim::SimParams) -> Result<Self> {
-        let mut robot = scene.build_stretch(params)?;
-        robot.set_target(None);
-        Ok(Self { robot, scene: scene.clone() })
-    }
-
-    /// The simulated robot.
-    pub fn sim(&self) -> &StretchSimRobot {
-        &self.robot
-    }
-}
-
-impl MissionWorld for LocalMission {
-    fn robot(&mut self) -> &mut dyn MobileManipulator {
-        &mut self.robot
-    }
-
-    fn proprioception(&mut self) -> Proprioception {
-        let world = self.robot.world();
-        Proprioception {
-            world_from_camera: world.world_from_camera(),
-            commanded_gripper: world.commanded_gripper(),
-            actions: self.robot.actions(),
-            time_s: world.time_s(),
-        }
-    }
-
-    fn reaches(&mut self, world_from_camera: &Isometry3<f64>) -> bool {
-        let Ok(base) = self.robot.world_from_base() else { return false };
-        self.robot.embodiment().solve_camera(&(base.inverse() * world_from_camera), self.robot.joints()).is_ok()
-    }
-
-    fn obstacles(&mut self, base_height_m: f64) -> Result<Vec<Obstacle2d>> {
-        Ok(self.robot.world().obstacle_footprints(base_height_m))
-    }
-
-    fn truth(&mut self) -> Result<MissionTruth> {
-        Ok(self.scene.truth(self.robot.world()))
-    }
-}
-
-/// What a robot server answers `ext mission_reset` with: enough of the scene it built for the
-/// client to check that it built the same one.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SceneDigest {
-    /// The scene's name.
-    pub name: String,
-    /// Its loose objects, in order.
-    pub objects: Vec<String>,
-    /// Its places, in order.
-    pub places: Vec<String>,
-    /// Where the robot starts.
-    pub start_place: String,
-}
-
-impl SceneDigest {
-    /// The digest of `scene`.
-    pub fn of(scene: &MissionScene) -> Self {
-        Self {
-            name: scene.name.clone(),
-            objects: scene.names_of_objects(),
-            places: scene.places.iter().map(|p| p.name.clone()).collect(),
-            start_place: scene.start_place.clone(),
-        }
-    }
-}
-
-/// What a mission reset asks a robot server for.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MissionSpec {
-    /// The scene file.
-    pub scene: capstan_sim::mission::SceneFile,
-    /// The trial's seed.
-    pub seed: u64,
-}
-
-/// The simulated Stretch behind a robot server. Dropped, it hands its connection back to the
-/// host for the next trial.
-#[cfg(feature = "zenoh")]
-#[derive(Debug)]
-pub struct RemoteMission {
-    robot: Option<capstan_robots::bridge::RemoteRobot>,
-    host: std::sync::Arc<crate::eval::RemoteHost>,
-    last: Proprioception,
-}
-
-#[cfg(feature = "zenoh")]
-use crate::episode_world::from_server;
-
-#[cfg(feature = "zenoh")]
-impl RemoteMission {
-    /// Has the server build `scene` (from its file and seed) and checks that it built the same.
-    pub fn start(host: std::sync::Arc<crate::eval::RemoteHost>, scene: &MissionScene) -> Result<Self> {
-        let robot = host.take()?;
-        // Built first, so that every way out hands the connection back (on drop).
-        let mut world = Self {
-            robot: Some(robot),
-            host,
-            last: Proprioception {
-                world_from_camera: Isometry3::identity(),
-                commanded_gripper: 1.0,
-                actions: 0,
-                time_s: 0.0,
-            },
-        };
-        let spec = MissionSpec { scene: scene.file.clone(), seed: scene.seed };
-        let digest: SceneDigest = from_server("scene", world.ask("mission_reset", serde_json::json!(spec))?)?;
-        let mine = SceneDigest::of(scene);
-        if digest != mine {
-            return Err(crate::AgentError::InvalidConfig(format!(
-                "the robot server built another scene ({digest:?}) than this client ({mine:?}): \
-                 are both the same capstan version?"
-            )));
-        }
-        world.last = world.ask_proprioception()?;
-        Ok(world)
-    }
-
-    fn remote(&mut self) -> &mut capstan_robots::bridge::RemoteRobot {
-        self.robot.as_mut().unwrap_or_else(|| unreachable!("the connection is handed back only on drop"))
-    }
-
-    fn ask(&mut self, name: &str, body: serde_json::Value) -> Result<serde_json::Value> {
-        Ok(self.remote().extension(name, body)?)
-    }
-
-    fn ask_proprioception(&mut self) -> Result<Proprioception> {
-        let v = self.ask("proprio", serde_json::Value::Null)?;
-        let bad = || crate::AgentError::InvalidConfig(format!("the robot server sent unreadable proprioception: {v}"));
-        let pose: capstan_robots::bridge::protocol::PoseMsg =
-            serde_json::from_value(v["world_from_camera"].clone()).map_err(|_| bad())?;
-        Ok(Proprioception {
-            world_from_camera: pose.to_isometry()?,
-            commanded_gripper: v["commanded_gripper"].as_f64().ok_or_else(bad)?,
-            actions: v["actions"].as_u64().ok_or_else(bad)?,
-            time_s: v["time_s"].as_f64().ok_or_else(bad)?,
-        })
-    }
-}
-
-#[cfg(feature = "zenoh")]
-impl Drop for RemoteMission {
-    fn drop(&mut self) {
-        if let Some(robot) = self.robot.take() {
-            self.host.put(robot);
-        }
-    }
-}
-
-#[cfg(feature = "zenoh")]
-impl MissionWorld for RemoteMission {
-    fn robot(&mut self) -> &mut dyn MobileManipulator {
-        self.remote()
-    }
-
-    fn proprioception(&mut self) -> Proprioception {
-        if let Ok(p) = self.ask_proprioception() {
-            self.last = p;
-        }
-        self.last
-    }
-
-    fn reaches(&mut self, world_from_camera: &Isometry3<f64>) -> bool {
-        let pose = capstan_robots::bridge::protocol::PoseMsg::from_isometry(world_from_camera);
-        self.ask("reaches", serde_json::json!({"world_from_camera": pose})).is_ok_and(|v| v == true)
-    }
-
-    fn obstacles(&mut self, base_height_m: f64) -> Result<Vec<Obstacle2d>> {
-        from_server("obstacles", self.ask("obstacles", serde_json::json!({"base_height_m": base_height_m}))?)
-    }
-
-    fn truth(&mut self) -> Result<MissionTruth> {
-        from_server("ground truth", self.ask("mission_truth", serde_json::Value::Null)?)
-    }
-
-    fn rest(&mut self) {
-        // A failed rest shows at the next motion, as any link failure does.
-        let _ = self.remote().rest();
-    }
-}
-
-/// Answers a mission's requests of a robot server's simulator (`ext`): `proprio`, `reaches`,
-/// `obstacles` and `mission_truth`. `None` if `name` is not one of them.
-#[cfg(feature = "zenoh")]
-pub(crate) fn serve_mission_request(
-    world: &mut LocalMission,
-    name: &str,
-    body: &serde_json::Value,
-) -> Option<capstan_robots::Result<serde_json::Value>> {
-    use capstan_robots::bridge::protocol::PoseMsg;
-    let bad = |why: &str| capstan_robots::Error::Protocol(why.to_string());
-    let json = |v: std::result::Result<serde_json::Value, serde_json::Error>| {
-        v.map_err(|e| capstan_robots::Error::Backend(format!("cannot write the answer: {e}")))
-    };
-    Some(match name {
-        "proprio" => {
-            let p = world.proprioception();
-            Ok(serde_json::json!({"world_from_camera": PoseMsg::from_isometry(&p.world_from_camera),
-                                  "commanded_gripper": p.commanded_gripper, "actions": p.actions, "time_s": p.time_s}))
-        }
-        "reaches" => serde_json::from_value::<PoseMsg>(body["world_from_camera"].clone())
-            .map_err(|e| bad(&format!("reaches needs world_from_camera, a pose: {e}")))
-            .and_then(|p| p.to_isometry())
-            .map(|pose| serde_json::Value::Bool(world.reaches(&pose))),
-        "obstacles" => match body["base_height_m"].as_f64() {
-            Some(h) if h.is_finite() => world
-                .obstacles(h)
-                .map_err(|e| capstan_robots::Error::Backend(e.to_string()))
-                .and_then(|o| json(serde_json::to_value(o))),
-            _ => Err(bad("obstacles needs base_height_m, a number")),
-        },
-        "mission_truth" => world
-            .truth()
-            .map_err(|e| capstan_robots::Error::Backend(e.to_string()))
-            .and_then(|t| json(serde_json::to_value(t))),
-        _ => return None,
-    })
 }

@@ -21,7 +21,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use capstan_robots::{DepthImage, FingerContact, Observation};
+use capstan_robots::{DepthImage, Observation};
 use capstan_skills::StepEvent;
 use nalgebra::Isometry3;
 use serde_json::{Value, json};
@@ -188,7 +188,7 @@ impl Topic {
 }
 
 /// A Foxglove timestamp from seconds.
-fn stamp(time_s: f64) -> Value {
+pub fn stamp(time_s: f64) -> Value {
     let t = time_s.max(0.0);
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
     let (sec, nsec) = (t.floor() as u64, ((t - t.floor()) * 1e9) as u64);
@@ -235,6 +235,18 @@ pub trait RecordingTap: Send {
     fn frame(&mut self, time_s: f64, width: u32, height: u32, rgb: &[u8], depth_m: &[f32]);
     /// Delivers what is still buffered; says why it could not.
     fn finish(&mut self) -> std::result::Result<(), String>;
+}
+
+/// Adds what the recording knows beyond the robot: a simulator's ground truth beside the robot's
+/// own records. The simulator harness plugs one in (it alone holds a truth handle); a real
+/// robot's recording has none. It runs on the caller's thread, in the order messages come.
+pub trait Annotator: Send {
+    /// Called before `message` on `topic` is written: it may add to the message (the truth
+    /// beside a verdict), and it returns messages to write right after it (the scene's truth
+    /// after a tool result).
+    fn annotate(&mut self, topic: Topic, message: &mut Value) -> Vec<(Topic, Value)>;
+    /// Messages to write after a skill step's own (where the fingers truly touch things).
+    fn after_step(&mut self, event: &StepEvent<'_>) -> Vec<(Topic, Value)>;
 }
 
 /// What the recording thread is asked to do.
@@ -371,8 +383,7 @@ pub struct Recorder {
     /// Offset added to simulator time so that trials follow each other in one file, s.
     time_offset_s: f64,
     last_time_s: f64,
-    /// Whether this attempt's contact marker was written.
-    contact_marked: bool,
+    annotator: Option<Box<dyn Annotator>>,
 }
 
 impl std::fmt::Debug for Recorder {
@@ -451,7 +462,7 @@ impl Recorder {
             path,
             time_offset_s: 0.0,
             last_time_s: 0.0,
-            contact_marked: false,
+            annotator: None,
         })
     }
 
@@ -473,7 +484,11 @@ impl Recorder {
     /// Starts a new trial's clock: its simulator time counts on from the end of the last one.
     pub fn start_trial(&mut self) {
         self.time_offset_s = self.last_time_s;
-        self.contact_marked = false;
+    }
+
+    /// Adds `annotator`'s records to everything recorded from now on (or stops).
+    pub fn set_annotator(&mut self, annotator: Option<Box<dyn Annotator>>) {
+        self.annotator = annotator;
     }
 
     /// Log and publish times for simulator time `time_s` within the current trial, ns.
@@ -496,8 +511,20 @@ impl Recorder {
         }
     }
 
-    /// Writes one message; `time_s` is simulator time within the current trial.
-    pub fn log(&mut self, topic: Topic, time_s: f64, message: Value) {
+    /// Writes one message, with what the annotator adds; `time_s` is simulator time within the
+    /// current trial.
+    pub fn log(&mut self, topic: Topic, time_s: f64, mut message: Value) {
+        let extra = match self.annotator.as_mut() {
+            Some(a) => a.annotate(topic, &mut message),
+            None => Vec::new(),
+        };
+        self.write(topic, time_s, message);
+        for (topic, message) in extra {
+            self.write(topic, time_s, message);
+        }
+    }
+
+    fn write(&mut self, topic: Topic, time_s: f64, message: Value) {
         let (log_time, publish_time) = self.times(time_s);
         self.send(Job::Json { topic, log_time, publish_time, message }, 1);
     }
@@ -525,49 +552,12 @@ impl Recorder {
                     "rotation_xyzw": [q.i, q.j, q.k, q.w], "gripper": event.command.gripper,
                     "scripted": event.scripted, "step": event.step}),
         );
-        if let Some(truth) = obs.privileged() {
-            self.log_finger_contacts(t, event.step, truth.target_id, &truth.finger_contacts);
-        }
-    }
-
-    /// Records where the fingers truly touch things (simulator ground truth, present when the
-    /// observation carries it: privileged experts, and the simulated Stretch, whose oracle
-    /// pointer needs it): what hindsight contact labels are measured against. The first
-    /// touch of the target in an attempt is also marked on `/stage` (`"event": "contact"`):
-    /// the simulator stands in for the person who marks the contact frame of a demonstration,
-    /// which is how Close demonstrations are labelled.
-    pub fn log_finger_contacts(
-        &mut self,
-        time_s: f64,
-        step: usize,
-        target_id: Option<u16>,
-        finger_contacts: &[FingerContact],
-    ) {
-        let contacts: Vec<Value> = finger_contacts
-            .iter()
-            .map(|c| {
-                let p = c.point_world;
-                json!({"finger": c.finger, "other_id": c.other_id, "on_target": c.on_target,
-                       "point_m": {"x": p.x, "y": p.y, "z": p.z}})
-            })
-            .collect();
-        self.log(
-            Topic::GroundTruth,
-            time_s,
-            json!({"kind": "finger_contacts", "timestamp": stamp(time_s), "frame_id": "world", "step": step,
-                   "target_id": target_id, "contacts": contacts}),
-        );
-        if step == 0 {
-            self.contact_marked = false;
-        }
-        if !self.contact_marked && finger_contacts.iter().any(|c| c.on_target) {
-            self.contact_marked = true;
-            self.log(
-                Topic::Stage,
-                time_s,
-                json!({"event": "contact", "timestamp": stamp(time_s), "step": step,
-                       "source": "simulator: the first finger contact with the target"}),
-            );
+        let extra = match self.annotator.as_mut() {
+            Some(a) => a.after_step(event),
+            None => Vec::new(),
+        };
+        for (topic, message) in extra {
+            self.write(topic, t, message);
         }
     }
 

@@ -1,7 +1,17 @@
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
+
+/// A camera pose at `eye` looking at `target`, optical frame (x right, y down), world z up.
+pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>) -> Isometry3<f64> {
+    let forward = (target - eye).normalize();
+    let right = forward.cross(&Vector3::z());
+    let right = if right.norm() < 1e-6 { Vector3::x() } else { right.normalize() };
+    let down = forward.cross(&right);
+    let rot = Rotation3::from_basis_unchecked(&[right, down, forward]);
+    Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&rot))
+}
 
 /// A (sub)pixel position: `u` is the column, `v` the row, both from the top-left corner of the
 /// top-left pixel (pixel centres are at `i + 0.5`).

@@ -71,6 +71,9 @@ pub enum Error {
         /// The Jacobian's smallest singular value there.
         min_singular_value: f64,
     },
+    /// A map file could not be read, or it does not hold what a map must.
+    #[error("map: {0}")]
+    Map(String),
     /// A bridge message could not be read (bad frame, unknown version, missing field).
     #[error("bridge protocol: {0}")]
     Protocol(String),

@@ -31,15 +31,12 @@ pub mod safety;
 mod traits;
 
 pub use anchor::{ContactAnchor, DepthSample, deproject_pixel_robust};
-pub use camera::{CameraIntrinsics, DepthConvention, Pixel};
+pub use camera::{CameraIntrinsics, DepthConvention, Pixel, look_at};
 pub use command::{CapAction, EndEffectorCommand};
 pub use dummy::DummyRobot;
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage, png_bytes, rgb_png};
-pub use observation::{
-    ArticulationJoint, FingerContact, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace,
-    PrivilegedSimData,
-};
+pub use observation::Observation;
 pub use traits::{EndEffector, Gripper, Home, MobileBase, MobileManipulator, Observe, Robot, StartPose, Stop};
 
 /// Re-exported linear algebra types, so that downstream crates agree on one nalgebra.

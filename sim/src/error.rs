@@ -5,6 +5,10 @@ pub enum Error {
     /// A scene or simulator configuration is invalid.
     #[error("invalid simulator configuration: {0}")]
     InvalidConfig(String),
+    /// Ground truth was asked for and cannot be had (no frame yet, or a later one replaced it;
+    /// over a link, the server's answer).
+    #[error("ground truth: {0}")]
+    Truth(String),
 }
 
 /// Result alias for this crate.

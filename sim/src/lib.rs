@@ -20,6 +20,7 @@ pub mod render;
 mod robot;
 pub mod scene;
 pub mod stretch;
+pub mod truth;
 pub mod util;
 pub mod world;
 
@@ -27,6 +28,7 @@ pub use error::{Error, Result};
 pub use pick::{PickFacts, PickOutcome, classify_pick, pick_facts, pick_reward};
 pub use robot::SimRobot;
 pub use scene::{PickScene, PickSceneConfig, generate_pick_scene};
+pub use truth::{FrameTruth, SceneTruth, TruthHandle, TruthSource};
 pub use world::{ObjectState, PartState, SimParams, SimTiming, SimWorld, WorldSpec};
 
 /// A ready Pick task: the scene of a seed and a robot in it.

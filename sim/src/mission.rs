@@ -22,6 +22,7 @@
 use std::collections::BTreeSet;
 
 use capstan_robots::embodiment::Embodiment;
+use capstan_robots::map::{HingeSide, Map, MapPart, MapPlace, PartKind, PlaceKind, StoredObject};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -261,61 +262,6 @@ fn parse_object_name(name: &str) -> Result<(usize, ObjectFamily)> {
     }
 }
 
-/// What kind of place a station serves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlaceKind {
-    /// Furniture with doors and drawers.
-    Cabinet,
-    /// A surface things are put on.
-    Surface,
-    /// A container things are dropped into.
-    Container,
-}
-
-/// A named place of the map with the base pose to work at it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MapPlace {
-    /// Name ("table").
-    pub name: String,
-    /// What it is.
-    pub kind: PlaceKind,
-    /// Where the base stands to work there.
-    pub world_from_station: Isometry3<f64>,
-    /// The point to look at to see it (its working area), world frame.
-    pub look_at_world: Point3<f64>,
-    /// Horizontal unit vector from the place towards where the robot stands.
-    pub towards_robot: Vector3<f64>,
-    /// A point of the place's front edge, at the floor.
-    pub front_world: Point3<f64>,
-    /// How far from the front the base stands, m.
-    pub standoff_m: f64,
-}
-
-impl MapPlace {
-    /// The horizontal direction along the front (the base's backward direction at a station).
-    pub fn along(&self) -> Vector3<f64> {
-        Vector3::z().cross(&self.towards_robot)
-    }
-
-    /// Where the base stands to work `along_m` along the front from [`Self::front_world`]:
-    /// parallel to the front at `standoff_m` from it, the arm reaching towards that point.
-    pub fn work_station(&self, along_m: f64, standoff_m: f64) -> Isometry3<f64> {
-        let front = self.front_world + self.along() * along_m;
-        station(&Point3::new(front.x, front.y, 0.0), &self.towards_robot, standoff_m)
-    }
-
-    /// How far along the front a world point is, m.
-    pub fn along_m(&self, point: &Point3<f64>) -> f64 {
-        (point - self.front_world).dot(&self.along())
-    }
-
-    /// How far out from the front towards the robot a world point is, m (negative behind it).
-    pub fn out_m(&self, point: &Point3<f64>) -> f64 {
-        (point - self.front_world).dot(&self.towards_robot)
-    }
-}
-
 /// A generated mission scene.
 #[derive(Debug, Clone)]
 pub struct MissionScene {
@@ -340,7 +286,7 @@ pub struct MissionScene {
     pub floor_material: Material,
     /// Lighting.
     pub lighting: Lighting,
-    /// The map: places with their stations.
+    /// The places, exactly as the scene has them (the robot's map is [`Self::robot_map`]).
     pub places: Vec<MapPlace>,
     /// The place the robot starts at.
     pub start_place: String,
@@ -354,16 +300,6 @@ pub struct MissionScene {
 const CABINET_STANDOFF_M: f64 = 0.85;
 const TABLE_STANDOFF_M: f64 = 0.36;
 const BIN_STANDOFF_M: f64 = 0.45;
-
-/// A station at `standoff_m` from `front` (a floor point), parallel to the front, with the arm
-/// reaching towards it.
-fn station(front: &Point3<f64>, towards_robot: &Vector3<f64>, standoff_m: f64) -> Isometry3<f64> {
-    let along = Vector3::z().cross(towards_robot);
-    let x = -along;
-    let yaw = x.y.atan2(x.x);
-    let p = front + towards_robot * standoff_m;
-    Isometry3::new(Vector3::new(p.x, p.y, 0.0), Vector3::z() * yaw)
-}
 
 fn object_at(
     name: &str,
@@ -463,16 +399,17 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                 });
                 object_places.push((name, "cabinet".to_string()));
             }
-            let towards_robot = -Vector3::y();
-            let front = Point3::new(fx, fy, 0.0);
+            let (hw, d) = (spec.width_m / 2.0, spec.depth_m);
             places.push(MapPlace {
                 name: "cabinet".into(),
                 kind: PlaceKind::Cabinet,
-                world_from_station: station(&front, &towards_robot, CABINET_STANDOFF_M),
-                look_at_world: Point3::new(fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0),
-                towards_robot,
-                front_world: front,
+                front_m: [fx, fy],
+                facing_xy: [0.0, -1.0],
                 standoff_m: CABINET_STANDOFF_M,
+                look_at_m: [fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0],
+                top_height_m: spec.base_m + spec.height_m,
+                // The closed fronts stand a few centimetres proud of the carcass.
+                footprint_m: vec![[fx - hw, fy - 0.04], [fx + hw, fy - 0.04], [fx + hw, fy + d], [fx - hw, fy + d]],
             });
             Some(spec)
         }
@@ -536,17 +473,22 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                 });
                 object_places.push((name, "table".to_string()));
             }
-            let towards_robot = -Vector3::y();
             let c = spec.world_from_top();
             let front = c * Point3::new(0.0, -hy, 0.0);
+            let look = c * Point3::new(0.0, -hy + 0.2, 0.0);
+            let corner = |x: f64, y: f64| {
+                let p = c * Point3::new(x, y, 0.0);
+                [p.x, p.y]
+            };
             places.push(MapPlace {
                 name: "table".into(),
                 kind: PlaceKind::Surface,
-                world_from_station: station(&Point3::new(front.x, front.y, 0.0), &towards_robot, TABLE_STANDOFF_M),
-                look_at_world: c * Point3::new(0.0, -hy + 0.2, 0.0),
-                towards_robot,
-                front_world: Point3::new(front.x, front.y, 0.0),
+                front_m: [front.x, front.y],
+                facing_xy: [0.0, -1.0],
                 standoff_m: TABLE_STANDOFF_M,
+                look_at_m: [look.x, look.y, look.z],
+                top_height_m: spec.top_height_m,
+                footprint_m: vec![corner(-hx, -hy), corner(hx, -hy), corner(hx, hy), corner(-hx, hy)],
             });
             Some(spec)
         }
@@ -570,16 +512,21 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                     rng.random_range(0.2..0.6),
                 ]),
             };
-            let towards_robot = -Vector3::y();
-            let front = Point3::new(c.x, c.y - inner.1, 0.0);
+            let (ox, oy) = (inner.0 + spec.wall_m, inner.1 + spec.wall_m);
             places.push(MapPlace {
                 name: "bin".into(),
                 kind: PlaceKind::Container,
-                world_from_station: station(&front, &towards_robot, BIN_STANDOFF_M),
-                look_at_world: Point3::new(c.x, c.y, height),
-                towards_robot,
-                front_world: front,
+                front_m: [c.x, c.y - inner.1],
+                facing_xy: [0.0, -1.0],
                 standoff_m: BIN_STANDOFF_M,
+                look_at_m: [c.x, c.y, height],
+                top_height_m: height,
+                footprint_m: vec![
+                    [c.x - ox, c.y - oy],
+                    [c.x + ox, c.y - oy],
+                    [c.x + ox, c.y + oy],
+                    [c.x - ox, c.y + oy],
+                ],
             });
             Some(spec)
         }
@@ -609,57 +556,6 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     })
 }
 
-/// What the simulator says of one loose object of a mission scene (ground truth).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ObjectTruth {
-    /// Its name ("red mug").
-    pub name: String,
-    /// Its segmentation id.
-    pub id: u16,
-    /// Its pose now.
-    pub world_from_object: Isometry3<f64>,
-    /// Height of its centre above where it settled, m.
-    pub lift_m: f64,
-    /// Whether a finger touches it now.
-    pub in_finger_contact: bool,
-    /// Whether it is in the bin.
-    pub in_bin: bool,
-    /// Whether it rests on the table top (its centre no higher than its largest half extent, and
-    /// 2 cm, above it; an open finger may still touch it), or lies there out of the hand.
-    pub on_table: bool,
-}
-
-/// A door's or drawer's opening now (ground truth).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PartTruth {
-    /// Its name ("cabinet door").
-    pub name: String,
-    /// Opening, fraction of its range (0 closed, 1 fully open).
-    pub open_fraction: f64,
-}
-
-/// The simulator's ground truth of a mission scene at one moment: what missions are scored by
-/// and what the ground-truth verifier reads. It crosses the bridge as it is.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct MissionTruth {
-    /// Every loose object.
-    pub objects: Vec<ObjectTruth>,
-    /// Every door and drawer.
-    pub parts: Vec<PartTruth>,
-}
-
-impl MissionTruth {
-    /// An object by name.
-    pub fn object(&self, name: &str) -> Option<&ObjectTruth> {
-        self.objects.iter().find(|o| o.name == name)
-    }
-
-    /// A door's or drawer's opening by name.
-    pub fn open_fraction(&self, name: &str) -> Option<f64> {
-        self.parts.iter().find(|p| p.name == name).map(|p| p.open_fraction)
-    }
-}
-
 impl MissionScene {
     /// A place of the map by name.
     pub fn place(&self, name: &str) -> Option<&MapPlace> {
@@ -671,33 +567,20 @@ impl MissionScene {
         self.objects.iter().map(|o| o.name.clone()).collect()
     }
 
-    /// The ground truth of this scene in `world` now.
-    pub fn truth(&self, world: &SimWorld) -> MissionTruth {
-        let objects = world
-            .object_states()
-            .into_iter()
-            .map(|o| {
-                let centre = Point3::from(o.world_from_object.translation.vector);
-                let largest_half_m =
-                    self.objects.iter().find(|p| p.name == o.name).map_or(0.1, |p| p.model.half_extents_m.max());
-                let on_table = world.table().is_some_and(|t| {
-                    let resting = centre.z - t.top_height_m <= largest_half_m + 0.02;
-                    t.holds(&centre, 0.0, 0.25) && (resting || !o.in_finger_contact)
-                });
-                ObjectTruth {
-                    in_bin: world.object_in_bin(o.id),
-                    on_table,
-                    name: o.name,
-                    id: o.id,
-                    world_from_object: o.world_from_object,
-                    lift_m: o.lift_m,
-                    in_finger_contact: o.in_finger_contact,
-                }
-            })
-            .collect();
-        let parts =
-            world.part_states().into_iter().map(|p| PartTruth { name: p.name, open_fraction: p.fraction }).collect();
-        MissionTruth { objects, parts }
+    /// The robot's map of this scene, exact: every place where it is, the doors and drawers,
+    /// and what is stored where at the start.
+    pub fn robot_map(&self) -> Map {
+        Map {
+            name: self.name.clone(),
+            start_place: self.start_place.clone(),
+            places: self.places.clone(),
+            parts: self.cabinet.iter().flat_map(map_parts).collect(),
+            inventory: self
+                .object_places
+                .iter()
+                .map(|(object, place)| StoredObject { object: object.clone(), place: place.clone() })
+                .collect(),
+        }
     }
 
     /// Builds the world with a Stretch at the start place's station, arm at home.
@@ -707,8 +590,9 @@ impl MissionScene {
             .place(&self.start_place)
             .ok_or_else(|| Error::InvalidConfig(format!("no place {:?}", self.start_place)))?;
         let q = embodiment.home_joints.clone();
-        let camera = StretchSimRobot::camera_for(&embodiment, &start.world_from_station, &q)
-            .map_err(|e| Error::InvalidConfig(e.to_string()))?;
+        let station = start.world_from_station();
+        let camera =
+            StretchSimRobot::camera_for(&embodiment, &station, &q).map_err(|e| Error::InvalidConfig(e.to_string()))?;
         let spec = WorldSpec {
             table: self.table.as_ref(),
             floor_material: self.floor_material,
@@ -719,8 +603,40 @@ impl MissionScene {
             lighting: self.lighting,
         };
         let world = SimWorld::new(&spec, params);
-        Ok(StretchSimRobot::new(world, embodiment, start.world_from_station, q))
+        Ok(StretchSimRobot::new(world, embodiment, station, q))
     }
+}
+
+/// The doors and drawers of a cabinet as a map lists them: how each moves and its heights.
+fn map_parts(cabinet: &CabinetSpec) -> Vec<MapPart> {
+    cabinet
+        .parts
+        .iter()
+        .map(|p| {
+            let world_from_part = cabinet.world_from_cabinet * p.cabinet_from_part_closed;
+            // The opening's bottom and top: the row of fronts the part closes (the cabinet
+            // stands on the floor, so row heights are heights above it).
+            let centre_z = p.cabinet_from_part_closed.translation.z;
+            let (bottom, top) = cabinet
+                .rows
+                .iter()
+                .copied()
+                .find(|(lo, hi)| (*lo..=*hi).contains(&centre_z))
+                .unwrap_or((centre_z - p.panel_half_m.z, centre_z + p.panel_half_m.z));
+            MapPart {
+                name: p.name.clone(),
+                place: "cabinet".into(),
+                kind: match p.joint {
+                    PartJoint::Hinge(crate::furniture::HingeSide::Left) => PartKind::Door { hinge: HingeSide::Left },
+                    PartJoint::Hinge(crate::furniture::HingeSide::Right) => PartKind::Door { hinge: HingeSide::Right },
+                    PartJoint::Slide => PartKind::Drawer,
+                },
+                bottom_height_m: bottom,
+                top_height_m: top,
+                handle_height_m: (world_from_part * p.handle.center_part).z,
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

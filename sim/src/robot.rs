@@ -17,8 +17,8 @@ pub struct SimRobot {
 }
 
 impl SimRobot {
-    /// A robot over a world; `home` is the start pose, `target_id` the task's target (attached to
-    /// privileged data).
+    /// A robot over a world; `home` is the start pose, `target_id` the task's target (the target
+    /// of the frame truth).
     pub fn new(world: SimWorld, target_id: Option<u16>) -> Self {
         let world_from_camera_home = world.world_from_camera();
         Self {
@@ -42,7 +42,7 @@ impl SimRobot {
         self.world_from_camera_home = Isometry3::from_parts((start.translation.vector + shift).into(), start.rotation);
     }
 
-    /// The simulated world, for evaluators and privileged tools.
+    /// The simulated world, for the scorer.
     pub fn world(&self) -> &SimWorld {
         &self.world
     }
@@ -52,15 +52,16 @@ impl SimRobot {
         self.actions
     }
 
-    /// Renders and packs an observation; `with_privileged` attaches ground truth.
-    pub fn observation(&mut self, with_privileged: bool) -> Observation {
-        self.world.observation(with_privileged, self.target_id)
+    /// A handle to the world's ground truth, for the scorer, the recorder and the oracles (the
+    /// task's target is the frame truth's target).
+    pub fn truth_handle(&mut self) -> crate::truth::TruthHandle {
+        self.world.truth_handle()
     }
 }
 
 impl Observe for SimRobot {
     fn observe(&mut self) -> capstan_robots::Result<Observation> {
-        Ok(self.observation(true))
+        Ok(self.world.observation(self.target_id))
     }
 }
 

@@ -1,6 +1,6 @@
 //! Seeded tabletop Pick scenes.
 
-use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -225,15 +225,9 @@ fn surface_material(rng: &mut impl Rng) -> Material {
     Material { base, accent, pattern }
 }
 
-/// A camera pose at `eye` looking at `target`, optical frame (x right, y down), world z up.
-pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>) -> Isometry3<f64> {
-    let forward = (target - eye).normalize();
-    let right = forward.cross(&Vector3::z());
-    let right = if right.norm() < 1e-6 { Vector3::x() } else { right.normalize() };
-    let down = forward.cross(&right);
-    let rot = Rotation3::from_basis_unchecked(&[right, down, forward]);
-    Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&rot))
-}
+/// A camera pose at `eye` looking at `target` (moved to the robot abstraction: the robot's own
+/// code aims its camera with it too).
+pub use capstan_robots::look_at;
 
 /// Generates the Pick scene of a seed.
 pub fn generate_pick_scene(seed: u64, config: &PickSceneConfig) -> Result<PickScene> {

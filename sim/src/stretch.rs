@@ -64,7 +64,7 @@ impl StretchSimRobot {
         Ok(world_from_base * embodiment.base_from_camera(q)?)
     }
 
-    /// Sets the task's target (attached to privileged data).
+    /// Sets the task's target (the target of the frame truth).
     pub fn set_target(&mut self, target_id: Option<u16>) {
         self.target_id = target_id;
     }
@@ -94,9 +94,10 @@ impl StretchSimRobot {
         self.refused
     }
 
-    /// Renders and packs an observation; `with_privileged` attaches ground truth.
-    pub fn observation(&mut self, with_privileged: bool) -> Observation {
-        self.world.observation(with_privileged, self.target_id)
+    /// A handle to the world's ground truth, for the scorer, the recorder and the oracles (the
+    /// task's target is the frame truth's target).
+    pub fn truth_handle(&mut self) -> crate::truth::TruthHandle {
+        self.world.truth_handle()
     }
 
     fn servo_to_joints(&mut self, q: Vec<f64>, gripper: f64) -> capstan_robots::Result<()> {
@@ -110,7 +111,7 @@ impl StretchSimRobot {
 
 impl Observe for StretchSimRobot {
     fn observe(&mut self) -> capstan_robots::Result<Observation> {
-        Ok(self.observation(true))
+        Ok(self.world.observation(self.target_id))
     }
 }
 

@@ -1,10 +1,7 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
 use capstan_robots::map::Obstacle2d;
-use capstan_robots::{
-    ArticulationJoint, CameraIntrinsics, EndEffectorCommand, FingerContact, PrivilegedArticulation, PrivilegedObject,
-    PrivilegedPlace, PrivilegedSimData,
-};
+use capstan_robots::{CameraIntrinsics, EndEffectorCommand};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
     ColliderBuilder, ColliderHandle, ImpulseJointHandle, JointAxis, MotorModel, PhysicsWorld, PrismaticJointBuilder,
@@ -16,6 +13,10 @@ use crate::mesh::Mesh;
 use crate::render::Lighting;
 use crate::render::{Frame, Material, RenderItem, Renderer};
 use crate::scene::{BIN_ID, BinSpec, CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
+use crate::truth::{
+    ArticulationJoint, FingerContact, FrameArticulation, FrameObject, FramePlace, FrameTruth, ObjectTruth, PartTruth,
+    SceneTruth, TruthHandle, TruthSlot,
+};
 use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_pose64, to_rapier_vec};
 
 /// Physical parameters of the floating CAP gripper and of the stepping.
@@ -237,6 +238,8 @@ pub struct SimWorld {
     fingers_touched_each_other: bool,
     physics_steps: u64,
     timing: SimTiming,
+    /// Where the world publishes its ground truth, once a handle to it was asked for.
+    truth: Option<TruthSlot>,
 }
 
 /// Wall-clock time spent in the simulator, for benchmarks (never for assertions).
@@ -354,6 +357,7 @@ impl SimWorld {
             fingers_touched_each_other: false,
             physics_steps: 0,
             timing: SimTiming::default(),
+            truth: None,
         };
         world.settle();
         world
@@ -651,6 +655,9 @@ impl SimWorld {
         }
         self.timing.physics += t0.elapsed();
         self.timing.actions += 1;
+        if let Some(slot) = &self.truth {
+            slot.publish_scene(self.scene_truth());
+        }
     }
 
     /// The last commanded aperture (0 closed, 1 open).
@@ -929,27 +936,73 @@ impl SimWorld {
         frame
     }
 
-    /// Renders the wrist camera and packs an observation; `with_privileged` attaches ground truth
-    /// for `target_id`.
-    pub fn observation(&mut self, with_privileged: bool, target_id: Option<u16>) -> capstan_robots::Observation {
+    /// Renders the wrist camera and packs an observation, the camera where it truly is; with a
+    /// truth handle out, the frame's truth (its segmentation, `target_id` as the task's target)
+    /// is published beside it.
+    pub fn observation(&mut self, target_id: Option<u16>) -> capstan_robots::Observation {
+        self.observation_from(self.world_from_camera(), target_id)
+    }
+
+    /// [`Self::observation`] with the camera pose the robot believes it has (from odometry).
+    pub fn observation_from(
+        &mut self,
+        believed_world_from_camera: Isometry3<f64>,
+        target_id: Option<u16>,
+    ) -> capstan_robots::Observation {
         let frame = self.render();
-        let obs = capstan_robots::Observation::new(
+        if let Some(slot) = &self.truth {
+            slot.publish_frame(self.frame_truth(frame.segmentation, target_id));
+        }
+        capstan_robots::Observation::new(
             frame.rgb,
             frame.depth,
             self.params.intrinsics,
-            self.world_from_camera(),
+            believed_world_from_camera,
             self.gripper_aperture(),
             self.time_s,
-        );
-        if with_privileged { obs.with_privileged(self.privileged(frame.segmentation, target_id)) } else { obs }
+        )
     }
 
-    /// Ground truth for privileged consumers, with a given segmentation image.
-    pub fn privileged(
-        &self,
-        segmentation: capstan_robots::SegmentationImage,
-        target_id: Option<u16>,
-    ) -> PrivilegedSimData {
+    /// A handle to this world's ground truth (for the scorer, the recorder and the oracles):
+    /// from now on every observation publishes its frame's truth and every step the scene's.
+    pub fn truth_handle(&mut self) -> TruthHandle {
+        let slot = self.truth.get_or_insert_with(TruthSlot::default).clone();
+        slot.publish_scene(self.scene_truth());
+        TruthHandle::new(slot)
+    }
+
+    /// The scene's state now: every object (lift, contact, in the bin, on the table) and every
+    /// door's and drawer's opening.
+    pub fn scene_truth(&self) -> SceneTruth {
+        let objects = self
+            .object_states()
+            .into_iter()
+            .zip(&self.objects)
+            .map(|(o, sim)| {
+                let centre = Point3::from(o.world_from_object.translation.vector);
+                let on_table = self.table.as_ref().is_some_and(|t| {
+                    let resting = centre.z - t.top_height_m <= sim.half_extents_m.max() + 0.02;
+                    t.holds(&centre, 0.0, 0.25) && (resting || !o.in_finger_contact)
+                });
+                ObjectTruth {
+                    in_bin: self.object_in_bin(o.id),
+                    on_table,
+                    name: o.name,
+                    id: o.id,
+                    world_from_object: o.world_from_object,
+                    lift_m: o.lift_m,
+                    in_finger_contact: o.in_finger_contact,
+                }
+            })
+            .collect();
+        let parts =
+            self.part_states().into_iter().map(|p| PartTruth { name: p.name, open_fraction: p.fraction }).collect();
+        SceneTruth { objects, parts }
+    }
+
+    /// The truth of a frame whose segmentation is `segmentation`, with `target_id` as the
+    /// task's target.
+    fn frame_truth(&self, segmentation: capstan_robots::SegmentationImage, target_id: Option<u16>) -> FrameTruth {
         let objects = self
             .objects
             .iter()
@@ -964,7 +1017,7 @@ impl SimWorld {
                         hi = hi.sup(&Point3::from(from_rapier_vec(aabb.maxs)));
                     }
                 }
-                PrivilegedObject {
+                FrameObject {
                     id: o.id,
                     name: o.name.clone(),
                     world_from_object: from_rapier_pose(body.position()),
@@ -992,7 +1045,7 @@ impl SimWorld {
                         axis_world: part.world_from_part_closed.rotation * -Vector3::y(),
                     },
                 };
-                PrivilegedArticulation {
+                FrameArticulation {
                     id: spec.id,
                     handle_id: spec.handle_id,
                     name: spec.name.clone(),
@@ -1019,7 +1072,7 @@ impl SimWorld {
                     }
                 }
             }
-            PrivilegedPlace { id: TABLE_ID, name: "table".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
+            FramePlace { id: TABLE_ID, name: "table".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
         });
         let places = self
             .bin
@@ -1028,12 +1081,21 @@ impl SimWorld {
                 let boxes = b.boxes();
                 let lo = boxes.iter().fold(Point3::new(f64::MAX, f64::MAX, f64::MAX), |acc, (c, h)| acc.inf(&(c - h)));
                 let hi = boxes.iter().fold(Point3::new(f64::MIN, f64::MIN, f64::MIN), |acc, (c, h)| acc.sup(&(c + h)));
-                PrivilegedPlace { id: BIN_ID, name: "bin".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
+                FramePlace { id: BIN_ID, name: "bin".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
             })
             .chain(table)
             .collect();
         let finger_contacts = self.finger_contacts(target_id);
-        PrivilegedSimData { segmentation, objects, target_id, articulations, places, finger_contacts }
+        FrameTruth {
+            timestamp_s: self.time_s,
+            world_from_camera: self.world_from_camera(),
+            segmentation,
+            objects,
+            target_id,
+            articulations,
+            places,
+            finger_contacts,
+        }
     }
 
     /// Where the fingers touch objects, fronts and handles now: for each finger and each

@@ -16,9 +16,6 @@ pub enum SkillError {
         /// What went wrong.
         reason: String,
     },
-    /// A privileged policy ran without privileged data (for example on a real robot).
-    #[error("policy {0} needs simulator ground truth, which this robot does not provide")]
-    PrivilegedDataMissing(String),
     /// The policy produced a non-finite action.
     #[error("policy {policy} produced a non-finite action at step {step}")]
     NonFiniteAction {
@@ -36,7 +33,6 @@ impl SkillError {
             SkillError::Robot(_) => "robot",
             SkillError::BadContact(_) => "bad_contact",
             SkillError::Policy { .. } => "policy",
-            SkillError::PrivilegedDataMissing(_) => "privileged_data_missing",
             SkillError::NonFiniteAction { .. } => "non_finite_action",
         }
     }

@@ -5,18 +5,16 @@
 //! closes, keep the 3-frame window, apply the stop rule and the post-grasp lift, and honour
 //! cancellation. A [`ContactPolicy`] only maps a window to a 7-value CAP action.
 //!
-//! Policies shipped here:
-//! - [`PickExpert`]: privileged, reads the target's true pose; validates the physics.
-//! - [`GeometricPickPolicy`]: unprivileged; uses only the anchor, the depth image and the gripper
-//!   state, like a real CAP with a depth camera.
-//! - [`ArticulatedExpert`] and [`GeometricArticulatedPolicy`]: the same pair for Open and Close.
+//! Policies shipped here see only the window: [`GeometricPickPolicy`] uses the anchor, the depth
+//! image and the gripper state, like a real CAP with a depth camera, and
+//! [`GeometricArticulatedPolicy`] does the same for Open and Close. (The simulator's privileged
+//! experts are oracles and live with the simulator harness, which alone can give them ground
+//! truth.)
 //! - [`run_drop`]: the scripted Drop (carry over a pointed place, open, retract).
 
 pub mod approach;
-mod articulated_expert;
 mod drop;
 mod error;
-mod expert;
 mod geometric;
 mod geometric_articulated;
 pub mod grasp;
@@ -26,16 +24,14 @@ mod perception;
 mod policy;
 pub mod runner;
 
-pub use articulated_expert::{ArticulatedExpert, CLOSE_PUSH_COMMAND, OPEN_HOLD_COMMAND};
 pub use drop::{DropConfig, DropReport, container_opening, release_point, run_drop};
 pub use error::{Result, SkillError};
-pub use expert::PickExpert;
 pub use geometric::GeometricPickPolicy;
 pub use geometric_articulated::GeometricArticulatedPolicy;
 pub use perception::{
     PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object,
 };
-pub use policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
+pub use policy::{CLOSE_PUSH_COMMAND, ContactPolicy, OPEN_HOLD_COMMAND, PolicyFrame, PolicyInput};
 pub use runner::{
     CancelToken, CapSkillConfig, CapTask, GripperRule, PostGrasp, SkillReport, SkillStatus, StepEvent, run_cap_skill,
 };

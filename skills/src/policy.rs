@@ -1,7 +1,7 @@
 //! The contract between the skill runner and a contact policy.
 
-use capstan_robots::{CameraIntrinsics, CapAction, DepthImage, PrivilegedSimData, RgbImage};
-use nalgebra::{Isometry3, Point3};
+use capstan_robots::{CameraIntrinsics, CapAction, DepthImage, RgbImage};
+use nalgebra::Point3;
 
 use crate::Result;
 
@@ -23,20 +23,12 @@ pub struct PolicyFrame {
     pub timestamp_s: f64,
 }
 
-/// Simulator ground truth, only for policies that declare themselves privileged.
-#[derive(Debug, Clone)]
-pub struct PrivilegedView {
-    /// Object poses and labels.
-    pub sim: PrivilegedSimData,
-    /// The camera pose in the world.
-    pub world_from_camera: Isometry3<f64>,
-}
-
-/// The input of one policy step.
+/// The input of one policy step: the window and the step index, nothing else. A policy that is
+/// an oracle by name (a simulator's expert) reads the ground truth through its own handle, which
+/// only the simulator side can give it.
 #[derive(Debug)]
 pub struct PolicyInput<'a> {
     frames: &'a [&'a PolicyFrame],
-    privileged: Option<&'a PrivilegedView>,
     step: usize,
 }
 
@@ -45,9 +37,9 @@ impl<'a> PolicyInput<'a> {
     ///
     /// # Panics
     /// If `frames` is empty: a policy always sees at least the current frame.
-    pub fn new(frames: &'a [&'a PolicyFrame], privileged: Option<&'a PrivilegedView>, step: usize) -> Self {
+    pub fn new(frames: &'a [&'a PolicyFrame], step: usize) -> Self {
         assert!(!frames.is_empty(), "a policy window holds at least the current frame");
-        Self { frames, privileged, step }
+        Self { frames, step }
     }
 
     /// The observation window, oldest first (CAP uses 3; a short history repeats the first).
@@ -64,13 +56,12 @@ impl<'a> PolicyInput<'a> {
     pub fn step(&self) -> usize {
         self.step
     }
-
-    /// Simulator ground truth. Present only for policies whose
-    /// [`ContactPolicy::is_privileged`] is true, and only on a simulator.
-    pub fn privileged(&self) -> Option<&'a PrivilegedView> {
-        self.privileged
-    }
 }
+
+/// Gripper command that squeezes a handle without ending Open (its stop rule is below 0.1).
+pub const OPEN_HOLD_COMMAND: f64 = 0.1;
+/// Gripper command that loosely surrounds a handle while pushing (Close stops below 0.2).
+pub const CLOSE_PUSH_COMMAND: f64 = 0.35;
 
 /// A contact-anchored policy: a window of observations and anchors in, a CAP action out.
 pub trait ContactPolicy: Send {
@@ -79,12 +70,6 @@ pub trait ContactPolicy: Send {
 
     /// Clears internal state before a new attempt.
     fn reset(&mut self);
-
-    /// Whether the policy reads simulator ground truth (default: no). Unprivileged policies are
-    /// never given it.
-    fn is_privileged(&self) -> bool {
-        false
-    }
 
     /// The next action.
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction>;

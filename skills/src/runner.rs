@@ -10,7 +10,7 @@ use capstan_robots::{CapAction, ContactAnchor, EndEffectorCommand, Observation, 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::policy::{ContactPolicy, PolicyFrame, PolicyInput, PrivilegedView};
+use crate::policy::{ContactPolicy, PolicyFrame, PolicyInput};
 use crate::{Result, SkillError};
 
 /// The three contact-anchored skills.
@@ -269,12 +269,6 @@ pub fn run_cap_skill(
             return Ok(report(SkillStatus::Cancelled, step, None));
         }
         let anchor_camera = anchor.point_camera(&obs.world_from_camera);
-        let privileged = if policy.is_privileged() {
-            let sim = obs.privileged().ok_or_else(|| SkillError::PrivilegedDataMissing(policy.name().to_string()))?;
-            Some(PrivilegedView { sim: sim.clone(), world_from_camera: obs.world_from_camera })
-        } else {
-            None
-        };
         let frame = PolicyFrame {
             rgb: obs.rgb.clone(),
             depth: obs.depth.clone(),
@@ -293,7 +287,7 @@ pub fn run_cap_skill(
             frames.push(&window[0]);
         }
         frames.extend(window.iter());
-        let action = policy.act(&PolicyInput::new(&frames, privileged.as_ref(), step))?;
+        let action = policy.act(&PolicyInput::new(&frames, step))?;
         if !action.0.iter().all(|x| x.is_finite()) {
             return Err(SkillError::NonFiniteAction { policy: policy.name().to_string(), step });
         }

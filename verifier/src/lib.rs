@@ -2,8 +2,9 @@
 //! when they say no.
 //!
 //! - [`Verifier`]: the contract. A verifier gets the [`Check`] (what should now be true) and the
-//!   [`Evidence`] (observations before and after, and in simulation the ground truth).
-//! - [`GroundTruthVerifier`]: the simulator's answer.
+//!   [`Evidence`] (observations before, during and after): what a real robot has. (The
+//!   simulator's ground-truth verifier is an oracle and lives with the simulator harness, which
+//!   alone can give it ground truth.)
 //! - [`NoisyVerifier`]: wraps another verifier and flips its answers with configured false-positive
 //!   and false-negative rates, to study how a real VLM verifier's mistakes propagate (the paper
 //!   names verifier false positives as the main remaining failure of long-horizon runs).
@@ -27,9 +28,15 @@ pub use model::ModelVerifier;
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum VerifierError {
-    /// A ground-truth verifier was asked without ground truth (for example on a real robot).
-    #[error("verifier {0} needs simulator ground truth, which this run does not provide")]
-    NoGroundTruth(String),
+    /// An oracle (the simulator's ground-truth verifier) cannot answer: its ground truth is not
+    /// to be had.
+    #[error("verifier {verifier} cannot answer: {why}")]
+    Oracle {
+        /// The verifier.
+        verifier: String,
+        /// Why.
+        why: String,
+    },
     /// A rate or limit is outside its range.
     #[error("invalid verifier configuration: {0}")]
     InvalidConfig(String),
@@ -46,8 +53,11 @@ pub type Result<T, E = VerifierError> = std::result::Result<T, E>;
 pub struct Check {
     /// The skill ("pick", "open", "close", "drop", "move_base").
     pub skill: String,
-    /// Its target, by name.
+    /// Its target, by name (a place, for Drop).
     pub target: String,
+    /// The object the skill moves, where it is not the target (Drop: what was released).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object: Option<String>,
     /// The question, in words ("is the red mug held and lifted off the table?").
     pub question: String,
 }
@@ -65,11 +75,21 @@ impl Check {
             }
             other => format!("Did the robot {other} {target}, and is that true in the last frame?"),
         };
-        Self { skill: skill.to_string(), target: target.to_string(), question }
+        Self { skill: skill.to_string(), target: target.to_string(), object: None, question }
+    }
+
+    /// The check of a Drop: `object` released at `place` (into a container, onto a surface).
+    pub fn drop(object: &str, place: &str, into: bool) -> Self {
+        let question = format!(
+            "Has the robot released the {object} {} the {place}, and is it {} the {place} in the last frame?",
+            if into { "into" } else { "onto" },
+            if into { "in" } else { "on" },
+        );
+        Self { skill: "drop".into(), target: place.to_string(), object: Some(object.to_string()), question }
     }
 }
 
-/// What a verifier may look at.
+/// What a verifier may look at: what the robot saw.
 #[derive(Debug, Clone, Copy)]
 pub struct Evidence<'a> {
     /// The observation before the skill ran.
@@ -78,8 +98,6 @@ pub struct Evidence<'a> {
     pub during: Option<&'a Observation>,
     /// The observation after.
     pub after: &'a Observation,
-    /// Simulator ground truth of the check, when the run is simulated.
-    pub ground_truth: Option<bool>,
 }
 
 /// A verifier's answer.
@@ -95,7 +113,20 @@ pub enum Verdict {
     Uncertain,
 }
 
-/// A verdict with its reasons, and the ground truth beside it where there is one.
+impl Verdict {
+    /// Whether this verdict contradicts the truth `truth` (a false positive or a false
+    /// negative); `None` for an uncertain verdict or an unknown truth.
+    pub fn is_wrong(self, truth: Option<bool>) -> Option<bool> {
+        let said = match self {
+            Verdict::Pass => true,
+            Verdict::Fail => false,
+            Verdict::Uncertain => return None,
+        };
+        truth.map(|t| t != said)
+    }
+}
+
+/// A verdict with its reasons.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Judgement {
     /// The answer.
@@ -106,31 +137,13 @@ pub struct Judgement {
     pub rationale: String,
     /// The model's raw answer, if a model gave it.
     pub raw: Option<String>,
-    /// The simulator's truth, recorded side by side for analytics.
-    pub ground_truth: Option<bool>,
 }
 
 impl Judgement {
     /// The judgement of an attempt whose skill never ran (no contact point could be had): a
     /// failure, without asking a verifier about a scene nothing happened in.
-    pub fn not_run(why: &str, ground_truth: Option<bool>) -> Self {
-        Self {
-            verdict: Verdict::Fail,
-            confidence: 1.0,
-            rationale: format!("the skill did not run: {why}"),
-            raw: None,
-            ground_truth,
-        }
-    }
-
-    /// Whether the verdict disagrees with the ground truth (a false positive or negative).
-    pub fn is_wrong(&self) -> Option<bool> {
-        let said = match self.verdict {
-            Verdict::Pass => true,
-            Verdict::Fail => false,
-            Verdict::Uncertain => return None,
-        };
-        self.ground_truth.map(|t| t != said)
+    pub fn not_run(why: &str) -> Self {
+        Self { verdict: Verdict::Fail, confidence: 1.0, rationale: format!("the skill did not run: {why}"), raw: None }
     }
 }
 
@@ -140,36 +153,15 @@ pub trait Verifier: Send {
     fn name(&self) -> &str;
     /// The judgement of `check` on `evidence`.
     fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement>;
+    /// The judgement of an attempt whose skill never ran (default: [`Judgement::not_run`]);
+    /// wrappers that keep account of verdicts see these too.
+    fn judge_not_run(&mut self, _check: &Check, why: &str) -> Judgement {
+        Judgement::not_run(why)
+    }
     /// The model calls made since the last take, as recording records (none for verifiers
     /// that call no model).
     fn take_exchanges(&mut self) -> Vec<serde_json::Value> {
         Vec::new()
-    }
-}
-
-/// The simulator's ground truth as a verifier.
-#[derive(Debug, Default, Clone)]
-pub struct GroundTruthVerifier;
-
-impl Verifier for GroundTruthVerifier {
-    fn name(&self) -> &str {
-        "ground-truth"
-    }
-
-    fn verify(&mut self, check: &Check, evidence: &Evidence<'_>) -> Result<Judgement> {
-        let truth = evidence.ground_truth.ok_or_else(|| VerifierError::NoGroundTruth(self.name().into()))?;
-        Ok(Judgement {
-            verdict: if truth { Verdict::Pass } else { Verdict::Fail },
-            confidence: 1.0,
-            rationale: format!(
-                "simulator state says the {} {} {}",
-                check.skill,
-                check.target,
-                if truth { "succeeded" } else { "failed" }
-            ),
-            raw: None,
-            ground_truth: Some(truth),
-        })
     }
 }
 
@@ -214,6 +206,14 @@ impl<V: Verifier> Verifier for NoisyVerifier<V> {
             j.verdict = v;
         }
         Ok(j)
+    }
+
+    fn judge_not_run(&mut self, check: &Check, why: &str) -> Judgement {
+        self.inner.judge_not_run(check, why)
+    }
+
+    fn take_exchanges(&mut self) -> Vec<serde_json::Value> {
+        self.inner.take_exchanges()
     }
 }
 
@@ -293,42 +293,54 @@ mod tests {
         Observation::new(Image::filled(8, 8, 0), depth, k, nalgebra::Isometry3::identity(), 1.0, 0.0)
     }
 
+    /// Says pass and fail in turn, starting with pass.
+    struct Alternating(bool);
+
+    impl Verifier for Alternating {
+        fn name(&self) -> &str {
+            "alternating"
+        }
+
+        fn verify(&mut self, _check: &Check, _evidence: &Evidence<'_>) -> Result<Judgement> {
+            self.0 = !self.0;
+            let verdict = if self.0 { Verdict::Pass } else { Verdict::Fail };
+            Ok(Judgement { verdict, confidence: 1.0, rationale: String::new(), raw: None })
+        }
+    }
+
     #[test]
-    fn ground_truth_verifier_reports_the_truth_or_refuses() {
-        let o = obs();
-        let check = Check::new("pick", "red mug");
-        let mut v = GroundTruthVerifier;
-        let j =
-            v.verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: Some(true) }).unwrap();
-        assert_eq!((j.verdict, j.is_wrong()), (Verdict::Pass, Some(false)));
-        assert!(matches!(
-            v.verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: None }),
-            Err(VerifierError::NoGroundTruth(_))
-        ));
-        assert!(check.question.contains("red mug"));
+    fn verdicts_are_wrong_only_against_a_known_truth() {
+        assert_eq!(Verdict::Pass.is_wrong(Some(false)), Some(true));
+        assert_eq!(Verdict::Fail.is_wrong(Some(false)), Some(false));
+        assert_eq!(Verdict::Pass.is_wrong(None), None);
+        assert_eq!(Verdict::Uncertain.is_wrong(Some(true)), None);
+        let drop = Check::drop("red mug", "bin", true);
+        assert!(drop.question.contains("red mug into the bin"), "{}", drop.question);
+        assert_eq!((drop.target.as_str(), drop.object.as_deref()), ("bin", Some("red mug")));
     }
 
     #[test]
     fn noisy_verifier_flips_at_the_configured_rates() {
         let o = obs();
         let check = Check::new("open", "top drawer");
-        let mut v = NoisyVerifier::new(GroundTruthVerifier, 0.1, 0.3, 7).unwrap();
+        let mut v = NoisyVerifier::new(Alternating(false), 0.1, 0.3, 7).unwrap();
         let n = 20_000;
         let mut false_pos = 0;
         let mut false_neg = 0;
         for i in 0..n {
+            // The inner verifier is right: it says pass on even draws, where the truth is pass.
             let truth = i % 2 == 0;
-            let j = v
-                .verify(&check, &Evidence { before: None, during: None, after: &o, ground_truth: Some(truth) })
-                .unwrap();
-            if j.is_wrong() == Some(true) {
+            let j = v.verify(&check, &Evidence { before: None, during: None, after: &o }).unwrap();
+            if j.verdict.is_wrong(Some(truth)) == Some(true) {
                 if truth { false_neg += 1 } else { false_pos += 1 }
             }
         }
         let fp = f64::from(false_pos) / f64::from(n / 2);
         let fnr = f64::from(false_neg) / f64::from(n / 2);
         assert!((fp - 0.1).abs() < 0.015 && (fnr - 0.3).abs() < 0.015, "fp {fp} fn {fnr}");
-        assert!(NoisyVerifier::new(GroundTruthVerifier, 1.5, 0.0, 0).is_err());
+        assert!(NoisyVerifier::new(Alternating(false), 1.5, 0.0, 0).is_err());
+        // A skill that never ran is not a verdict to flip.
+        assert_eq!(v.judge_not_run(&check, "no point").verdict, Verdict::Fail);
     }
 
     #[test]

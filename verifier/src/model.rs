@@ -86,7 +86,6 @@ impl Verifier for ModelVerifier {
             confidence: if verdict == Verdict::Uncertain { 0.0 } else { MODEL_CONFIDENCE },
             rationale: capstan_vlm::excerpt(&raw, 200),
             raw: Some(raw),
-            ground_truth: evidence.ground_truth,
         })
     }
 
@@ -121,7 +120,7 @@ mod tests {
     fn it_shows_before_during_and_last_and_asks_the_question() {
         let o = obs();
         let check = Check::new("pick", "red mug");
-        let evidence = Evidence { before: Some(&o), during: Some(&o), after: &o, ground_truth: Some(false) };
+        let evidence = Evidence { before: Some(&o), during: Some(&o), after: &o };
         let request = ModelVerifier::request(&check, &evidence);
         assert_eq!(request.messages[0].image_count(), 3);
         let text = request.messages[0].text();
@@ -134,7 +133,7 @@ mod tests {
     fn answers_become_verdicts_with_the_raw_text_and_failures_are_errors() {
         let o = obs();
         let check = Check::new("open", "top drawer");
-        let evidence = Evidence { before: Some(&o), during: None, after: &o, ground_truth: Some(true) };
+        let evidence = Evidence { before: Some(&o), during: None, after: &o };
         let timeout = VlmError::Provider {
             provider: "scripted".into(),
             kind: ProviderErrorKind::Timeout,
@@ -144,13 +143,10 @@ mod tests {
         let mut v = ModelVerifier::new(Box::new(ScriptedText(answers)), RetryPolicy::default(), Budget::default(), 0)
             .with_sleep(Box::new(|_| {}));
         let j = v.verify(&check, &evidence).unwrap();
-        assert_eq!(
-            (j.verdict, j.ground_truth, j.raw.as_deref()),
-            (Verdict::Pass, Some(true), Some("**Yes.** The drawer is open."))
-        );
+        assert_eq!((j.verdict, j.raw.as_deref()), (Verdict::Pass, Some("**Yes.** The drawer is open.")));
         // The timeout is retried; "maybe" is no answer.
         let j = v.verify(&check, &evidence).unwrap();
-        assert_eq!((j.verdict, j.is_wrong()), (Verdict::Uncertain, None));
+        assert_eq!(j.verdict, Verdict::Uncertain);
         let ex = v.take_exchanges();
         assert_eq!(ex.len(), 3);
         assert!(ex[1]["error"].is_string() && ex[2]["verdict"] == "uncertain");

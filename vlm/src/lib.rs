@@ -1,28 +1,25 @@
-//! Pointing: turning "where should the robot make contact with X" into a pixel.
+//! Perception models: turning "where should the robot make contact with X" into a pixel, and
+//! "what do you see" into names.
 //!
-//! It ships the simulator's oracle pointer, the paper's "oracle contact prompt": the centre of
-//! the target's visible segmentation, and a noisy variant that errs like a VLM (pixel noise, the
-//! wrong object more often among more distractors); and the pointing formats of the VLM families
-//! (`pointing`): how to ask each for a contact point, how to read its native answer, and how to
-//! check the answer against the observation; a pointer that asks a VLM over any provider
-//! ([`ModelPointer`]); and the model-provider contract (`provider`, `endpoint`): chat
-//! messages, tools, capabilities, classified errors, retries with backoff, budgets.
+//! It ships the pointing formats of the VLM families (`pointing`): how to ask each for a contact
+//! point, how to read its native answer, and how to check the answer against the observation;
+//! the description query (`describe`); a pointer that asks a VLM over any provider
+//! ([`ModelPointer`]); and the model-provider contract (`provider`, `endpoint`): chat messages,
+//! tools, capabilities, classified errors, retries with backoff, budgets. (The simulator's oracle
+//! pointers read ground truth, so they live with the simulator harness.)
 
+pub mod describe;
 pub mod endpoint;
 pub mod gemini;
 mod http;
 mod model_pointer;
-mod noisy;
 pub mod openai;
-mod oracle;
 pub mod pointing;
 pub mod provider;
 pub mod replay;
 
 pub use endpoint::{Endpoint, Protocol};
 pub use model_pointer::ModelPointer;
-pub use noisy::{NoisyOraclePointer, PointingNoise};
-pub use oracle::OraclePointer;
 pub use pointing::{PointFormat, choose_point};
 
 use capstan_robots::{Observation, Pixel};
@@ -31,9 +28,9 @@ use capstan_robots::{Observation, Pixel};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum VlmError {
-    /// The observation has no privileged data, so the oracle cannot answer.
-    #[error("the oracle pointer needs simulator ground truth, which this observation lacks")]
-    NoGroundTruth,
+    /// An oracle (the simulator's pointer) cannot answer: its ground truth is not to be had.
+    #[error("the oracle cannot answer: {0}")]
+    Oracle(String),
     /// No object with that name is in the scene.
     #[error("no object named {name:?} in the scene; known: {known}")]
     UnknownObject {
@@ -113,12 +110,16 @@ pub fn excerpt(text: &str, max_chars: usize) -> String {
 /// Result alias for this crate.
 pub type Result<T, E = VlmError> = std::result::Result<T, E>;
 
-/// Something that points at a described object in an observation.
+/// A perception model: it points at a described object in an observation, and says what it
+/// sees.
 pub trait Pointer: Send {
     /// A short name.
     fn name(&self) -> &str;
     /// A contact pixel for `target` in `observation`'s image.
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel>;
+    /// The names of what is in view in `observation`'s image (objects, furniture, doors and
+    /// drawers), each once.
+    fn describe(&mut self, observation: &Observation) -> Result<Vec<String>>;
     /// The model calls made since the last take, as recording records (none for pointers that
     /// call no model).
     fn take_exchanges(&mut self) -> Vec<serde_json::Value> {

@@ -7,6 +7,7 @@ use std::time::Duration;
 use capstan_robots::{Observation, Pixel};
 use serde_json::Value;
 
+use crate::describe::{DESCRIBE_PROMPT, parse_description};
 use crate::pointing::{PointFormat, choose_point};
 use crate::provider::{Budget, ChatMessage, ChatProvider, ChatRequest, ModelClient, RetryPolicy};
 use crate::{Pointer, Result};
@@ -94,6 +95,24 @@ impl Pointer for ModelPointer {
             }
         }
         checked
+    }
+
+    fn describe(&mut self, observation: &Observation) -> Result<Vec<String>> {
+        let message = ChatMessage::user(DESCRIBE_PROMPT).with_rgb(&observation.rgb);
+        let request = ChatRequest {
+            max_output_tokens: Some(MAX_ANSWER_TOKENS),
+            temperature: Some(0.0),
+            ..ChatRequest::new(vec![message])
+        };
+        let response = self.client.call(&request, &[("query", "describe".into())])?;
+        let names = parse_description(&response.message.text());
+        if let Some(last) = self.client.last_exchange_mut() {
+            match &names {
+                Ok(n) => last["names"] = serde_json::json!(n),
+                Err(e) => last["rejected"] = e.to_string().into(),
+            }
+        }
+        names
     }
 
     fn take_exchanges(&mut self) -> Vec<Value> {

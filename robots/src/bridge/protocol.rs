@@ -17,9 +17,7 @@ use serde_json::{Value, json};
 use crate::camera::{CameraIntrinsics, DepthConvention};
 use crate::command::EndEffectorCommand;
 use crate::image::{DepthImage, Image};
-use crate::observation::{
-    FingerContact, Observation, PrivilegedArticulation, PrivilegedObject, PrivilegedPlace, PrivilegedSimData,
-};
+use crate::observation::Observation;
 use crate::{Error, Result};
 
 /// The frame's magic bytes.
@@ -337,16 +335,6 @@ pub fn error_from_reply(header: &Value) -> Error {
     }
 }
 
-/// What travels of a simulator's ground truth besides the segmentation image.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct PrivilegedMsg {
-    objects: Vec<PrivilegedObject>,
-    target_id: Option<u16>,
-    articulations: Vec<PrivilegedArticulation>,
-    places: Vec<PrivilegedPlace>,
-    finger_contacts: Vec<FingerContact>,
-}
-
 fn rgb_blob(o: &Observation, images: ImageEncoding) -> (&'static str, Vec<u8>) {
     match images {
         ImageEncoding::Raw => ("rgb8", o.rgb.as_slice().to_vec()),
@@ -378,28 +366,15 @@ fn depth_blob(o: &Observation, images: ImageEncoding) -> (&'static str, Vec<u8>)
 
 /// An observation as a reply (or a published frame) for request `id`.
 pub fn observation_frame(id: u64, o: &Observation, images: ImageEncoding) -> Frame {
-    let privileged = o.privileged().map(|p| PrivilegedMsg {
-        objects: p.objects.clone(),
-        target_id: p.target_id,
-        articulations: p.articulations.clone(),
-        places: p.places.clone(),
-        finger_contacts: p.finger_contacts.clone(),
-    });
     let header = json!({
         "id": id, "ok": true, "kind": "observation",
         "intrinsics": o.intrinsics, "depth_convention": o.depth.convention,
         "world_from_camera": PoseMsg::from_isometry(&o.world_from_camera),
         "gripper_aperture": o.gripper_aperture, "timestamp_s": o.timestamp_s,
-        "privileged": privileged,
     });
     let (rgb_encoding, rgb) = rgb_blob(o, images);
     let (depth_encoding, depth) = depth_blob(o, images);
-    let mut frame = Frame::new(header).with_blob("rgb", rgb_encoding, rgb).with_blob("depth", depth_encoding, depth);
-    if let Some(p) = o.privileged() {
-        let seg = p.segmentation.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
-        frame = frame.with_blob("segmentation", "u16le", seg);
-    }
-    frame
+    Frame::new(header).with_blob("rgb", rgb_encoding, rgb).with_blob("depth", depth_encoding, depth)
 }
 
 fn decode_png(data: &[u8]) -> Result<(png::OutputInfo, Vec<u8>)> {
@@ -454,33 +429,14 @@ pub fn observation_from_frame(frame: &Frame) -> Result<Observation> {
     if rgb.len() != pixels * 3 || depth.len() != pixels {
         return Err(Error::Protocol(format!("images do not match the {w}x{hgt} intrinsics")));
     }
-    let mut o = Observation::new(
+    Ok(Observation::new(
         Image::from_vec(w, hgt, rgb)?,
         DepthImage { depth_m: Image::from_vec(w, hgt, depth)?, convention },
         intrinsics,
         pose.to_isometry()?,
         number("gripper_aperture")?,
         number("timestamp_s")?,
-    );
-    if let Some(p) = h.get("privileged").filter(|p| !p.is_null()) {
-        let p: PrivilegedMsg =
-            serde_json::from_value(p.clone()).map_err(|e| Error::Protocol(format!("bad ground truth: {e}")))?;
-        let (_, seg) =
-            frame.blob("segmentation").ok_or_else(|| Error::Protocol("ground truth without segmentation".into()))?;
-        let seg: Vec<u16> = seg.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect();
-        if seg.len() != pixels {
-            return Err(Error::Protocol("segmentation does not match the intrinsics".into()));
-        }
-        o = o.with_privileged(PrivilegedSimData {
-            segmentation: Image::from_vec(w, hgt, seg)?,
-            objects: p.objects,
-            target_id: p.target_id,
-            articulations: p.articulations,
-            places: p.places,
-            finger_contacts: p.finger_contacts,
-        });
-    }
-    Ok(o)
+    ))
 }
 
 /// The command of a `command` request.
@@ -491,34 +447,20 @@ pub fn command_of(camera_from_target_camera: &PoseMsg, gripper: f64) -> Result<E
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::FingerContact;
-    use nalgebra::{Isometry3, Point3, Vector3};
+    use nalgebra::{Isometry3, Vector3};
 
     fn observation() -> Observation {
         let (w, h) = (5, 3);
         let rgb = Image::from_vec(w, h, (0..w * h * 3).map(|i| (i * 7 % 256) as u8).collect()).unwrap();
         let depth = Image::from_vec(w, h, (0..w * h).map(|i| 0.3 + i as f32 * 0.0123).collect()).unwrap();
-        let o = Observation::new(
+        Observation::new(
             rgb,
             DepthImage { depth_m: depth, convention: DepthConvention::ZDepth },
             CameraIntrinsics::iphone_resized(w, h),
             Isometry3::new(Vector3::new(0.1, -0.2, 0.9), Vector3::new(0.3, 0.1, -0.7)),
             0.42,
             12.25,
-        );
-        o.with_privileged(PrivilegedSimData {
-            segmentation: Image::from_vec(w, h, (0..w * h).map(|i| (i % 3) as u16).collect()).unwrap(),
-            objects: Vec::new(),
-            target_id: Some(2),
-            articulations: Vec::new(),
-            places: Vec::new(),
-            finger_contacts: vec![FingerContact {
-                finger: 1,
-                other_id: 2,
-                on_target: true,
-                point_world: Point3::new(0.1, 0.2, 0.3),
-            }],
-        })
+        )
     }
 
     #[test]
@@ -531,7 +473,7 @@ mod tests {
             assert_eq!(back.depth, o.depth, "{images:?}");
             assert_eq!(back.world_from_camera, o.world_from_camera);
             assert_eq!((back.gripper_aperture, back.timestamp_s), (0.42, 12.25));
-            assert_eq!(back.privileged(), o.privileged());
+            assert_eq!(back, o);
         }
         // Millimetre depth is within half a millimetre.
         let bytes = observation_frame(7, &o, ImageEncoding::PngDepthMm).encode();

@@ -33,9 +33,9 @@ use nalgebra::{Isometry3, Matrix3, Point3, Quaternion, Rotation3, Translation3, 
 use serde::Serialize;
 use serde_json::{Value, json};
 
-use crate::recording::{Topic, png_bytes, visit_recording};
-use crate::stats::percentile;
-use crate::{AgentError, Result};
+use crate::{HarnessError, Result};
+use capstan_agent::percentile;
+use capstan_agent::recording::{Topic, png_bytes, visit_recording};
 
 /// The paper's static-frame filter: a frame is kept once the motion accumulated since the last
 /// kept frame passes any of these.
@@ -166,7 +166,7 @@ fn flip_rows(data: &mut [u8], width: usize, bytes_per_pixel: usize) {
 
 /// A PNG flipped left to right (any colour type and bit depth the recorder writes).
 fn mirror_png(png_data: &[u8]) -> Result<Vec<u8>> {
-    let bad = |e: png::DecodingError| AgentError::Recording(format!("a recorded image is not a valid PNG: {e}"));
+    let bad = |e: png::DecodingError| HarnessError::Recording(format!("a recorded image is not a valid PNG: {e}"));
     let mut reader = png::Decoder::new(std::io::Cursor::new(png_data)).read_info().map_err(bad)?;
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf).map_err(bad)?;
@@ -295,7 +295,7 @@ fn png_of(m: &Value) -> Result<Vec<u8>> {
     let data = m["data"].as_str().unwrap_or_default();
     base64::engine::general_purpose::STANDARD
         .decode(data)
-        .map_err(|e| AgentError::Recording(format!("a recorded image is not base64: {e}")))
+        .map_err(|e| HarnessError::Recording(format!("a recorded image is not base64: {e}")))
 }
 
 fn json_pose(p: &Isometry3<f64>) -> Value {
@@ -371,9 +371,9 @@ impl DatasetWriter {
     /// Creates the dataset folder. One that already holds a dataset is refused unless
     /// `overwrite`; anything else in it is left alone.
     pub fn create(out: &Path, config: LabelConfig, overwrite: bool) -> Result<Self> {
-        let io = |e: std::io::Error| AgentError::Recording(format!("{}: {e}", out.display()));
+        let io = |e: std::io::Error| HarnessError::Recording(format!("{}: {e}", out.display()));
         if out.join("episodes.jsonl").exists() && !overwrite {
-            return Err(AgentError::Recording(format!(
+            return Err(HarnessError::Recording(format!(
                 "{} already holds a dataset (pass --overwrite to replace it)",
                 out.display()
             )));
@@ -403,6 +403,8 @@ impl DatasetWriter {
             )
         };
         let mut demo: Option<RecordedDemo> = None;
+        // The reader's callback speaks the agent's errors.
+        let to_agent = |e: HarnessError| capstan_agent::AgentError::Recording(e.to_string());
         let (_, truncated) = visit_recording(path, &wanted, &mut |topic, time_ns, m| {
             #[allow(clippy::cast_precision_loss)]
             let time_s = time_ns as f64 * 1e-9;
@@ -415,7 +417,8 @@ impl DatasetWriter {
                         Some(task) => {
                             let index = m["index"].as_u64().unwrap_or(0);
                             let success = m["outcome"] == "success";
-                            let labelled = self.label(&d, task, &format!("{stem}-{index:05}"), success)?;
+                            let labelled =
+                                self.label(&d, task, &format!("{stem}-{index:05}"), success).map_err(to_agent)?;
                             on_demo(task.name(), labelled);
                         }
                         None => self.report.not_demonstrations += 1,
@@ -423,12 +426,16 @@ impl DatasetWriter {
                 }
                 Topic::Image => {
                     if let Some(d) = demo.as_mut() {
-                        d.frames.push(RecordedFrame { time_s, rgb_png: png_of(&m)?, ..RecordedFrame::default() });
+                        d.frames.push(RecordedFrame {
+                            time_s,
+                            rgb_png: png_of(&m).map_err(to_agent)?,
+                            ..RecordedFrame::default()
+                        });
                     }
                 }
                 Topic::Depth => {
                     if let Some(f) = frame {
-                        f.depth_png = png_of(&m)?;
+                        f.depth_png = png_of(&m).map_err(to_agent)?;
                     }
                 }
                 Topic::Calibration => {
@@ -474,7 +481,7 @@ impl DatasetWriter {
         if let Some(why) = truncated {
             self.report.truncated.push((path.to_path_buf(), why));
         }
-        self.episodes.flush().map_err(|e| AgentError::Recording(format!("{}: {e}", self.out.display())))?;
+        self.episodes.flush().map_err(|e| HarnessError::Recording(format!("{}: {e}", self.out.display())))?;
         Ok(())
     }
 
@@ -554,7 +561,7 @@ impl DatasetWriter {
 
     fn write_demo(&mut self, l: &Labelled<'_>, task: CapTask, name: &str, mirrored: bool) -> Result<()> {
         let dir = self.out.join(name);
-        let io = |e: std::io::Error| AgentError::Recording(format!("{}: {e}", dir.display()));
+        let io = |e: std::io::Error| HarnessError::Recording(format!("{}: {e}", dir.display()));
         fs::create_dir_all(&dir).map_err(io)?;
         let mut frames = BufWriter::new(File::create(dir.join("frames.jsonl")).map_err(io)?);
         let (d, pose_m, point_m) = (
@@ -596,13 +603,14 @@ impl DatasetWriter {
         frames.flush().map_err(io)?;
         let line = json!({"name": name, "task": task.name(), "frames": l.kept.len(), "source_frames": d.frames.len(),
                           "contact_frame": l.kept.iter().position(|&t| t == l.contact), "mirrored": mirrored});
-        writeln!(self.episodes, "{line}").map_err(|e| AgentError::Recording(format!("{}: {e}", self.out.display())))?;
+        writeln!(self.episodes, "{line}")
+            .map_err(|e| HarnessError::Recording(format!("{}: {e}", self.out.display())))?;
         Ok(())
     }
 
     /// Writes `dataset.json` (configuration, sources, totals) and returns the report.
     pub fn finish(mut self) -> Result<LabelReport> {
-        let io = |e: std::io::Error| AgentError::Recording(format!("{}: {e}", self.out.display()));
+        let io = |e: std::io::Error| HarnessError::Recording(format!("{}: {e}", self.out.display()));
         self.episodes.flush().map_err(io)?;
         let c = &self.config;
         let filter = c

@@ -17,15 +17,23 @@
 
 use std::path::{Path, PathBuf};
 
-use capstan_sim::mission::{MissionScene, MissionTruth, PlaceKind, SceneFile, generate_mission_scene};
+use capstan_agent::episode::{EpisodeEnd, EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
+use capstan_agent::executor::{Components, Executor, ExecutorConfig, ReasonCode, ToolResult};
+use capstan_agent::mission_world::MissionWorld;
+use capstan_agent::planner::SceneVocabulary;
+use capstan_agent::recording::{Recorder, Topic};
+use capstan_robots::map::{Map, MapPlace, PlaceKind};
+use capstan_sim::mission::{SceneFile, generate_mission_scene};
+use capstan_sim::truth::{SceneTruth, TruthHandle};
 use capstan_skills::runner::CancelToken;
+use capstan_verifier::Judgement;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::{EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
-use crate::executor::{Executor, ExecutorConfig, ToolResult, object_at_place};
-use crate::planner::SceneVocabulary;
-use crate::recording::{Recorder, Topic};
-use crate::{AgentError, Result};
+use crate::components::{PointerKind, PolicyKind, VerifierKind};
+use crate::mission_world::{LocalMission, MissionRobot};
+use crate::oracles::object_at;
+use crate::scoring::{ScoredJudgement, ScoredVerifier, TruthAnnotator, TruthLog};
+use crate::{HarnessError, Result};
 
 /// The paper's coffee-beans mission.
 pub const COFFEE_MISSION: &str = include_str!("../missions/coffee.toml");
@@ -125,7 +133,7 @@ impl MissionFile {
     /// Parses and checks a mission file's text.
     pub fn from_toml(text: &str) -> Result<Self> {
         let m: MissionFile =
-            toml::from_str(text).map_err(|e| AgentError::InvalidConfig(format!("mission file: {e}")))?;
+            toml::from_str(text).map_err(|e| HarnessError::InvalidConfig(format!("mission file: {e}")))?;
         m.validate()?;
         Ok(m)
     }
@@ -133,9 +141,9 @@ impl MissionFile {
     /// Reads a mission file.
     pub fn from_path(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
-            .map_err(|e| AgentError::InvalidConfig(format!("cannot read {}: {e}", path.display())))?;
+            .map_err(|e| HarnessError::InvalidConfig(format!("cannot read {}: {e}", path.display())))?;
         let mut m =
-            Self::from_toml(&text).map_err(|e| AgentError::InvalidConfig(format!("{}: {e}", path.display())))?;
+            Self::from_toml(&text).map_err(|e| HarnessError::InvalidConfig(format!("{}: {e}", path.display())))?;
         m.dir = path.parent().map(Path::to_path_buf);
         Ok(m)
     }
@@ -145,7 +153,7 @@ impl MissionFile {
         match name {
             "coffee" => Self::from_toml(COFFEE_MISSION),
             "clear_table" => Self::from_toml(CLEAR_TABLE_MISSION),
-            other => Err(AgentError::InvalidConfig(format!(
+            other => Err(HarnessError::InvalidConfig(format!(
                 "no built-in mission {other:?}; the built-in ones are coffee and clear_table, or give a file"
             ))),
         }
@@ -160,19 +168,19 @@ impl MissionFile {
     fn validate(&self) -> Result<()> {
         match (&self.request, self.script.is_empty()) {
             (Some(_), false) => {
-                return Err(AgentError::InvalidConfig("give either `request` or `script`, not both".into()));
+                return Err(HarnessError::InvalidConfig("give either `request` or `script`, not both".into()));
             }
-            (None, true) => return Err(AgentError::InvalidConfig("give a `request` or a `script`".into())),
+            (None, true) => return Err(HarnessError::InvalidConfig("give a `request` or a `script`".into())),
             _ => {}
         }
         if self.robot != "stretch3" {
-            return Err(AgentError::InvalidConfig(format!(
+            return Err(HarnessError::InvalidConfig(format!(
                 "robot {:?} is not available in the simulator; use \"stretch3\"",
                 self.robot
             )));
         }
         if let Some(bad) = self.script.iter().position(|c| !c.arguments.is_object()) {
-            return Err(AgentError::InvalidConfig(format!(
+            return Err(HarnessError::InvalidConfig(format!(
                 "script call {} has arguments that are not a table",
                 bad + 1
             )));
@@ -197,23 +205,23 @@ pub fn load_scene(name_or_path: &str, dir: Option<&Path>) -> Result<SceneFile> {
         _ => path.to_path_buf(),
     };
     let text = std::fs::read_to_string(&full)
-        .map_err(|e| AgentError::InvalidConfig(format!("cannot read scene {}: {e}", full.display())))?;
+        .map_err(|e| HarnessError::InvalidConfig(format!("cannot read scene {}: {e}", full.display())))?;
     Ok(SceneFile::from_toml(&text)?)
 }
 
-/// The names a planner may use in a scene.
-pub fn vocabulary(scene: &MissionScene) -> SceneVocabulary {
+/// The names a planner may use with a map: what its inventory lists, its doors and drawers,
+/// its places.
+pub fn vocabulary(map: &Map) -> SceneVocabulary {
     SceneVocabulary {
-        objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
-        articulated: scene.cabinet.iter().flat_map(|c| c.parts.iter().map(|p| p.name.clone())).collect(),
-        places: scene.places.iter().map(|p| p.name.clone()).collect(),
+        objects: map.inventory.iter().map(|s| s.object.clone()).collect(),
+        articulated: map.parts.iter().map(|p| p.name.clone()).collect(),
+        places: map.places.iter().map(|p| p.name.clone()).collect(),
     }
 }
 
-/// Whether a stage's check holds in the simulator's ground truth of `scene`.
-pub fn check_holds(truth: &MissionTruth, scene: &MissionScene, check: &StageCheck) -> bool {
-    let place = |kind: PlaceKind| scene.places.iter().find(|p| p.kind == kind);
-    let at = |kind: PlaceKind, o: &str| place(kind).is_some_and(|p| object_at_place(truth, o, p));
+/// Whether a stage's check holds in the simulator's ground truth of a scene with `places`.
+pub fn stage_holds(truth: &SceneTruth, places: &[MapPlace], check: &StageCheck) -> bool {
+    let at = |kind: PlaceKind, o: &str| places.iter().any(|p| p.kind == kind) && object_at(truth, o, Some(kind));
     match check {
         StageCheck::Open(p) => {
             truth.open_fraction(p).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION)
@@ -241,6 +249,82 @@ pub struct StageOutcome {
     pub attempts: Option<usize>,
 }
 
+/// A call as executed, with the simulator's truth beside each verdict and after the call.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredCall {
+    /// Tool name as called.
+    pub tool: String,
+    /// Arguments as called.
+    pub arguments: serde_json::Value,
+    /// Whether the executor reported it done.
+    pub success: bool,
+    /// Why not, if not.
+    pub reason: Option<ReasonCode>,
+    /// What the planner was told.
+    pub message: String,
+    /// Attempts made.
+    pub attempts: usize,
+    /// Every verdict, with its ground truth.
+    pub judgements: Vec<ScoredJudgement>,
+    /// Whether the call's check truly held at its last verdict (none without a verdict).
+    pub ground_truth: Option<bool>,
+    /// Robot steps the call took (driving included).
+    pub steps: u64,
+}
+
+impl ScoredCall {
+    /// `result` with the truths of its verdicts, in order.
+    pub fn new(result: &ToolResult, truths: &[Option<bool>]) -> Self {
+        let judgements: Vec<ScoredJudgement> = result
+            .judgements
+            .iter()
+            .zip(truths.iter().copied().chain(std::iter::repeat(None)))
+            .map(|(j, ground_truth): (&Judgement, _)| ScoredJudgement { judgement: j.clone(), ground_truth })
+            .collect();
+        Self {
+            tool: result.tool.clone(),
+            arguments: result.arguments.clone(),
+            success: result.success,
+            reason: result.reason,
+            message: result.message.clone(),
+            attempts: result.attempts,
+            ground_truth: judgements.last().and_then(|j| j.ground_truth),
+            judgements,
+            steps: result.steps,
+        }
+    }
+}
+
+/// A trial's episode: every call as executed, scored, and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoredEpisode {
+    /// The planner's name.
+    pub planner: String,
+    /// Every call with its result and truths, in order.
+    pub calls: Vec<ScoredCall>,
+    /// Why it ended.
+    pub end: EpisodeEnd,
+    /// The planner's own account, when it finished.
+    pub planner_success: Option<bool>,
+    /// The planner's summary, when it finished.
+    pub summary: String,
+    /// Wall-clock time, s.
+    pub wall_s: f64,
+}
+
+impl ScoredEpisode {
+    fn new(log: EpisodeLog, calls: Vec<ScoredCall>) -> Self {
+        Self {
+            planner: log.planner,
+            calls,
+            end: log.end,
+            planner_success: log.planner_success,
+            summary: log.summary,
+            wall_s: log.wall_s,
+        }
+    }
+}
+
 /// One trial of a mission.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrialReport {
@@ -249,7 +333,7 @@ pub struct TrialReport {
     /// Every stage's outcome, in order.
     pub stages: Vec<StageOutcome>,
     /// Every call as executed and how the episode ended.
-    pub episode: EpisodeLog,
+    pub episode: ScoredEpisode,
     /// Whether every stage was reached.
     pub success: bool,
     /// Verdicts that called a failure a success (from the recorded ground truth).
@@ -277,9 +361,15 @@ impl StageTracker {
         }
     }
 
-    /// Marks the stages reached after a call; none without ground truth.
-    fn update(&mut self, checks: &[Stage], executor: &mut Executor, call_index: usize, result: &ToolResult) {
-        let Some(truth) = executor.ground_truth() else { return };
+    /// Marks the stages reached after a call.
+    fn update(
+        &mut self,
+        checks: &[Stage],
+        truth: &SceneTruth,
+        places: &[MapPlace],
+        call_index: usize,
+        attempts: usize,
+    ) {
         for (i, stage) in checks.iter().enumerate() {
             if self.stages[i].reached {
                 continue;
@@ -287,10 +377,10 @@ impl StageTracker {
             if i > 0 && !self.stages[i - 1].reached {
                 break;
             }
-            if check_holds(&truth, executor.scene(), &stage.check) {
+            if stage_holds(truth, places, &stage.check) {
                 self.stages[i].reached = true;
                 self.stages[i].at_call = Some(call_index);
-                self.stages[i].attempts = Some(result.attempts);
+                self.stages[i].attempts = Some(attempts);
             } else {
                 break;
             }
@@ -302,13 +392,42 @@ impl StageTracker {
 /// planner over a provider, for instance).
 pub type PlannerFactory<'a> = dyn Fn(&str, &SceneVocabulary, u64) -> Result<Box<dyn Planner>> + 'a;
 
+/// How a mission trial is run: the executor's budgets and retries, and what it perceives and
+/// acts with, by name.
+#[derive(Debug, Clone)]
+pub struct TrialConfig {
+    /// The executor's budgets and retries.
+    pub executor: ExecutorConfig,
+    /// Which policy runs the CAP skills (default: the geometric ones).
+    pub policy: PolicyKind,
+    /// Which verifier judges them (default: ground truth).
+    pub verifier: VerifierKind,
+    /// Which pointer gives contact points and says what is in view (default: the oracle).
+    pub pointer: PointerKind,
+    /// Where the robot is (default: the simulator in this process).
+    pub robot: MissionRobot,
+}
+
+impl Default for TrialConfig {
+    fn default() -> Self {
+        Self {
+            executor: ExecutorConfig::default(),
+            policy: PolicyKind::Geometric,
+            verifier: VerifierKind::GroundTruth,
+            pointer: PointerKind::Oracle,
+            robot: MissionRobot::Sim,
+        }
+    }
+}
+
 /// Plays one trial of a mission from `seed`, calling `progress` after every call. With a
 /// recorder in `recorder`, the trial is recorded into it (episode boundaries, every call, every
-/// skill step, the stages) and it is handed back when the trial ends.
+/// skill step, the stages, the simulator's truth beside them) and it is handed back when the
+/// trial ends.
 pub fn run_trial(
     mission: &MissionFile,
     seed: u64,
-    config: &ExecutorConfig,
+    config: &TrialConfig,
     cancel: &CancelToken,
     recorder: &mut Option<Recorder>,
     progress: &mut dyn FnMut(&ToolResult),
@@ -316,31 +435,77 @@ pub fn run_trial(
     run_trial_with(mission, seed, config, cancel, recorder, progress, None)
 }
 
+/// The mission's robot in its world, with the simulator's truth.
+fn mission_world(
+    scene: &capstan_sim::mission::MissionScene,
+    robot: &MissionRobot,
+) -> Result<(Box<dyn MissionWorld>, TruthHandle)> {
+    Ok(match robot {
+        MissionRobot::Sim => {
+            let world = LocalMission::new(scene)?;
+            let truth = world.truth().clone();
+            (Box::new(world), truth)
+        }
+        #[cfg(feature = "zenoh")]
+        MissionRobot::Remote(host) => {
+            let world = crate::mission_world::RemoteMission::start(host.clone(), scene)?;
+            let truth = world.truth().clone();
+            (Box::new(world), truth)
+        }
+    })
+}
+
+/// An executor on the Stretch in `scene` (simulated here or behind a robot server, as `config`
+/// says) with the robot's `map` and the components `config` names; and the scene's truth, for
+/// the scorer. The truth of every verdict goes into `log`.
+pub fn scene_executor(
+    scene: &capstan_sim::mission::MissionScene,
+    map: Map,
+    config: &TrialConfig,
+    seed: u64,
+    cancel: &CancelToken,
+    log: &TruthLog,
+) -> Result<(Executor, TruthHandle)> {
+    let (world, truth) = mission_world(scene, &config.robot)?;
+    let verifier = config.verifier.build(seed, &truth, &scene.places)?;
+    let (policy, policy_truth) = (config.policy, truth.clone());
+    let components = Components {
+        pointer: config.pointer.build(seed, &truth)?,
+        verifier: Box::new(ScoredVerifier::new(verifier, truth.clone(), scene.places.clone(), log.clone())),
+        policies: Box::new(move |task| policy.build(task, &policy_truth)),
+    };
+    let executor = Executor::new(world, map, components, config.executor.clone(), seed, cancel.clone());
+    Ok((executor, truth))
+}
+
 /// [`run_trial`] with the planner of a mission's request made by `planner` instead of the
 /// offline planner (a scripted mission keeps its script).
 pub fn run_trial_with(
     mission: &MissionFile,
     seed: u64,
-    config: &ExecutorConfig,
+    config: &TrialConfig,
     cancel: &CancelToken,
     recorder: &mut Option<Recorder>,
     progress: &mut dyn FnMut(&ToolResult),
     planner: Option<&PlannerFactory<'_>>,
 ) -> Result<TrialReport> {
     let scene = generate_mission_scene(&mission.scene_file()?, seed)?;
+    let map = scene.robot_map();
     let mut planner: Box<dyn Planner> = match (&mission.request, planner) {
-        (Some(request), Some(make)) => make(request, &vocabulary(&scene), seed)?,
+        (Some(request), Some(make)) => make(request, &vocabulary(&map), seed)?,
         (Some(request), None) => Box::new(
-            OfflinePlanner::new(request, &vocabulary(&scene))
-                .map_err(|e| AgentError::InvalidConfig(format!("the offline planner cannot plan this: {e}")))?,
+            OfflinePlanner::new(request, &vocabulary(&map))
+                .map_err(|e| HarnessError::InvalidConfig(format!("the offline planner cannot plan this: {e}")))?,
         ),
         (None, _) => Box::new(ScriptedPlanner::new(
             mission.script.iter().map(|c| RawCall { tool: c.tool.clone(), arguments: c.arguments.clone() }).collect(),
         )),
     };
-    let mut executor = Executor::new(scene, config.clone(), seed, cancel.clone())?;
+    let log = TruthLog::default();
+    let (mut executor, truth) = scene_executor(&scene, map, config, seed, cancel, &log)?;
     if let Some(mut r) = recorder.take() {
         r.start_trial();
+        r.set_annotator(Some(Box::new(TruthAnnotator::new(truth.clone(), log.clone()))));
         executor.set_recorder(Some(r));
         executor.record(
             Topic::Episode,
@@ -349,20 +514,27 @@ pub fn run_trial_with(
         );
     }
     let mut tracker = StageTracker::new(&mission.stages);
-    let mut calls = 0usize;
-    let episode = run_episode(&mut executor, planner.as_mut(), &mut |ex, result| {
-        tracker.update(&mission.stages, ex, calls, result);
-        calls += 1;
+    let mut scored: Vec<ScoredCall> = Vec::new();
+    let mut truths_seen = 0;
+    let episode = run_episode(&mut executor, planner.as_mut(), &mut |_, result| {
+        let truths: Vec<Option<bool>> =
+            (truths_seen..truths_seen + result.judgements.len()).map(|k| log.get(k)).collect();
+        truths_seen += truths.len();
+        scored.push(ScoredCall::new(result, &truths));
+        if let Ok(now) = truth.scene() {
+            tracker.update(&mission.stages, &now, &scene.places, scored.len() - 1, result.attempts);
+        }
         progress(result);
     });
     let stages = tracker.stages;
     let success = stages.iter().all(|s| s.reached);
+    let episode = ScoredEpisode::new(episode, scored);
     let (mut false_positives, mut false_negatives) = (0, 0);
     let first_missing_call = stages.iter().position(|s| !s.reached).map(|_| episode.calls.len());
     let mut failed_from_false_positive = false;
     for (i, call) in episode.calls.iter().enumerate() {
         for j in &call.judgements {
-            match (j.verdict, j.ground_truth) {
+            match (j.judgement.verdict, j.ground_truth) {
                 (capstan_verifier::Verdict::Pass, Some(false)) => {
                     false_positives += 1;
                     if first_missing_call.is_some_and(|c| i < c) && call.success {
@@ -389,6 +561,7 @@ pub fn run_trial_with(
     );
     *recorder = executor.take_recorder();
     if let Some(r) = recorder.as_mut() {
+        r.set_annotator(None);
         r.flush();
     }
     Ok(report)
@@ -441,11 +614,53 @@ mod tests {
         "#;
         let mission = MissionFile::from_toml(text).unwrap();
         let report =
-            run_trial(&mission, 3, &ExecutorConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap();
+            run_trial(&mission, 3, &TrialConfig::default(), &CancelToken::new(), &mut None, &mut |_| {}).unwrap();
         assert_eq!(report.episode.calls.len(), 2);
         assert!(report.episode.calls.iter().all(|c| c.success), "{:?}", report.episode.calls);
         assert!(report.stages[0].reached && report.stages[0].at_call == Some(0));
         assert!(!report.stages[1].reached);
         assert!(!report.success);
+    }
+
+    fn executor() -> Executor {
+        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
+        let config = TrialConfig::default();
+        scene_executor(&scene, scene.robot_map(), &config, 0, &CancelToken::new(), &TruthLog::default()).unwrap().0
+    }
+
+    #[test]
+    fn bad_calls_come_back_as_typed_results_and_move_nothing() {
+        use capstan_tools_schema::{DropArgs, MoveBaseArgs, PickArgs, ToolCall};
+        let mut ex = executor();
+        let r = ex.execute_raw("fly", &serde_json::json!({}));
+        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
+        assert!(r.message.contains("fly"), "{}", r.message);
+        let r = ex.execute_raw("pick", &serde_json::json!({"target": 3}));
+        assert_eq!(r.reason, Some(ReasonCode::InvalidCall));
+        assert!(r.message.contains("target"), "{}", r.message);
+        let r = ex.execute(&ToolCall::Pick(PickArgs { target: "elephant".into() }));
+        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
+        assert!(r.message.contains("yellow bag of coffee beans"), "{}", r.message);
+        let r = ex.execute(&ToolCall::Drop(DropArgs { place: Some("table".into()) }));
+        assert_eq!(r.reason, Some(ReasonCode::WrongHandState));
+        let r = ex.execute(&ToolCall::MoveBase(MoveBaseArgs {
+            to: Some("garage".into()),
+            forward_m: None,
+            turn_rad: None,
+        }));
+        assert_eq!(r.reason, Some(ReasonCode::UnknownTarget));
+        assert_eq!(ex.actions(), 0);
+    }
+
+    #[test]
+    fn move_base_drives_to_a_named_place() {
+        use capstan_tools_schema::{MoveBaseArgs, ToolCall};
+        let mut ex = executor();
+        let r =
+            ex.execute(&ToolCall::MoveBase(MoveBaseArgs { to: Some("table".into()), forward_m: None, turn_rad: None }));
+        assert!(r.success, "{r:?}");
+        let table = ex.map().place("table").unwrap().world_from_station();
+        let here = ex.world_from_base().unwrap();
+        assert!((here.translation.vector - table.translation.vector).norm() < 0.06);
     }
 }

@@ -2,23 +2,34 @@
 //! It validates the physics and can generate demonstrations; it is never an unprivileged policy.
 
 use capstan_robots::CapAction;
+use capstan_sim::truth::{FrameTruth, TruthHandle};
+use capstan_skills::grasp::{GraspSequence, grasp_heights, top_down_camera_pose};
+use capstan_skills::{ContactPolicy, PolicyInput, Result, SkillError};
 use nalgebra::Vector3;
 
-use crate::grasp::{GraspSequence, grasp_heights, top_down_camera_pose};
-use crate::policy::{ContactPolicy, PolicyInput};
-use crate::{Result, SkillError};
-
 /// Privileged top-down Pick expert.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct PickExpert {
+    truth: TruthHandle,
     sequence: GraspSequence,
 }
 
 impl PickExpert {
-    /// A new expert.
-    pub fn new() -> Self {
-        Self::default()
+    /// An expert reading the simulator `truth` reads.
+    pub fn new(truth: TruthHandle) -> Self {
+        Self { truth, sequence: GraspSequence::default() }
     }
+}
+
+/// The truth of the frame a policy step acts on, for an expert named `policy`.
+pub(crate) fn frame_for(
+    truth: &TruthHandle,
+    input: &PolicyInput<'_>,
+    policy: &str,
+) -> Result<std::sync::Arc<FrameTruth>> {
+    truth
+        .frame_at(input.current().timestamp_s)
+        .map_err(|e| SkillError::Policy { policy: policy.to_string(), reason: e.to_string() })
 }
 
 impl ContactPolicy for PickExpert {
@@ -30,16 +41,11 @@ impl ContactPolicy for PickExpert {
         self.sequence = GraspSequence::default();
     }
 
-    fn is_privileged(&self) -> bool {
-        true
-    }
-
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
-        let view = input.privileged().ok_or_else(|| SkillError::PrivilegedDataMissing(self.name().into()))?;
+        let view = frame_for(&self.truth, input, self.name())?;
         let target = view
-            .sim
             .target_id
-            .and_then(|id| view.sim.object(id))
+            .and_then(|id| view.object(id))
             .ok_or_else(|| SkillError::Policy { policy: self.name().into(), reason: "scene has no target".into() })?;
         let wfo = target.world_from_object;
         // The true extent of the object in z, from its collision shapes (it may have tipped).

@@ -1,9 +1,12 @@
+//! The oracle pointer with a VLM's mistakes.
+
 use capstan_robots::{Observation, Pixel};
+use capstan_sim::truth::TruthHandle;
+use capstan_vlm::{Pointer, Result, VlmError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::oracle::{ground_truth_id, visible_centre};
-use crate::{Pointer, Result, VlmError};
+use super::pointer::{frame_of, id_of, names_in_view, visible_centre};
 
 /// How a simulated VLM errs when pointing.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,14 +42,15 @@ impl PointingNoise {
 /// often when more distractors are in view. Seeded, so a run is reproducible.
 #[derive(Debug, Clone)]
 pub struct NoisyOraclePointer {
+    truth: TruthHandle,
     noise: PointingNoise,
     rng: ChaCha8Rng,
 }
 
 impl NoisyOraclePointer {
-    /// A pointer with a noise model and a seed.
-    pub fn new(noise: PointingNoise, seed: u64) -> Self {
-        Self { noise, rng: ChaCha8Rng::seed_from_u64(seed) }
+    /// A pointer of the simulator `truth` reads, with a noise model and a seed.
+    pub fn new(truth: TruthHandle, noise: PointingNoise, seed: u64) -> Self {
+        Self { truth, noise, rng: ChaCha8Rng::seed_from_u64(seed) }
     }
 
     fn gaussian(&mut self) -> f64 {
@@ -63,7 +67,8 @@ impl Pointer for NoisyOraclePointer {
     }
 
     fn point(&mut self, observation: &Observation, target: &str) -> Result<Pixel> {
-        let (sim, target_id) = ground_truth_id(observation, target)?;
+        let sim = frame_of(&self.truth, observation)?;
+        let target_id = id_of(&sim, target)?;
         // Distractors: other loose objects in view.
         let visible: Vec<u16> = sim
             .objects
@@ -86,65 +91,41 @@ impl Pointer for NoisyOraclePointer {
             (centre.v + dv).clamp(0.0, f64::from(k.height) - 0.5),
         ))
     }
+
+    fn describe(&mut self, observation: &Observation) -> Result<Vec<String>> {
+        Ok(names_in_view(frame_of(&self.truth, observation)?.as_ref()))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::OraclePointer;
-    use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, PrivilegedObject, PrivilegedSimData};
-    use nalgebra::{Isometry3, Point3, Vector3};
+    use crate::oracles::OraclePointer;
+    use crate::oracles::pointer::fixture;
 
     /// A 64x48 image with the target (id 10) on the left and `n` distractors in a row on the right.
-    fn scene(n: u16) -> Observation {
-        let mut seg = Image::filled(64, 48, 0u16);
-        let mut objects = Vec::new();
-        for id in 10..=10 + n {
+    fn scene(n: u16) -> (Observation, TruthHandle) {
+        let ids: Vec<u16> = (10..=10 + n).collect();
+        fixture::scene(64, 48, &ids, |id, u, v| {
             let u0 = if id == 10 { 4 } else { 20 + 4 * u32::from(id - 11) };
-            for v in 20..26 {
-                for u in u0..u0 + 3 {
-                    seg.get_mut(u, v).unwrap()[0] = id;
-                }
-            }
-            objects.push(PrivilegedObject {
-                id,
-                name: format!("object {id}"),
-                world_from_object: Isometry3::identity(),
-                half_extents_m: Vector3::repeat(0.02),
-                grasp_center_object: Point3::origin(),
-                grasp_closing_axis_object: Vector3::x(),
-                world_aabb_min_m: Point3::origin(),
-                world_aabb_max_m: Point3::origin(),
-            });
-        }
-        let depth = DepthImage { depth_m: Image::filled(64, 48, 0.5), convention: DepthConvention::ZDepth };
-        let k = CameraIntrinsics::iphone_resized(64, 48);
-        Observation::new(Image::filled(64, 48, 0), depth, k, Isometry3::identity(), 1.0, 0.0).with_privileged(
-            PrivilegedSimData {
-                segmentation: seg,
-                objects,
-                target_id: Some(10),
-                articulations: vec![],
-                places: vec![],
-                finger_contacts: vec![],
-            },
-        )
+            (20..26).contains(&v) && (u0..u0 + 3).contains(&u)
+        })
     }
 
     #[test]
     fn without_noise_it_is_the_oracle() {
-        let obs = scene(3);
+        let (obs, truth) = scene(3);
         let quiet = PointingNoise { pixel_sigma_px: 0.0, wrong_object_base: 0.0, wrong_object_per_distractor: 0.0 };
-        let a = NoisyOraclePointer::new(quiet, 1).point(&obs, "object 10").unwrap();
-        let b = OraclePointer::new().point(&obs, "object 10").unwrap();
+        let a = NoisyOraclePointer::new(truth.clone(), quiet, 1).point(&obs, "object 10").unwrap();
+        let b = OraclePointer::new(truth).point(&obs, "object 10").unwrap();
         assert_eq!(a, b);
     }
 
     #[test]
     fn the_same_seed_points_the_same_way() {
-        let obs = scene(3);
+        let (obs, truth) = scene(3);
         let run = |seed| {
-            let mut p = NoisyOraclePointer::new(PointingNoise::default(), seed);
+            let mut p = NoisyOraclePointer::new(truth.clone(), PointingNoise::default(), seed);
             (0..20).map(|_| p.point(&obs, "object 10").unwrap()).collect::<Vec<_>>()
         };
         assert_eq!(run(5), run(5));
@@ -155,9 +136,9 @@ mod tests {
     fn more_distractors_mean_more_wrong_objects() {
         let noise = PointingNoise { pixel_sigma_px: 0.0, wrong_object_base: 0.05, wrong_object_per_distractor: 0.1 };
         let wrong_share = |n: u16| {
-            let obs = scene(n);
-            let seg = &obs.privileged().unwrap().segmentation;
-            let mut p = NoisyOraclePointer::new(noise, 9);
+            let (obs, truth) = scene(n);
+            let seg = truth.latest_frame().unwrap().segmentation.clone();
+            let mut p = NoisyOraclePointer::new(truth, noise, 9);
             let wrong = (0..2000)
                 .filter(|_| {
                     let (u, v) = p.point(&obs, "object 10").unwrap().index().unwrap();
@@ -174,15 +155,15 @@ mod tests {
 
     #[test]
     fn pixel_noise_has_the_asked_spread_and_stays_in_the_image() {
-        let obs = scene(0);
+        let (obs, truth) = scene(0);
         let noise = PointingNoise { pixel_sigma_px: 3.0, ..PointingNoise::default() };
-        let mut p = NoisyOraclePointer::new(noise, 2);
-        let centre = OraclePointer::new().point(&obs, "object 10").unwrap();
+        let mut p = NoisyOraclePointer::new(truth.clone(), noise, 2);
+        let centre = OraclePointer::new(truth.clone()).point(&obs, "object 10").unwrap();
         let d: Vec<f64> = (0..4000).map(|_| p.point(&obs, "object 10").unwrap().u - centre.u).collect();
         let mean = d.iter().sum::<f64>() / 4000.0;
         let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 4000.0).sqrt();
         assert!((sd - 3.0).abs() < 0.3, "{sd}");
-        let wild = NoisyOraclePointer::new(PointingNoise { pixel_sigma_px: 500.0, ..noise }, 3)
+        let wild = NoisyOraclePointer::new(truth, PointingNoise { pixel_sigma_px: 500.0, ..noise }, 3)
             .point(&obs, "object 10")
             .unwrap();
         assert!(obs.intrinsics.contains(wild));

@@ -1,17 +1,13 @@
 //! Privileged experts for Open and Close: they read the target's joint and handle from ground
 //! truth, grasp (Open) or straddle (Close) the handle, and move it along its joint's path.
 
-use capstan_robots::{ArticulationJoint, CapAction, PrivilegedArticulation};
+use capstan_robots::CapAction;
+use capstan_sim::truth::{ArticulationJoint, FrameArticulation, FrameTruth, TruthHandle};
+use capstan_skills::grasp::{GraspPhase, GraspSequence, TCP_CAMERA, tcp_clamped_action, top_down_camera_pose};
+use capstan_skills::{CLOSE_PUSH_COMMAND, ContactPolicy, OPEN_HOLD_COMMAND, PolicyInput, Result, SkillError};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
-use crate::grasp::{GraspPhase, GraspSequence, TCP_CAMERA, tcp_clamped_action, top_down_camera_pose};
-use crate::policy::{ContactPolicy, PolicyInput, PrivilegedView};
-use crate::{Result, SkillError};
-
-/// Gripper command that squeezes a handle without ending Open (its stop rule is below 0.1).
-pub const OPEN_HOLD_COMMAND: f64 = 0.1;
-/// Gripper command that loosely surrounds a handle while pushing (Close stops below 0.2).
-pub const CLOSE_PUSH_COMMAND: f64 = 0.35;
+use super::pick_expert::frame_for;
 /// Steps spent squeezing before pulling.
 const SQUEEZE_STEPS: usize = 2;
 /// Door rotation per pulling step, rad.
@@ -28,8 +24,8 @@ const PUSH_DEPTH_M: f64 = 0.025;
 /// Distance from the handle at which a hold counts as lost, m.
 const LOST_HANDLE_M: f64 = 0.035;
 
-fn target<'a>(view: &'a PrivilegedView, name: &str) -> Result<&'a PrivilegedArticulation> {
-    view.sim.target_id.and_then(|id| view.sim.articulation(id)).ok_or_else(|| SkillError::Policy {
+fn target<'a>(view: &'a FrameTruth, name: &str) -> Result<&'a FrameArticulation> {
+    view.target_id.and_then(|id| view.articulation(id)).ok_or_else(|| SkillError::Policy {
         policy: name.into(),
         reason: "the scene has no target door or drawer".into(),
     })
@@ -37,7 +33,7 @@ fn target<'a>(view: &'a PrivilegedView, name: &str) -> Result<&'a PrivilegedArti
 
 /// The camera pose that puts the grasp point on the handle's grip centre, looking into the front
 /// and closing the fingers across the grip.
-fn handle_grasp_pose(art: &PrivilegedArticulation, camera_x_world: &Vector3<f64>, depth_m: f64) -> Isometry3<f64> {
+fn handle_grasp_pose(art: &FrameArticulation, camera_x_world: &Vector3<f64>, depth_m: f64) -> Isometry3<f64> {
     let r = art.world_from_handle.rotation;
     let into = r * Vector3::y();
     let closing = r * art.handle_closing_axis_part;
@@ -60,7 +56,7 @@ fn joint_motion(joint: &ArticulationJoint, amount: f64) -> Isometry3<f64> {
     }
 }
 
-fn step_amount(art: &PrivilegedArticulation, towards_fraction: f64) -> f64 {
+fn step_amount(art: &FrameArticulation, towards_fraction: f64) -> f64 {
     let remaining = (towards_fraction - art.fraction) * art.range;
     let cap = match art.joint {
         ArticulationJoint::Revolute { .. } => HINGE_STEP_RAD,
@@ -69,7 +65,7 @@ fn step_amount(art: &PrivilegedArticulation, towards_fraction: f64) -> f64 {
     remaining.clamp(-cap, cap)
 }
 
-fn tcp_distance_to_handle(view: &PrivilegedView, art: &PrivilegedArticulation) -> f64 {
+fn tcp_distance_to_handle(view: &FrameTruth, art: &FrameArticulation) -> f64 {
     let tcp = view.world_from_camera * Point3::from(TCP_CAMERA);
     (tcp - Point3::from(art.world_from_handle.translation.vector)).norm()
 }
@@ -84,20 +80,21 @@ enum Direction {
 /// The privileged Open or Close expert.
 #[derive(Debug)]
 pub struct ArticulatedExpert {
+    truth: TruthHandle,
     direction: Direction,
     sequence: GraspSequence,
     closed_steps: usize,
 }
 
 impl ArticulatedExpert {
-    /// An expert that opens.
-    pub fn open() -> Self {
-        Self { direction: Direction::Open, sequence: Self::sequence(Direction::Open), closed_steps: 0 }
+    /// An expert that opens, reading the simulator `truth` reads.
+    pub fn open(truth: TruthHandle) -> Self {
+        Self { truth, direction: Direction::Open, sequence: Self::sequence(Direction::Open), closed_steps: 0 }
     }
 
-    /// An expert that closes.
-    pub fn close() -> Self {
-        Self { direction: Direction::Close, sequence: Self::sequence(Direction::Close), closed_steps: 0 }
+    /// An expert that closes, reading the simulator `truth` reads.
+    pub fn close(truth: TruthHandle) -> Self {
+        Self { truth, direction: Direction::Close, sequence: Self::sequence(Direction::Close), closed_steps: 0 }
     }
 
     fn sequence(direction: Direction) -> GraspSequence {
@@ -128,13 +125,9 @@ impl ContactPolicy for ArticulatedExpert {
         self.closed_steps = 0;
     }
 
-    fn is_privileged(&self) -> bool {
-        true
-    }
-
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {
-        let view = input.privileged().ok_or_else(|| SkillError::PrivilegedDataMissing(self.name().into()))?;
-        let art = target(view, self.name())?.clone();
+        let view = frame_for(&self.truth, input, self.name())?;
+        let art = target(&view, self.name())?.clone();
         let wfc = view.world_from_camera;
         let camera_x = wfc.rotation * Vector3::x();
         let done = match self.direction {
@@ -146,7 +139,7 @@ impl ContactPolicy for ArticulatedExpert {
         }
         if self.sequence.phase() == GraspPhase::Close {
             // Holding (Open) or straddling (Close): lost it? Start over.
-            if self.closed_steps > SQUEEZE_STEPS && tcp_distance_to_handle(view, &art) > LOST_HANDLE_M + PUSH_DEPTH_M {
+            if self.closed_steps > SQUEEZE_STEPS && tcp_distance_to_handle(&view, &art) > LOST_HANDLE_M + PUSH_DEPTH_M {
                 self.reset();
             } else {
                 self.closed_steps += 1;

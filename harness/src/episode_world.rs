@@ -1,24 +1,21 @@
 //! Where an evaluation episode runs: the simulator in this process, or a simulator served by a
 //! robot server over the bridge. The episode loop (point, run the skill, verify, retry) is the
 //! same for both; only this seam differs. The policy and pointer never see more than an
-//! observation; the ground truth here scores the episode and feeds the ground-truth verifier.
+//! observation; the world's truth handle scores the episode and feeds the oracles.
 
 use capstan_robots::Robot;
 use capstan_robots::safety::{EStop, OverSpeed, SafeRobot, SafetyLimits};
 use capstan_sim::arm::ArmMountedRobot;
 use capstan_sim::articulated::{ArticulatedFacts, ArticulatedSceneConfig, ArticulatedTask, articulated_facts};
 use capstan_sim::furniture::PartFilter;
-use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
-use capstan_sim::{
-    PickFacts, PickSceneConfig, SimParams, SimRobot, articulated::CLOSE_SUCCESS_FRACTION,
-    articulated::OPEN_SUCCESS_FRACTION, articulated_task, pick_facts, pick_task,
-};
+use capstan_sim::truth::TruthHandle;
+use capstan_sim::{PickFacts, PickSceneConfig, SimParams, SimRobot, articulated_task, pick_facts, pick_task};
 use capstan_skills::CapTask;
 use serde::{Deserialize, Serialize};
 #[cfg(any(feature = "zenoh", test))]
 use serde_json::{Value, json};
 
-use crate::{AgentError, Result};
+use crate::{HarnessError, Result};
 
 /// One episode to set up: the task, its seed, and the scene's knobs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -98,10 +95,10 @@ pub struct WorldTiming {
 pub trait EpisodeWorld {
     /// The robot.
     fn robot(&mut self) -> &mut dyn Robot;
+    /// The simulator's ground truth, for the scorer and the oracles.
+    fn truth(&self) -> &TruthHandle;
     /// Moves the home pose (retries start from a perturbed pose).
     fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()>;
-    /// Whether the task holds now.
-    fn task_holds(&mut self) -> Result<bool>;
     /// The facts the outcome is classified from.
     fn facts(&mut self) -> Result<EpisodeFacts>;
     /// Where the simulator spent its time.
@@ -135,6 +132,7 @@ pub struct LocalWorld {
     robot: LocalRobot,
     task: CapTask,
     scene: EpisodeScene,
+    truth: TruthHandle,
 }
 
 impl LocalWorld {
@@ -190,7 +188,9 @@ impl LocalWorld {
                 (s, robot)
             }
         };
-        Ok((scene.clone(), Self { robot: LocalRobot::Floating(Box::new(robot)), task: spec.task, scene }))
+        let mut robot = robot;
+        let truth = robot.truth_handle();
+        Ok((scene.clone(), Self { robot: LocalRobot::Floating(Box::new(robot)), task: spec.task, scene, truth }))
     }
 }
 
@@ -202,6 +202,10 @@ impl EpisodeWorld for LocalWorld {
         }
     }
 
+    fn truth(&self) -> &TruthHandle {
+        &self.truth
+    }
+
     fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
         match &mut self.robot {
             LocalRobot::Floating(r) => r.set_home_offset(sideways_m, up_m),
@@ -210,27 +214,13 @@ impl EpisodeWorld for LocalWorld {
         Ok(())
     }
 
-    fn task_holds(&mut self) -> Result<bool> {
-        let world = self.sim().world();
-        let (target, id) = (&self.scene.target, self.scene.target_id);
-        Ok(match self.task {
-            CapTask::Pick => world.object_states().iter().any(|s| s.id == id && s.lift_m > PICK_SUCCESS_LIFT_M),
-            CapTask::Open => {
-                world.part_states().iter().any(|s| &s.name == target && s.fraction >= OPEN_SUCCESS_FRACTION)
-            }
-            CapTask::Close => {
-                world.part_states().iter().any(|s| &s.name == target && s.fraction <= CLOSE_SUCCESS_FRACTION)
-            }
-        })
-    }
-
     fn facts(&mut self) -> Result<EpisodeFacts> {
         let world = self.sim().world();
         Ok(match self.task {
             CapTask::Pick => EpisodeFacts::Pick(pick_facts(world, self.scene.target_id)),
             CapTask::Open | CapTask::Close => {
                 EpisodeFacts::Articulated(articulated_facts(world, &self.scene.target).ok_or_else(|| {
-                    AgentError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target))
+                    HarnessError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target))
                 })?)
             }
         })
@@ -259,7 +249,7 @@ fn facts_json(f: &EpisodeFacts) -> Value {
 
 #[cfg(any(feature = "zenoh", test))]
 fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
-    let bad = |why: &str| AgentError::InvalidConfig(format!("the robot server sent unreadable facts ({why}): {v}"));
+    let bad = |why: &str| HarnessError::InvalidConfig(format!("the robot server sent unreadable facts ({why}): {v}"));
     if let Some(p) = v.get("pick") {
         return Ok(EpisodeFacts::Pick(serde_json::from_value(p.clone()).map_err(|e| bad(&e.to_string()))?));
     }
@@ -284,9 +274,11 @@ fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
 }
 
 /// A robot server's backend that serves the simulator: episode by episode for evaluations (a
-/// client resets it to an [`EpisodeSpec`] with `ext reset` and asks for its ground truth with
-/// `ext task_holds`, `facts`, `timing`, `home_offset`), or a mission scene with the Stretch in it
-/// (`ext mission_reset`, then `proprio`, `reaches`, `obstacles`, `mission_truth`).
+/// client resets it to an [`EpisodeSpec`] with `ext reset`, then `home_offset`, and asks for
+/// its score with `facts` and `timing`), or a mission scene with the Stretch in it (`ext
+/// mission_reset`, then `proprio`, `reaches`, `obstacles`). Either way `frame_truth` and
+/// `scene_truth` answer the simulator's ground truth, for the client's scorer and oracles (over
+/// a second, bystander connection: see [`RemoteTruth`]).
 #[cfg(feature = "zenoh")]
 #[derive(Debug, Default)]
 pub struct SimBackend {
@@ -322,17 +314,25 @@ impl SimBackend {
             _ => Err(capstan_robots::Error::Backend("no mission scene yet: send `ext mission_reset` first".into())),
         }
     }
+
+    fn truth(&self) -> capstan_robots::Result<&TruthHandle> {
+        match self.served.as_ref() {
+            Some(ServedWorld::Episode(w)) => Ok(&w.truth),
+            Some(ServedWorld::Mission(m)) => Ok(m.truth()),
+            None => Err(capstan_robots::Error::Backend("no episode or mission scene yet".into())),
+        }
+    }
 }
 
 #[cfg(feature = "zenoh")]
-fn backend_error(e: AgentError) -> capstan_robots::Error {
+fn backend_error(e: HarnessError) -> capstan_robots::Error {
     capstan_robots::Error::Backend(e.to_string())
 }
 
 #[cfg(feature = "zenoh")]
 impl capstan_robots::bridge::BridgeBackend for SimBackend {
     fn robot(&mut self) -> capstan_robots::Result<&mut dyn Robot> {
-        use crate::mission_world::MissionWorld;
+        use capstan_agent::mission_world::MissionWorld;
         match self.served.as_mut() {
             Some(ServedWorld::Mission(m)) => Ok(m.robot()),
             Some(ServedWorld::Episode(w)) => Ok(w.robot()),
@@ -343,7 +343,7 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
     }
 
     fn mobile(&mut self) -> capstan_robots::Result<&mut dyn capstan_robots::MobileManipulator> {
-        use crate::mission_world::MissionWorld;
+        use capstan_agent::mission_world::MissionWorld;
         Ok(self.mission()?.robot())
     }
 
@@ -374,7 +374,13 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
                 self.world()?.set_home_offset(side, up).map_err(backend_error)?;
                 Ok(Value::Null)
             }
-            "task_holds" => Ok(json!(self.world()?.task_holds().map_err(backend_error)?)),
+            "frame_truth" => {
+                let frame = self.truth()?.latest_frame().map_err(|e| capstan_robots::Error::Backend(e.to_string()))?;
+                Ok(json!(*frame))
+            }
+            "scene_truth" => {
+                Ok(json!(self.truth()?.scene().map_err(|e| capstan_robots::Error::Backend(e.to_string()))?))
+            }
             "facts" => Ok(facts_json(&self.world()?.facts().map_err(backend_error)?)),
             "timing" => Ok(json!(self.world()?.timing().map_err(backend_error)?)),
             other => {
@@ -401,7 +407,43 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
 #[cfg(feature = "zenoh")]
 pub(crate) fn from_server<T: serde::de::DeserializeOwned>(what: &str, v: Value) -> Result<T> {
     serde_json::from_value(v.clone())
-        .map_err(|e| AgentError::InvalidConfig(format!("the robot server sent unreadable {what} ({e}): {v}")))
+        .map_err(|e| HarnessError::InvalidConfig(format!("the robot server sent unreadable {what} ({e}): {v}")))
+}
+
+/// The ground truth of a simulator behind a robot server, asked for over a bystander
+/// connection of the host's (`ext frame_truth`, `scene_truth`), so that the robot's own
+/// connection carries only what a robot's would.
+#[cfg(feature = "zenoh")]
+#[derive(Debug)]
+pub struct RemoteTruth {
+    host: std::sync::Arc<crate::eval::RemoteHost>,
+}
+
+#[cfg(feature = "zenoh")]
+impl RemoteTruth {
+    /// The truth of the simulator `host` serves.
+    pub fn handle(host: std::sync::Arc<crate::eval::RemoteHost>) -> TruthHandle {
+        TruthHandle::new(Self { host })
+    }
+
+    fn ask<T: serde::de::DeserializeOwned>(&mut self, name: &str) -> capstan_sim::Result<T> {
+        let failed = |e: String| capstan_sim::Error::Truth(format!("the robot server's {name}: {e}"));
+        let mut link = self.host.take_truth_link().map_err(|e| failed(e.to_string()))?;
+        let answer = link.extension(name, Value::Null);
+        self.host.put_truth_link(link);
+        serde_json::from_value(answer.map_err(|e| failed(e.to_string()))?).map_err(|e| failed(e.to_string()))
+    }
+}
+
+#[cfg(feature = "zenoh")]
+impl capstan_sim::truth::TruthSource for RemoteTruth {
+    fn latest_frame(&mut self) -> capstan_sim::Result<std::sync::Arc<capstan_sim::truth::FrameTruth>> {
+        self.ask("frame_truth").map(std::sync::Arc::new)
+    }
+
+    fn scene(&mut self) -> capstan_sim::Result<capstan_sim::truth::SceneTruth> {
+        self.ask("scene_truth")
+    }
 }
 
 /// The simulator behind a robot server.
@@ -409,14 +451,20 @@ pub(crate) fn from_server<T: serde::de::DeserializeOwned>(what: &str, v: Value) 
 #[derive(Debug)]
 pub struct RemoteWorld {
     robot: capstan_robots::bridge::RemoteRobot,
+    truth: TruthHandle,
 }
 
 #[cfg(feature = "zenoh")]
 impl RemoteWorld {
-    /// Resets the server's simulator to `spec` over `robot`'s connection.
-    pub fn start(mut robot: capstan_robots::bridge::RemoteRobot, spec: &EpisodeSpec) -> Result<(EpisodeScene, Self)> {
+    /// Resets the server's simulator to `spec` over `robot`'s connection; its truth is asked of
+    /// `host`.
+    pub fn start(
+        mut robot: capstan_robots::bridge::RemoteRobot,
+        host: std::sync::Arc<crate::eval::RemoteHost>,
+        spec: &EpisodeSpec,
+    ) -> Result<(EpisodeScene, Self)> {
         let scene = from_server("scene", robot.extension("reset", json!(spec))?)?;
-        Ok((scene, Self { robot }))
+        Ok((scene, Self { robot, truth: RemoteTruth::handle(host) }))
     }
 
     /// The connection, for the next episode.
@@ -431,14 +479,13 @@ impl EpisodeWorld for RemoteWorld {
         &mut self.robot
     }
 
+    fn truth(&self) -> &TruthHandle {
+        &self.truth
+    }
+
     fn set_home_offset(&mut self, sideways_m: f64, up_m: f64) -> Result<()> {
         self.robot.extension("home_offset", json!({"sideways_m": sideways_m, "up_m": up_m}))?;
         Ok(())
-    }
-
-    fn task_holds(&mut self) -> Result<bool> {
-        let v = self.robot.extension("task_holds", Value::Null)?;
-        v.as_bool().ok_or_else(|| AgentError::InvalidConfig(format!("task_holds answered {v}")))
     }
 
     fn facts(&mut self) -> Result<EpisodeFacts> {

@@ -6,106 +6,24 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use capstan_agent::recording::{Recorder, Topic};
+use capstan_agent::wilson_interval;
 use capstan_sim::articulated::{ArticulatedTask, CloseOutcome, OpenOutcome, classify_close, classify_open};
 use capstan_sim::furniture::{HingeSide, PartFilter};
+use capstan_sim::truth::TruthHandle;
 use capstan_sim::{PickOutcome, SimParams, classify_pick};
-use capstan_skills::{
-    ArticulatedExpert, CancelToken, CapSkillConfig, CapTask, ContactPolicy, GeometricArticulatedPolicy,
-    GeometricPickPolicy, PickExpert, SkillStatus, StepEvent, run_cap_skill,
-};
-use capstan_verifier::{
-    BetweenAttempts, Check, Evidence, GroundTruthVerifier, Judgement, ModelVerifier, NoisyVerifier, RetryPolicy,
-    Verdict, Verifier,
-};
-use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
-use capstan_vlm::{Endpoint, ModelPointer, NoisyOraclePointer, OraclePointer, PointFormat, Pointer, PointingNoise};
+use capstan_skills::{CancelToken, CapSkillConfig, CapTask, SkillStatus, StepEvent, run_cap_skill};
+use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, Verdict};
 use serde::{Serialize, Serializer};
+use serde_json::Value;
 
+pub use crate::components::{ModelChoice, PointerKind, PolicyKind, VerifierKind};
 #[cfg(feature = "zenoh")]
 use crate::episode_world::RemoteWorld;
 use crate::episode_world::{EpisodeFacts, EpisodeScene, EpisodeSpec, EpisodeWorld, LocalWorld};
-use crate::recording::{Recorder, Topic};
-use crate::{AgentError, Result, wilson_interval};
-
-/// Which policy to evaluate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PolicyKind {
-    /// The unprivileged depth-and-anchor policy of the task.
-    Geometric,
-    /// The privileged expert of the task.
-    Expert,
-}
-
-impl PolicyKind {
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            PolicyKind::Geometric => "geometric",
-            PolicyKind::Expert => "expert",
-        }
-    }
-
-    /// A fresh policy of this kind for a task.
-    pub fn build(self, task: CapTask) -> Box<dyn ContactPolicy> {
-        match (self, task) {
-            (PolicyKind::Geometric, CapTask::Pick) => Box::new(GeometricPickPolicy::new()),
-            (PolicyKind::Expert, CapTask::Pick) => Box::new(PickExpert::new()),
-            (PolicyKind::Geometric, CapTask::Open) => Box::new(GeometricArticulatedPolicy::open()),
-            (PolicyKind::Expert, CapTask::Open) => Box::new(ArticulatedExpert::open()),
-            (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricArticulatedPolicy::close()),
-            (PolicyKind::Expert, CapTask::Close) => Box::new(ArticulatedExpert::close()),
-        }
-    }
-}
-
-/// A model behind an endpoint, and how many calls it may take per episode or trial.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ModelChoice {
-    /// Where the model is.
-    pub endpoint: Endpoint,
-    /// Most calls per episode (eval) or trial (missions), retries included.
-    pub max_calls: u64,
-}
-
-impl ModelChoice {
-    fn budget(&self) -> Budget {
-        Budget::new(Some(self.max_calls), None)
-    }
-}
-
-/// Which verifier judges each attempt.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum VerifierKind {
-    /// The simulator's ground truth.
-    GroundTruth,
-    /// Ground truth flipped at these rates.
-    Noisy {
-        /// Probability of calling a failure a success.
-        false_positive_rate: f64,
-        /// Probability of calling a success a failure.
-        false_negative_rate: f64,
-    },
-    /// A VLM shown the frames before, during and after.
-    Model(ModelChoice),
-}
-
-/// Which pointer picks the contact point.
-#[derive(Debug, Clone, PartialEq)]
-pub enum PointerKind {
-    /// The centre of the target's visible segmentation.
-    Oracle,
-    /// The oracle with a VLM's mistakes.
-    Noisy(PointingNoise),
-    /// A VLM asked in its family's format.
-    Model {
-        /// The family's pointing format.
-        format: PointFormat,
-        /// The model.
-        model: ModelChoice,
-    },
-}
+use crate::oracles::check_holds;
+use crate::scoring::{ContactMarker, ScoredJudgement};
+use crate::{HarnessError, Result};
 
 /// Where an evaluation's episodes run.
 #[derive(Debug, Clone, Default)]
@@ -121,11 +39,13 @@ pub enum EvalRobot {
     Remote(std::sync::Arc<RemoteHost>),
 }
 
-/// A robot server's connection, kept between episodes.
+/// A robot server's connections, kept between episodes: the robot's own, and a bystander one
+/// for the simulator's ground truth (the scorer's and the oracles').
 #[cfg(feature = "zenoh")]
 pub struct RemoteHost {
     config: capstan_robots::bridge::ClientConfig,
     idle: Mutex<Option<capstan_robots::bridge::RemoteRobot>>,
+    truth_link: Mutex<Option<capstan_robots::bridge::RemoteRobot>>,
 }
 
 #[cfg(feature = "zenoh")]
@@ -140,22 +60,40 @@ impl RemoteHost {
     /// Connects to the server now, so that a wrong endpoint fails before any episode.
     pub fn connect(config: capstan_robots::bridge::ClientConfig) -> Result<Self> {
         let robot = capstan_robots::bridge::RemoteRobot::connect(config.clone())?;
-        Ok(Self { config, idle: Mutex::new(Some(robot)) })
+        Ok(Self { config, idle: Mutex::new(Some(robot)), truth_link: Mutex::new(None) })
     }
 
-    /// The connection (a new one if the last episode lost it).
-    pub(crate) fn take(&self) -> Result<capstan_robots::bridge::RemoteRobot> {
-        let idle = self.idle.lock().ok().and_then(|mut slot| slot.take());
-        match idle {
+    fn take_from(
+        &self,
+        slot: &Mutex<Option<capstan_robots::bridge::RemoteRobot>>,
+    ) -> capstan_robots::Result<capstan_robots::bridge::RemoteRobot> {
+        match slot.lock().ok().and_then(|mut slot| slot.take()) {
             Some(r) => Ok(r),
-            None => Ok(capstan_robots::bridge::RemoteRobot::connect(self.config.clone())?),
+            None => capstan_robots::bridge::RemoteRobot::connect(self.config.clone()),
         }
     }
 
-    /// Keeps the connection for the next episode.
+    /// The robot's connection (a new one if the last episode lost it).
+    pub(crate) fn take(&self) -> Result<capstan_robots::bridge::RemoteRobot> {
+        Ok(self.take_from(&self.idle)?)
+    }
+
+    /// Keeps the robot's connection for the next episode.
     pub(crate) fn put(&self, robot: capstan_robots::bridge::RemoteRobot) {
         if let Ok(mut slot) = self.idle.lock() {
             *slot = Some(robot);
+        }
+    }
+
+    /// The bystander connection the ground truth is asked over (made on first use).
+    pub(crate) fn take_truth_link(&self) -> capstan_robots::Result<capstan_robots::bridge::RemoteRobot> {
+        self.take_from(&self.truth_link)
+    }
+
+    /// Keeps the bystander connection for the next question.
+    pub(crate) fn put_truth_link(&self, link: capstan_robots::bridge::RemoteRobot) {
+        if let Ok(mut slot) = self.truth_link.lock() {
+            *slot = Some(link);
         }
     }
 }
@@ -234,84 +172,27 @@ impl EvalConfig {
     /// Checks the configuration before anything runs.
     pub fn validate(&self) -> Result<()> {
         if self.episodes == 0 {
-            return Err(AgentError::InvalidConfig("at least one episode is needed".into()));
+            return Err(HarnessError::InvalidConfig("at least one episode is needed".into()));
         }
         if self.jobs == 0 {
-            return Err(AgentError::InvalidConfig("--jobs must be at least 1".into()));
+            return Err(HarnessError::InvalidConfig("--jobs must be at least 1".into()));
         }
         if self.horizon_steps == 0 {
-            return Err(AgentError::InvalidConfig("the horizon must be at least one step".into()));
+            return Err(HarnessError::InvalidConfig("the horizon must be at least one step".into()));
         }
         if self.retry.max_attempts == 0 {
-            return Err(AgentError::InvalidConfig("at least one attempt is needed".into()));
-        }
-        if let VerifierKind::Noisy { false_positive_rate, false_negative_rate } = self.verifier {
-            NoisyVerifier::new(GroundTruthVerifier, false_positive_rate, false_negative_rate, 0)?;
+            return Err(HarnessError::InvalidConfig("at least one attempt is needed".into()));
         }
         self.pointer.check()?;
         self.verifier.check()?;
         #[cfg(feature = "zenoh")]
         if matches!(self.robot, EvalRobot::Remote(_)) && self.jobs > 1 {
-            return Err(AgentError::InvalidConfig("a remote robot runs one episode at a time: use --jobs 1".into()));
+            return Err(HarnessError::InvalidConfig("a remote robot runs one episode at a time: use --jobs 1".into()));
         }
         match self.task {
             CapTask::Pick => self.episode_spec(0).pick_scene().validate()?,
             CapTask::Open => self.episode_spec(0).articulated_scene(ArticulatedTask::Open).validate()?,
             CapTask::Close => self.episode_spec(0).articulated_scene(ArticulatedTask::Close).validate()?,
-        }
-        Ok(())
-    }
-}
-
-impl PointerKind {
-    /// The pointer of this kind; `seed` drives its noise and its retries' jitter.
-    pub fn build(&self, seed: u64) -> Result<Box<dyn Pointer>> {
-        Ok(match self {
-            PointerKind::Oracle => Box::new(OraclePointer::new()),
-            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(*noise, seed ^ 0x5eed_0001)),
-            PointerKind::Model { format, model } => Box::new(ModelPointer::new(
-                model.endpoint.connect()?,
-                *format,
-                ModelRetry::default(),
-                model.budget(),
-                seed ^ 0x5eed_0003,
-            )),
-        })
-    }
-
-    /// Checks what can be checked before a run (a model's key and timeout).
-    pub fn check(&self) -> Result<()> {
-        if let PointerKind::Model { model, .. } = self {
-            model.endpoint.check()?;
-        }
-        Ok(())
-    }
-}
-
-impl VerifierKind {
-    /// The verifier of this kind; `seed` drives its noise and its retries' jitter.
-    pub fn build(&self, seed: u64) -> Result<Box<dyn Verifier>> {
-        Ok(match self {
-            VerifierKind::GroundTruth => Box::new(GroundTruthVerifier),
-            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => Box::new(NoisyVerifier::new(
-                GroundTruthVerifier,
-                *false_positive_rate,
-                *false_negative_rate,
-                seed ^ 0x5eed_0002,
-            )?),
-            VerifierKind::Model(model) => Box::new(ModelVerifier::new(
-                model.endpoint.connect()?,
-                ModelRetry::default(),
-                model.budget(),
-                seed ^ 0x5eed_0004,
-            )),
-        })
-    }
-
-    /// Checks what can be checked before a run (a model's key and timeout).
-    pub fn check(&self) -> Result<()> {
-        if let VerifierKind::Model(model) = self {
-            model.endpoint.check()?;
         }
         Ok(())
     }
@@ -408,7 +289,7 @@ pub struct EpisodeResult {
     /// Attempts made.
     pub attempts: usize,
     /// The verifier's judgement of each attempt, with the ground truth beside it.
-    pub judgements: Vec<Judgement>,
+    pub judgements: Vec<ScoredJudgement>,
     /// How the skill ended, if it ran.
     pub status: Option<SkillStatus>,
     /// An error that ended the episode early (pointing or skill), if any.
@@ -439,7 +320,7 @@ struct Attempts {
     status: Option<SkillStatus>,
     steps: usize,
     error: Option<String>,
-    judgements: Vec<Judgement>,
+    judgements: Vec<ScoredJudgement>,
     attempts: usize,
     model_exchanges: Vec<serde_json::Value>,
 }
@@ -452,13 +333,14 @@ fn run_attempts(
     seed: u64,
     scene: &EpisodeScene,
     cancel: &CancelToken,
-    observer: &mut dyn FnMut(&StepEvent<'_>),
+    observer: &mut StepObserver<'_>,
 ) -> Result<Attempts> {
-    let mut pointer = config.pointer.build(seed)?;
-    let mut verifier = config.verifier.build(seed)?;
+    let truth = world.truth().clone();
+    let mut pointer = config.pointer.build(seed, &truth)?;
+    let mut verifier = config.verifier.build(seed, &truth, &[])?;
     let check = Check::new(config.task.name(), &scene.target);
     let skill = CapSkillConfig { horizon_steps: config.horizon_steps, ..CapSkillConfig::for_task(config.task) };
-    let mut policy = config.policy.build(config.task);
+    let mut policy = config.policy.build(config.task, &truth);
     let mut out = Attempts::default();
     for attempt in 1..=config.retry.max_attempts {
         if cancel.is_cancelled() {
@@ -478,7 +360,7 @@ fn run_attempts(
             if during.is_none() && e.anchor_frozen {
                 during = Some(e.observation.clone());
             }
-            observer(e);
+            observer(e, &truth);
         };
         let pointed = pointer.point(&first, &scene.pointing_target);
         out.model_exchanges.extend(pointer.take_exchanges());
@@ -495,11 +377,10 @@ fn run_attempts(
         (out.status, out.error) = (status, error);
         out.steps += steps;
         let after = world.robot().observe()?;
-        let truth = world.task_holds()?;
-        let evidence =
-            Evidence { before: Some(&before), during: during.as_ref(), after: &after, ground_truth: Some(truth) };
+        let holds = check_holds(&check, &truth.scene()?, &[]);
+        let evidence = Evidence { before: Some(&before), during: during.as_ref(), after: &after };
         let judgement = match &not_pointed {
-            Some(why) => Judgement::not_run(why, Some(truth)),
+            Some(why) => verifier.judge_not_run(&check, why),
             None => {
                 // A model's verdict can take seconds: the robot waits meanwhile.
                 world.rest();
@@ -516,7 +397,7 @@ fn run_attempts(
             }
         };
         let verdict = judgement.verdict;
-        out.judgements.push(judgement);
+        out.judgements.push(ScoredJudgement { judgement, ground_truth: holds });
         if !config.retry.should_retry(attempt, verdict) {
             break;
         }
@@ -524,12 +405,15 @@ fn run_attempts(
     Ok(out)
 }
 
+/// Sees every skill step, with the episode's ground truth (demos, recordings).
+pub type StepObserver<'a> = dyn FnMut(&StepEvent<'_>, &TruthHandle) + 'a;
+
 /// Runs one seeded episode; `observer` sees every step (for demos and recordings).
 pub fn run_episode(
     index: usize,
     config: &EvalConfig,
     cancel: &CancelToken,
-    observer: &mut dyn FnMut(&StepEvent<'_>),
+    observer: &mut StepObserver<'_>,
 ) -> Result<EpisodeResult> {
     let spec = config.episode_spec(index);
     match &config.robot {
@@ -543,7 +427,7 @@ pub fn run_episode(
         }
         #[cfg(feature = "zenoh")]
         EvalRobot::Remote(host) => {
-            let (scene, mut world) = RemoteWorld::start(host.take()?, &spec)?;
+            let (scene, mut world) = RemoteWorld::start(host.take()?, host.clone(), &spec)?;
             let result = episode_in(&mut world, &scene, index, config, cancel, observer);
             host.put(world.into_robot());
             result
@@ -558,7 +442,7 @@ fn episode_in(
     index: usize,
     config: &EvalConfig,
     cancel: &CancelToken,
-    observer: &mut dyn FnMut(&StepEvent<'_>),
+    observer: &mut StepObserver<'_>,
 ) -> Result<EpisodeResult> {
     let seed = episode_seed(config.seed, index);
     let a = run_attempts(world, config, seed, scene, cancel, observer)?;
@@ -603,7 +487,7 @@ fn episode_in(
             r.final_fraction = Some(f.final_fraction);
         }
         (task, _) => {
-            return Err(AgentError::InvalidConfig(format!(
+            return Err(HarnessError::InvalidConfig(format!(
                 "the world sent facts of another task than {}",
                 task.name()
             )));
@@ -716,7 +600,9 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
     let failures_from_false_positives = results
         .iter()
         .filter(|r| !r.success() && !r.outcome.was_already_done())
-        .filter(|r| r.judgements.last().is_some_and(|j| j.verdict == Verdict::Pass && j.ground_truth == Some(false)))
+        .filter(|r| {
+            r.judgements.last().is_some_and(|j| j.judgement.verdict == Verdict::Pass && j.ground_truth == Some(false))
+        })
         .count();
     let (lo, hi) = wilson_interval(successes, needed);
     let wall_s = wall.as_secs_f64().max(1e-9);
@@ -774,9 +660,13 @@ struct OwnedStep {
     anchor_frozen: bool,
     command: capstan_robots::EndEffectorCommand,
     scripted: bool,
-    /// The target and where the fingers truly touch things, when the observation carries the
-    /// simulator's ground truth.
-    finger_contacts: Option<(Option<u16>, Vec<capstan_robots::FingerContact>)>,
+    /// Where the fingers truly touch things (and the contact marker), from the simulator.
+    truth: Vec<(Topic, Value)>,
+}
+
+/// The ground-truth records of a step: its finger contacts and the contact marker.
+fn step_truth(marker: &mut ContactMarker, event: &StepEvent<'_>, truth: &TruthHandle) -> Vec<(Topic, Value)> {
+    truth.frame_of(event.observation).map(|frame| marker.step_records(&frame, event.step)).unwrap_or_default()
 }
 
 /// The message that opens an episode in a recording (its seed and scene are in the end message).
@@ -809,8 +699,8 @@ fn record_episode(
             command: s.command,
             scripted: s.scripted,
         });
-        if let Some((target_id, contacts)) = &s.finger_contacts {
-            r.log_finger_contacts(s.observation.timestamp_s, s.step, *target_id, contacts);
+        for (topic, message) in &s.truth {
+            r.log(*topic, s.observation.timestamp_s, message.clone());
         }
     }
     let end_s = steps.last().map_or(0.0, |s| s.observation.timestamp_s);
@@ -866,38 +756,31 @@ pub fn run_eval_recorded(
                         rec.start_trial();
                         rec.log(Topic::Episode, 0.0, episode_start(config.task, i));
                     }
+                    let mut marker = ContactMarker::default();
                     let r = if let Some(rec) = direct {
-                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
+                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
                             if let Ok(mut rec) = rec.lock() {
                                 rec.log_step(e);
+                                for (topic, message) in step_truth(&mut marker, e, truth) {
+                                    rec.log(topic, e.observation.timestamp_s, message);
+                                }
                             }
                         })
                     } else if recorder.is_some() {
-                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>| {
+                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
                             steps.push(OwnedStep {
-                                // Only what is recorded: no segmentation.
-                                observation: capstan_robots::Observation::new(
-                                    e.observation.rgb.clone(),
-                                    e.observation.depth.clone(),
-                                    e.observation.intrinsics,
-                                    e.observation.world_from_camera,
-                                    e.observation.gripper_aperture,
-                                    e.observation.timestamp_s,
-                                ),
+                                observation: e.observation.clone(),
                                 step: e.step,
                                 anchor_camera: e.anchor_camera,
                                 anchor_pixel: e.anchor_pixel,
                                 anchor_frozen: e.anchor_frozen,
                                 command: e.command,
                                 scripted: e.scripted,
-                                finger_contacts: e
-                                    .observation
-                                    .privileged()
-                                    .map(|p| (p.target_id, p.finger_contacts.clone())),
+                                truth: step_truth(&mut marker, e, truth),
                             });
                         })
                     } else {
-                        run_episode(i, config, cancel, &mut |_| {})
+                        run_episode(i, config, cancel, &mut |_, _| {})
                     };
                     if let (Some(rec), Ok(result)) = (recorder, r.as_ref()) {
                         record_episode(rec, config.task, result, &steps, direct.is_some());
@@ -906,7 +789,7 @@ pub fn run_eval_recorded(
                     if cancel.is_cancelled() {
                         break;
                     }
-                    if r.as_ref().is_err_and(AgentError::is_link_lost) {
+                    if r.as_ref().is_err_and(HarnessError::is_link_lost) {
                         link_lost.store(true, Ordering::SeqCst);
                     }
                     on_done(finished.fetch_add(1, Ordering::SeqCst) + 1, r.as_ref().ok());

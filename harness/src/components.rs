@@ -1,0 +1,158 @@
+//! The components a run is built from, by name: which policy runs the CAP skills, which pointer
+//! gives contact points, which verifier judges. The oracles among them get the simulator's truth
+//! handle here, and nowhere else.
+
+use capstan_robots::map::MapPlace;
+use capstan_sim::truth::TruthHandle;
+use capstan_skills::{CapTask, ContactPolicy, GeometricArticulatedPolicy, GeometricPickPolicy};
+use capstan_verifier::{ModelVerifier, NoisyVerifier, Verifier};
+use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
+use capstan_vlm::{Endpoint, ModelPointer, PointFormat, Pointer};
+use serde::Serialize;
+
+use crate::Result;
+use crate::oracles::{
+    ArticulatedExpert, GroundTruthVerifier, NoisyOraclePointer, OraclePointer, PickExpert, PointingNoise,
+};
+
+/// Which policy to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyKind {
+    /// The unprivileged depth-and-anchor policy of the task.
+    Geometric,
+    /// The privileged expert of the task.
+    Expert,
+}
+
+impl PolicyKind {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::Geometric => "geometric",
+            PolicyKind::Expert => "expert",
+        }
+    }
+
+    /// A fresh policy of this kind for a task; an expert reads `truth`.
+    pub fn build(self, task: CapTask, truth: &TruthHandle) -> Box<dyn ContactPolicy> {
+        match (self, task) {
+            (PolicyKind::Geometric, CapTask::Pick) => Box::new(GeometricPickPolicy::new()),
+            (PolicyKind::Expert, CapTask::Pick) => Box::new(PickExpert::new(truth.clone())),
+            (PolicyKind::Geometric, CapTask::Open) => Box::new(GeometricArticulatedPolicy::open()),
+            (PolicyKind::Expert, CapTask::Open) => Box::new(ArticulatedExpert::open(truth.clone())),
+            (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricArticulatedPolicy::close()),
+            (PolicyKind::Expert, CapTask::Close) => Box::new(ArticulatedExpert::close(truth.clone())),
+        }
+    }
+}
+
+/// A model behind an endpoint, and how many calls it may take per episode or trial.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModelChoice {
+    /// Where the model is.
+    pub endpoint: Endpoint,
+    /// Most calls per episode (eval) or trial (missions), retries included.
+    pub max_calls: u64,
+}
+
+impl ModelChoice {
+    pub(crate) fn budget(&self) -> Budget {
+        Budget::new(Some(self.max_calls), None)
+    }
+}
+
+/// Which verifier judges each attempt.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VerifierKind {
+    /// The simulator's ground truth.
+    GroundTruth,
+    /// Ground truth flipped at these rates.
+    Noisy {
+        /// Probability of calling a failure a success.
+        false_positive_rate: f64,
+        /// Probability of calling a success a failure.
+        false_negative_rate: f64,
+    },
+    /// A VLM shown the frames before, during and after.
+    Model(ModelChoice),
+}
+
+/// Which pointer picks the contact point.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PointerKind {
+    /// The centre of the target's visible segmentation.
+    Oracle,
+    /// The oracle with a VLM's mistakes.
+    Noisy(PointingNoise),
+    /// A VLM asked in its family's format.
+    Model {
+        /// The family's pointing format.
+        format: PointFormat,
+        /// The model.
+        model: ModelChoice,
+    },
+}
+
+impl PointerKind {
+    /// The pointer of this kind; `seed` drives its noise and its retries' jitter, and the
+    /// oracles read `truth`.
+    pub fn build(&self, seed: u64, truth: &TruthHandle) -> Result<Box<dyn Pointer>> {
+        Ok(match self {
+            PointerKind::Oracle => Box::new(OraclePointer::new(truth.clone())),
+            PointerKind::Noisy(noise) => Box::new(NoisyOraclePointer::new(truth.clone(), *noise, seed ^ 0x5eed_0001)),
+            PointerKind::Model { format, model } => Box::new(ModelPointer::new(
+                model.endpoint.connect()?,
+                *format,
+                ModelRetry::default(),
+                model.budget(),
+                seed ^ 0x5eed_0003,
+            )),
+        })
+    }
+
+    /// Checks what can be checked before a run (a model's key and timeout).
+    pub fn check(&self) -> Result<()> {
+        if let PointerKind::Model { model, .. } = self {
+            model.endpoint.check()?;
+        }
+        Ok(())
+    }
+}
+
+impl VerifierKind {
+    /// The verifier of this kind; `seed` drives its noise and its retries' jitter, and the
+    /// oracle reads `truth` (`places`: the scene's, for Drop's check).
+    pub fn build(&self, seed: u64, truth: &TruthHandle, places: &[MapPlace]) -> Result<Box<dyn Verifier>> {
+        let oracle = || GroundTruthVerifier::new(truth.clone(), places.to_vec());
+        Ok(match self {
+            VerifierKind::GroundTruth => Box::new(oracle()),
+            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => {
+                Box::new(NoisyVerifier::new(oracle(), *false_positive_rate, *false_negative_rate, seed ^ 0x5eed_0002)?)
+            }
+            VerifierKind::Model(model) => Box::new(ModelVerifier::new(
+                model.endpoint.connect()?,
+                ModelRetry::default(),
+                model.budget(),
+                seed ^ 0x5eed_0004,
+            )),
+        })
+    }
+
+    /// Checks what can be checked before a run: the noise rates, a model's key and timeout.
+    pub fn check(&self) -> Result<()> {
+        match self {
+            VerifierKind::Model(model) => model.endpoint.check()?,
+            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => {
+                for (name, r) in [("false-positive", false_positive_rate), ("false-negative", false_negative_rate)] {
+                    if !(0.0..=1.0).contains(r) {
+                        return Err(crate::HarnessError::InvalidConfig(format!("{name} rate {r} outside 0..1")));
+                    }
+                }
+            }
+            VerifierKind::GroundTruth => {}
+        }
+        Ok(())
+    }
+}

@@ -69,6 +69,10 @@ pub(crate) fn analyze(args: &AnalyzeArgs) -> Result<ExitCode> {
         write_html(p, &analysis, &charts, seconds)?;
         say(&format!("report: {}\n", p.display()));
     }
+    // Nothing could be read: there is no analysis, whatever was written of it.
+    if analysis.files.iter().all(|f| f.error.is_some()) {
+        anyhow::bail!("none of the {} file(s) could be read", analysis.files.len());
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -147,6 +151,19 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
     }
     if v.unknown > 0 {
         let _ = writeln!(s, "  without ground truth: {}", v.unknown);
+    }
+    if a.verifier_by_skill.len() > 1 {
+        let _ = writeln!(s, "  by skill (said pass/truth pass, pass/fail, fail/pass, fail/fail, uncertain; accuracy):");
+        for (skill, c) in &a.verifier_by_skill {
+            let judged = c.true_pass + c.false_pass + c.false_fail + c.true_fail;
+            #[allow(clippy::cast_precision_loss)]
+            let accuracy = if judged == 0 { 0.0 } else { 100.0 * (c.true_pass + c.true_fail) as f64 / judged as f64 };
+            let _ = writeln!(
+                s,
+                "    {skill:10} TP {:5}  FP {:5}  FN {:5}  TN {:5}  uncertain {:4}  {accuracy:.1}%",
+                c.true_pass, c.false_pass, c.false_fail, c.true_fail, c.uncertain
+            );
+        }
     }
     for (role, m) in &a.models {
         let _ = writeln!(s, "model calls, {role}: {} ({} failed), {} tokens", m.calls, m.failed, m.tokens);

@@ -142,8 +142,8 @@ impl RobotArgs {
 
     /// The robot server at `endpoint`, connected to now so that a wrong endpoint fails first.
     fn remote_host(&self, endpoint: &str) -> Result<Arc<RemoteHost>> {
-        if !(self.robot_timeout_s.is_finite() && self.robot_timeout_s > 0.0) {
-            bail!("--robot-timeout-s must be a positive number of seconds");
+        if !(self.robot_timeout_s.is_finite() && self.robot_timeout_s > 0.0 && self.robot_timeout_s <= 3600.0) {
+            bail!("--robot-timeout-s must be a positive number of seconds, at most 3600");
         }
         let config = ClientConfig {
             prefix: self.robot_prefix.clone(),

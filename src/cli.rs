@@ -52,6 +52,10 @@ enum Command {
     Bench(BenchArgs),
     /// Show the plan the offline planner makes for a request, without moving anything.
     Plan(PlanArgs),
+    /// Print the robot's map of a scene as the simulator writes it (TOML, or JSON with
+    /// --json): places with fronts, heights and footprints, doors and drawers, what is stored
+    /// where; each place's pose off by the map error. The format is docs/MAP.md's.
+    Map(MapArgs),
     /// The robots: the built-in embodiments, forward kinematics, IK and an IK benchmark, for a
     /// built-in robot or any URDF.
     Robots {
@@ -84,6 +88,22 @@ enum BridgeCommand {
     /// Latency of requests and of published observations over loopback, and a streaming test
     /// that counts dropped frames.
     Bench(crate::bridge_cmd::BridgeBenchArgs),
+}
+
+#[derive(Debug, Args)]
+struct MapArgs {
+    /// A built-in scene (kitchen, clear_table) or a scene file (TOML).
+    #[arg(default_value = "kitchen")]
+    scene: String,
+    /// The scene's seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// How far the map is off: METRES,DEGREES per place, or 0 for an exact map.
+    #[arg(long, value_name = "M,DEG|0", default_value = "0.02,2")]
+    map_error: String,
+    /// Write JSON instead of TOML.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -223,6 +243,27 @@ pub(crate) fn parse_positive(s: &str) -> Result<usize, String> {
     }
 }
 
+/// A positive count of at most `most` (`what` names it in the refusal).
+fn parse_at_most(s: &str, most: usize, what: &str) -> Result<usize, String> {
+    let n = parse_positive(s)?;
+    if n > most { Err(format!("{n} {what} is more than the {most} one run takes")) } else { Ok(n) }
+}
+
+/// `--episodes`: 1 to [`capstan_harness::eval::MAX_EPISODES`].
+pub(crate) fn parse_episodes(s: &str) -> Result<usize, String> {
+    parse_at_most(s, capstan_harness::eval::MAX_EPISODES, "episodes")
+}
+
+/// `--jobs`: 1 to [`capstan_harness::eval::MAX_JOBS`] worker threads.
+pub(crate) fn parse_jobs(s: &str) -> Result<usize, String> {
+    parse_at_most(s, capstan_harness::eval::MAX_JOBS, "worker threads")
+}
+
+/// `--trials`: 1 to 100,000.
+pub(crate) fn parse_trials(s: &str) -> Result<usize, String> {
+    parse_at_most(s, 100_000, "trials")
+}
+
 #[derive(Debug, Args)]
 struct SceneArgs {
     /// The skill.
@@ -266,11 +307,11 @@ struct SceneArgs {
 struct EvalArgs {
     #[command(flatten)]
     scene: SceneArgs,
-    /// Number of episodes.
-    #[arg(long, default_value = "100", value_parser = parse_positive)]
+    /// Number of episodes (at most 1,000,000).
+    #[arg(long, default_value = "100", value_parser = parse_episodes)]
     episodes: usize,
-    /// Worker threads; results are identical for any value.
-    #[arg(long, default_value = "1", value_parser = parse_positive)]
+    /// Worker threads; results are identical for any value (at most 256).
+    #[arg(long, default_value = "1", value_parser = parse_jobs)]
     jobs: usize,
     /// Write the JSON summary (with every episode) to this file.
     #[arg(long)]
@@ -487,6 +528,7 @@ fn print_summary(s: &EvalSummary) {
         s.horizon_steps,
         if s.interrupted { " (interrupted)" } else { "" }
     );
+    println!("{}", s.knowledge.line());
     println!(
         "success rate {:.1}%  (95% CI {:.1}% .. {:.1}%)",
         100.0 * s.success_rate,
@@ -555,6 +597,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Bench(args) => bench(&args),
         Command::Tools { command } => tools(&command),
         Command::Plan(args) => plan(&args),
+        Command::Map(args) => map(&args),
         Command::Run(args) => crate::mission_cmd::run(&args),
         Command::Mission(args) => crate::mission_cmd::mission(&args),
         Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
@@ -564,6 +607,18 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::RobotServer(args) => crate::bridge_cmd::robot_server(&args),
         Command::Bridge { command: BridgeCommand::Bench(args) } => crate::bridge_cmd::bench(&args),
     }
+}
+
+fn map(args: &MapArgs) -> Result<ExitCode> {
+    let error = capstan_sim::mission::MapError::parse(&args.map_error)?;
+    let file = capstan_harness::mission::load_scene(&args.scene, None)?;
+    let map = capstan_sim::mission::generate_mission_scene(&file, args.seed)?.robot_map_with(&error);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&map)?);
+    } else {
+        print!("{}", map.to_toml()?);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn plan(args: &PlanArgs) -> Result<ExitCode> {

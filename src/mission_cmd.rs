@@ -8,7 +8,10 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use capstan_agent::executor::{ReasonCode, ToolResult};
+use capstan_harness::components::Knowledge;
 use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial_with};
+use capstan_sim::mission::MapError;
+use capstan_sim::stretch::Odometry;
 use clap::Args;
 
 use crate::model_args::{ModelLimits, PlannerArgs, PointerArgs, VerifierArgs};
@@ -29,6 +32,15 @@ pub(crate) struct TrialArgs {
     /// Attempts per skill call (the paper's retry budget is 10).
     #[arg(long, default_value = "10", value_parser = parse_positive)]
     attempts: usize,
+    /// How far the robot's map is off, as a prior scan's would be: each place's pose drawn per
+    /// place and seed with these standard deviations, METRES,DEGREES; 0 for an exact map (an
+    /// ablation).
+    #[arg(long, value_name = "M,DEG|0", default_value = "0.02,2", value_parser = parse_map_error)]
+    map_error: MapError,
+    /// How the base knows where it is: odometry that drifts (1% of the distance and 0.5 degrees
+    /// per metre, seeded), or exactly (an ablation).
+    #[arg(long, value_enum, default_value = "drift")]
+    odometry: OdometryChoice,
     /// Write every trial (tool calls as executed, verdicts, stage results) as JSON; each trial
     /// is also appended to FILE.trials.jsonl as it finishes.
     #[arg(long)]
@@ -53,6 +65,19 @@ pub(crate) struct TrialArgs {
     robot: crate::bridge_cmd::RobotArgs,
 }
 
+/// How the simulated base knows where it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum OdometryChoice {
+    /// Integrated odometry with drift (1% of the distance, 0.5 degrees per metre).
+    Drift,
+    /// Exactly.
+    Exact,
+}
+
+fn parse_map_error(text: &str) -> std::result::Result<MapError, String> {
+    MapError::parse(text).map_err(|e| e.to_string())
+}
+
 /// `capstan run`.
 #[derive(Debug, Args)]
 pub(crate) struct RunArgs {
@@ -61,8 +86,8 @@ pub(crate) struct RunArgs {
     /// Scene: a built-in one (kitchen, clear_table) or a scene file (TOML).
     #[arg(long, default_value = "kitchen")]
     scene: String,
-    /// Trials, each from its own seed.
-    #[arg(long, default_value = "1", value_parser = parse_positive)]
+    /// Trials, each from its own seed (at most 100,000).
+    #[arg(long, default_value = "1", value_parser = crate::cli::parse_trials)]
     trials: usize,
     #[command(flatten)]
     trial: TrialArgs,
@@ -73,8 +98,8 @@ pub(crate) struct RunArgs {
 pub(crate) struct MissionArgs {
     /// A built-in mission (coffee, clear_table) or a mission file (TOML).
     mission: String,
-    /// Trials, each from its own seed.
-    #[arg(long, default_value = "10", value_parser = parse_positive)]
+    /// Trials, each from its own seed (at most 100,000).
+    #[arg(long, default_value = "10", value_parser = crate::cli::parse_trials)]
     trials: usize,
     #[command(flatten)]
     trial: TrialArgs,
@@ -85,6 +110,11 @@ impl TrialArgs {
     fn config(&self) -> Result<TrialConfig> {
         let mut config = TrialConfig::default();
         config.executor.retry.max_attempts = self.attempts;
+        config.map_error = self.map_error;
+        config.odometry = match self.odometry {
+            OdometryChoice::Drift => Odometry::DEFAULT_DRIFT,
+            OdometryChoice::Exact => Odometry::Exact,
+        };
         config.verifier = self.verifier.kind(&self.limits)?;
         config.pointer = self.pointer.kind(&self.limits)?;
         config.robot = self.robot.mission_robot()?;
@@ -105,17 +135,13 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
         dir: None,
     };
     let show_calls = args.trials == 1;
-    let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, show_calls)?;
+    let TrialsOutcome { reports, recorded, failure, knowledge } =
+        run_trials(&mission, args.trials, &args.trial, show_calls)?;
     // Nothing ran: the error alone says why.
     if !reports.is_empty() || failure.is_none() {
         let done = reports.iter().filter(|r| r.episode.planner_success == Some(true)).count();
         println!();
-        println!(
-            "{done}/{} trial(s) did every step ({}), verifier: {}",
-            reports.len(),
-            args.request,
-            args.trial.verifier.label()
-        );
+        println!("{done}/{} trial(s) did every step ({}); {}", reports.len(), args.request, knowledge.line());
     }
     finish(&reports, args.trials, recorded, failure)
 }
@@ -124,9 +150,10 @@ pub(crate) fn run(args: &RunArgs) -> Result<ExitCode> {
 pub(crate) fn mission(args: &MissionArgs) -> Result<ExitCode> {
     let mission = MissionFile::load(&args.mission)?;
     println!("mission {}: {}", mission.name, mission.description);
-    let (reports, recorded, failure) = run_trials(&mission, args.trials, &args.trial, false)?;
+    let TrialsOutcome { reports, recorded, failure, knowledge } =
+        run_trials(&mission, args.trials, &args.trial, false)?;
     if !reports.is_empty() || failure.is_none() {
-        print_stage_table(&mission, &reports, &args.trial);
+        print_stage_table(&mission, &reports, &args.trial, &knowledge);
     }
     finish(&reports, args.trials, recorded, failure)
 }
@@ -158,9 +185,17 @@ fn reason_name(code: ReasonCode) -> String {
     serde_json::to_value(code).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
 }
 
-/// What a run of trials gave: the reports of those that finished, where the recording is, and
-/// the error that stopped the rest (a robot server gone), if one did.
-type TrialsOutcome = (Vec<TrialReport>, Option<RecordingOutcome>, Option<anyhow::Error>);
+/// What a run of trials gave.
+struct TrialsOutcome {
+    /// The reports of the trials that finished.
+    reports: Vec<TrialReport>,
+    /// Where the recording is.
+    recorded: Option<RecordingOutcome>,
+    /// The error that stopped the rest (a robot server gone), if one did.
+    failure: Option<anyhow::Error>,
+    /// What the figures were obtained with.
+    knowledge: Knowledge,
+}
 
 /// Runs the trials. A trial that cannot run stops the rest, but what finished is still written:
 /// the JSON, the recording's summary.
@@ -175,6 +210,7 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
     };
     // Every model is checked (its key, its options) before anything runs or is recorded.
     let config = args.config()?;
+    let knowledge = config.knowledge();
     let factory = args.planner.factory(&args.limits)?;
     let mut recorder = start_recording(
         (!args.no_record).then_some(args.record.as_path()),
@@ -183,7 +219,10 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
             ("mission", mission.name.clone()),
             ("first_seed", args.seed.to_string()),
             ("trials", trials.to_string()),
-            ("verifier", args.verifier.label()),
+            ("pointer", knowledge.pointer.clone()),
+            ("verifier", knowledge.verifier.clone()),
+            ("map_error", knowledge.map_error.clone()),
+            ("odometry", knowledge.odometry.clone()),
             ("planner", args.planner.label()),
             ("robot", args.robot.label().to_string()),
         ],
@@ -231,12 +270,12 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
         b.finish_and_clear();
     }
     if let Some(p) = &args.json {
-        write_json(p, &serde_json::json!({ "mission": mission, "trials": reports }))?;
+        write_json(p, &serde_json::json!({ "mission": mission, "knowledge": knowledge, "trials": reports }))?;
     }
     let mut recorded = None;
     if let Some(r) = recorder {
         let summary = serde_json::json!({
-            "mission": mission.name, "trials": reports.len(), "asked": trials,
+            "mission": mission.name, "knowledge": knowledge, "trials": reports.len(), "asked": trials,
             "successes": reports.iter().filter(|r| r.success).count(),
             "stages": mission.stages.iter().enumerate().map(|(i, s)| serde_json::json!({
                 "name": s.name, "reached": reports.iter().filter(|r| r.stages[i].reached).count()})).collect::<Vec<_>>(),
@@ -245,18 +284,18 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
         });
         recorded = Some(finish_recording(r, &summary, &args.live));
     }
-    Ok((reports, recorded, failure))
+    Ok(TrialsOutcome { reports, recorded, failure, knowledge })
 }
 
-fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs) {
+fn print_stage_table(mission: &MissionFile, reports: &[TrialReport], args: &TrialArgs, knowledge: &Knowledge) {
     let n = reports.len();
     println!();
     println!(
-        "{n} trial(s), seeds {}..{}, verifier: {}, up to {} attempts per call",
+        "{n} trial(s), seeds {}..{}, up to {} attempts per call; {}",
         args.seed,
         args.seed + n.saturating_sub(1) as u64,
-        args.verifier.label(),
-        args.attempts
+        args.attempts,
+        knowledge.line()
     );
     let width = mission.stages.iter().map(|s| s.name.len()).max().unwrap_or(5).max(7);
     println!("{:width$}  {:>7}  {:>13}", "stage", "reached", "mean attempts");

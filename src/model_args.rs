@@ -198,6 +198,12 @@ enum VerifierChoice {
     Noisy,
     /// A VLM shown the frames before, during and after the skill (see --verifier-model).
     Vlm,
+    /// The robot's gripper and arm motion, no model: something between the fingers (Pick), the
+    /// hand open and something at the release point (Drop), the handle pulled out or pushed in
+    /// (Open, Close).
+    Gripper,
+    /// The gripper's verdict first, then the VLM's for what the gripper passes.
+    GripperVlm,
 }
 
 /// How skill attempts are judged: `--verifier`, `--fp`, `--fn` and the verifier's model.
@@ -245,28 +251,22 @@ impl VerifierArgs {
                 false_positive_rate: self.false_positive_rate,
                 false_negative_rate: self.false_negative_rate,
             },
-            VerifierChoice::Vlm => {
-                let (protocol, default_model) = match self.verifier_protocol {
-                    ProtocolChoice::Openai => (Protocol::OpenAi, "gpt-4o"),
-                    ProtocolChoice::Gemini => (Protocol::Gemini, "gemini-2.5-flash"),
-                };
-                let model = self.verifier_model.as_deref().unwrap_or(default_model);
-                let endpoint = limits
-                    .endpoint(protocol, model, self.verifier_base_url.as_deref(), self.verifier_api_key_env.as_deref())
-                    .map_err(|e| anyhow::anyhow!("the VLM verifier: {e}"))?;
-                VerifierKind::Model(limits.choice(endpoint))
-            }
+            VerifierChoice::Vlm => VerifierKind::Model(self.model(limits)?),
+            VerifierChoice::Gripper => VerifierKind::Gripper,
+            VerifierChoice::GripperVlm => VerifierKind::GripperAndModel(self.model(limits)?),
         })
     }
 
-    /// The verifier in words, for reports.
-    pub(crate) fn label(&self) -> String {
-        match self.verifier {
-            VerifierChoice::GroundTruth => "ground truth".into(),
-            VerifierChoice::Noisy => {
-                format!("noisy (fp {}, fn {})", self.false_positive_rate, self.false_negative_rate)
-            }
-            VerifierChoice::Vlm => format!("vlm ({})", self.verifier_model.as_deref().unwrap_or("default model")),
-        }
+    /// The verifier's model, its key checked.
+    fn model(&self, limits: &ModelLimits) -> Result<ModelChoice> {
+        let (protocol, default_model) = match self.verifier_protocol {
+            ProtocolChoice::Openai => (Protocol::OpenAi, "gpt-4o"),
+            ProtocolChoice::Gemini => (Protocol::Gemini, "gemini-2.5-flash"),
+        };
+        let model = self.verifier_model.as_deref().unwrap_or(default_model);
+        let endpoint = limits
+            .endpoint(protocol, model, self.verifier_base_url.as_deref(), self.verifier_api_key_env.as_deref())
+            .map_err(|e| anyhow::anyhow!("the VLM verifier: {e}"))?;
+        Ok(limits.choice(endpoint))
     }
 }

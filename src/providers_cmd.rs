@@ -243,7 +243,7 @@ fn bench_images(calls: usize, timeout: Duration) -> Result<()> {
     let openai = OpenAiProvider::new("http://127.0.0.1:9/v1", "bench", None, timeout);
     let pointer_request = |p: &ModelPointer| openai.body(&p.request(&frame, "target")).to_string();
     let check = capstan_verifier::Check::new("pick", "target");
-    let evidence = capstan_verifier::Evidence { before: Some(&frame), during: Some(&frame), after: &frame };
+    let evidence = capstan_verifier::Evidence { before: Some(&frame), during: Some(&frame), after: &frame, steps: &[] };
     let (w, h) = (frame.rgb.width(), frame.rgb.height());
     let answer = capstan_vlm::replay::openai_text(&PointFormat::GeminiEr.answer_for(
         capstan_robots::Pixel::new(f64::from(w) / 2.0, f64::from(h) / 2.0),

@@ -256,6 +256,9 @@ fn ik(robot: &RobotArgs, pose: &[f64], seed_joints: &[f64], as_json: bool) -> Re
     if pose.len() != 7 {
         bail!("--pose takes x,y,z,qx,qy,qz,qw: 7 numbers, {} given", pose.len());
     }
+    if let Some(bad) = pose.iter().find(|v| !v.is_finite()) {
+        bail!("--pose has {bad}, which is not a finite number");
+    }
     let rot = Quaternion::new(pose[6], pose[3], pose[4], pose[5]);
     if (rot.norm() - 1.0).abs() > 1e-3 {
         bail!("the quaternion {:?} is not unit length (norm {:.4})", &pose[3..], rot.norm());

@@ -16,7 +16,8 @@ fn experts_open_and_close_doors_and_drawers() {
     for task in [CapTask::Open, CapTask::Close] {
         let (results, summary) =
             run_eval(&config(task, PolicyKind::Expert, 12, 3), &CancelToken::new(), &|_, _| {}).unwrap();
-        assert!(summary.success_rate >= 0.9, "{task:?} expert {:.2}: {results:?}", summary.success_rate);
+        // Pinned: the experts do all 12 of these seeded episodes.
+        assert_eq!(results.iter().filter(|r| r.success()).count(), 12, "{task:?} expert: {results:?}");
         assert!(
             summary.by_kind.contains_key("door") && summary.by_kind.contains_key("drawer"),
             "{:?}",
@@ -33,16 +34,20 @@ fn geometric_policies_handle_both_hinge_sides_and_drawers() {
         let (results, _) = run_eval(&doors, &CancelToken::new(), &|_, _| {}).unwrap();
         // Regression: a re-grasp at the fingertips once made the approach plan NaN.
         assert!(results.iter().all(|r| r.error.is_none()), "{:?}", results.iter().find(|r| r.error.is_some()));
-        for side in [HingeSide::Left, HingeSide::Right] {
+        // Pinned per side: (successes, episodes) of these seeded doors.
+        let pinned = match task {
+            CapTask::Open => [(5, 6), (9, 10)],
+            _ => [(6, 6), (8, 10)],
+        };
+        for (side, want) in [HingeSide::Left, HingeSide::Right].into_iter().zip(pinned) {
             let on_side: Vec<_> = results.iter().filter(|r| r.hinge_side == Some(side)).collect();
-            assert!(!on_side.is_empty(), "no {side:?}-hinged door in the sample");
             let ok = on_side.iter().filter(|r| r.success()).count();
-            assert!(2 * ok >= on_side.len(), "{task:?} {side:?}: {ok}/{} succeeded", on_side.len());
+            assert_eq!((ok, on_side.len()), want, "{task:?} {side:?}");
         }
         let mut drawers = config(task, PolicyKind::Geometric, 8, 9);
         drawers.part_filter = PartFilter::Drawer;
-        let (_, summary) = run_eval(&drawers, &CancelToken::new(), &|_, _| {}).unwrap();
-        assert!(summary.success_rate >= 0.75, "{task:?} drawers {:.2}", summary.success_rate);
+        let (results, _) = run_eval(&drawers, &CancelToken::new(), &|_, _| {}).unwrap();
+        assert_eq!(results.iter().filter(|r| r.success()).count(), 8, "{task:?} drawers: {results:?}");
     }
 }
 

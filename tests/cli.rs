@@ -478,3 +478,59 @@ fn eval_on_an_arm_runs_the_pick_cap_through_its_ik() {
     assert!(!o.status.success() && stderr(&o).contains("--robot takes sim, fr3, xarm6, ur3e"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn look_says_what_the_oracle_and_a_model_see() {
+    // The oracle: the names of what is in view in the simulated frame.
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["run", "what do you see", "--scene", "clear_table", "--seed", "1000", "--no-record"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("look {} -> ok") && out.contains("I see: "), "{out}");
+    println!("oracle: {}", out.lines().find(|l| l.contains("I see")).unwrap_or_default().trim());
+    // A model on its own server (scripted here): its answer is what the robot sees.
+    let answer = "```json\n[\"Red mug\", \"table\", \"blue bin\"]\n```";
+    let server = capstan_vlm::replay::serve(vec![capstan_vlm::replay::Reply::Http(
+        200,
+        Vec::new(),
+        capstan_vlm::replay::openai_text(answer),
+    )])
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["run", "what do you see", "--scene", "clear_table", "--seed", "1000", "--no-record"])
+        .args(["--vlm", "molmo", "--vlm-base-url", &server.url])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("I see: red mug, table, blue bin"), "{out}");
+    println!("model: {}", out.lines().find(|l| l.contains("I see")).unwrap_or_default().trim());
+    let (_, body) = server.requests.lock().unwrap()[0].clone();
+    let prompt = body["messages"][0]["content"].to_string();
+    assert!(prompt.contains("JSON array") && prompt.contains("image_url"), "{prompt}");
+}
+
+#[test]
+fn analyze_fails_when_no_file_can_be_read_and_bounds_are_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("capstan-cli-unreadable-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan")).args(["analyze", &junk.to_string_lossy()]).output().unwrap();
+    assert!(!o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(stderr(&o).contains("could be read"), "{}", stderr(&o));
+    for (args, needle) in [
+        (vec!["eval", "pick", "--episodes", "99999999999999"], "more than the 1000000"),
+        (vec!["eval", "pick", "--jobs", "100000"], "worker threads"),
+        (vec!["mission", "coffee", "--trials", "1000001"], "trials"),
+        (vec!["mission", "coffee", "--map-error", "2,2"], "map error"),
+        (vec!["robots", "ik", "fr3", "--pose", "nan,0,0,0,0,0,1"], "not a finite number"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_capstan")).args(&args).output().unwrap();
+        assert!(!o.status.success(), "{args:?}");
+        assert!(stderr(&o).contains(needle) && !stderr(&o).contains("panicked"), "{args:?}: {}", stderr(&o));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -8,10 +8,8 @@ use std::sync::{Arc, Mutex};
 use capstan_agent::episode::{EpisodeEnd, EpisodeLog, run_episode};
 use capstan_agent::executor::ReasonCode;
 use capstan_agent::llm_planner::LlmPlanner;
-use capstan_harness::mission::{TrialConfig, scene_executor, vocabulary};
-use capstan_harness::scoring::TruthLog;
-use capstan_sim::mission::{SceneFile, generate_mission_scene};
-use capstan_skills::CancelToken;
+use capstan_harness::mission::{TrialConfig, trial_executor, vocabulary};
+use capstan_sim::mission::SceneFile;
 use capstan_vlm::provider::{
     Budget, Capabilities, ChatMessage, ChatProvider, ChatRequest, ChatResponse, FinishReason, ProviderErrorKind,
     RetryPolicy, Role, ToolCall, Usage,
@@ -83,21 +81,13 @@ fn reply(tool_calls: Vec<ToolCall>, text: &str) -> ChatResponse {
 }
 
 fn run(turns: Vec<Turn>, request: &str) -> (EpisodeLog, Vec<ChatRequest>) {
-    let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-    let vocab = vocabulary(&scene.robot_map());
+    let (mut executor, _) =
+        trial_executor(&SceneFile::builtin("kitchen").unwrap(), 0, &TrialConfig::default()).unwrap();
+    let vocab = vocabulary(executor.map());
     let requests = Arc::new(Mutex::new(Vec::new()));
     let model = ScriptedModel { turns, requests: requests.clone(), next_id: 0 };
     let mut planner = LlmPlanner::new(Box::new(model), request, &vocab, RetryPolicy::default(), Budget::default(), 0)
         .with_sleep(Box::new(|_| {}));
-    let (mut executor, _) = scene_executor(
-        &scene,
-        scene.robot_map(),
-        &TrialConfig::default(),
-        0,
-        &CancelToken::new(),
-        &TruthLog::default(),
-    )
-    .unwrap();
     let log = run_episode(&mut executor, &mut planner, &mut |_, _| {});
     let requests = requests.lock().unwrap().clone();
     (log, requests)

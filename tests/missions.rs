@@ -4,8 +4,8 @@
 
 use capstan_agent::episode::EpisodeEnd;
 use capstan_agent::executor::ReasonCode;
-use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial, scene_executor};
-use capstan_sim::mission::{SceneFile, generate_mission_scene};
+use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial, trial_executor};
+use capstan_sim::mission::SceneFile;
 use capstan_skills::CancelToken;
 use proptest::prelude::*;
 
@@ -22,15 +22,17 @@ fn without_timing(mut r: TrialReport) -> TrialReport {
 
 #[test]
 fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
-    let r = trial("coffee", 3);
+    let r = trial("coffee", 5);
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
     assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
-    // Open cabinet and Pick bag are reached in seed 3, whose drop then fails: the failure comes
-    // back typed and the episode goes on to close the door.
-    assert!(r.stages[0].reached, "{:#?}", r.episode.calls[0]);
+    // Pinned (defaults: map error and odometry drift): Open cabinet and Pick bag are reached in
+    // seed 5, whose drop then fails: the failure comes back typed and the episode goes on to
+    // close the door.
+    let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
+    assert_eq!(reached, [true, true, false, false], "{:#?}", r.episode.calls);
     assert_eq!(r.stages[0].at_call, Some(0));
-    assert!(r.stages[1].reached, "{:#?}", r.episode.calls[1]);
+    assert_eq!(r.episode.calls[2].reason, Some(ReasonCode::NotAchieved));
     // Every failure comes back as a typed reason with words for the planner.
     for c in r.episode.calls.iter().filter(|c| !c.success) {
         assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
@@ -41,8 +43,8 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
 
 #[test]
 fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
-    // Seed 0 (`capstan run`'s default) is one of the 6 of 10 measured trials that did all four
-    // stages: open the door, take the bag out, put it on the table, close the door, by physics.
+    // Seed 0 (`capstan run`'s default) does all four stages with the defaults: open the door,
+    // take the bag out, put it on the table, close the door, by physics.
     let r = trial("coffee", 0);
     assert!(r.success, "{:#?}", r.episode.calls);
     assert!(r.episode.calls.iter().all(|c| c.success), "{:#?}", r.episode.calls);
@@ -50,16 +52,12 @@ fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
 
 #[test]
 fn the_clear_table_mission_tries_every_object() {
-    let r = trial("clear_table", 1);
+    let r = trial("clear_table", 3);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
     assert_eq!(picks, 5, "{:#?}", r.episode.calls);
-    assert_eq!(r.stages.len(), 5);
-    // The first object reached the bin in each of the 10 measured seeds.
-    assert!(r.stages[0].reached, "{:#?}", r.episode.calls);
-    // Stages are reached in order: no later stage without the one before it.
-    for w in r.stages.windows(2) {
-        assert!(w[0].reached || !w[1].reached, "{:?}", r.stages);
-    }
+    // Pinned: four objects reach the bin in seed 3; the last drop misses.
+    let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
+    assert_eq!(reached, [true, true, true, true, false], "{:#?}", r.episode.calls);
 }
 
 #[test]
@@ -100,9 +98,7 @@ proptest! {
 
     #[test]
     fn malformed_calls_get_field_level_errors_and_move_nothing((tool, arguments) in malformed_call()) {
-        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-        let log = capstan_harness::scoring::TruthLog::default();
-        let (mut ex, _) = scene_executor(&scene, scene.robot_map(), &TrialConfig::default(), 0, &CancelToken::new(), &log).unwrap();
+        let (mut ex, _) = trial_executor(&SceneFile::builtin("kitchen").unwrap(), 0, &TrialConfig::default()).unwrap();
         let r = ex.execute_raw(&tool, &arguments);
         prop_assert!(!r.success, "{r:?}");
         prop_assert!(matches!(r.reason, Some(ReasonCode::InvalidCall | ReasonCode::UnknownTarget)), "{r:?}");

@@ -15,8 +15,9 @@ use nalgebra::{Isometry3, Vector3};
 #[test]
 fn expert_lifts_objects_by_friction() {
     let cfg = common::config(PolicyKind::Expert, 16, (0, 0), 21);
-    let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
-    assert!(summary.success_rate >= 0.9, "expert success {:.2}: {results:?}", summary.success_rate);
+    let (results, _) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
+    // Pinned: all 16 of these seeded episodes succeed (update on purpose, with the reason).
+    assert_eq!(results.iter().filter(|r| r.success()).count(), 16, "expert: {results:?}");
     // The post-grasp lift raises the gripper 12 cm; a firmly held object follows most of it.
     let mut lifts: Vec<f64> = results.iter().filter(|r| r.success()).filter_map(|r| r.max_lift_m).collect();
     lifts.sort_by(f64::total_cmp);
@@ -27,8 +28,9 @@ fn expert_lifts_objects_by_friction() {
 #[test]
 fn geometric_policy_with_oracle_contact_picks_most_targets() {
     let cfg = common::config(PolicyKind::Geometric, 16, (0, 4), 5);
-    let (_, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
-    assert!(summary.success_rate >= 0.6, "geometric success {:.2}", summary.success_rate);
+    let (results, _) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
+    // Pinned: all 16 of these seeded episodes succeed with the oracle's point.
+    assert_eq!(results.iter().filter(|r| r.success()).count(), 16, "geometric: {results:?}");
 }
 
 /// Closes at once wherever it is, then the runner lifts.

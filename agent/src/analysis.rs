@@ -135,8 +135,10 @@ pub struct Analysis {
     pub missions: BTreeMap<String, MissionStats>,
     /// By tool name, over recordings and evaluations.
     pub skills: BTreeMap<String, SkillStats>,
-    /// Every verdict that has a ground truth.
+    /// Every verdict against the ground truth recorded beside it.
     pub verifier: Confusion,
+    /// The same, by skill (pick, open, close, drop).
+    pub verifier_by_skill: BTreeMap<String, Confusion>,
     /// By task (pick, open, close).
     pub evals: BTreeMap<String, EvalStats>,
     /// Model calls recorded, by who made them (planner, pointer, verifier); none offline.
@@ -257,10 +259,16 @@ impl Analysis {
         for e in episodes {
             self.add_eval_episode(task, e);
             for j in e["judgements"].as_array().into_iter().flatten() {
-                self.verifier.add(j);
+                self.add_verdict(task, j);
             }
         }
         FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None, error: None }
+    }
+
+    /// Counts one verdict of a skill, overall and for the skill.
+    fn add_verdict(&mut self, skill: &str, judgement: &Value) {
+        self.verifier.add(judgement);
+        self.verifier_by_skill.entry(skill.to_string()).or_default().add(judgement);
     }
 
     /// Counts one evaluation episode (its verdicts are counted by the caller).
@@ -335,7 +343,7 @@ impl Analysis {
                         skill.timed_calls += 1;
                     }
                 }
-                Topic::Verdict => self.verifier.add(&m["judgement"]),
+                Topic::Verdict => self.add_verdict(m["tool"].as_str().unwrap_or("?"), &m["judgement"]),
                 Topic::Model => {
                     let calls = self.models.entry(m["role"].as_str().unwrap_or("planner").to_string()).or_default();
                     calls.calls += 1;

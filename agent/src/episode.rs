@@ -62,25 +62,58 @@ pub trait Planner {
 
 /// The offline planner over a fixed plan made at the start from the request.
 ///
-/// It does not replan. When a call fails it skips what depended on it: after a failed `pick`
-/// the `drop` that would have placed the object; after a failed `open`, the `pick` from behind
-/// it and what follows from it, up to the next independent step.
+/// Names resolve against what the robot knows: the map's inventory, its doors, drawers and
+/// places, and what `look` reports. A request naming something the map does not list starts
+/// with a `look`; the plan is made once its answer is in, with what it saw.
+///
+/// It does not replan otherwise. When a call fails it skips what depended on it: after a
+/// failed `pick` the `drop` that would have placed the object; after a failed `open`, the
+/// `pick` from behind it and what follows from it, up to the next independent step.
 #[derive(Debug, Clone)]
 pub struct OfflinePlanner {
     calls: Vec<ToolCall>,
     next: usize,
+    /// Set while the plan waits on a `look`: the request and what the map knows.
+    pending: Option<(String, SceneVocabulary)>,
 }
 
 impl OfflinePlanner {
-    /// Plans `request` against the scene's names; [`PlanError`] says why not (naming what the
-    /// scene has when a target is unknown).
+    /// Plans `request` against what the robot knows; [`PlanError`] says why not (naming what it
+    /// knows of when a target is unknown). An unknown name is looked for first.
     pub fn new(request: &str, vocabulary: &SceneVocabulary) -> Result<Self, PlanError> {
-        Ok(Self { calls: plan(request, vocabulary)?, next: 0 })
+        match plan(request, vocabulary) {
+            Ok(calls) => Ok(Self { calls, next: 0, pending: None }),
+            Err(PlanError::UnknownTarget { .. }) => Ok(Self {
+                calls: vec![ToolCall::Look(capstan_tools_schema::LookArgs {})],
+                next: 0,
+                pending: Some((request.to_string(), vocabulary.clone())),
+            }),
+            Err(e) => Err(e),
+        }
     }
 
     /// The plan it starts with.
     pub fn plan(&self) -> &[ToolCall] {
         &self.calls
+    }
+
+    /// Makes the plan that waited on a `look`, with the names it reported as objects.
+    fn plan_after_look(&mut self, look: &ToolResult) -> Option<PlannerStep> {
+        let (request, mut vocabulary) = self.pending.take()?;
+        let seen = look.message.strip_prefix("I see: ").unwrap_or("");
+        for name in seen.split(", ").map(str::trim).filter(|n| !n.is_empty()) {
+            let known = vocabulary.objects.iter().chain(&vocabulary.articulated).chain(&vocabulary.places);
+            if !known.into_iter().any(|k| k == name) {
+                vocabulary.objects.push(name.to_string());
+            }
+        }
+        match plan(&request, &vocabulary) {
+            Ok(calls) => {
+                self.calls.extend(calls);
+                None
+            }
+            Err(e) => Some(PlannerStep::Finished { success: false, summary: e.to_string() }),
+        }
     }
 }
 
@@ -90,6 +123,12 @@ impl Planner for OfflinePlanner {
     }
 
     fn next_step(&mut self, history: &[ToolResult]) -> PlannerStep {
+        if self.pending.is_some()
+            && let Some(last) = history.last()
+            && let Some(finished) = self.plan_after_look(last)
+        {
+            return finished;
+        }
         if let Some(last) = history.last()
             && !last.success
             && self.next > 0
@@ -304,6 +343,28 @@ mod tests {
         history.push(result("drop", true));
         match p.next_step(&history) {
             PlannerStep::Finished { success, .. } => assert!(!success, "one call failed"),
+            PlannerStep::Call(c) => panic!("unexpected {c:?}"),
+        }
+    }
+
+    #[test]
+    fn a_name_the_map_lacks_is_looked_for_and_planned_with_what_look_saw() {
+        let mut p = OfflinePlanner::new("pick up the green box and put it in the bin", &vocabulary()).unwrap();
+        let PlannerStep::Call(first) = p.next_step(&[]) else { panic!("expected a call") };
+        assert_eq!(first.tool, "look");
+        let mut seen = result("look", true);
+        seen.message = "I see: green box, table".into();
+        let PlannerStep::Call(second) = p.next_step(std::slice::from_ref(&seen)) else { panic!("expected a call") };
+        assert_eq!((second.tool.as_str(), &second.arguments), ("pick", &serde_json::json!({"target": "green box"})));
+        // Not in view either: the planner stops and says what it knows of.
+        let mut p = OfflinePlanner::new("pick up the green box", &vocabulary()).unwrap();
+        let _ = p.next_step(&[]);
+        let mut empty = result("look", true);
+        empty.message = "nothing recognisable in view".into();
+        match p.next_step(&[empty]) {
+            PlannerStep::Finished { success, summary } => {
+                assert!(!success && summary.contains("green box") && summary.contains("red mug"), "{summary}");
+            }
             PlannerStep::Call(c) => panic!("unexpected {c:?}"),
         }
     }

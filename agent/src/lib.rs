@@ -28,6 +28,7 @@ pub mod executor;
 pub mod live_view;
 pub mod llm_planner;
 pub mod mission_world;
+pub mod obstacles;
 pub mod planner;
 pub mod recording;
 mod stats;

@@ -1,13 +1,11 @@
 //! Where a mission runs, as the executor sees it: a mobile manipulator, what it knows of itself
-//! without a camera frame, the obstacles it keeps clear of and an IK check. The simulated
+//! without a camera frame, and an IK check. (What the base keeps clear of comes from the map and
+//! the depth camera: [`crate::obstacles`].) The simulated
 //! Stretch in process and the one behind a robot server implement it in the simulator harness;
 //! a real robot's driver would too. Nothing here reaches the simulator's ground truth.
 
 use capstan_robots::MobileManipulator;
-use capstan_robots::map::Obstacle2d;
 use nalgebra::Isometry3;
-
-use crate::Result;
 
 /// What the robot knows of itself without a camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,8 +29,6 @@ pub trait MissionWorld: Send {
     fn proprioception(&mut self) -> Proprioception;
     /// Whether the arm reaches a camera pose (world frame) from where the base stands now.
     fn reaches(&mut self, world_from_camera: &Isometry3<f64>) -> bool;
-    /// What the base must keep out of, for a base `base_height_m` tall.
-    fn obstacles(&mut self, base_height_m: f64) -> Result<Vec<Obstacle2d>>;
     /// The robot waits while the client thinks (a model call): a remote robot's watchdog then
     /// stands down. Nothing to do in process.
     fn rest(&mut self) {}

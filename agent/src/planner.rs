@@ -37,13 +37,13 @@ pub enum PlanError {
     /// The request says nothing to do.
     #[error("the request is empty; ask for something like \"pick up the red mug\"")]
     Empty,
-    /// A step names something that is not in the scene.
-    #[error("I cannot find {phrase:?} here. I can see: {visible}")]
+    /// A step names something neither the map nor the camera knows of.
+    #[error("I cannot find {phrase:?}: it is not in my map or in view. I know of: {known}")]
     UnknownTarget {
         /// The words used.
         phrase: String,
-        /// What is in the scene, comma-separated.
-        visible: String,
+        /// What the map lists and `look` reported, comma-separated.
+        known: String,
     },
     /// A step names several things and does not say which.
     #[error("{phrase:?} could mean {candidates}; say which one")]
@@ -240,7 +240,7 @@ pub fn plan(request: &str, vocab: &SceneVocabulary) -> Result<Vec<ToolCall>, Pla
 }
 
 fn unknown(phrase: &str, vocab: &SceneVocabulary) -> PlanError {
-    PlanError::UnknownTarget { phrase: phrase.trim().to_string(), visible: vocab.everything() }
+    PlanError::UnknownTarget { phrase: phrase.trim().to_string(), known: vocab.everything() }
 }
 
 fn find<'a>(phrase: &str, names: &'a [String], vocab: &SceneVocabulary) -> Result<&'a String, PlanError> {

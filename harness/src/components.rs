@@ -5,12 +5,36 @@
 use capstan_robots::map::MapPlace;
 use capstan_sim::truth::TruthHandle;
 use capstan_skills::{CapTask, ContactPolicy, GeometricArticulatedPolicy, GeometricPickPolicy};
-use capstan_verifier::{ModelVerifier, NoisyVerifier, Verifier};
+use capstan_verifier::{AllOf, GripperVerifier, ModelVerifier, NoisyVerifier, Verifier};
 use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
 use capstan_vlm::{Endpoint, ModelPointer, PointFormat, Pointer};
 use serde::Serialize;
 
 use crate::Result;
+
+/// What a run's figures were obtained with: the pointer, the verifier, the map's error and the
+/// odometry. Every summary and JSON carries one, so that a figure always says what the robot knew.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct Knowledge {
+    /// The pointer ("oracle", "noisy oracle", a model).
+    pub pointer: String,
+    /// The verifier ("ground truth", "noisy (fp 0.5, fn 0.1)", "gripper", a model).
+    pub verifier: String,
+    /// How far the robot's map is off ("none", "2 cm and 2 deg per place", "no map").
+    pub map_error: String,
+    /// How the base knows where it is ("exact", "drift 1% 0.5deg/m", "no base").
+    pub odometry: String,
+}
+
+impl Knowledge {
+    /// One line for a summary.
+    pub fn line(&self) -> String {
+        format!(
+            "pointer: {}, verifier: {}, map error: {}, odometry: {}",
+            self.pointer, self.verifier, self.map_error, self.odometry
+        )
+    }
+}
 use crate::oracles::{
     ArticulatedExpert, GroundTruthVerifier, NoisyOraclePointer, OraclePointer, PickExpert, PointingNoise,
 };
@@ -77,6 +101,10 @@ pub enum VerifierKind {
     },
     /// A VLM shown the frames before, during and after.
     Model(ModelChoice),
+    /// The robot's gripper and arm motion, no model (`--verifier gripper`).
+    Gripper,
+    /// The gripper first, then a VLM for what it passes (`--verifier gripper+vlm`).
+    GripperAndModel(ModelChoice),
 }
 
 /// Which pointer picks the contact point.
@@ -96,6 +124,15 @@ pub enum PointerKind {
 }
 
 impl PointerKind {
+    /// The pointer in words, for reports ("oracle", "noisy oracle", "molmo (allenai/Molmo-7B-D-0924)").
+    pub fn label(&self) -> String {
+        match self {
+            PointerKind::Oracle => "oracle".into(),
+            PointerKind::Noisy(_) => "noisy oracle".into(),
+            PointerKind::Model { format, model } => format!("{} ({})", format.name(), model.endpoint.model),
+        }
+    }
+
     /// The pointer of this kind; `seed` drives its noise and its retries' jitter, and the
     /// oracles read `truth`.
     pub fn build(&self, seed: u64, truth: &TruthHandle) -> Result<Box<dyn Pointer>> {
@@ -131,19 +168,35 @@ impl VerifierKind {
             VerifierKind::Noisy { false_positive_rate, false_negative_rate } => {
                 Box::new(NoisyVerifier::new(oracle(), *false_positive_rate, *false_negative_rate, seed ^ 0x5eed_0002)?)
             }
-            VerifierKind::Model(model) => Box::new(ModelVerifier::new(
-                model.endpoint.connect()?,
-                ModelRetry::default(),
-                model.budget(),
-                seed ^ 0x5eed_0004,
-            )),
+            VerifierKind::Model(model) => Box::new(Self::model(model, seed)?),
+            VerifierKind::Gripper => Box::new(GripperVerifier::default()),
+            VerifierKind::GripperAndModel(model) => {
+                Box::new(AllOf::new(vec![Box::new(GripperVerifier::default()), Box::new(Self::model(model, seed)?)]))
+            }
         })
+    }
+
+    fn model(model: &ModelChoice, seed: u64) -> Result<ModelVerifier> {
+        Ok(ModelVerifier::new(model.endpoint.connect()?, ModelRetry::default(), model.budget(), seed ^ 0x5eed_0004))
+    }
+
+    /// The verifier in words, for reports ("ground truth", "noisy (fp 0.5, fn 0.1)", "gripper").
+    pub fn label(&self) -> String {
+        match self {
+            VerifierKind::GroundTruth => "ground truth".into(),
+            VerifierKind::Noisy { false_positive_rate, false_negative_rate } => {
+                format!("noisy (fp {false_positive_rate}, fn {false_negative_rate})")
+            }
+            VerifierKind::Model(m) => format!("vlm ({})", m.endpoint.model),
+            VerifierKind::Gripper => "gripper".into(),
+            VerifierKind::GripperAndModel(m) => format!("gripper+vlm ({})", m.endpoint.model),
+        }
     }
 
     /// Checks what can be checked before a run: the noise rates, a model's key and timeout.
     pub fn check(&self) -> Result<()> {
         match self {
-            VerifierKind::Model(model) => model.endpoint.check()?,
+            VerifierKind::Model(model) | VerifierKind::GripperAndModel(model) => model.endpoint.check()?,
             VerifierKind::Noisy { false_positive_rate, false_negative_rate } => {
                 for (name, r) in [("false-positive", false_positive_rate), ("false-negative", false_negative_rate)] {
                     if !(0.0..=1.0).contains(r) {
@@ -151,7 +204,7 @@ impl VerifierKind {
                     }
                 }
             }
-            VerifierKind::GroundTruth => {}
+            VerifierKind::GroundTruth | VerifierKind::Gripper => {}
         }
         Ok(())
     }

@@ -276,7 +276,7 @@ fn facts_from_json(v: &Value) -> Result<EpisodeFacts> {
 /// A robot server's backend that serves the simulator: episode by episode for evaluations (a
 /// client resets it to an [`EpisodeSpec`] with `ext reset`, then `home_offset`, and asks for
 /// its score with `facts` and `timing`), or a mission scene with the Stretch in it (`ext
-/// mission_reset`, then `proprio`, `reaches`, `obstacles`). Either way `frame_truth` and
+/// mission_reset`, answered with the robot's map, then `proprio` and `reaches`). Either way `frame_truth` and
 /// `scene_truth` answer the simulator's ground truth, for the client's scorer and oracles (over
 /// a second, bystander connection: see [`RemoteTruth`]).
 #[cfg(feature = "zenoh")]
@@ -359,12 +359,10 @@ impl capstan_robots::bridge::BridgeBackend for SimBackend {
             "mission_reset" => {
                 let spec: crate::mission_world::MissionSpec = serde_json::from_value(body.clone())
                     .map_err(|e| capstan_robots::Error::Protocol(format!("bad mission spec: {e}")))?;
-                let scene = capstan_sim::mission::generate_mission_scene(&spec.scene, spec.seed)
-                    .map_err(|e| capstan_robots::Error::Backend(e.to_string()))?;
-                let world = crate::mission_world::LocalMission::with_params(&scene, self.params.clone())
-                    .map_err(backend_error)?;
+                let (world, map) = spec.build(self.params.clone()).map_err(backend_error)?;
                 self.served = Some(ServedWorld::Mission(Box::new(world)));
-                Ok(json!(crate::mission_world::SceneDigest::of(&scene)))
+                // The robot's map, as a robot's own server would hold it.
+                Ok(json!(map))
             }
             "home_offset" => {
                 let (side, up) = (body["sideways_m"].as_f64(), body["up_m"].as_f64());

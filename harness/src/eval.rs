@@ -6,6 +6,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
+use capstan_agent::executor::step_state;
 use capstan_agent::recording::{Recorder, Topic};
 use capstan_agent::wilson_interval;
 use capstan_sim::articulated::{ArticulatedTask, CloseOutcome, OpenOutcome, classify_close, classify_open};
@@ -13,17 +14,24 @@ use capstan_sim::furniture::{HingeSide, PartFilter};
 use capstan_sim::truth::TruthHandle;
 use capstan_sim::{PickOutcome, SimParams, classify_pick};
 use capstan_skills::{CancelToken, CapSkillConfig, CapTask, SkillStatus, StepEvent, run_cap_skill};
-use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, Verdict};
+use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, StepState, Verdict};
 use serde::{Serialize, Serializer};
 use serde_json::Value;
 
-pub use crate::components::{ModelChoice, PointerKind, PolicyKind, VerifierKind};
+pub use crate::components::{Knowledge, ModelChoice, PointerKind, PolicyKind, VerifierKind};
 #[cfg(feature = "zenoh")]
 use crate::episode_world::RemoteWorld;
 use crate::episode_world::{EpisodeFacts, EpisodeScene, EpisodeSpec, EpisodeWorld, LocalWorld};
 use crate::oracles::check_holds;
 use crate::scoring::{ContactMarker, ScoredJudgement};
 use crate::{HarnessError, Result};
+
+/// Most episodes one evaluation runs (every result is kept in memory; the paper's evaluations
+/// are 5,000 episodes, and larger sweeps are sharded).
+pub const MAX_EPISODES: usize = 1_000_000;
+
+/// Most worker threads of one evaluation.
+pub const MAX_JOBS: usize = 256;
 
 /// Where an evaluation's episodes run.
 #[derive(Debug, Clone, Default)]
@@ -169,13 +177,27 @@ impl EvalConfig {
         }
     }
 
+    /// What this evaluation's figures are obtained with: an EgoGym episode has no map and no
+    /// mobile base.
+    pub fn knowledge(&self) -> Knowledge {
+        Knowledge {
+            pointer: self.pointer.label(),
+            verifier: self.verifier.label(),
+            map_error: "no map".into(),
+            odometry: "no base".into(),
+        }
+    }
+
     /// Checks the configuration before anything runs.
     pub fn validate(&self) -> Result<()> {
-        if self.episodes == 0 {
-            return Err(HarnessError::InvalidConfig("at least one episode is needed".into()));
+        if !(1..=MAX_EPISODES).contains(&self.episodes) {
+            return Err(HarnessError::InvalidConfig(format!(
+                "episodes must be 1 to {MAX_EPISODES}, not {}",
+                self.episodes
+            )));
         }
-        if self.jobs == 0 {
-            return Err(HarnessError::InvalidConfig("--jobs must be at least 1".into()));
+        if !(1..=MAX_JOBS).contains(&self.jobs) {
+            return Err(HarnessError::InvalidConfig(format!("--jobs must be 1 to {MAX_JOBS}, not {}", self.jobs)));
         }
         if self.horizon_steps == 0 {
             return Err(HarnessError::InvalidConfig("the horizon must be at least one step".into()));
@@ -352,33 +374,25 @@ fn run_attempts(
             world.set_home_offset(side, up)?;
             world.robot().home()?;
         }
-        let first = world.robot().observe()?;
-        let before = first.clone();
-        // The frame at contact, for a verifier that looks.
-        let mut during: Option<capstan_robots::Observation> = None;
-        let mut watch = |e: &StepEvent<'_>| {
-            if during.is_none() && e.anchor_frozen {
-                during = Some(e.observation.clone());
-            }
-            observer(e, &truth);
-        };
-        let pointed = pointer.point(&first, &scene.pointing_target);
+        let before = world.robot().observe()?;
+        let pointed = pointer.point(&before, &scene.pointing_target);
         out.model_exchanges.extend(pointer.take_exchanges());
         let not_pointed = pointed.as_ref().err().map(ToString::to_string);
-        let (status, steps, error) = match pointed {
+        let mut check = check.clone();
+        let mut ran = SkillRun::default();
+        match pointed {
             Ok(pixel) => {
-                match run_cap_skill(world.robot(), policy.as_mut(), first, pixel, &skill, cancel, &mut watch) {
-                    Ok(report) => (Some(report.status), report.steps, None),
-                    Err(e) => (None, 0, Some(e.to_string())),
-                }
+                ran = run_skill(world, policy.as_mut(), &before, pixel, &skill, cancel, &mut |e| observer(e, &truth))
             }
-            Err(e) => (None, 0, Some(e.to_string())),
-        };
-        (out.status, out.error) = (status, error);
-        out.steps += steps;
+            Err(e) => ran.error = Some(e.to_string()),
+        }
+        check.anchor_world_m = ran.anchor_world;
+        (out.status, out.error) = (ran.status, ran.error);
+        out.steps += ran.taken;
+        let (during, steps) = (ran.during, ran.steps);
         let after = world.robot().observe()?;
         let holds = check_holds(&check, &truth.scene()?, &[]);
-        let evidence = Evidence { before: Some(&before), during: during.as_ref(), after: &after };
+        let evidence = Evidence { before: Some(&before), during: during.as_ref(), after: &after, steps: &steps };
         let judgement = match &not_pointed {
             Some(why) => verifier.judge_not_run(&check, why),
             None => {
@@ -403,6 +417,48 @@ fn run_attempts(
         }
     }
     Ok(out)
+}
+
+/// What one run of the skill gave the verifier and the summary.
+#[derive(Default)]
+struct SkillRun {
+    status: Option<SkillStatus>,
+    taken: usize,
+    error: Option<String>,
+    anchor_world: Option<[f64; 3]>,
+    /// The frame at contact.
+    during: Option<capstan_robots::Observation>,
+    /// The arm and gripper at every step.
+    steps: Vec<StepState>,
+}
+
+/// Runs the skill from `first` at `pixel`, keeping what the verifier looks at.
+fn run_skill(
+    world: &mut dyn EpisodeWorld,
+    policy: &mut dyn capstan_skills::ContactPolicy,
+    first: &capstan_robots::Observation,
+    pixel: capstan_robots::Pixel,
+    skill: &CapSkillConfig,
+    cancel: &CancelToken,
+    observer: &mut dyn FnMut(&StepEvent<'_>),
+) -> SkillRun {
+    let mut run = SkillRun::default();
+    let (during, steps) = (&mut run.during, &mut run.steps);
+    let mut watch = |e: &StepEvent<'_>| {
+        if during.is_none() && e.anchor_frozen {
+            *during = Some(e.observation.clone());
+        }
+        steps.push(step_state(e));
+        observer(e);
+    };
+    match run_cap_skill(world.robot(), policy, first.clone(), pixel, skill, cancel, &mut watch) {
+        Ok(report) => {
+            run.anchor_world = Some(report.anchor_world);
+            (run.status, run.taken) = (Some(report.status), report.steps);
+        }
+        Err(e) => run.error = Some(e.to_string()),
+    }
+    run
 }
 
 /// Sees every skill step, with the episode's ground truth (demos, recordings).
@@ -558,6 +614,8 @@ pub struct EvalSummary {
     pub wall_s: f64,
     /// Whether the run was interrupted before all episodes finished.
     pub interrupted: bool,
+    /// What the figures were obtained with (the floating gripper has no map and no base).
+    pub knowledge: Knowledge,
     /// The error that stopped the run early, if one did (its robot server went away): the
     /// episodes before it are all here.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -634,6 +692,7 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         jobs: config.jobs,
         wall_s,
         interrupted,
+        knowledge: config.knowledge(),
         stopped_by: None,
     }
 }
@@ -722,6 +781,53 @@ fn record_episode(
     r.flush();
 }
 
+/// Runs episode `i`, recording it into `recorder` if given: with one worker the steps go in as
+/// they come (nothing to interleave with); with more, each worker keeps its episode's steps and
+/// writes them in one piece when it ends.
+fn run_recorded_episode(
+    i: usize,
+    config: &EvalConfig,
+    cancel: &CancelToken,
+    recorder: Option<&Mutex<Recorder>>,
+) -> Result<EpisodeResult> {
+    let mut steps = Vec::new();
+    let direct = recorder.filter(|_| config.jobs == 1);
+    if let Some(Ok(mut rec)) = direct.map(Mutex::lock) {
+        rec.start_trial();
+        rec.log(Topic::Episode, 0.0, episode_start(config.task, i));
+    }
+    let mut marker = ContactMarker::default();
+    let r = if let Some(rec) = direct {
+        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
+            if let Ok(mut rec) = rec.lock() {
+                rec.log_step(e);
+                for (topic, message) in step_truth(&mut marker, e, truth) {
+                    rec.log(topic, e.observation.timestamp_s, message);
+                }
+            }
+        })
+    } else if recorder.is_some() {
+        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
+            steps.push(OwnedStep {
+                observation: e.observation.clone(),
+                step: e.step,
+                anchor_camera: e.anchor_camera,
+                anchor_pixel: e.anchor_pixel,
+                anchor_frozen: e.anchor_frozen,
+                command: e.command,
+                scripted: e.scripted,
+                truth: step_truth(&mut marker, e, truth),
+            });
+        })
+    } else {
+        run_episode(i, config, cancel, &mut |_, _| {})
+    };
+    if let (Some(rec), Ok(result)) = (recorder, r.as_ref()) {
+        record_episode(rec, config.task, result, &steps, direct.is_some());
+    }
+    r
+}
+
 /// [`run_eval`], recording every episode (steps, verdicts, result) into `recorder` when given.
 /// Each worker keeps its episode's steps and writes them in one piece when it ends, so that
 /// episodes do not interleave in the file.
@@ -749,42 +855,7 @@ pub fn run_eval_recorded(
                     if i >= config.episodes {
                         break;
                     }
-                    let mut steps = Vec::new();
-                    // One worker: record the steps as they come (nothing to interleave with).
-                    let direct = recorder.filter(|_| config.jobs == 1);
-                    if let Some(Ok(mut rec)) = direct.map(Mutex::lock) {
-                        rec.start_trial();
-                        rec.log(Topic::Episode, 0.0, episode_start(config.task, i));
-                    }
-                    let mut marker = ContactMarker::default();
-                    let r = if let Some(rec) = direct {
-                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
-                            if let Ok(mut rec) = rec.lock() {
-                                rec.log_step(e);
-                                for (topic, message) in step_truth(&mut marker, e, truth) {
-                                    rec.log(topic, e.observation.timestamp_s, message);
-                                }
-                            }
-                        })
-                    } else if recorder.is_some() {
-                        run_episode(i, config, cancel, &mut |e: &StepEvent<'_>, truth: &TruthHandle| {
-                            steps.push(OwnedStep {
-                                observation: e.observation.clone(),
-                                step: e.step,
-                                anchor_camera: e.anchor_camera,
-                                anchor_pixel: e.anchor_pixel,
-                                anchor_frozen: e.anchor_frozen,
-                                command: e.command,
-                                scripted: e.scripted,
-                                truth: step_truth(&mut marker, e, truth),
-                            });
-                        })
-                    } else {
-                        run_episode(i, config, cancel, &mut |_, _| {})
-                    };
-                    if let (Some(rec), Ok(result)) = (recorder, r.as_ref()) {
-                        record_episode(rec, config.task, result, &steps, direct.is_some());
-                    }
+                    let r = run_recorded_episode(i, config, cancel, recorder);
                     // A cancelled episode is incomplete: leave it out rather than count it.
                     if cancel.is_cancelled() {
                         break;

@@ -23,15 +23,16 @@ use capstan_agent::mission_world::MissionWorld;
 use capstan_agent::planner::SceneVocabulary;
 use capstan_agent::recording::{Recorder, Topic};
 use capstan_robots::map::{Map, MapPlace, PlaceKind};
-use capstan_sim::mission::{SceneFile, generate_mission_scene};
+use capstan_sim::mission::{MapError, SceneFile};
+use capstan_sim::stretch::Odometry;
 use capstan_sim::truth::{SceneTruth, TruthHandle};
 use capstan_skills::runner::CancelToken;
-use capstan_verifier::Judgement;
+use capstan_verifier::{Check, Judgement};
 use serde::{Deserialize, Serialize};
 
-use crate::components::{PointerKind, PolicyKind, VerifierKind};
-use crate::mission_world::{LocalMission, MissionRobot};
-use crate::oracles::object_at;
+use crate::components::{Knowledge, PointerKind, PolicyKind, VerifierKind};
+use crate::mission_world::{MissionRobot, MissionSpec};
+use crate::oracles::{check_holds, object_at, object_held};
 use crate::scoring::{ScoredJudgement, ScoredVerifier, TruthAnnotator, TruthLog};
 use crate::{HarnessError, Result};
 
@@ -188,6 +189,31 @@ impl MissionFile {
         Ok(())
     }
 
+    /// Checks that every stage names a door, drawer or object the scene has (a stage about
+    /// something else could never be reached).
+    pub fn check_stages(&self, map: &Map) -> Result<()> {
+        for stage in &self.stages {
+            let (about, known) = match &stage.check {
+                StageCheck::Open(p) | StageCheck::Closed(p) => (format!("{p:?}"), map.part(p).is_some()),
+                StageCheck::Held(o) | StageCheck::OnTable(o) | StageCheck::InBin(o) => {
+                    (format!("{o:?}"), map.stored_at(o).is_some())
+                }
+                StageCheck::InBinCount(n) => (format!("{n} objects"), *n <= map.inventory.len()),
+            };
+            if !known {
+                let objects = map.inventory.iter().map(|s| s.object.as_str());
+                let has: Vec<&str> = objects.chain(map.parts.iter().map(|p| p.name.as_str())).collect();
+                return Err(HarnessError::InvalidConfig(format!(
+                    "stage {:?} asks about {about}, which scene {:?} does not have (it has {})",
+                    stage.name,
+                    map.name,
+                    has.join(", ")
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// The scene file this mission runs in.
     pub fn scene_file(&self) -> Result<SceneFile> {
         load_scene(&self.scene, self.dir.as_deref())
@@ -223,13 +249,9 @@ pub fn vocabulary(map: &Map) -> SceneVocabulary {
 pub fn stage_holds(truth: &SceneTruth, places: &[MapPlace], check: &StageCheck) -> bool {
     let at = |kind: PlaceKind, o: &str| places.iter().any(|p| p.kind == kind) && object_at(truth, o, Some(kind));
     match check {
-        StageCheck::Open(p) => {
-            truth.open_fraction(p).is_some_and(|f| f >= capstan_sim::articulated::OPEN_SUCCESS_FRACTION)
-        }
-        StageCheck::Closed(p) => {
-            truth.open_fraction(p).is_some_and(|f| f <= capstan_sim::articulated::CLOSE_SUCCESS_FRACTION)
-        }
-        StageCheck::Held(o) => truth.object(o).is_some_and(|s| s.in_finger_contact && s.lift_m > 0.03),
+        StageCheck::Open(p) => check_holds(&Check::new("open", p), truth, places) == Some(true),
+        StageCheck::Closed(p) => check_holds(&Check::new("close", p), truth, places) == Some(true),
+        StageCheck::Held(o) => object_held(truth, o),
         StageCheck::OnTable(o) => at(PlaceKind::Surface, o),
         StageCheck::InBin(o) => at(PlaceKind::Container, o),
         StageCheck::InBinCount(n) => truth.objects.iter().filter(|s| s.in_bin).count() >= *n,
@@ -406,6 +428,10 @@ pub struct TrialConfig {
     pub pointer: PointerKind,
     /// Where the robot is (default: the simulator in this process).
     pub robot: MissionRobot,
+    /// How far the robot's map is off (default: 2 cm and 2 degrees per place).
+    pub map_error: MapError,
+    /// How the base knows where it is (default: odometry drifting 1% and 0.5 degrees per metre).
+    pub odometry: Odometry,
 }
 
 impl Default for TrialConfig {
@@ -416,6 +442,20 @@ impl Default for TrialConfig {
             verifier: VerifierKind::GroundTruth,
             pointer: PointerKind::Oracle,
             robot: MissionRobot::Sim,
+            map_error: MapError::DEFAULT,
+            odometry: Odometry::DEFAULT_DRIFT,
+        }
+    }
+}
+
+impl TrialConfig {
+    /// What this configuration's figures are obtained with.
+    pub fn knowledge(&self) -> Knowledge {
+        Knowledge {
+            pointer: self.pointer.label(),
+            verifier: self.verifier.label(),
+            map_error: self.map_error.label(),
+            odometry: self.odometry.label(),
         }
     }
 }
@@ -435,47 +475,92 @@ pub fn run_trial(
     run_trial_with(mission, seed, config, cancel, recorder, progress, None)
 }
 
-/// The mission's robot in its world, with the simulator's truth.
-fn mission_world(
-    scene: &capstan_sim::mission::MissionScene,
-    robot: &MissionRobot,
-) -> Result<(Box<dyn MissionWorld>, TruthHandle)> {
-    Ok(match robot {
-        MissionRobot::Sim => {
-            let world = LocalMission::new(scene)?;
-            let truth = world.truth().clone();
-            (Box::new(world), truth)
-        }
-        #[cfg(feature = "zenoh")]
-        MissionRobot::Remote(host) => {
-            let world = crate::mission_world::RemoteMission::start(host.clone(), scene)?;
-            let truth = world.truth().clone();
-            (Box::new(world), truth)
-        }
-    })
+/// A trial's robot in its world: the world, the simulator's truth and the robot's map of it.
+pub struct TrialWorld {
+    /// Where the robot is.
+    pub world: Box<dyn MissionWorld>,
+    /// The simulator's truth, for the scorer and the oracles.
+    pub truth: TruthHandle,
+    /// The robot's map (with the configured error).
+    pub map: Map,
 }
 
-/// An executor on the Stretch in `scene` (simulated here or behind a robot server, as `config`
-/// says) with the robot's `map` and the components `config` names; and the scene's truth, for
-/// the scorer. The truth of every verdict goes into `log`.
-pub fn scene_executor(
-    scene: &capstan_sim::mission::MissionScene,
-    map: Map,
-    config: &TrialConfig,
-    seed: u64,
-    cancel: &CancelToken,
-    log: &TruthLog,
-) -> Result<(Executor, TruthHandle)> {
-    let (world, truth) = mission_world(scene, &config.robot)?;
-    let verifier = config.verifier.build(seed, &truth, &scene.places)?;
-    let (policy, policy_truth) = (config.policy, truth.clone());
-    let components = Components {
-        pointer: config.pointer.build(seed, &truth)?,
-        verifier: Box::new(ScoredVerifier::new(verifier, truth.clone(), scene.places.clone(), log.clone())),
-        policies: Box::new(move |task| policy.build(task, &policy_truth)),
-    };
-    let executor = Executor::new(world, map, components, config.executor.clone(), seed, cancel.clone());
-    Ok((executor, truth))
+impl std::fmt::Debug for TrialWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrialWorld").field("map", &self.map.name).finish()
+    }
+}
+
+impl TrialWorld {
+    /// The Stretch in the scene of `spec`, in process or behind a robot server as `robot` says
+    /// (which then builds the scene and sends the map).
+    pub fn start(spec: &MissionSpec, robot: &MissionRobot) -> Result<Self> {
+        Ok(match robot {
+            MissionRobot::Sim => {
+                let (world, map) = spec.build(capstan_sim::SimParams::default())?;
+                let truth = world.truth().clone();
+                Self { world: Box::new(world), truth, map }
+            }
+            #[cfg(feature = "zenoh")]
+            MissionRobot::Remote(host) => {
+                let (world, map) = crate::mission_world::RemoteMission::start(host.clone(), spec)?;
+                let truth = world.truth().clone();
+                Self { world: Box::new(world), truth, map }
+            }
+        })
+    }
+
+    /// An executor for this world with the components `config` names; the truth of every
+    /// verdict goes into `log`.
+    pub fn executor(
+        self,
+        config: &TrialConfig,
+        seed: u64,
+        cancel: &CancelToken,
+        log: &TruthLog,
+    ) -> Result<(Executor, TruthHandle)> {
+        let TrialWorld { world, truth, map } = self;
+        let places = map.places.clone();
+        let verifier = config.verifier.build(seed, &truth, &places)?;
+        let (policy, policy_truth) = (config.policy, truth.clone());
+        let components = Components {
+            pointer: config.pointer.build(seed, &truth)?,
+            verifier: Box::new(ScoredVerifier::new(verifier, truth.clone(), places, log.clone())),
+            policies: Box::new(move |task| policy.build(task, &policy_truth)),
+        };
+        let executor = Executor::new(world, map, components, config.executor.clone(), seed, cancel.clone());
+        Ok((executor, truth))
+    }
+}
+
+/// The verifier's false positives and negatives in a trial, and whether a false positive came
+/// before the first stage not reached (the mistake let the mission go on as if it had worked).
+fn verifier_mistakes(episode: &ScoredEpisode, stages: &[StageOutcome]) -> (usize, usize, bool) {
+    let (mut false_positives, mut false_negatives) = (0, 0);
+    let first_missing_call = stages.iter().position(|s| !s.reached).map(|_| episode.calls.len());
+    let mut failed_from_false_positive = false;
+    for (i, call) in episode.calls.iter().enumerate() {
+        for j in &call.judgements {
+            match (j.judgement.verdict, j.ground_truth) {
+                (capstan_verifier::Verdict::Pass, Some(false)) => {
+                    false_positives += 1;
+                    if first_missing_call.is_some_and(|c| i < c) && call.success {
+                        failed_from_false_positive = true;
+                    }
+                }
+                (capstan_verifier::Verdict::Fail, Some(true)) => false_negatives += 1,
+                _ => {}
+            }
+        }
+    }
+    (false_positives, false_negatives, failed_from_false_positive)
+}
+
+/// An executor on a fresh trial of `scene` from `seed` with `config`'s components, map error,
+/// odometry and robot (for tests and tools that drive the executor call by call).
+pub fn trial_executor(scene: &SceneFile, seed: u64, config: &TrialConfig) -> Result<(Executor, TruthHandle)> {
+    let spec = MissionSpec { scene: scene.clone(), seed, map_error: config.map_error, odometry: config.odometry };
+    TrialWorld::start(&spec, &config.robot)?.executor(config, seed, &CancelToken::new(), &TruthLog::default())
 }
 
 /// [`run_trial`] with the planner of a mission's request made by `planner` instead of the
@@ -489,8 +574,11 @@ pub fn run_trial_with(
     progress: &mut dyn FnMut(&ToolResult),
     planner: Option<&PlannerFactory<'_>>,
 ) -> Result<TrialReport> {
-    let scene = generate_mission_scene(&mission.scene_file()?, seed)?;
-    let map = scene.robot_map();
+    let spec =
+        MissionSpec { scene: mission.scene_file()?, seed, map_error: config.map_error, odometry: config.odometry };
+    let trial = TrialWorld::start(&spec, &config.robot)?;
+    let map = trial.map.clone();
+    mission.check_stages(&map)?;
     let mut planner: Box<dyn Planner> = match (&mission.request, planner) {
         (Some(request), Some(make)) => make(request, &vocabulary(&map), seed)?,
         (Some(request), None) => Box::new(
@@ -502,7 +590,7 @@ pub fn run_trial_with(
         )),
     };
     let log = TruthLog::default();
-    let (mut executor, truth) = scene_executor(&scene, map, config, seed, cancel, &log)?;
+    let (mut executor, truth) = trial.executor(config, seed, cancel, &log)?;
     if let Some(mut r) = recorder.take() {
         r.start_trial();
         r.set_annotator(Some(Box::new(TruthAnnotator::new(truth.clone(), log.clone()))));
@@ -522,30 +610,14 @@ pub fn run_trial_with(
         truths_seen += truths.len();
         scored.push(ScoredCall::new(result, &truths));
         if let Ok(now) = truth.scene() {
-            tracker.update(&mission.stages, &now, &scene.places, scored.len() - 1, result.attempts);
+            tracker.update(&mission.stages, &now, &map.places, scored.len() - 1, result.attempts);
         }
         progress(result);
     });
     let stages = tracker.stages;
     let success = stages.iter().all(|s| s.reached);
     let episode = ScoredEpisode::new(episode, scored);
-    let (mut false_positives, mut false_negatives) = (0, 0);
-    let first_missing_call = stages.iter().position(|s| !s.reached).map(|_| episode.calls.len());
-    let mut failed_from_false_positive = false;
-    for (i, call) in episode.calls.iter().enumerate() {
-        for j in &call.judgements {
-            match (j.judgement.verdict, j.ground_truth) {
-                (capstan_verifier::Verdict::Pass, Some(false)) => {
-                    false_positives += 1;
-                    if first_missing_call.is_some_and(|c| i < c) && call.success {
-                        failed_from_false_positive = true;
-                    }
-                }
-                (capstan_verifier::Verdict::Fail, Some(true)) => false_negatives += 1,
-                _ => {}
-            }
-        }
-    }
+    let (false_positives, false_negatives, failed_from_false_positive) = verifier_mistakes(&episode, &stages);
     let report =
         TrialReport { seed, stages, episode, success, false_positives, false_negatives, failed_from_false_positive };
     for (i, stage) in report.stages.iter().enumerate() {
@@ -623,9 +695,7 @@ mod tests {
     }
 
     fn executor() -> Executor {
-        let scene = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 0).unwrap();
-        let config = TrialConfig::default();
-        scene_executor(&scene, scene.robot_map(), &config, 0, &CancelToken::new(), &TruthLog::default()).unwrap().0
+        trial_executor(&SceneFile::builtin("kitchen").unwrap(), 0, &TrialConfig::default()).unwrap().0
     }
 
     #[test]

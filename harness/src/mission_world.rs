@@ -1,15 +1,15 @@
 //! Where a mission runs: the simulated Stretch in this process, or one served by a robot server
 //! over the bridge. The executor drives either through the agent's [`MissionWorld`]: the robot,
-//! proprioception (where the camera is, the gripper's command), obstacles and an IK check. The
-//! simulator's ground truth goes past it, through a [`TruthHandle`], to the scorer and the
-//! oracles only.
+//! proprioception (where the camera is, the gripper's command) and an IK check, with the robot's
+//! map. The simulator's ground truth goes past it, through a [`TruthHandle`], to the scorer and
+//! the oracles only.
 
 use capstan_agent::mission_world::{MissionWorld, Proprioception};
 use capstan_robots::MobileBase;
 use capstan_robots::MobileManipulator;
-use capstan_robots::map::Obstacle2d;
-use capstan_sim::mission::MissionScene;
-use capstan_sim::stretch::StretchSimRobot;
+use capstan_robots::map::Map;
+use capstan_sim::mission::{MapError, MissionScene, SceneFile, generate_mission_scene};
+use capstan_sim::stretch::{Odometry, StretchSimRobot};
 use capstan_sim::truth::TruthHandle;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -36,14 +36,15 @@ pub struct LocalMission {
 }
 
 impl LocalMission {
-    /// Builds `scene` with the Stretch at its start place.
-    pub fn new(scene: &MissionScene) -> Result<Self> {
-        Self::with_params(scene, capstan_sim::SimParams::default())
+    /// Builds `scene` with the Stretch at its start place, knowing its base pose as `odometry`
+    /// says.
+    pub fn new(scene: &MissionScene, odometry: Odometry) -> Result<Self> {
+        Self::with_params(scene, capstan_sim::SimParams::default(), odometry)
     }
 
     /// [`LocalMission::new`] with the simulator's parameters.
-    pub fn with_params(scene: &MissionScene, params: capstan_sim::SimParams) -> Result<Self> {
-        let mut robot = scene.build_stretch(params)?;
+    pub fn with_params(scene: &MissionScene, params: capstan_sim::SimParams, odometry: Odometry) -> Result<Self> {
+        let mut robot = scene.build_stretch_with(params, odometry)?;
         robot.set_target(None);
         let truth = robot.truth_handle();
         Ok(Self { robot, truth })
@@ -68,7 +69,7 @@ impl MissionWorld for LocalMission {
     fn proprioception(&mut self) -> Proprioception {
         let world = self.robot.world();
         Proprioception {
-            world_from_camera: world.world_from_camera(),
+            world_from_camera: self.robot.believed_world_from_camera(),
             commanded_gripper: world.commanded_gripper(),
             actions: self.robot.actions(),
             time_s: world.time_s(),
@@ -79,45 +80,30 @@ impl MissionWorld for LocalMission {
         let Ok(base) = self.robot.world_from_base() else { return false };
         self.robot.embodiment().solve_camera(&(base.inverse() * world_from_camera), self.robot.joints()).is_ok()
     }
-
-    fn obstacles(&mut self, base_height_m: f64) -> capstan_agent::Result<Vec<Obstacle2d>> {
-        Ok(self.robot.world().obstacle_footprints(base_height_m))
-    }
 }
 
-/// What a robot server answers `ext mission_reset` with: enough of the scene it built for the
-/// client to check that it built the same one.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct SceneDigest {
-    /// The scene's name.
-    pub name: String,
-    /// Its loose objects, in order.
-    pub objects: Vec<String>,
-    /// Its places, in order.
-    pub places: Vec<String>,
-    /// Where the robot starts.
-    pub start_place: String,
-}
-
-impl SceneDigest {
-    /// The digest of `scene`.
-    pub fn of(scene: &MissionScene) -> Self {
-        Self {
-            name: scene.name.clone(),
-            objects: scene.names_of_objects(),
-            places: scene.places.iter().map(|p| p.name.clone()).collect(),
-            start_place: scene.start_place.clone(),
-        }
-    }
-}
-
-/// What a mission reset asks a robot server for.
+/// What a mission reset asks a robot server for; it answers with the robot's [`Map`] of the
+/// scene it built.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MissionSpec {
     /// The scene file.
-    pub scene: capstan_sim::mission::SceneFile,
+    pub scene: SceneFile,
     /// The trial's seed.
     pub seed: u64,
+    /// How far the robot's map is off.
+    pub map_error: MapError,
+    /// How the base knows where it is.
+    pub odometry: Odometry,
+}
+
+impl MissionSpec {
+    /// Builds the spec's scene in process: the world, its truth, and the robot's map.
+    pub fn build(&self, params: capstan_sim::SimParams) -> Result<(LocalMission, Map)> {
+        self.map_error.validate()?;
+        let scene = generate_mission_scene(&self.scene, self.seed)?;
+        let world = LocalMission::with_params(&scene, params, self.odometry)?;
+        Ok((world, scene.robot_map_with(&self.map_error)))
+    }
 }
 
 /// The simulated Stretch behind a robot server. Dropped, it hands its connection back to the
@@ -136,8 +122,8 @@ use crate::episode_world::from_server;
 
 #[cfg(feature = "zenoh")]
 impl RemoteMission {
-    /// Has the server build `scene` (from its file and seed) and checks that it built the same.
-    pub fn start(host: std::sync::Arc<crate::eval::RemoteHost>, scene: &MissionScene) -> Result<Self> {
+    /// Has the server build the scene of `spec`; with the robot's map the server sends back.
+    pub fn start(host: std::sync::Arc<crate::eval::RemoteHost>, spec: &MissionSpec) -> Result<(Self, Map)> {
         let robot = host.take()?;
         // Built first, so that every way out hands the connection back (on drop).
         let mut world = Self {
@@ -151,17 +137,10 @@ impl RemoteMission {
                 time_s: 0.0,
             },
         };
-        let spec = MissionSpec { scene: scene.file.clone(), seed: scene.seed };
-        let digest: SceneDigest = from_server("scene", world.ask("mission_reset", serde_json::json!(spec))?)?;
-        let mine = SceneDigest::of(scene);
-        if digest != mine {
-            return Err(crate::HarnessError::InvalidConfig(format!(
-                "the robot server built another scene ({digest:?}) than this client ({mine:?}): \
-                 are both the same capstan version?"
-            )));
-        }
+        let map: Map = from_server("map", world.ask("mission_reset", serde_json::json!(spec))?)?;
+        map.validate()?;
         world.last = world.ask_proprioception()?;
-        Ok(world)
+        Ok((world, map))
     }
 
     /// The served simulator's ground truth.
@@ -219,23 +198,14 @@ impl MissionWorld for RemoteMission {
         self.ask("reaches", serde_json::json!({"world_from_camera": pose})).is_ok_and(|v| v == true)
     }
 
-    fn obstacles(&mut self, base_height_m: f64) -> capstan_agent::Result<Vec<Obstacle2d>> {
-        let answer = self.remote().extension("obstacles", serde_json::json!({"base_height_m": base_height_m}))?;
-        serde_json::from_value(answer.clone()).map_err(|e| {
-            capstan_agent::AgentError::InvalidConfig(format!(
-                "the robot server sent unreadable obstacles ({e}): {answer}"
-            ))
-        })
-    }
-
     fn rest(&mut self) {
         // A failed rest shows at the next motion, as any link failure does.
         let _ = self.remote().rest();
     }
 }
 
-/// Answers a mission's requests of a robot server's simulator (`ext`): `proprio`, `reaches` and
-/// `obstacles`. `None` if `name` is not one of them.
+/// Answers a mission's requests of a robot server's simulator (`ext`): `proprio` and `reaches`.
+/// `None` if `name` is not one of them.
 #[cfg(feature = "zenoh")]
 pub(crate) fn serve_mission_request(
     world: &mut LocalMission,
@@ -244,9 +214,6 @@ pub(crate) fn serve_mission_request(
 ) -> Option<capstan_robots::Result<serde_json::Value>> {
     use capstan_robots::bridge::protocol::PoseMsg;
     let bad = |why: &str| capstan_robots::Error::Protocol(why.to_string());
-    let json = |v: std::result::Result<serde_json::Value, serde_json::Error>| {
-        v.map_err(|e| capstan_robots::Error::Backend(format!("cannot write the answer: {e}")))
-    };
     Some(match name {
         "proprio" => {
             let p = world.proprioception();
@@ -257,13 +224,6 @@ pub(crate) fn serve_mission_request(
             .map_err(|e| bad(&format!("reaches needs world_from_camera, a pose: {e}")))
             .and_then(|p| p.to_isometry())
             .map(|pose| serde_json::Value::Bool(world.reaches(&pose))),
-        "obstacles" => match body["base_height_m"].as_f64() {
-            Some(h) if h.is_finite() => world
-                .obstacles(h)
-                .map_err(|e| capstan_robots::Error::Backend(e.to_string()))
-                .and_then(|o| json(serde_json::to_value(o))),
-            _ => Err(bad("obstacles needs base_height_m, a number")),
-        },
         _ => return None,
     })
 }

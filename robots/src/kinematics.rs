@@ -142,6 +142,15 @@ impl Chain {
                 JointKind::Continuous | JointKind::Fixed => (f64::NEG_INFINITY, f64::INFINITY),
                 _ => (j.limit.lower, j.limit.upper),
             };
+            if limits.0.is_nan() || limits.1.is_nan() || limits.0 > limits.1 {
+                return Err(Error::Urdf(format!(
+                    "joint {:?} has limits [{}, {}]: they must be numbers with the lower not above the upper",
+                    j.name, limits.0, limits.1
+                )));
+            }
+            if !(j.origin.xyz.iter().chain(j.origin.rpy.iter()).all(|v| v.is_finite())) {
+                return Err(Error::Urdf(format!("joint {:?} has an origin that is not finite", j.name)));
+            }
             joints.push(ChainJoint { name: j.name.clone(), kind, parent_from_joint: origin(&j.origin), axis, limits });
             link.clone_from(&j.parent.link);
         }
@@ -332,6 +341,10 @@ pub fn solve_ik_coupled(
     coupling: &JointCoupling,
 ) -> Result<Vec<f64>> {
     chain.check_len(seed)?;
+    let finite = target.translation.vector.iter().chain(target.rotation.coords.iter()).all(|v| v.is_finite());
+    if !finite || seed.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Kinematics("the target pose and the seed must be finite numbers".into()));
+    }
     let variables = coupling.variables(chain.dof())?;
     let joint_limits = chain.limits();
     // A variable is the sum of its joints: its limits are the joints' common range times their count.
@@ -475,6 +488,18 @@ mod tests {
             let d = (c.forward(&qp).unwrap().translation.vector - c.forward(&q).unwrap().translation.vector) / 1e-7;
             assert!((d - j.fixed_view::<3, 1>(0, k).into_owned()).norm() < 1e-5);
         }
+    }
+
+    #[test]
+    fn backwards_or_missing_joint_limits_and_non_finite_targets_are_refused() {
+        let backwards = TWO_LINK.replacen(r#"lower="-3" upper="3""#, r#"lower="1" upper="-1""#, 1);
+        let e = Chain::from_urdf_str(&backwards, "base", "tip").unwrap_err().to_string();
+        assert!(e.contains("j1") && e.contains("lower"), "{e}");
+        let nan = TWO_LINK.replacen(r#"upper="3""#, r#"upper="nan""#, 1);
+        assert!(Chain::from_urdf_str(&nan, "base", "tip").is_err());
+        let c = Chain::from_urdf_str(TWO_LINK, "base", "tip").unwrap();
+        let nowhere = Isometry3::translation(f64::NAN, 0.0, 0.0);
+        assert!(matches!(solve_ik(&c, &nowhere, &[0.0, 0.0], &IkParams::default()), Err(Error::Kinematics(_))));
     }
 
     #[test]

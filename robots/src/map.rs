@@ -124,13 +124,10 @@ pub enum HingeSide {
 
 /// How a part of a place moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
+#[serde(rename_all = "snake_case")]
 pub enum PartKind {
-    /// A hinged door.
-    Door {
-        /// Its hinge's side.
-        hinge: HingeSide,
-    },
+    /// A hinged door (its hinge's side in [`MapPart::hinge`]).
+    Door,
     /// A drawer that slides out towards the robot.
     Drawer,
 }
@@ -144,8 +141,10 @@ pub struct MapPart {
     /// The place it belongs to ("cabinet").
     pub place: String,
     /// How it moves.
-    #[serde(flatten)]
     pub kind: PartKind,
+    /// A door's hinge side (a drawer has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hinge: Option<HingeSide>,
     /// Height of its bottom edge above the floor, m.
     pub bottom_height_m: f64,
     /// Height of its top edge above the floor, m.
@@ -162,7 +161,7 @@ impl MapPart {
 
     /// Whether it is a hinged door.
     pub fn is_door(&self) -> bool {
-        matches!(self.kind, PartKind::Door { .. })
+        self.kind == PartKind::Door
     }
 }
 
@@ -281,6 +280,9 @@ impl Map {
             if self.place(&part.place).is_none() {
                 return bad(format!("part {:?} is at {:?}, which is not a place of the map", part.name, part.place));
             }
+            if part.is_door() != part.hinge.is_some() {
+                return bad(format!("part {:?}: a door has a hinge side and a drawer none", part.name));
+            }
             let heights = [part.bottom_height_m, part.handle_height_m, part.top_height_m];
             if !heights.iter().all(|h| h.is_finite()) || part.bottom_height_m > part.top_height_m {
                 return bad(format!("part {:?}: its heights must be finite, bottom below top", part.name));
@@ -393,7 +395,15 @@ mod tests {
             name: "kitchen".into(),
             start_place: "table".into(),
             places: vec![table()],
-            parts: Vec::new(),
+            parts: vec![MapPart {
+                name: "table drawer".into(),
+                place: "table".into(),
+                kind: PartKind::Drawer,
+                hinge: None,
+                bottom_height_m: 0.6,
+                top_height_m: 0.7,
+                handle_height_m: 0.65,
+            }],
             inventory: vec![StoredObject { object: "red mug".into(), place: "table".into() }],
         };
         let text = map.to_toml().unwrap();
@@ -405,6 +415,9 @@ mod tests {
         let mut wrong = map.clone();
         wrong.inventory[0].place = "garage".into();
         assert!(wrong.validate().unwrap_err().to_string().contains("garage"));
+        let mut wrong = map.clone();
+        wrong.parts[0].hinge = Some(HingeSide::Left);
+        assert!(wrong.validate().unwrap_err().to_string().contains("hinge"));
         let mut wrong = map.clone();
         wrong.places[0].facing_xy = [1.0, 1.0];
         assert!(wrong.validate().unwrap_err().to_string().contains("unit"));

@@ -32,7 +32,8 @@ use crate::furniture::{CabinetLayout, CabinetSpec, PartJoint, build_cabinet, whi
 use crate::objects::{COLORS, ObjectFamily, sample_object};
 use crate::render::{Lighting, Material, Pattern};
 use crate::scene::{BinSpec, FIRST_OBJECT_ID, PlacedObject, TableSpec};
-use crate::stretch::StretchSimRobot;
+use crate::stretch::{Odometry, StretchSimRobot};
+use crate::util::gaussian;
 use crate::world::{SimParams, SimWorld, WorldSpec};
 use crate::{Error, Result};
 
@@ -172,6 +173,10 @@ fn white() -> String {
     "white".into()
 }
 
+/// Most loose objects a scene holds: the cabinet's doors and drawers take the segmentation ids
+/// after them.
+pub const MAX_SCENE_OBJECTS: usize = 40;
+
 /// The scene of the paper's coffee mission: a white kitchen cabinet whose door hides a yellow bag
 /// of coffee beans, and a table beside it.
 pub const KITCHEN_TOML: &str = include_str!("../scenes/kitchen.toml");
@@ -218,6 +223,14 @@ impl SceneFile {
                 places.join(", ")
             )));
         }
+        let count = self.cabinet.iter().map(|c| c.inside.len()).sum::<usize>()
+            + self.table.iter().map(|t| t.objects.len()).sum::<usize>();
+        if count > MAX_SCENE_OBJECTS {
+            return Err(Error::InvalidConfig(format!(
+                "scene {:?} has {count} objects; a scene holds at most {MAX_SCENE_OBJECTS}",
+                self.name
+            )));
+        }
         for name in self.cabinet.iter().flat_map(|c| &c.inside).chain(self.table.iter().flat_map(|t| &t.objects)) {
             if name != "random" {
                 parse_object_name(name)?;
@@ -259,6 +272,68 @@ fn parse_object_name(name: &str) -> Result<(usize, ObjectFamily)> {
                 nouns.join(", ")
             )))
         }
+    }
+}
+
+/// How far a robot's map is off from the scene, as a prior scan's would be: each place's pose is
+/// drawn per place and seed with these standard deviations.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MapError {
+    /// Of each coordinate of a place's position (x, y and height), m (default 0.02).
+    pub place_sigma_m: f64,
+    /// Of its heading, rad (default 2 degrees).
+    pub place_sigma_rad: f64,
+}
+
+impl MapError {
+    /// In words, for reports ("none", "2 cm and 2 deg per place").
+    pub fn label(&self) -> String {
+        if *self == Self::NONE {
+            "none".into()
+        } else {
+            format!("{} cm and {} deg per place", self.place_sigma_m * 100.0, self.place_sigma_rad.to_degrees())
+        }
+    }
+
+    /// Reads `--map-error`: `0` (or `none`) for an exact map, else `METRES,DEGREES` (`0.02,2`).
+    pub fn parse(text: &str) -> Result<Self> {
+        let t = text.trim();
+        if t == "0" || t.eq_ignore_ascii_case("none") {
+            return Ok(Self::NONE);
+        }
+        let bad = || Error::InvalidConfig(format!("map error {t:?}: give 0, or metres and degrees as in 0.02,2"));
+        let (m, deg) = t.split_once(',').ok_or_else(bad)?;
+        let (m, deg): (f64, f64) = (m.trim().parse().map_err(|_| bad())?, deg.trim().parse().map_err(|_| bad())?);
+        let e = Self { place_sigma_m: m, place_sigma_rad: deg.to_radians() };
+        e.validate()?;
+        Ok(e)
+    }
+
+    /// A map exactly as the scene is (`--map-error 0`, for ablations).
+    pub const NONE: MapError = MapError { place_sigma_m: 0.0, place_sigma_rad: 0.0 };
+
+    /// A scan's error: 2 cm and 2 degrees.
+    pub const DEFAULT: MapError = MapError { place_sigma_m: 0.02, place_sigma_rad: 2.0 * std::f64::consts::PI / 180.0 };
+
+    /// Checks that both deviations are finite and not negative, and below 0.5 m and 30 degrees
+    /// (more is no map at all).
+    pub fn validate(&self) -> Result<()> {
+        let ok = |v: f64, most: f64| v.is_finite() && (0.0..=most).contains(&v);
+        if ok(self.place_sigma_m, 0.5) && ok(self.place_sigma_rad, 30f64.to_radians()) {
+            Ok(())
+        } else {
+            Err(Error::InvalidConfig(format!(
+                "map error {} m, {} degrees: each must be a number from 0 (up to 0.5 m and 30 degrees)",
+                self.place_sigma_m,
+                self.place_sigma_rad.to_degrees()
+            )))
+        }
+    }
+}
+
+impl Default for MapError {
+    fn default() -> Self {
+        Self::DEFAULT
     }
 }
 
@@ -373,7 +448,7 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                     "the cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m".into(),
                 ));
             }
-            let first_part_id = FIRST_OBJECT_ID + 40;
+            let first_part_id = FIRST_OBJECT_ID + u16::try_from(MAX_SCENE_OBJECTS).unwrap_or(40);
             let mut spec = build_cabinet(&mut rng, &layout, first_part_id);
             spec.world_from_cabinet = Isometry3::translation(fx, fy, 0.0);
             // Inside, on the floor of the door's compartment, towards the handle's side so that
@@ -389,6 +464,18 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                 #[allow(clippy::cast_precision_loss)]
                 let x = fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02);
                 let y = fy + rng.random_range(0.16..0.22);
+                // Inside the door's compartment, clear of the walls.
+                let r = model.half_extents_m.xy().norm();
+                let room =
+                    (x - fx).abs() + r <= spec.width_m / 2.0 - spec.wall_m && y + r <= fy + spec.depth_m - spec.wall_m;
+                if !room {
+                    return Err(Error::InvalidConfig(format!(
+                        "the cabinet ({:.2} m wide, {:.2} m deep) has no room inside for {name:?}: it holds {k} of the {} objects asked",
+                        spec.width_m,
+                        spec.depth_m,
+                        c.inside.len()
+                    )));
+                }
                 let z = floor_z + model.half_extents_m.z + 0.002;
                 let yaw = rng.random_range(-0.3..0.3);
                 objects.push(PlacedObject {
@@ -499,6 +586,13 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
             let inner =
                 (b.inner_m[0].draw(&mut rng, "bin inner_m")? / 2.0, b.inner_m[1].draw(&mut rng, "bin inner_m")? / 2.0);
             let height = b.height_m.draw(&mut rng, "bin height_m")?;
+            if !(0.05..=0.5).contains(&inner.0) || !(0.05..=0.5).contains(&inner.1) || !(0.1..=1.0).contains(&height) {
+                return Err(Error::InvalidConfig(format!(
+                    "the bin must be 0.1 to 1 m across inside and 0.1 to 1 m high, not {:.2} x {:.2} x {height:.2} m",
+                    2.0 * inner.0,
+                    2.0 * inner.1
+                )));
+            }
             let top = t.world_from_top();
             let c = top * Point3::new(t.half_extents_m.x + inner.0 + 0.1, -t.half_extents_m.y + inner.1 + 0.02, 0.0);
             let spec = BinSpec {
@@ -583,7 +677,56 @@ impl MissionScene {
         }
     }
 
-    /// Builds the world with a Stretch at the start place's station, arm at home.
+    /// The robot's map of this scene as a prior scan with `error` would have it: each place's
+    /// pose off by a seeded draw (its front, look-at point, footprint and the heights of its
+    /// doors and drawers moving together), the names, kinds and inventory right. Never the live
+    /// state: whether a door is open is for perception to tell.
+    pub fn robot_map_with(&self, error: &MapError) -> Map {
+        let mut map = self.robot_map();
+        if *error == MapError::NONE {
+            return map;
+        }
+        for (k, place) in map.places.iter_mut().enumerate() {
+            let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x6d61_7000_0000_0000 ^ (k as u64));
+            let mut draw = |sigma: f64| sigma * gaussian(&mut rng);
+            let (dx, dy, dz, yaw) = (
+                draw(error.place_sigma_m),
+                draw(error.place_sigma_m),
+                draw(error.place_sigma_m),
+                draw(error.place_sigma_rad),
+            );
+            let (c, s) = (yaw.cos(), yaw.sin());
+            let origin = place.front_m;
+            let moved = |p: [f64; 2]| {
+                let (x, y) = (p[0] - origin[0], p[1] - origin[1]);
+                [origin[0] + c * x - s * y + dx, origin[1] + s * x + c * y + dy]
+            };
+            let turned = |v: [f64; 2]| [c * v[0] - s * v[1], s * v[0] + c * v[1]];
+            place.front_m = moved(place.front_m);
+            place.facing_xy = turned(place.facing_xy);
+            let look = moved([place.look_at_m[0], place.look_at_m[1]]);
+            place.look_at_m = [look[0], look[1], place.look_at_m[2] + dz];
+            place.top_height_m += dz;
+            place.footprint_m = place.footprint_m.iter().map(|p| moved(*p)).collect();
+            for part in map.parts.iter_mut().filter(|p| p.place == place.name) {
+                part.bottom_height_m += dz;
+                part.top_height_m += dz;
+                part.handle_height_m += dz;
+            }
+        }
+        map
+    }
+
+    /// Builds the world with a Stretch at the start place's station, arm at home, knowing its
+    /// base pose as `odometry` says.
+    pub fn build_stretch_with(&self, params: SimParams, odometry: Odometry) -> Result<StretchSimRobot> {
+        let mut robot = self.build_stretch(params)?;
+        robot.set_odometry(odometry, self.seed);
+        Ok(robot)
+    }
+
+    /// Builds the world with a Stretch at the start place's station, arm at home; its odometry
+    /// exact.
     pub fn build_stretch(&self, params: SimParams) -> Result<StretchSimRobot> {
         let embodiment = Embodiment::stretch3().map_err(|e| Error::InvalidConfig(e.to_string()))?;
         let start = self
@@ -626,10 +769,11 @@ fn map_parts(cabinet: &CabinetSpec) -> Vec<MapPart> {
             MapPart {
                 name: p.name.clone(),
                 place: "cabinet".into(),
-                kind: match p.joint {
-                    PartJoint::Hinge(crate::furniture::HingeSide::Left) => PartKind::Door { hinge: HingeSide::Left },
-                    PartJoint::Hinge(crate::furniture::HingeSide::Right) => PartKind::Door { hinge: HingeSide::Right },
-                    PartJoint::Slide => PartKind::Drawer,
+                kind: if p.joint == PartJoint::Slide { PartKind::Drawer } else { PartKind::Door },
+                hinge: match p.joint {
+                    PartJoint::Hinge(crate::furniture::HingeSide::Left) => Some(HingeSide::Left),
+                    PartJoint::Hinge(crate::furniture::HingeSide::Right) => Some(HingeSide::Right),
+                    PartJoint::Slide => None,
                 },
                 bottom_height_m: bottom,
                 top_height_m: top,
@@ -672,6 +816,15 @@ mod tests {
         assert!(e.contains("table"), "{e}");
         let e = SceneFile::from_toml("name = \"x\"\nstart = \"garage\"\n[table]\n").unwrap_err().to_string();
         assert!(e.contains("garage"), "{e}");
+        let crowded = format!("name = \"x\"\n[table]\nobjects = [{}]\n", vec!["\"random\""; 41].join(", "));
+        let e = SceneFile::from_toml(&crowded).unwrap_err().to_string();
+        assert!(e.contains("41 objects") && e.contains("40"), "{e}");
+        let stuffed = "name = \"x\"\n[cabinet]\nwidth_m = 0.5\ninside = [\"red mug\", \"blue can\", \"green box\", \"teal box\"]\n";
+        let e = generate_mission_scene(&SceneFile::from_toml(stuffed).unwrap(), 0).unwrap_err().to_string();
+        assert!(e.contains("no room inside"), "{e}");
+        let tiny_bin = "name = \"x\"\n[table]\n[bin]\ninner_m = [0.01, 0.3]\n";
+        let e = generate_mission_scene(&SceneFile::from_toml(tiny_bin).unwrap(), 0).unwrap_err().to_string();
+        assert!(e.contains("bin must be"), "{e}");
         let backwards = SceneFile::from_toml("name = \"x\"\n[table]\nsize_m = [[1.0, 0.5], 0.6]\n").unwrap();
         let e = generate_mission_scene(&backwards, 0).unwrap_err().to_string();
         assert!(e.contains("size_m"), "{e}");

@@ -3,7 +3,9 @@
 //! The arm is kinematic: every end-effector command becomes joint targets by IK on the shipped
 //! Stretch description (lift, telescoping arm, wrist yaw, pitch, roll and the base's forward
 //! translation), within the joint limits; a command the arm cannot follow is refused with
-//! [`RobotError::Unreachable`] and nothing moves. The gripper at the end of the arm is the same
+//! [`RobotError::Unreachable`] and nothing moves. The base knows where it is from integrated
+//! odometry, which drifts ([`Odometry`]): its pose, the camera pose in observations and every
+//! pose it is given are in that believed frame, while the physics runs where the base truly is. The gripper at the end of the arm is the same
 //! physical, force-limited CAP gripper as everywhere else, servoed to the joints' forward
 //! kinematics, so contacts and grasps stay physical. The base drives in the plane (forward and
 //! turn, as a differential drive does) and carries the arm with it. The mast and arm links are not
@@ -14,9 +16,61 @@ use capstan_robots::{
     EndEffector, EndEffectorCommand, Error as RobotError, Gripper, Home, MobileBase, Observation, Observe, StartPose,
     Stop,
 };
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
 
+use crate::util::gaussian;
 use crate::world::SimWorld;
+
+/// How the simulated Stretch knows where its base is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Odometry {
+    /// Exactly (`--odometry exact`, an ablation).
+    Exact,
+    /// Integrated wheel odometry that drifts, as a real base's does: per trial, a scale error
+    /// of the distance driven and of the angle turned (each Gaussian, `scale_sigma`, default
+    /// 1%) and a heading drift per metre driven (`heading_sigma_rad_per_m`, default 0.5
+    /// degrees), so that after `d` metres the position is off by about 1% of `d` and the heading
+    /// by 0.5 degrees per metre. No re-localisation.
+    Drift {
+        /// Standard deviation of the scale error of distances and turns.
+        scale_sigma: f64,
+        /// Standard deviation of the heading drift, rad per metre driven.
+        heading_sigma_rad_per_m: f64,
+    },
+}
+
+impl Odometry {
+    /// Drift of 1% of the distance and 0.5 degrees per metre.
+    pub const DEFAULT_DRIFT: Odometry =
+        Odometry::Drift { scale_sigma: 0.01, heading_sigma_rad_per_m: 0.5 * std::f64::consts::PI / 180.0 };
+
+    /// A short name for reports ("exact", "drift 1% 0.5deg/m").
+    pub fn label(&self) -> String {
+        match self {
+            Odometry::Exact => "exact".into(),
+            Odometry::Drift { scale_sigma, heading_sigma_rad_per_m } => {
+                format!("drift {}% {}deg/m", scale_sigma * 100.0, heading_sigma_rad_per_m.to_degrees())
+            }
+        }
+    }
+}
+
+impl Default for Odometry {
+    fn default() -> Self {
+        Self::DEFAULT_DRIFT
+    }
+}
+
+/// This trial's odometry errors, drawn once.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct OdometryErrors {
+    distance_scale: f64,
+    turn_scale: f64,
+    heading_rad_per_m: f64,
+}
 
 /// Largest joint motion per homing step: 5 cm on prismatic joints and 0.3 rad on the wrist.
 const HOME_STEP_M: f64 = 0.05;
@@ -31,7 +85,11 @@ pub struct StretchSimRobot {
     q: Vec<f64>,
     /// Joints of the start pose that homing returns to.
     home_q: Vec<f64>,
+    /// Where the base truly is (physics and the scorer only).
     world_from_base: Isometry3<f64>,
+    /// Where the base believes it is, from odometry.
+    believed_world_from_base: Isometry3<f64>,
+    odometry: OdometryErrors,
     target_id: Option<u16>,
     stopped: bool,
     actions: u64,
@@ -41,13 +99,16 @@ pub struct StretchSimRobot {
 impl StretchSimRobot {
     /// A Stretch whose base stands at `world_from_base` with the arm at `q`; the world's gripper
     /// must already be at the camera pose these give (see [`Self::camera_for`]).
-    pub fn new(world: SimWorld, embodiment: Embodiment, world_from_base: Isometry3<f64>, q: Vec<f64>) -> Self {
+    pub fn new(mut world: SimWorld, embodiment: Embodiment, world_from_base: Isometry3<f64>, q: Vec<f64>) -> Self {
+        world.set_world_from_base(Some(world_from_base));
         Self {
             world,
             home_q: q.clone(),
             embodiment,
             q,
             world_from_base,
+            believed_world_from_base: world_from_base,
+            odometry: OdometryErrors::default(),
             target_id: None,
             stopped: false,
             actions: 0,
@@ -62,6 +123,30 @@ impl StretchSimRobot {
         q: &[f64],
     ) -> capstan_robots::Result<Isometry3<f64>> {
         Ok(world_from_base * embodiment.base_from_camera(q)?)
+    }
+
+    /// How the base knows where it is from now on; `seed` draws this trial's drift. The belief
+    /// starts where the base truly is (the robot was localised at its start).
+    pub fn set_odometry(&mut self, odometry: Odometry, seed: u64) {
+        self.odometry = match odometry {
+            Odometry::Exact => OdometryErrors::default(),
+            Odometry::Drift { scale_sigma, heading_sigma_rad_per_m } => {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x0d0_7e70_0000_0000);
+                OdometryErrors {
+                    distance_scale: scale_sigma * gaussian(&mut rng),
+                    turn_scale: scale_sigma * gaussian(&mut rng),
+                    heading_rad_per_m: heading_sigma_rad_per_m * gaussian(&mut rng),
+                }
+            }
+        };
+        self.believed_world_from_base = self.world_from_base;
+        self.world.set_world_from_base(Some(self.world_from_base));
+    }
+
+    /// Where the camera is as the robot believes: its arm's pose on the base as measured, on the
+    /// base where odometry puts it.
+    pub fn believed_world_from_camera(&self) -> Isometry3<f64> {
+        self.believed_world_from_base * self.world_from_base.inverse() * self.world.world_from_camera()
     }
 
     /// Sets the task's target (the target of the frame truth).
@@ -111,7 +196,8 @@ impl StretchSimRobot {
 
 impl Observe for StretchSimRobot {
     fn observe(&mut self) -> capstan_robots::Result<Observation> {
-        Ok(self.world.observation(self.target_id))
+        let believed = self.believed_world_from_camera();
+        Ok(self.world.observation_from(believed, self.target_id))
     }
 }
 
@@ -191,7 +277,8 @@ impl Stop for StretchSimRobot {
 
 impl StartPose for StretchSimRobot {
     fn set_start_pose(&mut self, world_from_camera: &Isometry3<f64>) -> capstan_robots::Result<()> {
-        let goal_base = self.world_from_base.inverse() * world_from_camera;
+        // A pose in the robot's own (believed) frame.
+        let goal_base = self.believed_world_from_base.inverse() * world_from_camera;
         // Seed from the current joints, then from home: a start pose is usually near one of them.
         let q = self
             .embodiment
@@ -202,14 +289,14 @@ impl StartPose for StretchSimRobot {
     }
 
     fn start_pose(&self) -> Isometry3<f64> {
-        Self::camera_for(&self.embodiment, &self.world_from_base, &self.home_q)
-            .unwrap_or_else(|_| self.world.world_from_camera())
+        Self::camera_for(&self.embodiment, &self.believed_world_from_base, &self.home_q)
+            .unwrap_or_else(|_| self.believed_world_from_camera())
     }
 }
 
 impl MobileBase for StretchSimRobot {
     fn world_from_base(&mut self) -> capstan_robots::Result<Isometry3<f64>> {
-        Ok(self.world_from_base)
+        Ok(self.believed_world_from_base)
     }
 
     fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> capstan_robots::Result<()> {
@@ -219,16 +306,26 @@ impl MobileBase for StretchSimRobot {
         if !(forward_m.is_finite() && turn_rad.is_finite()) {
             return Err(RobotError::InvalidCommand { reason: "non-finite base motion".into() });
         }
-        // A differential drive: translate along the heading at mid-turn, then turn.
-        let half_turn = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad / 2.0);
-        let heading = self.world_from_base.rotation * half_turn * Vector3::x();
-        let mut next = self.world_from_base;
-        next.translation.vector += heading * forward_m;
-        next.rotation = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad) * next.rotation;
-        self.world_from_base = next;
+        self.world_from_base = drive(&self.world_from_base, forward_m, turn_rad);
+        // What the wheels measure of it, with this trial's errors.
+        let e = self.odometry;
+        let measured_forward = forward_m * (1.0 + e.distance_scale);
+        let measured_turn = turn_rad * (1.0 + e.turn_scale) + e.heading_rad_per_m * forward_m.abs();
+        self.believed_world_from_base = drive(&self.believed_world_from_base, measured_forward, measured_turn);
+        self.world.set_world_from_base(Some(self.world_from_base));
         let gripper = self.world.commanded_gripper();
         self.servo_to_joints(self.q.clone(), gripper)
     }
+}
+
+/// A differential drive's step: translate along the heading at mid-turn, then turn.
+fn drive(world_from_base: &Isometry3<f64>, forward_m: f64, turn_rad: f64) -> Isometry3<f64> {
+    let half_turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad / 2.0);
+    let heading = world_from_base.rotation * half_turn * Vector3::x();
+    let mut next = *world_from_base;
+    next.translation.vector += heading * forward_m;
+    next.rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad) * next.rotation;
+    next
 }
 
 #[cfg(test)]

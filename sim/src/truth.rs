@@ -218,6 +218,9 @@ pub struct SceneTruth {
     pub objects: Vec<ObjectTruth>,
     /// Every door and drawer.
     pub parts: Vec<PartTruth>,
+    /// Where a mobile robot's base truly is (its own belief drifts), if there is one.
+    #[serde(default)]
+    pub world_from_base: Option<Isometry3<f64>>,
 }
 
 impl SceneTruth {

@@ -1,4 +1,5 @@
-//! Conversions at the boundary between our nalgebra f64 types and rapier's glam f32 types.
+//! Conversions at the boundary between our nalgebra f64 types and rapier's glam f32 types, and a
+//! standard normal draw for the simulator's seeded error models.
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rapier3d::math::{Pose, Rotation, Vector};
@@ -35,6 +36,13 @@ pub fn to_rapier_vec(v: &Vector3<f64>) -> Vector {
 /// rapier vector to nalgebra vector.
 pub fn from_rapier_vec(v: Vector) -> Vector3<f64> {
     Vector3::new(f64::from(v.x), f64::from(v.y), f64::from(v.z))
+}
+
+/// A standard normal draw (Box-Muller; `1 - u` keeps the logarithm finite).
+pub fn gaussian(rng: &mut impl rand::Rng) -> f64 {
+    let u: f64 = 1.0 - rng.random::<f64>();
+    let v: f64 = rng.random::<f64>();
+    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
 }
 
 #[cfg(test)]

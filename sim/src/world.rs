@@ -240,6 +240,9 @@ pub struct SimWorld {
     timing: SimTiming,
     /// Where the world publishes its ground truth, once a handle to it was asked for.
     truth: Option<TruthSlot>,
+    /// Where a mobile base carrying the gripper truly is, for the truth (the base is kinematic
+    /// and lives in its robot).
+    world_from_base: Option<Isometry3<f64>>,
 }
 
 /// Wall-clock time spent in the simulator, for benchmarks (never for assertions).
@@ -358,6 +361,7 @@ impl SimWorld {
             physics_steps: 0,
             timing: SimTiming::default(),
             truth: None,
+            world_from_base: None,
         };
         world.settle();
         world
@@ -963,6 +967,11 @@ impl SimWorld {
         )
     }
 
+    /// Tells the world where the base carrying the gripper truly is (its truth reports it).
+    pub fn set_world_from_base(&mut self, world_from_base: Option<Isometry3<f64>>) {
+        self.world_from_base = world_from_base;
+    }
+
     /// A handle to this world's ground truth (for the scorer, the recorder and the oracles):
     /// from now on every observation publishes its frame's truth and every step the scene's.
     pub fn truth_handle(&mut self) -> TruthHandle {
@@ -997,7 +1006,7 @@ impl SimWorld {
             .collect();
         let parts =
             self.part_states().into_iter().map(|p| PartTruth { name: p.name, open_fraction: p.fraction }).collect();
-        SceneTruth { objects, parts }
+        SceneTruth { objects, parts, world_from_base: self.world_from_base }
     }
 
     /// The truth of a frame whose segmentation is `segmentation`, with `target_id` as the

@@ -11,6 +11,8 @@
 //! - [`RetryPolicy`]: a plain value: how many attempts, and what happens between them.
 //! - [`ModelVerifier`]: a VLM shown the frames before, during and after, asked the check's
 //!   question.
+//! - [`GripperVerifier`]: the verifier a robot has without any model, from its gripper and its
+//!   own arm motion; [`AllOf`] combines it with a model's verdict.
 //! - [`parse_yes_no`]: a verifier model's answer read as a verdict, uncertain when unclear.
 
 use capstan_robots::Observation;
@@ -19,9 +21,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 mod answer;
+mod gripper;
 mod model;
 
 pub use answer::parse_yes_no;
+pub use gripper::{AllOf, GripperThresholds, GripperVerifier};
 pub use model::ModelVerifier;
 
 /// Errors of verification.
@@ -49,7 +53,7 @@ pub enum VerifierError {
 pub type Result<T, E = VerifierError> = std::result::Result<T, E>;
 
 /// What a skill was asked to achieve.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Check {
     /// The skill ("pick", "open", "close", "drop", "move_base").
     pub skill: String,
@@ -58,6 +62,12 @@ pub struct Check {
     /// The object the skill moves, where it is not the target (Drop: what was released).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub object: Option<String>,
+    /// Where the skill made contact, world frame, m (CAP skills: the anchor at the start).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anchor_world_m: Option<[f64; 3]>,
+    /// Where the skill acted on the scene, world frame, m (Drop: the release point).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub point_world_m: Option<[f64; 3]>,
     /// The question, in words ("is the red mug held and lifted off the table?").
     pub question: String,
 }
@@ -75,7 +85,14 @@ impl Check {
             }
             other => format!("Did the robot {other} {target}, and is that true in the last frame?"),
         };
-        Self { skill: skill.to_string(), target: target.to_string(), object: None, question }
+        Self {
+            skill: skill.to_string(),
+            target: target.to_string(),
+            object: None,
+            anchor_world_m: None,
+            point_world_m: None,
+            question,
+        }
     }
 
     /// The check of a Drop: `object` released at `place` (into a container, onto a surface).
@@ -85,11 +102,29 @@ impl Check {
             if into { "into" } else { "onto" },
             if into { "in" } else { "on" },
         );
-        Self { skill: "drop".into(), target: place.to_string(), object: Some(object.to_string()), question }
+        Self {
+            skill: "drop".into(),
+            target: place.to_string(),
+            object: Some(object.to_string()),
+            anchor_world_m: None,
+            point_world_m: None,
+            question,
+        }
     }
 }
 
-/// What a verifier may look at: what the robot saw.
+/// What the robot's arm and gripper reported at one step of a skill.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepState {
+    /// The camera pose (the robot's kinematics and odometry), world frame.
+    pub world_from_camera: nalgebra::Isometry3<f64>,
+    /// Measured aperture, 0 = closed, 1 = open.
+    pub gripper_aperture: f64,
+    /// The gripper command sent at the step.
+    pub gripper_command: f64,
+}
+
+/// What a verifier may look at: what the robot saw, and what its arm and gripper did.
 #[derive(Debug, Clone, Copy)]
 pub struct Evidence<'a> {
     /// The observation before the skill ran.
@@ -98,6 +133,8 @@ pub struct Evidence<'a> {
     pub during: Option<&'a Observation>,
     /// The observation after.
     pub after: &'a Observation,
+    /// The arm and gripper at every step of the skill, in order (empty for scripted skills).
+    pub steps: &'a [StepState],
 }
 
 /// A verifier's answer.
@@ -330,7 +367,7 @@ mod tests {
         for i in 0..n {
             // The inner verifier is right: it says pass on even draws, where the truth is pass.
             let truth = i % 2 == 0;
-            let j = v.verify(&check, &Evidence { before: None, during: None, after: &o }).unwrap();
+            let j = v.verify(&check, &Evidence { before: None, during: None, after: &o, steps: &[] }).unwrap();
             if j.verdict.is_wrong(Some(truth)) == Some(true) {
                 if truth { false_neg += 1 } else { false_pos += 1 }
             }

@@ -120,7 +120,7 @@ mod tests {
     fn it_shows_before_during_and_last_and_asks_the_question() {
         let o = obs();
         let check = Check::new("pick", "red mug");
-        let evidence = Evidence { before: Some(&o), during: Some(&o), after: &o };
+        let evidence = Evidence { before: Some(&o), during: Some(&o), after: &o, steps: &[] };
         let request = ModelVerifier::request(&check, &evidence);
         assert_eq!(request.messages[0].image_count(), 3);
         let text = request.messages[0].text();
@@ -133,7 +133,7 @@ mod tests {
     fn answers_become_verdicts_with_the_raw_text_and_failures_are_errors() {
         let o = obs();
         let check = Check::new("open", "top drawer");
-        let evidence = Evidence { before: Some(&o), during: None, after: &o };
+        let evidence = Evidence { before: Some(&o), during: None, after: &o, steps: &[] };
         let timeout = VlmError::Provider {
             provider: "scripted".into(),
             kind: ProviderErrorKind::Timeout,

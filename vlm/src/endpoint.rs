@@ -32,6 +32,9 @@ pub enum Protocol {
     Gemini,
 }
 
+/// Longest timeout a model call may be given, s (an hour).
+pub const MAX_TIMEOUT_S: f64 = 3600.0;
+
 impl Protocol {
     /// The protocol's name, as on the command line.
     pub fn name(self) -> &'static str {
@@ -106,10 +109,13 @@ impl Endpoint {
     /// endpoint is not local.
     pub fn check(&self) -> Result<()> {
         let error = |kind, message: String| VlmError::Provider { provider: self.label(), kind, message };
-        if !(self.timeout_s.is_finite() && self.timeout_s > 0.0) {
+        if !(self.timeout_s.is_finite() && self.timeout_s > 0.0 && self.timeout_s <= MAX_TIMEOUT_S) {
             return Err(error(
                 ProviderErrorKind::InvalidRequest,
-                format!("the timeout must be a positive number of seconds, not {}", self.timeout_s),
+                format!(
+                    "the timeout must be a positive number of seconds up to {MAX_TIMEOUT_S}, not {}",
+                    self.timeout_s
+                ),
             ));
         }
         if !self.is_local() && !self.has_key() {

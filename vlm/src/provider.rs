@@ -377,8 +377,9 @@ impl RetryPolicy {
             && s.is_finite()
             && *s >= 0.0
         {
-            // The provider knows best; only the cap applies.
-            return Duration::from_secs_f64(*s).min(self.max_delay);
+            // The provider knows best; only the cap applies, before the conversion (a server's
+            // `Retry-After: 1e20` is more seconds than a Duration holds).
+            return Duration::from_secs_f64(s.min(self.max_delay.as_secs_f64()));
         }
         let exponential =
             self.base_delay.as_secs_f64() * 2f64.powi(i32::try_from(retry.saturating_sub(1)).unwrap_or(30));
@@ -607,6 +608,19 @@ mod tests {
             &mut |_, _| {},
         );
         (r, waits, provider.calls)
+    }
+
+    #[test]
+    fn an_absurd_retry_after_waits_only_the_cap() {
+        let policy = RetryPolicy::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        for s in [1e20, f64::MAX, 1e300] {
+            let kind = ProviderErrorKind::RateLimited { retry_after_s: Some(s) };
+            assert_eq!(policy.delay(1, &kind, &mut rng), policy.max_delay, "{s}");
+        }
+        // Not a number of seconds at all: the usual backoff.
+        let odd = ProviderErrorKind::RateLimited { retry_after_s: Some(f64::NAN) };
+        assert!(policy.delay(1, &odd, &mut rng) <= policy.base_delay);
     }
 
     #[test]

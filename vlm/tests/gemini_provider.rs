@@ -118,3 +118,28 @@ fn rate_limits_blocked_prompts_and_bad_keys() {
     assert!(matches!(e, VlmError::Provider { kind: ProviderErrorKind::Auth, .. }), "{e}");
     assert!(e.to_string().contains("API key not valid") && !e.to_string().contains("AIza-test"), "{e}");
 }
+
+#[test]
+fn a_retry_delay_of_1e20_seconds_waits_the_cap_and_does_not_panic() {
+    let exhausted = json!({"error": {"code": 429, "status": "RESOURCE_EXHAUSTED", "message": "quota",
+        "details": [{"@type": "type.googleapis.com/google.rpc.RetryInfo", "retryDelay": "1e20s"}]}});
+    let server = serve(vec![
+        Reply::Http(429, Vec::new(), exhausted.to_string()),
+        Reply::Http(200, Vec::new(), answer_with_calls()),
+    ])
+    .unwrap();
+    let mut p = GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test".into()), Duration::from_secs(5));
+    let mut waits = Vec::new();
+    let policy = RetryPolicy::default();
+    let r = call_with_retries(
+        &mut p,
+        &ChatRequest::new(vec![ChatMessage::user("hi")]),
+        &policy,
+        &mut Budget::default(),
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        &mut |d| waits.push(d),
+        &mut |_, _| {},
+    );
+    assert!(r.is_ok(), "{r:?}");
+    assert_eq!(waits, [policy.max_delay]);
+}

@@ -151,3 +151,26 @@ fn a_bad_key_or_a_long_conversation_is_not_retried() {
         assert_eq!(server.requests.lock().unwrap().len(), 1, "{kind:?} was retried");
     }
 }
+
+#[test]
+fn a_retry_after_of_1e20_seconds_waits_the_cap_and_does_not_panic() {
+    let server = serve(vec![
+        Reply::Http(429, vec![("retry-after", "1e20")], json!({"error": {"message": "slow down"}}).to_string()),
+        Reply::Http(200, Vec::new(), ok_body()),
+    ])
+    .unwrap();
+    let mut p = provider(&server, Duration::from_secs(5));
+    let mut waits = Vec::new();
+    let policy = RetryPolicy::default();
+    let r = call_with_retries(
+        &mut p,
+        &request(),
+        &policy,
+        &mut Budget::default(),
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        &mut |d| waits.push(d),
+        &mut |_, _| {},
+    );
+    assert!(r.is_ok(), "{r:?}");
+    assert_eq!(waits, [policy.max_delay]);
+}

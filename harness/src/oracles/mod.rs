@@ -18,4 +18,4 @@ pub use articulated_expert::ArticulatedExpert;
 pub use noisy_pointer::{NoisyOraclePointer, PointingNoise};
 pub use pick_expert::PickExpert;
 pub use pointer::OraclePointer;
-pub use verifier::{GroundTruthVerifier, check_holds, object_at};
+pub use verifier::{GroundTruthVerifier, check_holds, object_at, object_held};

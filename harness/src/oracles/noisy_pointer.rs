@@ -54,10 +54,7 @@ impl NoisyOraclePointer {
     }
 
     fn gaussian(&mut self) -> f64 {
-        // Box-Muller; `1 - u` keeps the logarithm finite.
-        let u: f64 = 1.0 - self.rng.random::<f64>();
-        let v: f64 = self.rng.random::<f64>();
-        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        capstan_sim::util::gaussian(&mut self.rng)
     }
 }
 

@@ -7,12 +7,19 @@ use capstan_sim::pick::PICK_SUCCESS_LIFT_M;
 use capstan_sim::truth::{SceneTruth, TruthHandle};
 use capstan_verifier::{Check, Evidence, Judgement, Result, Verdict, Verifier, VerifierError};
 
-/// Whether `check` holds in the scene now: Pick, the object lifted above the Pick threshold;
+/// Whether an object is held now: in the fingers and lifted above EgoGym's Pick threshold. The
+/// one Pick predicate: the ground-truth verifier, the stage checks and the scorer all use it
+/// (EgoGym's episode outcome uses the same threshold on the largest lift).
+pub fn object_held(scene: &SceneTruth, object: &str) -> bool {
+    scene.object(object).is_some_and(|o| o.in_finger_contact && o.lift_m > PICK_SUCCESS_LIFT_M)
+}
+
+/// Whether `check` holds in the scene now: Pick, the object held ([`object_held`]);
 /// Open, the part at least half open; Close, within 5% of closed; Drop, the object in the
 /// container or on the surface `places` names. `None` for a check of another skill.
 pub fn check_holds(check: &Check, scene: &SceneTruth, places: &[MapPlace]) -> Option<bool> {
     Some(match check.skill.as_str() {
-        "pick" => scene.object(&check.target).is_some_and(|o| o.lift_m > PICK_SUCCESS_LIFT_M),
+        "pick" => object_held(scene, &check.target),
         "open" => scene.open_fraction(&check.target).is_some_and(|f| f >= OPEN_SUCCESS_FRACTION),
         "close" => scene.open_fraction(&check.target).is_some_and(|f| f <= CLOSE_SUCCESS_FRACTION),
         "drop" => {
@@ -92,6 +99,7 @@ mod tests {
                 on_table: false,
             }],
             parts: vec![PartTruth { name: "top drawer".into(), open_fraction }],
+            world_from_base: None,
         };
         TruthHandle::new(FixedTruth { frame: frame.latest_frame().unwrap(), scene })
     }
@@ -112,7 +120,7 @@ mod tests {
     #[test]
     fn each_check_reads_its_own_truth() {
         let (observation, _) = fixture::scene(4, 4, &[], |_, _, _| false);
-        let evidence = Evidence { before: None, during: None, after: &observation };
+        let evidence = Evidence { before: None, during: None, after: &observation, steps: &[] };
         let mut held = GroundTruthVerifier::new(truth(0.05, 0.6, true), vec![bin()]);
         let verdict = |v: &mut GroundTruthVerifier, c: Check| v.verify(&c, &evidence).unwrap().verdict;
         assert_eq!(verdict(&mut held, Check::new("pick", "red mug")), Verdict::Pass);

@@ -38,7 +38,7 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
         assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
     }
     // Every verdict carries the ground truth beside it.
-    assert!(r.episode.calls.iter().flat_map(|c| &c.judgements).all(|j| j.ground_truth.is_some()));
+    assert!(r.episode.calls.iter().flat_map(|c| c.scored()).all(|j| j.ground_truth.is_some()));
 }
 
 #[test]

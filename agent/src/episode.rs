@@ -218,13 +218,14 @@ pub enum EpisodeEnd {
     Cancelled,
 }
 
-/// One episode: every call as executed, and how it ended.
+/// One episode: every call as executed (a [`ToolResult`], or what a scorer made of it), and how
+/// it ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeLog {
+pub struct EpisodeLog<C = ToolResult> {
     /// The planner's name.
     pub planner: String,
     /// Every call with its result, in order.
-    pub calls: Vec<ToolResult>,
+    pub calls: Vec<C>,
     /// Why it ended.
     pub end: EpisodeEnd,
     /// The planner's own account, when it finished.
@@ -233,6 +234,20 @@ pub struct EpisodeLog {
     pub summary: String,
     /// Wall-clock time, s.
     pub wall_s: f64,
+}
+
+impl<C> EpisodeLog<C> {
+    /// The same episode with `calls` in place of its calls (a scorer's account of them).
+    pub fn with_calls<D>(self, calls: Vec<D>) -> EpisodeLog<D> {
+        EpisodeLog {
+            planner: self.planner,
+            calls,
+            end: self.end,
+            planner_success: self.planner_success,
+            summary: self.summary,
+            wall_s: self.wall_s,
+        }
+    }
 }
 
 /// Runs a planner against an executor until it finishes or a budget runs out, calling

@@ -17,8 +17,8 @@
 
 use std::path::{Path, PathBuf};
 
-use capstan_agent::episode::{EpisodeEnd, EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
-use capstan_agent::executor::{Components, Executor, ExecutorConfig, ReasonCode, ToolResult};
+use capstan_agent::episode::{EpisodeLog, OfflinePlanner, Planner, RawCall, ScriptedPlanner, run_episode};
+use capstan_agent::executor::{Components, Executor, ExecutorConfig, ToolResult};
 use capstan_agent::mission_world::MissionWorld;
 use capstan_agent::planner::SceneVocabulary;
 use capstan_agent::recording::{Recorder, Topic};
@@ -27,7 +27,7 @@ use capstan_sim::mission::{MapError, SceneFile};
 use capstan_sim::stretch::Odometry;
 use capstan_sim::truth::{SceneTruth, TruthHandle};
 use capstan_skills::runner::CancelToken;
-use capstan_verifier::{Check, Judgement};
+use capstan_verifier::Check;
 use serde::{Deserialize, Serialize};
 
 use crate::components::{Knowledge, PointerKind, PolicyKind, VerifierKind};
@@ -271,81 +271,46 @@ pub struct StageOutcome {
     pub attempts: Option<usize>,
 }
 
-/// A call as executed, with the simulator's truth beside each verdict and after the call.
+/// A call as executed (it reads as its [`ToolResult`]), with the simulator's truth beside each
+/// verdict.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScoredCall {
-    /// Tool name as called.
-    pub tool: String,
-    /// Arguments as called.
-    pub arguments: serde_json::Value,
-    /// Whether the executor reported it done.
-    pub success: bool,
-    /// Why not, if not.
-    pub reason: Option<ReasonCode>,
-    /// What the planner was told.
-    pub message: String,
-    /// Attempts made.
-    pub attempts: usize,
-    /// Every verdict, with its ground truth.
-    pub judgements: Vec<ScoredJudgement>,
-    /// Whether the call's check truly held at its last verdict (none without a verdict).
-    pub ground_truth: Option<bool>,
-    /// Robot steps the call took (driving included).
-    pub steps: u64,
+    /// What the executor returned (and the planner was told).
+    #[serde(flatten)]
+    pub result: ToolResult,
+    /// Whether each verdict's check truly held when it was judged, in the order of
+    /// `judgements` (`None`: unknown).
+    pub verdict_truths: Vec<Option<bool>>,
 }
 
 impl ScoredCall {
     /// `result` with the truths of its verdicts, in order.
     pub fn new(result: &ToolResult, truths: &[Option<bool>]) -> Self {
-        let judgements: Vec<ScoredJudgement> = result
+        let n = result.judgements.len();
+        let verdict_truths = truths.iter().copied().chain(std::iter::repeat(None)).take(n).collect();
+        Self { result: result.clone(), verdict_truths }
+    }
+
+    /// Every verdict with its truth.
+    pub fn scored(&self) -> impl Iterator<Item = ScoredJudgement> + '_ {
+        self.result
             .judgements
             .iter()
-            .zip(truths.iter().copied().chain(std::iter::repeat(None)))
-            .map(|(j, ground_truth): (&Judgement, _)| ScoredJudgement { judgement: j.clone(), ground_truth })
-            .collect();
-        Self {
-            tool: result.tool.clone(),
-            arguments: result.arguments.clone(),
-            success: result.success,
-            reason: result.reason,
-            message: result.message.clone(),
-            attempts: result.attempts,
-            ground_truth: judgements.last().and_then(|j| j.ground_truth),
-            judgements,
-            steps: result.steps,
-        }
+            .zip(&self.verdict_truths)
+            .map(|(j, t)| ScoredJudgement { judgement: j.clone(), ground_truth: *t })
     }
 }
 
-/// A trial's episode: every call as executed, scored, and how it ended.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScoredEpisode {
-    /// The planner's name.
-    pub planner: String,
-    /// Every call with its result and truths, in order.
-    pub calls: Vec<ScoredCall>,
-    /// Why it ended.
-    pub end: EpisodeEnd,
-    /// The planner's own account, when it finished.
-    pub planner_success: Option<bool>,
-    /// The planner's summary, when it finished.
-    pub summary: String,
-    /// Wall-clock time, s.
-    pub wall_s: f64,
-}
+impl std::ops::Deref for ScoredCall {
+    type Target = ToolResult;
 
-impl ScoredEpisode {
-    fn new(log: EpisodeLog, calls: Vec<ScoredCall>) -> Self {
-        Self {
-            planner: log.planner,
-            calls,
-            end: log.end,
-            planner_success: log.planner_success,
-            summary: log.summary,
-            wall_s: log.wall_s,
-        }
+    fn deref(&self) -> &ToolResult {
+        &self.result
     }
 }
+
+/// A trial's episode: every call as executed and scored, and how it ended.
+pub type ScoredEpisode = EpisodeLog<ScoredCall>;
 
 /// One trial of a mission.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -540,7 +505,7 @@ fn verifier_mistakes(episode: &ScoredEpisode, stages: &[StageOutcome]) -> (usize
     let first_missing_call = stages.iter().position(|s| !s.reached).map(|_| episode.calls.len());
     let mut failed_from_false_positive = false;
     for (i, call) in episode.calls.iter().enumerate() {
-        for j in &call.judgements {
+        for j in call.scored() {
             match (j.judgement.verdict, j.ground_truth) {
                 (capstan_verifier::Verdict::Pass, Some(false)) => {
                     false_positives += 1;
@@ -616,7 +581,7 @@ pub fn run_trial_with(
     });
     let stages = tracker.stages;
     let success = stages.iter().all(|s| s.reached);
-    let episode = ScoredEpisode::new(episode, scored);
+    let episode = episode.with_calls(scored);
     let (false_positives, false_negatives, failed_from_false_positive) = verifier_mistakes(&episode, &stages);
     let report =
         TrialReport { seed, stages, episode, success, false_positives, false_negatives, failed_from_false_positive };
@@ -641,6 +606,8 @@ pub fn run_trial_with(
 
 #[cfg(test)]
 mod tests {
+    use capstan_agent::executor::ReasonCode;
+
     use super::*;
 
     #[test]

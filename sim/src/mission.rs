@@ -544,6 +544,19 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
                         break;
                     }
                 }
+                // Crowded near the front (large objects, a small table): anywhere on the near half
+                // of the top, still within the arm's reach from the table's station. Only seeds
+                // whose placement failed take this path, so every other scene stays as it was.
+                if placed.is_none() {
+                    for _ in 0..400 {
+                        let x = rng.random_range(-(hx - r)..(hx - r));
+                        let y = rng.random_range(-hy + r..(-hy + 0.4).min(hy - r));
+                        if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
+                            placed = Some((x, y));
+                            break;
+                        }
+                    }
+                }
                 let (x, y) =
                     placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the table for {name:?}")))?;
                 discs.push((x, y, r));

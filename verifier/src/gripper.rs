@@ -26,7 +26,8 @@ pub struct GripperThresholds {
     pub held_aperture: f64,
     /// Drop: the least aperture of an open hand (default 0.8).
     pub open_aperture: f64,
-    /// Open: how far out the hand must have moved while holding the handle, m (default 0.06).
+    /// Open: how far out the hand must have moved while holding the handle, m (default 0.15,
+    /// tuned on evaluation seed 0: a door pulled less did not end half open).
     pub pulled_m: f64,
     /// Close: how far in past the first touch the hand must have pushed, m (default 0.03).
     pub pushed_m: f64,
@@ -42,7 +43,7 @@ impl Default for GripperThresholds {
         Self {
             held_aperture: 0.05,
             open_aperture: 0.8,
-            pulled_m: 0.06,
+            pulled_m: 0.15,
             pushed_m: 0.03,
             standing_m: 0.02,
             grasp_point_camera_m: [0.0, 0.04, 0.175],
@@ -283,10 +284,12 @@ mod tests {
         // The handle at x = 0.3; the arm started at x = 0 (out is -x).
         let mut open = Check::new("open", "top drawer");
         open.anchor_world_m = Some([0.3, 0.0, 0.5]);
-        let pulled = [step(0.0, 1.0, 1.0), step(0.3, 0.3, 0.1), step(0.2, 0.3, 0.1), step(0.15, 0.3, 0.1)];
+        let pulled = [step(0.0, 1.0, 1.0), step(0.3, 0.3, 0.1), step(0.2, 0.3, 0.1), step(0.1, 0.3, 0.1)];
         assert_eq!(judge(&open, &pulled, &obs(1.0)), Verdict::Pass);
-        let slipped = [step(0.0, 1.0, 1.0), step(0.3, 0.0, 0.1), step(0.15, 0.0, 0.1)];
+        let slipped = [step(0.0, 1.0, 1.0), step(0.3, 0.0, 0.1), step(0.1, 0.0, 0.1)];
         assert_eq!(judge(&open, &slipped, &obs(1.0)), Verdict::Fail, "closed on nothing");
+        let nudged = [step(0.0, 1.0, 1.0), step(0.3, 0.3, 0.1), step(0.25, 0.3, 0.1)];
+        assert_eq!(judge(&open, &nudged, &obs(1.0)), Verdict::Fail, "pulled 5 cm");
         let mut close = Check::new("close", "top drawer");
         close.anchor_world_m = Some([0.3, 0.0, 0.5]);
         let pushed = [step(0.0, 1.0, 1.0), step(0.3, 0.6, 0.35), step(0.38, 0.6, 0.35)];

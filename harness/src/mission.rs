@@ -180,6 +180,15 @@ impl MissionFile {
                 self.robot
             )));
         }
+        // Stage tables and analyses key on the name: two stages of one name would read as one.
+        for (i, stage) in self.stages.iter().enumerate() {
+            if stage.name.trim().is_empty() {
+                return Err(HarnessError::InvalidConfig(format!("stage {} has no name", i + 1)));
+            }
+            if self.stages[..i].iter().any(|s| s.name == stage.name) {
+                return Err(HarnessError::InvalidConfig(format!("stage {:?} appears twice", stage.name)));
+            }
+        }
         if let Some(bad) = self.script.iter().position(|c| !c.arguments.is_object()) {
             return Err(HarnessError::InvalidConfig(format!(
                 "script call {} has arguments that are not a table",
@@ -627,6 +636,15 @@ mod tests {
                 "ajar",
             ),
             ("name = \"x\"\nscene = \"kitchen\"\nrequest = \"a\"\ncolour = 3\n", "colour"),
+            (
+                "name = \"x\"\nscene = \"kitchen\"\nrequest = \"a\"\n[[stage]]\nname = \"s\"\ncheck = { held = \"m\" }\n\
+                 [[stage]]\nname = \"s\"\ncheck = { held = \"n\" }\n",
+                "appears twice",
+            ),
+            (
+                "name = \"x\"\nscene = \"kitchen\"\nrequest = \"a\"\n[[stage]]\nname = \" \"\ncheck = { held = \"m\" }\n",
+                "no name",
+            ),
         ] {
             let e = MissionFile::from_toml(text).unwrap_err().to_string();
             assert!(e.contains(needle), "{e} should name {needle}");

@@ -262,6 +262,26 @@ impl LabelReport {
     }
 }
 
+/// Fills in what a message on `topic` says about the frame it follows (its depth, calibration,
+/// camera pose, aperture, step, and where the fingers touch the target).
+fn fill_frame(f: &mut RecordedFrame, topic: Topic, m: &Value) -> Result<()> {
+    match topic {
+        Topic::Depth => f.depth_png = png_of(m)?,
+        Topic::Calibration => f.intrinsics = intrinsics_of(m),
+        Topic::Transform if m["child_frame_id"] == "camera" => f.world_from_camera = pose_of(m),
+        Topic::Gripper => f.aperture = num(&m["aperture"]),
+        Topic::Anchor => f.step = m["step"].as_u64().and_then(|s| usize::try_from(s).ok()).unwrap_or(0),
+        Topic::GroundTruth if m["kind"] == "finger_contacts" => {
+            let on_target = m["contacts"].as_array().into_iter().flatten().filter(|c| c["on_target"] == true);
+            f.target_contacts_world = Some(
+                on_target.filter_map(|c| Some((c["finger"].as_u64()?, Point3::from(vec3(&c["point_m"])?)))).collect(),
+            );
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 fn num(v: &Value) -> Option<f64> {
     v.as_f64()
 }
@@ -433,40 +453,14 @@ impl DatasetWriter {
                         });
                     }
                 }
-                Topic::Depth => {
+                Topic::Depth
+                | Topic::Calibration
+                | Topic::Transform
+                | Topic::Gripper
+                | Topic::Anchor
+                | Topic::GroundTruth => {
                     if let Some(f) = frame {
-                        f.depth_png = png_of(&m).map_err(to_agent)?;
-                    }
-                }
-                Topic::Calibration => {
-                    if let Some(f) = frame {
-                        f.intrinsics = intrinsics_of(&m);
-                    }
-                }
-                Topic::Transform if m["child_frame_id"] == "camera" => {
-                    if let Some(f) = frame {
-                        f.world_from_camera = pose_of(&m);
-                    }
-                }
-                Topic::Gripper => {
-                    if let Some(f) = frame {
-                        f.aperture = num(&m["aperture"]);
-                    }
-                }
-                Topic::Anchor => {
-                    if let Some(f) = frame {
-                        f.step = m["step"].as_u64().and_then(|s| usize::try_from(s).ok()).unwrap_or(0);
-                    }
-                }
-                Topic::GroundTruth if m["kind"] == "finger_contacts" => {
-                    if let Some(f) = frame {
-                        let on_target =
-                            m["contacts"].as_array().into_iter().flatten().filter(|c| c["on_target"] == true);
-                        f.target_contacts_world = Some(
-                            on_target
-                                .filter_map(|c| Some((c["finger"].as_u64()?, Point3::from(vec3(&c["point_m"])?))))
-                                .collect(),
-                        );
+                        fill_frame(f, topic, &m).map_err(to_agent)?;
                     }
                 }
                 Topic::Stage if m["event"] == "contact" => {

@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::furniture::{CabinetLayout, CabinetSpec, PartJoint, build_cabinet, white_material};
-use crate::objects::{COLORS, ObjectFamily, sample_object};
+use crate::objects::{COLORS, ObjectFamily, ObjectModel, sample_object};
 use crate::render::{Lighting, Material, Pattern};
 use crate::scene::{BinSpec, FIRST_OBJECT_ID, PlacedObject, TableSpec};
 use crate::stretch::{Odometry, StretchSimRobot};
@@ -399,247 +399,37 @@ fn object_at(
     Ok((name.to_string(), sample_object(family, color, rng)))
 }
 
+/// What a scene's furniture holds and the map's places, gathered as each piece is generated.
+#[derive(Default)]
+struct SceneStock {
+    objects: Vec<PlacedObject>,
+    object_places: Vec<(String, String)>,
+    used: BTreeSet<String>,
+    places: Vec<MapPlace>,
+}
+
+impl SceneStock {
+    /// Places an object `name` at `place`, with the next segmentation id.
+    fn add(&mut self, name: String, model: ObjectModel, world_from_object: Isometry3<f64>, place: &str) {
+        let id = FIRST_OBJECT_ID + u16::try_from(self.objects.len()).unwrap_or(0);
+        self.objects.push(PlacedObject { id, name: name.clone(), model, world_from_object });
+        self.object_places.push((name, place.to_string()));
+    }
+}
+
 /// Generates a scene from a file and a seed.
 pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScene> {
     file.validate()?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d15_5100_0000_0000);
-    let mut objects: Vec<PlacedObject> = Vec::new();
-    let mut object_places = Vec::new();
-    let mut used = BTreeSet::new();
-    let mut places = Vec::new();
-    let next_id = |objects: &Vec<PlacedObject>| -> u16 { FIRST_OBJECT_ID + u16::try_from(objects.len()).unwrap_or(0) };
-
-    let cabinet = match &file.cabinet {
-        None => None,
-        Some(c) => {
-            let (fx, fy) = (
-                c.front_center_m[0].draw(&mut rng, "cabinet front_center_m")?,
-                c.front_center_m[1].draw(&mut rng, "cabinet front_center_m")?,
-            );
-            let door_h = c.door_height_m.draw(&mut rng, "cabinet door_height_m")?;
-            let mut rows = vec![door_h];
-            if c.top_drawer {
-                rows.push(rng.random_range(0.15..0.2));
-            }
-            let (carcass, fronts) = if c.color == "white" {
-                (white_material(&mut rng), white_material(&mut rng))
-            } else {
-                let m = Material {
-                    base: [rng.random_range(0.4..0.7), rng.random_range(0.3..0.5), rng.random_range(0.2..0.35)],
-                    accent: [0.3, 0.2, 0.12],
-                    pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.03) },
-                };
-                (m, m)
-            };
-            let v = rng.random_range(0.15..0.6f32);
-            let layout = CabinetLayout {
-                width_m: c.width_m.draw(&mut rng, "cabinet width_m")?,
-                depth_m: c.depth_m.draw(&mut rng, "cabinet depth_m")?,
-                base_m: c.plinth_m.draw(&mut rng, "cabinet plinth_m")?,
-                row_heights_m: rows,
-                door_row: Some(0),
-                double_door: Some(false),
-                carcass,
-                fronts,
-                handles: Material::solid([v, v, v]),
-            };
-            if layout.width_m < 0.3 || layout.depth_m < 0.3 || door_h < 0.4 {
-                return Err(Error::InvalidConfig(
-                    "the cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m".into(),
-                ));
-            }
-            let first_part_id = FIRST_OBJECT_ID + u16::try_from(MAX_SCENE_OBJECTS).unwrap_or(40);
-            let mut spec = build_cabinet(&mut rng, &layout, first_part_id);
-            spec.world_from_cabinet = Isometry3::translation(fx, fy, 0.0);
-            // Inside, on the floor of the door's compartment, towards the handle's side so that
-            // the open door does not hide it.
-            let door = &spec.parts[0];
-            let free_side = match door.joint {
-                PartJoint::Hinge(crate::furniture::HingeSide::Left) => 1.0,
-                _ => -1.0,
-            };
-            let floor_z = spec.rows[0].0;
-            for (k, name) in c.inside.iter().enumerate() {
-                let (name, model) = object_at(name, &mut rng, &mut used)?;
-                #[allow(clippy::cast_precision_loss)]
-                let x = fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02);
-                let y = fy + rng.random_range(0.16..0.22);
-                // Inside the door's compartment, clear of the walls.
-                let r = model.half_extents_m.xy().norm();
-                let room =
-                    (x - fx).abs() + r <= spec.width_m / 2.0 - spec.wall_m && y + r <= fy + spec.depth_m - spec.wall_m;
-                if !room {
-                    return Err(Error::InvalidConfig(format!(
-                        "the cabinet ({:.2} m wide, {:.2} m deep) has no room inside for {name:?}: it holds {k} of the {} objects asked",
-                        spec.width_m,
-                        spec.depth_m,
-                        c.inside.len()
-                    )));
-                }
-                let z = floor_z + model.half_extents_m.z + 0.002;
-                let yaw = rng.random_range(-0.3..0.3);
-                objects.push(PlacedObject {
-                    id: next_id(&objects),
-                    name: name.clone(),
-                    model,
-                    world_from_object: Isometry3::new(Vector3::new(x, y, z), Vector3::z() * yaw),
-                });
-                object_places.push((name, "cabinet".to_string()));
-            }
-            let (hw, d) = (spec.width_m / 2.0, spec.depth_m);
-            places.push(MapPlace {
-                name: "cabinet".into(),
-                kind: PlaceKind::Cabinet,
-                front_m: [fx, fy],
-                facing_xy: [0.0, -1.0],
-                standoff_m: CABINET_STANDOFF_M,
-                look_at_m: [fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0],
-                top_height_m: spec.base_m + spec.height_m,
-                // The closed fronts stand a few centimetres proud of the carcass.
-                footprint_m: vec![[fx - hw, fy - 0.04], [fx + hw, fy - 0.04], [fx + hw, fy + d], [fx - hw, fy + d]],
-            });
-            Some(spec)
-        }
-    };
-
-    let table = match &file.table {
-        None => None,
-        Some(t) => {
-            let spec = TableSpec {
-                half_extents_m: Vector3::new(
-                    t.size_m[0].draw(&mut rng, "table size_m")? / 2.0,
-                    t.size_m[1].draw(&mut rng, "table size_m")? / 2.0,
-                    0.02,
-                ),
-                top_height_m: t.height_m.draw(&mut rng, "table height_m")?,
-                material: Material {
-                    base: [rng.random_range(0.4..0.8), rng.random_range(0.3..0.6), rng.random_range(0.2..0.45)],
-                    accent: [0.3, 0.2, 0.12],
-                    pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.04) },
-                },
-                friction: rng.random_range(0.6..0.9),
-                center_xy_m: [
-                    t.center_m[0].draw(&mut rng, "table center_m")?,
-                    t.center_m[1].draw(&mut rng, "table center_m")?,
-                ],
-                yaw_rad: 0.0,
-            };
-            if spec.half_extents_m.x < 0.25 || spec.half_extents_m.y < 0.2 || !(0.4..1.2).contains(&spec.top_height_m) {
-                return Err(Error::InvalidConfig(
-                    "the table must be at least 0.5 x 0.4 m and 0.4 to 1.2 m high".into(),
-                ));
-            }
-            // Objects stand in the half of the top nearest the robot, where the arm reaches.
-            let (hx, hy) = (spec.half_extents_m.x, spec.half_extents_m.y);
-            let mut discs: Vec<(f64, f64, f64)> = Vec::new();
-            for name in &t.objects {
-                let (name, model) = object_at(name, &mut rng, &mut used)?;
-                let r = model.half_extents_m.xy().norm() + 0.02;
-                let mut placed = None;
-                for _ in 0..200 {
-                    let x = rng.random_range(-(hx - 0.12).min(0.28)..(hx - 0.12).min(0.28));
-                    let y = rng.random_range(-hy + 0.1..(-hy + 0.1 + 0.22).min(hy - r));
-                    if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
-                        placed = Some((x, y));
-                        break;
-                    }
-                }
-                // Crowded near the front (large objects, a small table): anywhere on the near half
-                // of the top, still within the arm's reach from the table's station. Only seeds
-                // whose placement failed take this path, so every other scene stays as it was.
-                if placed.is_none() {
-                    for _ in 0..400 {
-                        let x = rng.random_range(-(hx - r)..(hx - r));
-                        let y = rng.random_range(-hy + r..(-hy + 0.4).min(hy - r));
-                        if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
-                            placed = Some((x, y));
-                            break;
-                        }
-                    }
-                }
-                let (x, y) =
-                    placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the table for {name:?}")))?;
-                discs.push((x, y, r));
-                let z = spec.top_height_m + model.half_extents_m.z + 0.002;
-                let p = spec.world_from_top() * Point3::new(x, y, 0.0);
-                objects.push(PlacedObject {
-                    id: next_id(&objects),
-                    name: name.clone(),
-                    model,
-                    world_from_object: Isometry3::new(
-                        Vector3::new(p.x, p.y, z),
-                        Vector3::z() * rng.random_range(-3.1..3.1),
-                    ),
-                });
-                object_places.push((name, "table".to_string()));
-            }
-            let c = spec.world_from_top();
-            let front = c * Point3::new(0.0, -hy, 0.0);
-            let look = c * Point3::new(0.0, -hy + 0.2, 0.0);
-            let corner = |x: f64, y: f64| {
-                let p = c * Point3::new(x, y, 0.0);
-                [p.x, p.y]
-            };
-            places.push(MapPlace {
-                name: "table".into(),
-                kind: PlaceKind::Surface,
-                front_m: [front.x, front.y],
-                facing_xy: [0.0, -1.0],
-                standoff_m: TABLE_STANDOFF_M,
-                look_at_m: [look.x, look.y, look.z],
-                top_height_m: spec.top_height_m,
-                footprint_m: vec![corner(-hx, -hy), corner(hx, -hy), corner(hx, hy), corner(-hx, hy)],
-            });
-            Some(spec)
-        }
-    };
-
+    let mut stock = SceneStock::default();
+    // The draws happen in this order (cabinet, table, bin, room): a scene is its seed's.
+    let cabinet = file.cabinet.as_ref().map(|c| generate_cabinet(c, &mut rng, &mut stock)).transpose()?;
+    let table = file.table.as_ref().map(|t| generate_table(t, &mut rng, &mut stock)).transpose()?;
     let bin = match (&file.bin, &table) {
-        (Some(b), Some(t)) => {
-            let inner =
-                (b.inner_m[0].draw(&mut rng, "bin inner_m")? / 2.0, b.inner_m[1].draw(&mut rng, "bin inner_m")? / 2.0);
-            let height = b.height_m.draw(&mut rng, "bin height_m")?;
-            if !(0.05..=0.5).contains(&inner.0) || !(0.05..=0.5).contains(&inner.1) || !(0.1..=1.0).contains(&height) {
-                return Err(Error::InvalidConfig(format!(
-                    "the bin must be 0.1 to 1 m across inside and 0.1 to 1 m high, not {:.2} x {:.2} x {height:.2} m",
-                    2.0 * inner.0,
-                    2.0 * inner.1
-                )));
-            }
-            let top = t.world_from_top();
-            let c = top * Point3::new(t.half_extents_m.x + inner.0 + 0.1, -t.half_extents_m.y + inner.1 + 0.02, 0.0);
-            let spec = BinSpec {
-                bottom_center_m: Point3::new(c.x, c.y, 0.0),
-                inner_half_m: inner,
-                height_m: height,
-                wall_m: 0.012,
-                material: Material::solid([
-                    rng.random_range(0.1..0.5),
-                    rng.random_range(0.1..0.5),
-                    rng.random_range(0.2..0.6),
-                ]),
-            };
-            let (ox, oy) = (inner.0 + spec.wall_m, inner.1 + spec.wall_m);
-            places.push(MapPlace {
-                name: "bin".into(),
-                kind: PlaceKind::Container,
-                front_m: [c.x, c.y - inner.1],
-                facing_xy: [0.0, -1.0],
-                standoff_m: BIN_STANDOFF_M,
-                look_at_m: [c.x, c.y, height],
-                top_height_m: height,
-                footprint_m: vec![
-                    [c.x - ox, c.y - oy],
-                    [c.x + ox, c.y - oy],
-                    [c.x + ox, c.y + oy],
-                    [c.x - ox, c.y + oy],
-                ],
-            });
-            Some(spec)
-        }
+        (Some(b), Some(t)) => Some(generate_bin(b, t, &mut rng, &mut stock)?),
         _ => None,
     };
-
+    let SceneStock { objects, object_places, places, .. } = stock;
     let start_place = file.start.clone().unwrap_or_else(|| places[0].name.clone());
     let lighting = crate::articulated::room_lighting(&mut rng);
     let floor_material = Material {
@@ -661,6 +451,200 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
         places,
         start_place,
     })
+}
+
+/// The cabinet of a scene and what is stored inside it.
+fn generate_cabinet(c: &CabinetFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<CabinetSpec> {
+    let (fx, fy) = (
+        c.front_center_m[0].draw(rng, "cabinet front_center_m")?,
+        c.front_center_m[1].draw(rng, "cabinet front_center_m")?,
+    );
+    let door_h = c.door_height_m.draw(rng, "cabinet door_height_m")?;
+    let mut rows = vec![door_h];
+    if c.top_drawer {
+        rows.push(rng.random_range(0.15..0.2));
+    }
+    let (carcass, fronts) = if c.color == "white" {
+        (white_material(rng), white_material(rng))
+    } else {
+        let m = Material {
+            base: [rng.random_range(0.4..0.7), rng.random_range(0.3..0.5), rng.random_range(0.2..0.35)],
+            accent: [0.3, 0.2, 0.12],
+            pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.03) },
+        };
+        (m, m)
+    };
+    let v = rng.random_range(0.15..0.6f32);
+    let layout = CabinetLayout {
+        width_m: c.width_m.draw(rng, "cabinet width_m")?,
+        depth_m: c.depth_m.draw(rng, "cabinet depth_m")?,
+        base_m: c.plinth_m.draw(rng, "cabinet plinth_m")?,
+        row_heights_m: rows,
+        door_row: Some(0),
+        double_door: Some(false),
+        carcass,
+        fronts,
+        handles: Material::solid([v, v, v]),
+    };
+    if layout.width_m < 0.3 || layout.depth_m < 0.3 || door_h < 0.4 {
+        return Err(Error::InvalidConfig(
+            "the cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m".into(),
+        ));
+    }
+    let first_part_id = FIRST_OBJECT_ID + u16::try_from(MAX_SCENE_OBJECTS).unwrap_or(40);
+    let mut spec = build_cabinet(rng, &layout, first_part_id);
+    spec.world_from_cabinet = Isometry3::translation(fx, fy, 0.0);
+    // Inside, on the floor of the door's compartment, towards the handle's side so that
+    // the open door does not hide it.
+    let door = &spec.parts[0];
+    let free_side = match door.joint {
+        PartJoint::Hinge(crate::furniture::HingeSide::Left) => 1.0,
+        _ => -1.0,
+    };
+    let floor_z = spec.rows[0].0;
+    for (k, name) in c.inside.iter().enumerate() {
+        let (name, model) = object_at(name, rng, &mut stock.used)?;
+        #[allow(clippy::cast_precision_loss)]
+        let x = fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02);
+        let y = fy + rng.random_range(0.16..0.22);
+        // Inside the door's compartment, clear of the walls.
+        let r = model.half_extents_m.xy().norm();
+        let room = (x - fx).abs() + r <= spec.width_m / 2.0 - spec.wall_m && y + r <= fy + spec.depth_m - spec.wall_m;
+        if !room {
+            return Err(Error::InvalidConfig(format!(
+                "the cabinet ({:.2} m wide, {:.2} m deep) has no room inside for {name:?}: it holds {k} of the {} objects asked",
+                spec.width_m,
+                spec.depth_m,
+                c.inside.len()
+            )));
+        }
+        let z = floor_z + model.half_extents_m.z + 0.002;
+        let yaw = rng.random_range(-0.3..0.3);
+        stock.add(name, model, Isometry3::new(Vector3::new(x, y, z), Vector3::z() * yaw), "cabinet");
+    }
+    let (hw, d) = (spec.width_m / 2.0, spec.depth_m);
+    stock.places.push(MapPlace {
+        name: "cabinet".into(),
+        kind: PlaceKind::Cabinet,
+        front_m: [fx, fy],
+        facing_xy: [0.0, -1.0],
+        standoff_m: CABINET_STANDOFF_M,
+        look_at_m: [fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0],
+        top_height_m: spec.base_m + spec.height_m,
+        // The closed fronts stand a few centimetres proud of the carcass.
+        footprint_m: vec![[fx - hw, fy - 0.04], [fx + hw, fy - 0.04], [fx + hw, fy + d], [fx - hw, fy + d]],
+    });
+    Ok(spec)
+}
+
+/// The table of a scene and the objects on it.
+fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<TableSpec> {
+    let spec = TableSpec {
+        half_extents_m: Vector3::new(
+            t.size_m[0].draw(rng, "table size_m")? / 2.0,
+            t.size_m[1].draw(rng, "table size_m")? / 2.0,
+            0.02,
+        ),
+        top_height_m: t.height_m.draw(rng, "table height_m")?,
+        material: Material {
+            base: [rng.random_range(0.4..0.8), rng.random_range(0.3..0.6), rng.random_range(0.2..0.45)],
+            accent: [0.3, 0.2, 0.12],
+            pattern: Pattern::Wood { period_m: rng.random_range(0.01..0.04) },
+        },
+        friction: rng.random_range(0.6..0.9),
+        center_xy_m: [t.center_m[0].draw(rng, "table center_m")?, t.center_m[1].draw(rng, "table center_m")?],
+        yaw_rad: 0.0,
+    };
+    if spec.half_extents_m.x < 0.25 || spec.half_extents_m.y < 0.2 || !(0.4..1.2).contains(&spec.top_height_m) {
+        return Err(Error::InvalidConfig("the table must be at least 0.5 x 0.4 m and 0.4 to 1.2 m high".into()));
+    }
+    // Objects stand in the half of the top nearest the robot, where the arm reaches.
+    let (hx, hy) = (spec.half_extents_m.x, spec.half_extents_m.y);
+    let mut discs: Vec<(f64, f64, f64)> = Vec::new();
+    for name in &t.objects {
+        let (name, model) = object_at(name, rng, &mut stock.used)?;
+        let r = model.half_extents_m.xy().norm() + 0.02;
+        let mut placed = None;
+        for _ in 0..200 {
+            let x = rng.random_range(-(hx - 0.12).min(0.28)..(hx - 0.12).min(0.28));
+            let y = rng.random_range(-hy + 0.1..(-hy + 0.1 + 0.22).min(hy - r));
+            if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
+                placed = Some((x, y));
+                break;
+            }
+        }
+        // Crowded near the front (large objects, a small table): anywhere on the near half
+        // of the top, still within the arm's reach from the table's station. Only seeds
+        // whose placement failed take this path, so every other scene stays as it was.
+        if placed.is_none() {
+            for _ in 0..400 {
+                let x = rng.random_range(-(hx - r)..(hx - r));
+                let y = rng.random_range(-hy + r..(-hy + 0.4).min(hy - r));
+                if discs.iter().all(|(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > pr + r) {
+                    placed = Some((x, y));
+                    break;
+                }
+            }
+        }
+        let (x, y) = placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the table for {name:?}")))?;
+        discs.push((x, y, r));
+        let z = spec.top_height_m + model.half_extents_m.z + 0.002;
+        let p = spec.world_from_top() * Point3::new(x, y, 0.0);
+        let yaw = rng.random_range(-3.1..3.1);
+        stock.add(name, model, Isometry3::new(Vector3::new(p.x, p.y, z), Vector3::z() * yaw), "table");
+    }
+    let c = spec.world_from_top();
+    let front = c * Point3::new(0.0, -hy, 0.0);
+    let look = c * Point3::new(0.0, -hy + 0.2, 0.0);
+    let corner = |x: f64, y: f64| {
+        let p = c * Point3::new(x, y, 0.0);
+        [p.x, p.y]
+    };
+    stock.places.push(MapPlace {
+        name: "table".into(),
+        kind: PlaceKind::Surface,
+        front_m: [front.x, front.y],
+        facing_xy: [0.0, -1.0],
+        standoff_m: TABLE_STANDOFF_M,
+        look_at_m: [look.x, look.y, look.z],
+        top_height_m: spec.top_height_m,
+        footprint_m: vec![corner(-hx, -hy), corner(hx, -hy), corner(hx, hy), corner(-hx, hy)],
+    });
+    Ok(spec)
+}
+
+/// The bin beside table `t`.
+fn generate_bin(b: &BinFile, t: &TableSpec, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<BinSpec> {
+    let inner = (b.inner_m[0].draw(rng, "bin inner_m")? / 2.0, b.inner_m[1].draw(rng, "bin inner_m")? / 2.0);
+    let height = b.height_m.draw(rng, "bin height_m")?;
+    if !(0.05..=0.5).contains(&inner.0) || !(0.05..=0.5).contains(&inner.1) || !(0.1..=1.0).contains(&height) {
+        return Err(Error::InvalidConfig(format!(
+            "the bin must be 0.1 to 1 m across inside and 0.1 to 1 m high, not {:.2} x {:.2} x {height:.2} m",
+            2.0 * inner.0,
+            2.0 * inner.1
+        )));
+    }
+    let top = t.world_from_top();
+    let c = top * Point3::new(t.half_extents_m.x + inner.0 + 0.1, -t.half_extents_m.y + inner.1 + 0.02, 0.0);
+    let spec = BinSpec {
+        bottom_center_m: Point3::new(c.x, c.y, 0.0),
+        inner_half_m: inner,
+        height_m: height,
+        wall_m: 0.012,
+        material: Material::solid([rng.random_range(0.1..0.5), rng.random_range(0.1..0.5), rng.random_range(0.2..0.6)]),
+    };
+    let (ox, oy) = (inner.0 + spec.wall_m, inner.1 + spec.wall_m);
+    stock.places.push(MapPlace {
+        name: "bin".into(),
+        kind: PlaceKind::Container,
+        front_m: [c.x, c.y - inner.1],
+        facing_xy: [0.0, -1.0],
+        standoff_m: BIN_STANDOFF_M,
+        look_at_m: [c.x, c.y, height],
+        top_height_m: height,
+        footprint_m: vec![[c.x - ox, c.y - oy], [c.x + ox, c.y - oy], [c.x + ox, c.y + oy], [c.x - ox, c.y + oy]],
+    });
+    Ok(spec)
 }
 
 impl MissionScene {

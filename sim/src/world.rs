@@ -1012,8 +1012,21 @@ impl SimWorld {
     /// The truth of a frame whose segmentation is `segmentation`, with `target_id` as the
     /// task's target.
     fn frame_truth(&self, segmentation: capstan_robots::SegmentationImage, target_id: Option<u16>) -> FrameTruth {
-        let objects = self
-            .objects
+        FrameTruth {
+            timestamp_s: self.time_s,
+            world_from_camera: self.world_from_camera(),
+            segmentation,
+            objects: self.frame_objects(),
+            target_id,
+            articulations: self.frame_articulations(),
+            places: self.frame_places(),
+            finger_contacts: self.finger_contacts(target_id),
+        }
+    }
+
+    /// Every object's pose, size, grasp frame and world bounding box now.
+    fn frame_objects(&self) -> Vec<FrameObject> {
+        self.objects
             .iter()
             .map(|o| {
                 let body = &self.physics.bodies[o.body];
@@ -1037,9 +1050,12 @@ impl SimWorld {
                     world_aabb_max_m: hi,
                 }
             })
-            .collect();
-        let articulations = self
-            .part_states()
+            .collect()
+    }
+
+    /// Every door and drawer: its joint, how far open it is, its and its handle's pose now.
+    fn frame_articulations(&self) -> Vec<FrameArticulation> {
+        self.part_states()
             .into_iter()
             .zip(&self.parts)
             .map(|(state, part)| {
@@ -1067,7 +1083,11 @@ impl SimWorld {
                     handle_closing_axis_part: spec.handle.closing_axis_part(),
                 }
             })
-            .collect();
+            .collect()
+    }
+
+    /// The bin's and the table's world bounding boxes.
+    fn frame_places(&self) -> Vec<FramePlace> {
         let table = self.table.iter().map(|t| {
             let top = t.world_from_top();
             let (mut lo, mut hi) =
@@ -1083,8 +1103,7 @@ impl SimWorld {
             }
             FramePlace { id: TABLE_ID, name: "table".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
         });
-        let places = self
-            .bin
+        self.bin
             .iter()
             .map(|b| {
                 let boxes = b.boxes();
@@ -1093,18 +1112,7 @@ impl SimWorld {
                 FramePlace { id: BIN_ID, name: "bin".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
             })
             .chain(table)
-            .collect();
-        let finger_contacts = self.finger_contacts(target_id);
-        FrameTruth {
-            timestamp_s: self.time_s,
-            world_from_camera: self.world_from_camera(),
-            segmentation,
-            objects,
-            target_id,
-            articulations,
-            places,
-            finger_contacts,
-        }
+            .collect()
     }
 
     /// Where the fingers touch objects, fronts and handles now: for each finger and each

@@ -198,9 +198,9 @@ enum VerifierChoice {
     Noisy,
     /// A VLM shown the frames before, during and after the skill (see --verifier-model).
     Vlm,
-    /// The robot's gripper and arm motion, no model: something between the fingers (Pick), the
-    /// hand open and something at the release point (Drop), the handle pulled out or pushed in
-    /// (Open, Close).
+    /// The robot's gripper, arm motion and depth, no model: something between the fingers (Pick),
+    /// the hand open and depth risen around the release point (Drop), the handle pulled out or
+    /// pushed in (Open, Close).
     Gripper,
     /// The gripper's verdict first, then the VLM's for what the gripper passes.
     GripperVlm,

@@ -2,8 +2,9 @@
 //!
 //! - Pick: something is between the fingers after they closed and after the lift (the aperture
 //!   stays above what closing on nothing leaves).
-//! - Drop: the hand is open afterwards, and depth at the release point shows something standing
-//!   on the support there.
+//! - Drop: the hand is open afterwards, and depth around the release point rose where the object
+//!   landed (the frame the place was found in against the frame after the release); with no frame
+//!   from before, depth at the release point shows something standing on the support there.
 //! - Open: the fingers held the handle (aperture above closed) while the hand moved out, away from
 //!   where the handle was grasped, towards where the robot stands.
 //! - Close: the hand pushed in past where the handle was first touched.
@@ -12,7 +13,9 @@
 //! check's geometry (the anchor, the release point). Its mistakes are measured against the
 //! simulator by the harness like any verifier's.
 
-use capstan_robots::Pixel;
+use std::collections::BTreeMap;
+
+use capstan_robots::{Observation, Pixel};
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -31,8 +34,14 @@ pub struct GripperThresholds {
     pub pulled_m: f64,
     /// Close: how far in past the first touch the hand must have pushed, m (default 0.03).
     pub pushed_m: f64,
-    /// Drop: how much higher than the support the release point must look, m (default 0.02).
+    /// Drop: how much higher than the support the release point must look, and how much depth
+    /// around it must rise from before the release to after, m (default 0.02).
     pub standing_m: f64,
+    /// Drop: how far around the release point depth is compared before and after, m (default
+    /// 0.12: a bin's half width, where an object that lands in it rolls to).
+    pub landing_radius_m: f64,
+    /// Drop: in how many 2 cm cells around the release point depth must rise (default 3).
+    pub landed_cells: usize,
     /// The grasp point between the finger pads in the camera frame, m (default the CAP
     /// gripper's: 4 cm down, 17.5 cm forward).
     pub grasp_point_camera_m: [f64; 3],
@@ -46,6 +55,8 @@ impl Default for GripperThresholds {
             pulled_m: 0.15,
             pushed_m: 0.03,
             standing_m: 0.02,
+            landing_radius_m: 0.12,
+            landed_cells: 3,
             grasp_point_camera_m: [0.0, 0.04, 0.175],
         }
     }
@@ -136,6 +147,20 @@ impl GripperVerifier {
         let Some(point) = check.point_world_m.map(Point3::from) else {
             return (Verdict::Uncertain, "no release point to look at".into());
         };
+        if let Some(before) = evidence.before {
+            let radius = self.thresholds.landing_radius_m;
+            let (was, now) = (place_heights(before, &point, radius), place_heights(after, &point, radius));
+            let compared: Vec<f64> = now.iter().filter_map(|(cell, z)| was.get(cell).map(|w| z - w)).collect();
+            if compared.len() >= MIN_COMPARED_CELLS {
+                let rose = compared.iter().filter(|dz| **dz >= self.thresholds.standing_m).count();
+                let said = format!("depth around the release point rose in {rose} of {} cells", compared.len());
+                return if rose >= self.thresholds.landed_cells {
+                    (Verdict::Pass, format!("the hand is open and {said}"))
+                } else {
+                    (Verdict::Fail, format!("the hand is open, but {said}"))
+                };
+            }
+        }
         let k = &after.intrinsics;
         let Some(px) = k.project(&(after.world_from_camera.inverse() * point)).ok().filter(|p| k.contains(*p)) else {
             return (Verdict::Uncertain, "the release point is out of view".into());
@@ -171,6 +196,36 @@ impl GripperVerifier {
             _ => (Verdict::Uncertain, "no depth at the release point".into()),
         }
     }
+}
+
+/// Drop: the fewest cells seen both before and after the release that a change of depth is
+/// judged on; fewer, and the place is judged from the frame after alone.
+const MIN_COMPARED_CELLS: usize = 10;
+/// Depth nearer than this is the gripper and what it holds, not the place, m.
+const HELD_RANGE_M: f64 = 0.3;
+/// The side of a cell of [`place_heights`], m.
+const CELL_M: f64 = 0.02;
+
+/// The highest point seen in each 2 cm cell (world x, y) within `radius_m` of `point`, leaving
+/// out the gripper and what it holds.
+fn place_heights(seen: &Observation, point: &Point3<f64>, radius_m: f64) -> BTreeMap<(i64, i64), f64> {
+    let k = &seen.intrinsics;
+    let mut cells = BTreeMap::new();
+    for v in 0..k.height {
+        for u in 0..k.width {
+            let Some(d) = seen.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) else { continue };
+            let q = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
+            let p = seen.world_from_camera * k.deproject(q, d, seen.depth.convention);
+            if (p.xy() - point.xy()).norm() > radius_m {
+                continue;
+            }
+            #[allow(clippy::cast_possible_truncation)]
+            let cell = ((p.x / CELL_M).floor() as i64, (p.y / CELL_M).floor() as i64);
+            let z = cells.entry(cell).or_insert(f64::NEG_INFINITY);
+            *z = p.z.max(*z);
+        }
+    }
+    cells
 }
 
 impl Verifier for GripperVerifier {
@@ -269,6 +324,11 @@ mod tests {
         GripperVerifier::default().verify(check, &evidence).unwrap().verdict
     }
 
+    fn judge_change(check: &Check, before: Option<&Observation>, after: &Observation) -> Verdict {
+        let evidence = Evidence { before, during: None, after, steps: &[] };
+        GripperVerifier::default().verify(check, &evidence).unwrap().verdict
+    }
+
     #[test]
     fn a_pick_passes_only_with_something_between_the_fingers() {
         let check = Check::new("pick", "red mug");
@@ -321,6 +381,31 @@ mod tests {
         assert_eq!(judge(&check, &[], &seen(1.0, Image::filled(64, 64, 1.0))), Verdict::Fail, "nothing landed there");
         check.point_world_m = Some([5.0, 0.0, 0.0]);
         assert_eq!(judge(&check, &[], &seen(1.0, Image::filled(64, 64, 1.0))), Verdict::Uncertain, "out of view");
+    }
+
+    #[test]
+    fn a_drop_seen_before_and_after_is_judged_by_where_depth_rose() {
+        // Looking straight down from 1 m at a floor; the release point 1 m below the camera.
+        let k = CameraIntrinsics::iphone_resized(64, 64);
+        let pose = look_at(&Point3::new(0.0, 0.0, 1.0), &Point3::new(0.0, 0.001, 0.0));
+        let floor = Image::filled(64, 64, 1.0f32);
+        let mut landed = floor.clone();
+        for v in 26..38 {
+            for u in 26..38 {
+                landed.get_mut(u, v).unwrap()[0] = 0.95;
+            }
+        }
+        let seen = |depth: &Image<f32, 1>| {
+            let d = DepthImage { depth_m: depth.clone(), convention: DepthConvention::ZDepth };
+            Observation::new(Image::filled(64, 64, 0), d, k, pose, 1.0, 0.0)
+        };
+        let mut check = Check::drop("red mug", "bin", true);
+        check.point_world_m = Some([0.0, 0.0, 0.0]);
+        assert_eq!(judge_change(&check, Some(&seen(&floor)), &seen(&landed)), Verdict::Pass);
+        assert_eq!(judge_change(&check, Some(&seen(&floor)), &seen(&floor)), Verdict::Fail, "nothing landed");
+        // Something already there, nothing new: the frame after alone would have passed it.
+        assert_eq!(judge_change(&check, Some(&seen(&landed)), &seen(&landed)), Verdict::Fail, "nothing new");
+        assert_eq!(judge_change(&check, None, &seen(&landed)), Verdict::Pass);
     }
 
     #[test]

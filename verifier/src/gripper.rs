@@ -34,8 +34,12 @@ pub struct GripperThresholds {
     pub pulled_m: f64,
     /// Close: how far in past the first touch the hand must have pushed, m (default 0.03).
     pub pushed_m: f64,
-    /// Drop: how much higher than the support the release point must look, and how much depth
-    /// around it must rise from before the release to after, m (default 0.02).
+    /// Drop: how much depth around the release point must rise from before the release to
+    /// after, m (default 0.02).
+    pub risen_m: f64,
+    /// Drop, judged from the frame after alone: how much higher than the support the release
+    /// point must look, m (default 0.01, tuned on mission seeds 0-88: a bag of coffee beans lying
+    /// flat stands 2 cm, a bare table 0).
     pub standing_m: f64,
     /// Drop: how far around the release point depth is compared before and after, m (default
     /// 0.12: a bin's half width, where an object that lands in it rolls to).
@@ -54,7 +58,8 @@ impl Default for GripperThresholds {
             open_aperture: 0.8,
             pulled_m: 0.15,
             pushed_m: 0.03,
-            standing_m: 0.02,
+            risen_m: 0.02,
+            standing_m: 0.01,
             landing_radius_m: 0.12,
             landed_cells: 3,
             grasp_point_camera_m: [0.0, 0.04, 0.175],
@@ -152,7 +157,7 @@ impl GripperVerifier {
             let (was, now) = (place_heights(before, &point, radius), place_heights(after, &point, radius));
             let compared: Vec<f64> = now.iter().filter_map(|(cell, z)| was.get(cell).map(|w| z - w)).collect();
             if compared.len() >= MIN_COMPARED_CELLS {
-                let rose = compared.iter().filter(|dz| **dz >= self.thresholds.standing_m).count();
+                let rose = compared.iter().filter(|dz| **dz >= self.thresholds.risen_m).count();
                 let said = format!("depth around the release point rose in {rose} of {} cells", compared.len());
                 return if rose >= self.thresholds.landed_cells {
                     (Verdict::Pass, format!("the hand is open and {said}"))
@@ -187,11 +192,11 @@ impl GripperVerifier {
         match (quantile(&near, 0.75), quantile(&wide, 0.1)) {
             (Some(top), Some(support)) if top - support >= self.thresholds.standing_m => (
                 Verdict::Pass,
-                format!("the hand is open and something stands {:.2} m high at the release point", top - support),
+                format!("the hand is open and something stands {:.3} m high at the release point", top - support),
             ),
             (Some(top), Some(support)) => (
                 Verdict::Fail,
-                format!("nothing stands at the release point ({:.2} m above the support)", top - support),
+                format!("nothing stands at the release point ({:.3} m above the support)", top - support),
             ),
             _ => (Verdict::Uncertain, "no depth at the release point".into()),
         }

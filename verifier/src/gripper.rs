@@ -7,7 +7,8 @@
 //!   from before, depth at the release point shows something standing on the support there.
 //! - Open: the fingers held the handle (aperture above closed) while the hand moved out, away from
 //!   where the handle was grasped, towards where the robot stands.
-//! - Close: the hand pushed in past where the handle was first touched.
+//! - Close: the hand came to the closed front where the robot's map has it; with no map, it
+//!   pushed in past where the handle was first touched.
 //!
 //! It sees only the evidence (frames, the arm's poses and the gripper at every step) and the
 //! check's geometry (the anchor, the release point). Its mistakes are measured against the
@@ -32,8 +33,14 @@ pub struct GripperThresholds {
     /// Open: how far out the hand must have moved while holding the handle, m (default 0.15,
     /// tuned on evaluation seed 0: a door pulled less did not end half open).
     pub pulled_m: f64,
-    /// Close: how far in past the first touch the hand must have pushed, m (default 0.03).
+    /// Close, with no map of the part: how far in past the first touch the hand must have
+    /// pushed, m (default 0.03).
     pub pushed_m: f64,
+    /// Close, with the part's front from the robot's map: how near the closed front the grasp
+    /// point must have come, m (default 0.12, tuned on coffee seeds 0-99: the hand came within
+    /// 0.10 m of the front in 70 of the 77 closes that closed the door and stopped 0.18 m or more
+    /// out of it in 78 of the 85 that did not).
+    pub closed_front_m: f64,
     /// Drop: how much depth around the release point must rise from before the release to
     /// after, m (default 0.02).
     pub risen_m: f64,
@@ -58,6 +65,7 @@ impl Default for GripperThresholds {
             open_aperture: 0.8,
             pulled_m: 0.15,
             pushed_m: 0.03,
+            closed_front_m: 0.12,
             risen_m: 0.02,
             standing_m: 0.01,
             landing_radius_m: 0.12,
@@ -130,6 +138,19 @@ impl GripperVerifier {
                 (Verdict::Fail, format!("the handle moved only {pulled:.2} m out while held"))
             }
         } else {
+            if let Some(front) = check.front {
+                // The map knows where the closed front is: the hand must have come to it.
+                let nearest = evidence
+                    .steps
+                    .iter()
+                    .map(|s| front.out_m(&self.grasp_point(&s.world_from_camera)))
+                    .fold(f64::INFINITY, f64::min);
+                return if nearest <= self.thresholds.closed_front_m {
+                    (Verdict::Pass, format!("the hand came to {nearest:.3} m out of the closed front"))
+                } else {
+                    (Verdict::Fail, format!("the hand stopped {nearest:.3} m out of the closed front"))
+                };
+            }
             let deepest = evidence
                 .steps
                 .iter()
@@ -304,7 +325,7 @@ mod tests {
     use nalgebra::Isometry3;
 
     use super::*;
-    use crate::StepState;
+    use crate::{PartFront, StepState};
 
     fn obs(aperture: f64) -> Observation {
         let depth = DepthImage { depth_m: Image::filled(8, 8, 1.0), convention: DepthConvention::ZDepth };
@@ -362,6 +383,15 @@ mod tests {
         let touched = [step(0.0, 1.0, 1.0), step(0.29, 0.6, 0.35)];
         assert_eq!(judge(&close, &touched, &obs(1.0)), Verdict::Fail);
         assert_eq!(judge(&Check::new("close", "door"), &pushed, &obs(1.0)), Verdict::Uncertain, "no anchor");
+        // With the closed front from the map at x = 0.45 (outward -x): the hand must come to it.
+        close.front = Some(PartFront { point_world_m: [0.45, 0.0, 0.0], outward_world: [-1.0, 0.0, 0.0] });
+        assert_eq!(judge(&close, &pushed, &obs(1.0)), Verdict::Pass, "7 cm out of it");
+        let short = [step(0.0, 1.0, 1.0), step(0.3, 0.6, 0.35), step(0.32, 0.6, 0.35)];
+        assert_eq!(judge(&close, &short, &obs(1.0)), Verdict::Fail, "13 cm out of it");
+        // An already closed door is touched at the front: closed, though nothing moved.
+        let at_front = [step(0.0, 1.0, 1.0), step(0.4, 0.6, 0.35)];
+        close.anchor_world_m = Some([0.42, 0.0, 0.5]);
+        assert_eq!(judge(&close, &at_front, &obs(1.0)), Verdict::Pass, "closed already");
     }
 
     #[test]

@@ -68,8 +68,27 @@ pub struct Check {
     /// Where the skill acted on the scene, world frame, m (Drop: the release point).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub point_world_m: Option<[f64; 3]>,
+    /// The closed front of the door's or drawer's place as the robot's map has it (Open, Close).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub front: Option<PartFront>,
     /// The question, in words ("is the red mug held and lifted off the table?").
     pub question: String,
+}
+
+/// The plane a closed door or drawer front lies in, from the robot's map (off by its error).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PartFront {
+    /// A point of the front at the floor, world frame, m.
+    pub point_world_m: [f64; 3],
+    /// The front's horizontal outward normal (towards where the robot stands), world frame.
+    pub outward_world: [f64; 3],
+}
+
+impl PartFront {
+    /// How far out of the front a world point is, m (negative behind it).
+    pub fn out_m(&self, point: &nalgebra::Point3<f64>) -> f64 {
+        (point - nalgebra::Point3::from(self.point_world_m)).dot(&nalgebra::Vector3::from(self.outward_world))
+    }
 }
 
 impl Check {
@@ -91,6 +110,7 @@ impl Check {
             object: None,
             anchor_world_m: None,
             point_world_m: None,
+            front: None,
             question,
         }
     }
@@ -108,6 +128,7 @@ impl Check {
             object: Some(object.to_string()),
             anchor_world_m: None,
             point_world_m: None,
+            front: None,
             question,
         }
     }

@@ -15,7 +15,7 @@ use capstan_robots::map::{Map, MapPlace};
 use capstan_skills::ContactPolicy;
 use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
 use capstan_tools_schema::{ToolCall, parse_tool_call_value};
-use capstan_verifier::{Check, Evidence, Judgement, RetryPolicy, StepState, Verdict, Verifier};
+use capstan_verifier::{Check, Evidence, Judgement, PartFront, RetryPolicy, StepState, Verdict, Verifier};
 use capstan_vlm::Pointer;
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -403,7 +403,11 @@ impl Executor {
         spec: &AttemptSpec<'_>,
         attempt_range: std::ops::RangeInclusive<usize>,
     ) -> ToolResult {
-        let check = Check::new(spec.task.name(), spec.check_target);
+        let mut check = Check::new(spec.task.name(), spec.check_target);
+        check.front = spec.back_off_from.map(|place| PartFront {
+            point_world_m: place.front_world().into(),
+            outward_world: place.towards_robot().into(),
+        });
         let mut policy = (self.policies)(spec.task);
         let mut last_error = String::new();
         let mut started = false;

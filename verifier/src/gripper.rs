@@ -11,8 +11,8 @@
 //!   pushed in past where the handle was first touched.
 //!
 //! It sees only the evidence (frames, the arm's poses and the gripper at every step) and the
-//! check's geometry (the anchor, the release point). Its mistakes are measured against the
-//! simulator by the harness like any verifier's.
+//! check's geometry (the anchor, the release point, the closed front from the robot's map). Its
+//! mistakes are measured against the simulator by the harness like any verifier's.
 
 use std::collections::BTreeMap;
 

@@ -6,15 +6,15 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use capstan_agent::executor::step_state;
+use capstan_agent::executor::run_watched;
 use capstan_agent::recording::{Recorder, Topic};
 use capstan_agent::wilson_interval;
 use capstan_sim::articulated::{ArticulatedTask, CloseOutcome, OpenOutcome, classify_close, classify_open};
 use capstan_sim::furniture::{HingeSide, PartFilter};
 use capstan_sim::truth::TruthHandle;
 use capstan_sim::{PickOutcome, SimParams, classify_pick};
-use capstan_skills::{CancelToken, CapSkillConfig, CapTask, SkillStatus, StepEvent, run_cap_skill};
-use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, StepState, Verdict};
+use capstan_skills::{CancelToken, CapSkillConfig, CapTask, SkillStatus, StepEvent};
+use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, Verdict};
 use serde::{Serialize, Serializer};
 use serde_json::Value;
 
@@ -379,17 +379,22 @@ fn run_attempts(
         out.model_exchanges.extend(pointer.take_exchanges());
         let not_pointed = pointed.as_ref().err().map(ToString::to_string);
         let mut check = check.clone();
-        let mut ran = SkillRun::default();
-        match pointed {
-            Ok(pixel) => {
-                ran = run_skill(world, policy.as_mut(), &before, pixel, &skill, cancel, &mut |e| observer(e, &truth))
+        (out.status, out.error) = (None, not_pointed.clone());
+        let (mut during, mut steps) = (None, Vec::new());
+        if let Ok(pixel) = pointed {
+            let ran = run_watched(world.robot(), policy.as_mut(), before.clone(), pixel, &skill, cancel, &mut |e| {
+                observer(e, &truth);
+            });
+            match ran.report {
+                Ok(report) => {
+                    check.anchor_world_m = Some(report.anchor_world);
+                    out.status = Some(report.status);
+                    out.steps += report.steps;
+                }
+                Err(e) => out.error = Some(e.to_string()),
             }
-            Err(e) => ran.error = Some(e.to_string()),
+            (during, steps) = (ran.during, ran.steps);
         }
-        check.anchor_world_m = ran.anchor_world;
-        (out.status, out.error) = (ran.status, ran.error);
-        out.steps += ran.taken;
-        let (during, steps) = (ran.during, ran.steps);
         let after = world.robot().observe()?;
         let holds = check_holds(&check, &truth.scene()?, &[]);
         let evidence = Evidence { before: Some(&before), during: during.as_ref(), after: &after, steps: &steps };
@@ -417,48 +422,6 @@ fn run_attempts(
         }
     }
     Ok(out)
-}
-
-/// What one run of the skill gave the verifier and the summary.
-#[derive(Default)]
-struct SkillRun {
-    status: Option<SkillStatus>,
-    taken: usize,
-    error: Option<String>,
-    anchor_world: Option<[f64; 3]>,
-    /// The frame at contact.
-    during: Option<capstan_robots::Observation>,
-    /// The arm and gripper at every step.
-    steps: Vec<StepState>,
-}
-
-/// Runs the skill from `first` at `pixel`, keeping what the verifier looks at.
-fn run_skill(
-    world: &mut dyn EpisodeWorld,
-    policy: &mut dyn capstan_skills::ContactPolicy,
-    first: &capstan_robots::Observation,
-    pixel: capstan_robots::Pixel,
-    skill: &CapSkillConfig,
-    cancel: &CancelToken,
-    observer: &mut dyn FnMut(&StepEvent<'_>),
-) -> SkillRun {
-    let mut run = SkillRun::default();
-    let (during, steps) = (&mut run.during, &mut run.steps);
-    let mut watch = |e: &StepEvent<'_>| {
-        if during.is_none() && e.anchor_frozen {
-            *during = Some(e.observation.clone());
-        }
-        steps.push(step_state(e));
-        observer(e);
-    };
-    match run_cap_skill(world.robot(), policy, first.clone(), pixel, skill, cancel, &mut watch) {
-        Ok(report) => {
-            run.anchor_world = Some(report.anchor_world);
-            (run.status, run.taken) = (Some(report.status), report.steps);
-        }
-        Err(e) => run.error = Some(e.to_string()),
-    }
-    run
 }
 
 /// Sees every skill step, with the episode's ground truth (demos, recordings).

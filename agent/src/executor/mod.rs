@@ -10,10 +10,10 @@
 
 use std::time::Duration;
 
-use capstan_robots::Pixel;
 use capstan_robots::map::{Map, MapPlace};
+use capstan_robots::{Observation, Pixel, Robot};
 use capstan_skills::ContactPolicy;
-use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, StepEvent, run_cap_skill};
+use capstan_skills::runner::{CancelToken, CapSkillConfig, CapTask, SkillReport, StepEvent, run_cap_skill};
 use capstan_tools_schema::{ToolCall, parse_tool_call_value};
 use capstan_verifier::{Check, Evidence, Judgement, PartFront, RetryPolicy, StepState, Verdict, Verifier};
 use capstan_vlm::Pointer;
@@ -155,12 +155,45 @@ impl ToolResult {
 
 /// What a skill step tells a verifier: the pose and aperture it observed, the gripper command
 /// it sent.
-pub fn step_state(event: &StepEvent<'_>) -> StepState {
+fn step_state(event: &StepEvent<'_>) -> StepState {
     StepState {
         world_from_camera: event.observation.world_from_camera,
         gripper_aperture: event.observation.gripper_aperture,
         gripper_command: event.command.gripper,
     }
+}
+
+/// A CAP skill's run with what a verifier judges it by.
+#[derive(Debug)]
+pub struct WatchedRun {
+    /// The runner's report, or why the skill failed.
+    pub report: capstan_skills::Result<SkillReport>,
+    /// The first frame after the anchor froze: the frame at contact.
+    pub during: Option<Observation>,
+    /// The arm and gripper at every step.
+    pub steps: Vec<StepState>,
+}
+
+/// Runs a CAP skill from `first` at `contact`, keeping the frame at contact and every step for
+/// the verifier; `on_step` sees each step as well (a recorder, an evaluation's observer).
+pub fn run_watched(
+    robot: &mut dyn Robot,
+    policy: &mut dyn ContactPolicy,
+    first: Observation,
+    contact: Pixel,
+    config: &CapSkillConfig,
+    cancel: &CancelToken,
+    on_step: &mut dyn FnMut(&StepEvent<'_>),
+) -> WatchedRun {
+    let (mut during, mut steps) = (None, Vec::new());
+    let report = run_cap_skill(robot, policy, first, contact, config, cancel, &mut |event: &StepEvent<'_>| {
+        if during.is_none() && event.anchor_frozen {
+            during = Some(event.observation.clone());
+        }
+        steps.push(step_state(event));
+        on_step(event);
+    });
+    WatchedRun { report, during, steps }
 }
 
 /// A tool call's arguments as JSON, as a model would have sent them.
@@ -481,34 +514,23 @@ impl Executor {
         let before = self.observe().map_err(robot_error)?;
         let skill = CapSkillConfig::for_task(spec.task);
         // The frame at contact, and the arm and gripper at every step, for the verifier.
-        let mut during: Option<capstan_robots::Observation> = None;
-        let mut steps: Vec<StepState> = Vec::new();
+        let (mut during, mut steps) = (None, Vec::new());
         let mut check = check.clone();
         let mut error = None;
         let pointed = self.point(&before, spec.pointing_target);
         if let Ok(px) = &pointed {
             let recorder = &mut self.recorder;
-            let ran = run_cap_skill(
-                self.world.robot(),
-                policy,
-                before.clone(),
-                *px,
-                &skill,
-                &self.cancel,
-                &mut |event: &StepEvent<'_>| {
-                    if during.is_none() && event.anchor_frozen {
-                        during = Some(event.observation.clone());
-                    }
-                    steps.push(step_state(event));
+            let ran =
+                run_watched(self.world.robot(), policy, before.clone(), *px, &skill, &self.cancel, &mut |event| {
                     if let Some(r) = recorder.as_mut() {
                         r.log_step(event);
                     }
-                },
-            );
-            match ran {
+                });
+            match ran.report {
                 Ok(report) => check.anchor_world_m = Some(report.anchor_world),
                 Err(e) => error = Some(e.to_string()),
             }
+            (during, steps) = (ran.during, ran.steps);
         }
         // Let go of a handle before judging: what counts is what stays done.
         if let Some(place) = spec.back_off_from {

@@ -68,7 +68,8 @@ fn the_opening_of_a_pointed_bin_is_found_from_depth() {
         let mut robot = scene.build_stretch(SimParams::default()).unwrap();
         let truth = robot.truth_handle();
         let place = scene.place("bin").unwrap().clone();
-        let obstacles = robot.world().obstacle_footprints(0.25);
+        // What the executor keeps clear of before depth has shown anything: the map's footprints.
+        let obstacles = scene.robot_map().obstacles();
         let config = MoveBaseConfig::default();
         let report = run_move_base(
             &mut robot,

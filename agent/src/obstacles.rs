@@ -5,7 +5,6 @@ use std::collections::BTreeSet;
 
 use capstan_robots::Observation;
 use capstan_robots::map::Obstacle2d;
-use nalgebra::Point3;
 
 /// Side of the floor cells depth marks, m.
 const CELL_M: f64 = 0.05;
@@ -39,23 +38,16 @@ impl ObstacleMemory {
     /// Marks the floor cells where `obs`'s depth shows something between the floor and the
     /// base's height, outside the mapped footprints.
     pub fn see(&mut self, obs: &Observation) {
-        let k = &obs.intrinsics;
-        for v in (0..k.height).step_by(STRIDE_PX as usize) {
-            for u in (0..k.width).step_by(STRIDE_PX as usize) {
-                let Some(d) = obs.depth.valid_at(u, v) else { continue };
-                let pixel = capstan_robots::Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
-                let p = k.deproject(pixel, d, obs.depth.convention);
-                let range = p.coords.norm();
-                if !(NEAREST_M..=FARTHEST_M).contains(&range) {
-                    continue;
-                }
-                let w: Point3<f64> = obs.world_from_camera * p;
-                if w.z < FLOOR_CLEARANCE_M || w.z > self.base_height_m || self.is_mapped(w.x, w.y) {
-                    continue;
-                }
-                #[allow(clippy::cast_possible_truncation)]
-                self.seen.insert(((w.x / CELL_M).floor() as i64, (w.y / CELL_M).floor() as i64));
+        for point in obs.depth_points(STRIDE_PX) {
+            if !(NEAREST_M..=FARTHEST_M).contains(&point.camera_m.coords.norm()) {
+                continue;
             }
+            let w = point.world_m;
+            if w.z < FLOOR_CLEARANCE_M || w.z > self.base_height_m || self.is_mapped(w.x, w.y) {
+                continue;
+            }
+            #[allow(clippy::cast_possible_truncation)]
+            self.seen.insert(((w.x / CELL_M).floor() as i64, (w.y / CELL_M).floor() as i64));
         }
     }
 
@@ -87,6 +79,7 @@ impl ObstacleMemory {
 #[cfg(test)]
 mod tests {
     use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, look_at};
+    use nalgebra::Point3;
 
     use super::*;
 

@@ -36,7 +36,7 @@ pub use command::{CapAction, EndEffectorCommand};
 pub use dummy::DummyRobot;
 pub use error::{Error, Result};
 pub use image::{DepthImage, Image, RgbImage, SegmentationImage, png_bytes, rgb_png};
-pub use observation::Observation;
+pub use observation::{DepthPoint, Observation};
 pub use traits::{EndEffector, Gripper, Home, MobileBase, MobileManipulator, Observe, Robot, StartPose, Stop};
 
 /// Re-exported linear algebra types, so that downstream crates agree on one nalgebra.

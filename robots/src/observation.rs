@@ -1,6 +1,6 @@
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3};
 
-use crate::camera::CameraIntrinsics;
+use crate::camera::{CameraIntrinsics, Pixel};
 use crate::image::{DepthImage, RgbImage};
 
 /// One observation of a robot with a wrist camera: what its sensors and its own kinematics give,
@@ -53,4 +53,30 @@ impl Observation {
     ) -> Self {
         Self { rgb, depth, intrinsics, world_from_camera, gripper_aperture, timestamp_s }
     }
+
+    /// What depth sees, as points: every `stride_px`-th pixel of every `stride_px`-th row
+    /// (at least 1) that has a valid depth, row by row.
+    pub fn depth_points(&self, stride_px: u32) -> impl Iterator<Item = DepthPoint> + '_ {
+        let k = &self.intrinsics;
+        let stride = stride_px.max(1) as usize;
+        (0..k.height).step_by(stride).flat_map(move |v| {
+            (0..k.width).step_by(stride).filter_map(move |u| {
+                let depth_m = self.depth.valid_at(u, v)?;
+                let pixel = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
+                let camera_m = k.deproject(pixel, depth_m, self.depth.convention);
+                Some(DepthPoint { depth_m, camera_m, world_m: self.world_from_camera * camera_m })
+            })
+        })
+    }
+}
+
+/// One pixel's depth as a point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthPoint {
+    /// The depth value, m, as the image's convention measures it.
+    pub depth_m: f64,
+    /// The point in the camera frame, m.
+    pub camera_m: Point3<f64>,
+    /// The point in the world, m (through the observation's camera pose).
+    pub world_m: Point3<f64>,
 }

@@ -5,11 +5,13 @@
 //! translation), within the joint limits; a command the arm cannot follow is refused with
 //! [`RobotError::Unreachable`] and nothing moves. The base knows where it is from integrated
 //! odometry, which drifts ([`Odometry`]): its pose, the camera pose in observations and every
-//! pose it is given are in that believed frame, while the physics runs where the base truly is. The gripper at the end of the arm is the same
-//! physical, force-limited CAP gripper as everywhere else, servoed to the joints' forward
-//! kinematics, so contacts and grasps stay physical. The base drives in the plane (forward and
+//! pose it is given are in that believed frame, while the physics runs where the base truly is.
+//! The gripper at the end of the arm is the same physical, force-limited CAP gripper as
+//! everywhere else, servoed to the joints' forward kinematics, so contacts and grasps stay
+//! physical. The base drives in the plane (forward and
 //! turn, as a differential drive does) and carries the arm with it. The mast and arm links are not
-//! collision bodies; the base's footprint is checked against the scene by the MoveBase skill.
+//! collision bodies; the executor keeps the base's footprint clear of the robot's map and of what
+//! depth shows.
 
 use capstan_robots::embodiment::Embodiment;
 use capstan_robots::{

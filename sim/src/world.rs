@@ -1,6 +1,5 @@
 //! The physics world: table, objects and the floating CAP gripper, stepped by rapier.
 
-use capstan_robots::map::Obstacle2d;
 use capstan_robots::{CameraIntrinsics, EndEffectorCommand};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
@@ -672,35 +671,6 @@ impl SimWorld {
     /// The table, if the scene has one.
     pub fn table(&self) -> Option<&TableSpec> {
         self.table.as_ref()
-    }
-
-    /// What a mobile base must keep clear of, seen from above: the world-aligned bounding
-    /// rectangle of every fixed collider (table, cabinet, bin) and of every front as it is now
-    /// whose bottom is below `base_height_m` (higher fronts swing over the base), named.
-    pub fn obstacle_footprints(&self, base_height_m: f64) -> Vec<Obstacle2d> {
-        let mut out: Vec<Obstacle2d> = Vec::new();
-        for (_, c) in self.physics.colliders.iter() {
-            let name = match c.user_data {
-                USER_TABLE => "table",
-                USER_CARCASS => "cabinet",
-                USER_BIN => "bin",
-                u if u >= USER_PART_BASE => "cabinet front",
-                _ => continue,
-            };
-            let aabb = c.compute_aabb();
-            let (lo, hi) = (from_rapier_vec(aabb.mins), from_rapier_vec(aabb.maxs));
-            if name == "cabinet front" && lo.z > base_height_m {
-                continue;
-            }
-            match out.iter_mut().find(|o| o.name == name && name != "cabinet front") {
-                Some(o) => {
-                    o.min_xy_m = [o.min_xy_m[0].min(lo.x), o.min_xy_m[1].min(lo.y)];
-                    o.max_xy_m = [o.max_xy_m[0].max(hi.x), o.max_xy_m[1].max(hi.y)];
-                }
-                None => out.push(Obstacle2d { name: name.into(), min_xy_m: [lo.x, lo.y], max_xy_m: [hi.x, hi.y] }),
-            }
-        }
-        out
     }
 
     /// Wall-clock time spent so far.

@@ -3,7 +3,7 @@
 //! Scripted skills are not contact-anchored policies: they may use the robot's own camera pose
 //! (kinematics), as the paper's scripted Drop does. The place comes from a pointed pixel.
 
-use capstan_robots::{CameraIntrinsics, EndEffectorCommand, Observation, Pixel, Robot, deproject_pixel_robust};
+use capstan_robots::{EndEffectorCommand, Observation, Pixel, Robot, deproject_pixel_robust};
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -79,14 +79,7 @@ fn pointed_world(observation: &Observation, pixel: Pixel) -> Result<Point3<f64>>
 /// World points of every other pixel with valid depth, leaving out the gripper and what it holds
 /// (depth within [`HELD_RANGE_M`]).
 fn place_points(observation: &Observation) -> impl Iterator<Item = Point3<f64>> + '_ {
-    let k: &CameraIntrinsics = &observation.intrinsics;
-    let wfc = observation.world_from_camera;
-    (0..k.height).step_by(2).flat_map(move |v| {
-        (0..k.width).step_by(2).filter_map(move |u| {
-            let d = observation.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M)?;
-            Some(wfc * k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, observation.depth.convention))
-        })
-    })
+    observation.depth_points(2).filter(|p| p.depth_m > HELD_RANGE_M).map(|p| p.world_m)
 }
 
 /// The centre of a container's opening near a pointed pixel, at the height of its rim.

@@ -235,21 +235,16 @@ const CELL_M: f64 = 0.02;
 /// The highest point seen in each 2 cm cell (world x, y) within `radius_m` of `point`, leaving
 /// out the gripper and what it holds.
 fn place_heights(seen: &Observation, point: &Point3<f64>, radius_m: f64) -> BTreeMap<(i64, i64), f64> {
-    let k = &seen.intrinsics;
     let mut cells = BTreeMap::new();
-    for v in 0..k.height {
-        for u in 0..k.width {
-            let Some(d) = seen.depth.valid_at(u, v).filter(|d| *d > HELD_RANGE_M) else { continue };
-            let q = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
-            let p = seen.world_from_camera * k.deproject(q, d, seen.depth.convention);
-            if (p.xy() - point.xy()).norm() > radius_m {
-                continue;
-            }
-            #[allow(clippy::cast_possible_truncation)]
-            let cell = ((p.x / CELL_M).floor() as i64, (p.y / CELL_M).floor() as i64);
-            let z = cells.entry(cell).or_insert(f64::NEG_INFINITY);
-            *z = p.z.max(*z);
+    for seen_point in seen.depth_points(1).filter(|p| p.depth_m > HELD_RANGE_M) {
+        let p = seen_point.world_m;
+        if (p.xy() - point.xy()).norm() > radius_m {
+            continue;
         }
+        #[allow(clippy::cast_possible_truncation)]
+        let cell = ((p.x / CELL_M).floor() as i64, (p.y / CELL_M).floor() as i64);
+        let z = cells.entry(cell).or_insert(f64::NEG_INFINITY);
+        *z = p.z.max(*z);
     }
     cells
 }

@@ -507,20 +507,19 @@ impl TrialWorld {
     }
 }
 
-/// The verifier's false positives and negatives in a trial, and whether a false positive came
-/// before the first stage not reached (the mistake let the mission go on as if it had worked).
+/// The verifier's false positives and negatives in a trial, and whether a trial that missed a
+/// stage went on from a call passed on a false positive (the mistake let the mission go on as if
+/// it had worked).
 fn verifier_mistakes(episode: &ScoredEpisode, stages: &[StageOutcome]) -> (usize, usize, bool) {
     let (mut false_positives, mut false_negatives) = (0, 0);
-    let first_missing_call = stages.iter().position(|s| !s.reached).map(|_| episode.calls.len());
+    let missed_a_stage = stages.iter().any(|s| !s.reached);
     let mut failed_from_false_positive = false;
-    for (i, call) in episode.calls.iter().enumerate() {
+    for call in &episode.calls {
         for j in call.scored() {
             match (j.judgement.verdict, j.ground_truth) {
                 (capstan_verifier::Verdict::Pass, Some(false)) => {
                     false_positives += 1;
-                    if first_missing_call.is_some_and(|c| i < c) && call.success {
-                        failed_from_false_positive = true;
-                    }
+                    failed_from_false_positive |= missed_a_stage && call.success;
                 }
                 (capstan_verifier::Verdict::Fail, Some(true)) => false_negatives += 1,
                 _ => {}

@@ -7,7 +7,11 @@ use std::net::TcpListener;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use rand::SeedableRng;
 use serde_json::Value;
+
+use crate::Result;
+use crate::provider::{Budget, ChatProvider, ChatRequest, ChatResponse, RetryPolicy, call_with_retries};
 
 /// What the server does with one request.
 #[derive(Debug, Clone)]
@@ -159,4 +163,26 @@ impl crate::provider::ChatProvider for ScriptedText {
             model: "scripted".into(),
         })
     }
+}
+
+/// Calls `provider` with `policy`'s retries as a test against this server does: a fixed seed,
+/// no budget, every wait recorded instead of slept; `on_attempt` sees each try. Returns the
+/// result and the waits.
+pub fn call_recording_waits(
+    provider: &mut dyn ChatProvider,
+    request: &ChatRequest,
+    policy: &RetryPolicy,
+    on_attempt: &mut dyn FnMut(u32, &Result<ChatResponse>),
+) -> (Result<ChatResponse>, Vec<Duration>) {
+    let mut waits = Vec::new();
+    let r = call_with_retries(
+        provider,
+        request,
+        policy,
+        &mut Budget::default(),
+        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        &mut |d| waits.push(d),
+        on_attempt,
+    );
+    (r, waits)
 }

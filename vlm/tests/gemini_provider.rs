@@ -7,11 +7,8 @@ use std::time::Duration;
 
 use capstan_vlm::VlmError;
 use capstan_vlm::gemini::GeminiProvider;
-use capstan_vlm::provider::{
-    Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolDefinition, call_with_retries,
-};
-use capstan_vlm::replay::{Reply, serve};
-use rand::SeedableRng;
+use capstan_vlm::provider::{ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolDefinition};
+use capstan_vlm::replay::{Reply, call_recording_waits, serve};
 use serde_json::json;
 
 fn answer_with_calls() -> String {
@@ -90,22 +87,14 @@ fn rate_limits_blocked_prompts_and_bad_keys() {
     .unwrap();
     let mut p =
         GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test-secret".into()), Duration::from_secs(5));
-    let mut waits = Vec::new();
     let mut kinds = Vec::new();
-    let r = call_with_retries(
-        &mut p,
-        &ChatRequest::new(vec![ChatMessage::user("hi")]),
-        &RetryPolicy::default(),
-        &mut Budget::default(),
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
-        &mut |d| waits.push(d),
-        &mut |_, outcome| {
-            if let Err(VlmError::Provider { kind, message, .. }) = outcome {
-                assert!(!message.contains("AIza"), "{message}");
-                kinds.push(kind.clone());
-            }
-        },
-    );
+    let hi = ChatRequest::new(vec![ChatMessage::user("hi")]);
+    let (r, waits) = call_recording_waits(&mut p, &hi, &RetryPolicy::default(), &mut |_, outcome| {
+        if let Err(VlmError::Provider { kind, message, .. }) = outcome {
+            assert!(!message.contains("AIza"), "{message}");
+            kinds.push(kind.clone());
+        }
+    });
     assert!(r.is_ok());
     assert_eq!(kinds, [ProviderErrorKind::RateLimited { retry_after_s: Some(7.0) }, ProviderErrorKind::BadResponse]);
     assert_eq!(waits[0], Duration::from_secs(7));
@@ -129,17 +118,9 @@ fn a_retry_delay_of_1e20_seconds_waits_the_cap_and_does_not_panic() {
     ])
     .unwrap();
     let mut p = GeminiProvider::new(&server.url, "gemini-test", Some("AIza-test".into()), Duration::from_secs(5));
-    let mut waits = Vec::new();
     let policy = RetryPolicy::default();
-    let r = call_with_retries(
-        &mut p,
-        &ChatRequest::new(vec![ChatMessage::user("hi")]),
-        &policy,
-        &mut Budget::default(),
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
-        &mut |d| waits.push(d),
-        &mut |_, _| {},
-    );
+    let hi = ChatRequest::new(vec![ChatMessage::user("hi")]);
+    let (r, waits) = call_recording_waits(&mut p, &hi, &policy, &mut |_, _| {});
     assert!(r.is_ok(), "{r:?}");
     assert_eq!(waits, [policy.max_delay]);
 }

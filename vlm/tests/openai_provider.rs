@@ -9,11 +9,9 @@ use std::time::Duration;
 use capstan_vlm::VlmError;
 use capstan_vlm::openai::OpenAiProvider;
 use capstan_vlm::provider::{
-    Budget, ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
-    call_with_retries,
+    ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
 };
-use capstan_vlm::replay::{Reply, Server, serve};
-use rand::SeedableRng;
+use capstan_vlm::replay::{Reply, Server, call_recording_waits, serve};
 use serde_json::json;
 
 fn ok_body() -> String {
@@ -82,25 +80,16 @@ fn every_fault_is_retried_or_a_clear_error_and_the_key_never_shows() {
     ])
     .unwrap();
     let mut p = provider(&server, Duration::from_millis(800));
-    let mut waits = Vec::new();
     let mut kinds = Vec::new();
     let policy = RetryPolicy { max_attempts: 8, ..RetryPolicy::default() };
-    let r = call_with_retries(
-        &mut p,
-        &request(),
-        &policy,
-        &mut Budget::default(),
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
-        &mut |d| waits.push(d),
-        &mut |_, outcome| {
-            if let Err(e) = outcome {
-                assert!(!e.to_string().contains("sk-test-secret"), "{e}");
-                if let VlmError::Provider { kind, .. } = e {
-                    kinds.push(kind.clone());
-                }
+    let (r, waits) = call_recording_waits(&mut p, &request(), &policy, &mut |_, outcome| {
+        if let Err(e) = outcome {
+            assert!(!e.to_string().contains("sk-test-secret"), "{e}");
+            if let VlmError::Provider { kind, .. } = e {
+                kinds.push(kind.clone());
             }
-        },
-    );
+        }
+    });
     assert_eq!(r.unwrap().message.tool_calls[0].name, "pick");
     assert_eq!(
         kinds,
@@ -131,15 +120,7 @@ fn a_bad_key_or_a_long_conversation_is_not_retried() {
             serve(vec![Reply::Http(status, Vec::new(), body.to_string()), Reply::Http(200, Vec::new(), ok_body())])
                 .unwrap();
         let mut p = provider(&server, Duration::from_secs(5));
-        let r = call_with_retries(
-            &mut p,
-            &request(),
-            &RetryPolicy::default(),
-            &mut Budget::default(),
-            &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
-            &mut |_| {},
-            &mut |_, _| {},
-        );
+        let (r, _) = call_recording_waits(&mut p, &request(), &RetryPolicy::default(), &mut |_, _| {});
         match r {
             Err(VlmError::Provider { kind: k, message, .. }) => {
                 assert_eq!(k, kind);
@@ -160,17 +141,8 @@ fn a_retry_after_of_1e20_seconds_waits_the_cap_and_does_not_panic() {
     ])
     .unwrap();
     let mut p = provider(&server, Duration::from_secs(5));
-    let mut waits = Vec::new();
     let policy = RetryPolicy::default();
-    let r = call_with_retries(
-        &mut p,
-        &request(),
-        &policy,
-        &mut Budget::default(),
-        &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
-        &mut |d| waits.push(d),
-        &mut |_, _| {},
-    );
+    let (r, waits) = call_recording_waits(&mut p, &request(), &policy, &mut |_, _| {});
     assert!(r.is_ok(), "{r:?}");
     assert_eq!(waits, [policy.max_delay]);
 }

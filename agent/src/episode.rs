@@ -100,8 +100,7 @@ impl OfflinePlanner {
     /// Makes the plan that waited on a `look`, with the names it reported as objects.
     fn plan_after_look(&mut self, look: &ToolResult) -> Option<PlannerStep> {
         let (request, mut vocabulary) = self.pending.take()?;
-        let seen = look.message.strip_prefix("I see: ").unwrap_or("");
-        for name in seen.split(", ").map(str::trim).filter(|n| !n.is_empty()) {
+        for name in crate::executor::seen_in(&look.message) {
             let known = vocabulary.objects.iter().chain(&vocabulary.articulated).chain(&vocabulary.places);
             if !known.into_iter().any(|k| k == name) {
                 vocabulary.objects.push(name.to_string());

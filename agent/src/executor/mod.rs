@@ -196,6 +196,19 @@ pub fn run_watched(
     WatchedRun { report, during, steps }
 }
 
+/// What `look` tells the planner of the names the perception model gave.
+pub fn look_message(seen: &[String]) -> String {
+    if seen.is_empty() { "nothing recognisable in view".into() } else { format!("{LOOK_PREFIX}{}", seen.join(", ")) }
+}
+
+/// The names a `look` result's message reports (none when nothing was recognised).
+pub fn seen_in(message: &str) -> Vec<&str> {
+    let names = message.strip_prefix(LOOK_PREFIX).unwrap_or("");
+    names.split(", ").map(str::trim).filter(|n| !n.is_empty()).collect()
+}
+
+const LOOK_PREFIX: &str = "I see: ";
+
 /// A tool call's arguments as JSON, as a model would have sent them.
 pub fn call_arguments(call: &ToolCall) -> serde_json::Value {
     serde_json::to_value(call)
@@ -313,12 +326,18 @@ impl Executor {
 
     /// A contact pixel for `target` from the pointer, its model calls recorded.
     fn point(&mut self, observation: &capstan_robots::Observation, target: &str) -> capstan_vlm::Result<Pixel> {
+        self.ask_pointer(|pointer| pointer.point(observation, target))
+    }
+
+    /// Asks the perception model, the robot resting meanwhile (an answer can take seconds), and
+    /// records its model calls.
+    fn ask_pointer<T>(&mut self, ask: impl FnOnce(&mut dyn Pointer) -> T) -> T {
         self.world.rest();
-        let pointed = self.pointer.point(observation, target);
+        let answer = ask(self.pointer.as_mut());
         for exchange in self.pointer.take_exchanges() {
             self.record(Topic::Model, exchange);
         }
-        pointed
+        answer
     }
 
     /// The verifier's judgement, its model calls recorded.

@@ -10,8 +10,7 @@ use capstan_verifier::{Check, Evidence, Verdict};
 use nalgebra::{Isometry3, Point3, Vector3};
 
 use super::station::*;
-use super::{AttemptSpec, Executor, ReasonCode, ToolResult};
-use crate::recording::Topic;
+use super::{AttemptSpec, Executor, ReasonCode, ToolResult, look_message};
 
 /// A tool's handler: runs one validated call to its end.
 pub(super) type Handler = fn(&mut Executor, &ToolCall) -> ToolResult;
@@ -64,20 +63,11 @@ impl Executor {
             Ok(o) => o,
             Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
         };
-        self.world.rest();
-        let seen = self.pointer.describe(&obs);
-        for exchange in self.pointer.take_exchanges() {
-            self.record(Topic::Model, exchange);
-        }
-        match seen {
+        match self.ask_pointer(|pointer| pointer.describe(&obs)) {
             Ok(seen) => {
                 let mut r = r;
                 r.success = true;
-                r.message = if seen.is_empty() {
-                    "nothing recognisable in view".into()
-                } else {
-                    format!("I see: {}", seen.join(", "))
-                };
+                r.message = look_message(&seen);
                 r
             }
             Err(e) => r.failed(ReasonCode::NotVisible, format!("could not tell what is in view: {e}")),

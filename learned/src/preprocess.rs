@@ -1,0 +1,77 @@
+//! The authors' eval transform: RGB in [0, 1], squashed to a square bilinearly without
+//! antialiasing (PyTorch's `interpolate(..., align_corners=False, antialias=False)`), then ImageNet
+//! mean and standard deviation.
+
+use capstan_robots::RgbImage;
+
+use crate::{LearnedError, Result};
+
+/// ImageNet channel means.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations.
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+/// A normalised square image, height x width x channel (NHWC without the batch).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreparedImage {
+    /// Side, px.
+    pub size: usize,
+    /// `size * size * 3` values, row-major, channels last.
+    pub hwc: Vec<f32>,
+}
+
+/// Source index and weight of one output pixel along one axis (align_corners = false; PyTorch
+/// clamps a negative source to 0).
+fn taps(out: usize, input: usize) -> Vec<(usize, usize, f32)> {
+    let scale = input as f32 / out as f32;
+    (0..out)
+        .map(|d| {
+            let src = ((d as f32 + 0.5) * scale - 0.5).max(0.0);
+            let i0 = (src.floor() as usize).min(input - 1);
+            let i1 = (i0 + 1).min(input - 1);
+            (i0, i1, src - i0 as f32)
+        })
+        .collect()
+}
+
+/// Resizes and normalises a frame for an encoder with `size`-pixel input.
+pub fn prepare(rgb: &RgbImage, size: usize) -> Result<PreparedImage> {
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    if w == 0 || h == 0 {
+        return Err(LearnedError::Input(format!("empty {w}x{h} image")));
+    }
+    let src = rgb.as_slice();
+    let xs = taps(size, w);
+    let ys = taps(size, h);
+    let mut hwc = vec![0f32; size * size * 3];
+    let px = |x: usize, y: usize, c: usize| f32::from(src[(y * w + x) * 3 + c]) / 255.0;
+    for (oy, &(y0, y1, ly)) in ys.iter().enumerate() {
+        for (ox, &(x0, x1, lx)) in xs.iter().enumerate() {
+            for c in 0..3 {
+                let top = (1.0 - lx) * px(x0, y0, c) + lx * px(x1, y0, c);
+                let bottom = (1.0 - lx) * px(x0, y1, c) + lx * px(x1, y1, c);
+                let v = (1.0 - ly) * top + ly * bottom;
+                hwc[(oy * size + ox) * 3 + c] = (v - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            }
+        }
+    }
+    Ok(PreparedImage { size, hwc })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identity_size_keeps_pixels_and_upsampling_interpolates() {
+        let img = RgbImage::from_vec(2, 1, vec![0, 0, 0, 255, 255, 255]).unwrap();
+        // 2 -> 4 along x: sources -0.25 (clamped to 0), 0.25, 0.75, 1.25 (clamped to the edge).
+        let t = taps(4, 2);
+        assert_eq!(t[0], (0, 1, 0.0));
+        assert!((t[1].2 - 0.25).abs() < 1e-6 && (t[2].2 - 0.75).abs() < 1e-6);
+        assert_eq!((t[3].0, t[3].1), (1, 1));
+        let same = prepare(&RgbImage::from_vec(1, 1, vec![255, 0, 128]).unwrap(), 1).unwrap();
+        assert!((same.hwc[0] - (1.0 - 0.485) / 0.229).abs() < 1e-6);
+        assert!(prepare(&img, 4).is_ok());
+    }
+}

@@ -1,7 +1,7 @@
 //! A channels-last convolution engine on the `gemm` crate: each convolution is one matrix product
 //! of an im2col buffer (or, for a 1x1 stride-1 convolution, the activation itself) with the folded
-//! weights, written into a buffer pre-filled with the bias and, where a block ends, the shortcut;
-//! ReLU is applied in place after it. candle's convolution is NCHW with a separate bias add and
+//! weights, then one parallel pass adds the bias and, where a block ends, the shortcut, and
+//! applies ReLU. candle's convolution is NCHW with a separate bias add and
 //! copy per op; this path measured about twice as fast on the authors' ResNet-50 (see
 //! `capstan policy bench`).
 
@@ -43,12 +43,12 @@ pub struct GemmConv {
     pub bias: Vec<f32>,
 }
 
-/// `dst[m x n] += lhs[m x k] * rhs[k x n]`, all row-major.
+/// `dst[m x n] = lhs[m x k] * rhs[k x n]`, all row-major (`dst`'s old values are not read).
 ///
 /// # Panics
 /// If a slice's length does not match its dimensions.
 #[allow(unsafe_code)]
-pub fn matmul_accumulate(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize) {
+pub fn matmul_into(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k: usize, n: usize) {
     assert_eq!(dst.len(), m * n, "dst is not {m}x{n}");
     assert_eq!(lhs.len(), m * k, "lhs is not {m}x{k}");
     assert_eq!(rhs.len(), k * n, "rhs is not {k}x{n}");
@@ -66,7 +66,7 @@ pub fn matmul_accumulate(dst: &mut [f32], lhs: &[f32], rhs: &[f32], m: usize, k:
             dst.as_mut_ptr(),
             1,
             n as isize,
-            true,
+            false,
             lhs.as_ptr(),
             1,
             k as isize,
@@ -94,24 +94,29 @@ impl GemmConv {
         debug_assert_eq!(x.c, self.cin);
         let (ho, wo) = (self.out_side(x.h), self.out_side(x.w));
         let rows = x.n * ho * wo;
-        let mut out = Vec::with_capacity(rows * self.cout);
-        match residual {
-            Some(r) => {
-                debug_assert_eq!(r.data.len(), rows * self.cout);
-                out.extend(r.data.chunks_exact(self.cout).flat_map(|row| row.iter().zip(&self.bias).map(|(a, b)| a + b)));
-            }
-            None => (0..rows).for_each(|_| out.extend_from_slice(&self.bias)),
-        }
+        let mut out = vec![0f32; rows * self.cout];
         let k = self.kernel * self.kernel * self.cin;
         if self.kernel == 1 && self.stride == 1 && self.pad == 0 {
-            matmul_accumulate(&mut out, &x.data, &self.weight, rows, k, self.cout);
+            matmul_into(&mut out, &x.data, &self.weight, rows, k, self.cout);
         } else {
             let cols = self.im2col(x, ho, wo);
-            matmul_accumulate(&mut out, &cols, &self.weight, rows, k, self.cout);
+            matmul_into(&mut out, &cols, &self.weight, rows, k, self.cout);
         }
-        if relu {
-            out.par_chunks_mut(4096).for_each(|c| c.iter_mut().for_each(|v| *v = v.max(0.0)));
-        }
+        // One pass for bias, shortcut and ReLU, in parallel over blocks of rows.
+        let (cout, bias) = (self.cout, &self.bias);
+        let rows_per_chunk = 64;
+        out.par_chunks_mut(rows_per_chunk * cout).enumerate().for_each(|(i, chunk)| {
+            let res = residual.map(|r| &r.data[i * rows_per_chunk * cout..i * rows_per_chunk * cout + chunk.len()]);
+            for (r, row) in chunk.chunks_exact_mut(cout).enumerate() {
+                row.iter_mut().zip(bias).for_each(|(v, b)| *v += b);
+                if let Some(res) = res {
+                    row.iter_mut().zip(&res[r * cout..(r + 1) * cout]).for_each(|(v, s)| *v += s);
+                }
+                if relu {
+                    row.iter_mut().for_each(|v| *v = v.max(0.0));
+                }
+            }
+        });
         Activation { n: x.n, h: ho, w: wo, c: self.cout, data: out }
     }
 

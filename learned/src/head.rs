@@ -2,7 +2,8 @@
 //! heads, the residual codebooks, the VQ-VAE decoder and the offsets.
 
 use candle_core::{D, Device, Tensor};
-use candle_nn::{LayerNorm, Linear, Module};
+use candle_nn::{LayerNorm, Module};
+use rayon::prelude::*;
 
 use crate::checkpoint::Checkpoint;
 use crate::config::{HEAD_PREFIX, HeadConfig};
@@ -11,10 +12,67 @@ use crate::{LearnedError, Result};
 /// nanoGPT's LayerNorm epsilon (PyTorch's default).
 const LN_EPS: f64 = 1e-5;
 
+/// A linear layer for the head's few rows (a window of 3 steps, or 1): each weight row is read
+/// once and dotted with every input row, in parallel over outputs. At these sizes the layer is
+/// bound by reading the weights; a general matrix product packs them first and measured slower.
+#[derive(Debug)]
+struct Linear {
+    /// `[out, in]` row-major, PyTorch's layout.
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+    inputs: usize,
+    outputs: usize,
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight independent sums so that the compiler vectorises the loop.
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+impl Linear {
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (m, k) = x.dims2()?;
+        if k != self.inputs {
+            return Err(LearnedError::Input(format!("{k} inputs to a linear layer of {}", self.inputs)));
+        }
+        let x: Vec<f32> = x.flatten_all()?.to_vec1()?;
+        let n = self.outputs;
+        // Output-major while computing (one weight row per task), transposed at the end.
+        let mut by_output = vec![0f32; n * m];
+        by_output.par_chunks_mut(m * 16).enumerate().for_each(|(chunk, out)| {
+            for (j, o) in out.chunks_exact_mut(m).enumerate() {
+                let row = chunk * 16 + j;
+                let w = &self.weight[row * k..(row + 1) * k];
+                let b = self.bias.as_ref().map_or(0.0, |b| b[row]);
+                for (r, v) in o.iter_mut().enumerate() {
+                    *v = dot(&x[r * k..(r + 1) * k], w) + b;
+                }
+            }
+        });
+        let mut y = vec![0f32; m * n];
+        for (o, vals) in by_output.chunks_exact(m).enumerate() {
+            for (r, v) in vals.iter().enumerate() {
+                y[r * n + o] = *v;
+            }
+        }
+        Ok(Tensor::from_vec(y, (m, n), &Device::Cpu)?)
+    }
+}
+
 fn linear(ckpt: &Checkpoint, name: &str, bias: bool) -> Result<Linear> {
-    let w = ckpt.require(&format!("{name}.weight"))?.clone();
-    let b = if bias { Some(ckpt.require(&format!("{name}.bias"))?.clone()) } else { None };
-    Ok(Linear::new(w, b))
+    let key = format!("{name}.weight");
+    let (outputs, inputs) = ckpt.require(&key)?.dims2()?;
+    let weight = ckpt.values(&key)?;
+    let bias = if bias { Some(ckpt.values(&format!("{name}.bias"))?) } else { None };
+    Ok(Linear { weight, bias, inputs, outputs })
 }
 
 fn layer_norm(ckpt: &Checkpoint, name: &str) -> Result<LayerNorm> {

@@ -17,6 +17,7 @@
 //! - The encoder runs on one of two engines ([`EncoderEngine`]): channels-last im2col on `gemm`,
 //!   or candle's own convolution.
 
+pub mod bench;
 mod checkpoint;
 mod config;
 pub mod conv;

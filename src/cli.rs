@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_harness::eval::{EvalConfig, EvalSummary, PolicyKind, TaskOutcome, run_eval};
+use capstan_harness::eval::{EvalConfig, EvalSummary, TaskOutcome, run_eval};
 use capstan_sim::PickSceneConfig;
 use capstan_sim::articulated::ArticulatedSceneConfig;
 use capstan_sim::furniture::PartFilter;
@@ -74,6 +74,12 @@ enum Command {
     Providers {
         #[command(subcommand)]
         command: crate::providers_cmd::ProvidersCommand,
+    },
+    /// Learned CAP checkpoints: random ones, conversion to safetensors, their sizes, one-window
+    /// prediction, the latency benchmark.
+    Policy {
+        #[command(subcommand)]
+        command: crate::policy_cmd::PolicyCommand,
     },
     /// The planner's tools: their schemas, and checking a tool call by hand.
     Tools {
@@ -188,23 +194,6 @@ impl From<KindArg> for PartFilter {
     }
 }
 
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum PolicyArg {
-    /// Unprivileged: anchor, depth and gripper state only.
-    Geometric,
-    /// Privileged: reads the target's true pose (validates the physics).
-    Expert,
-}
-
-impl From<PolicyArg> for PolicyKind {
-    fn from(p: PolicyArg) -> Self {
-        match p {
-            PolicyArg::Geometric => PolicyKind::Geometric,
-            PolicyArg::Expert => PolicyKind::Expert,
-        }
-    }
-}
-
 /// A distractor range such as `0-4` or `2`; the task checks the maximum.
 #[derive(Debug, Clone, Copy)]
 struct Range {
@@ -276,9 +265,11 @@ struct SceneArgs {
     /// 8), on the cabinet for open and close (default 0-2, at most 3).
     #[arg(long, value_parser = parse_range)]
     distractors: Option<Range>,
-    /// Policy to run.
-    #[arg(long, value_enum, default_value_t = PolicyArg::Geometric)]
-    policy: PolicyArg,
+    /// Policy to run: geometric (unprivileged controllers), expert (privileged, validates the
+    /// physics) or cap:PATH (a learned CAP checkpoint, .pt in the released layout or
+    /// .safetensors; or a folder with pick, open and close ones).
+    #[arg(long, default_value = "geometric", value_parser = crate::policy_cmd::parse_policy)]
+    policy: crate::policy_cmd::PolicyArg,
     /// Episode horizon in CAP steps (0.27 s each).
     #[arg(long, default_value = "80", value_parser = parse_positive)]
     horizon: usize,
@@ -367,7 +358,7 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         distractors_max: range.max,
         part_filter: scene.kind.into(),
         already_done_probability: scene.already_done,
-        policy: scene.policy.into(),
+        policy: crate::policy_cmd::load_policy(&scene.policy, crate::policy_cmd::PolicyScope::Task(task))?,
         jobs,
         horizon_steps: scene.horizon,
         retry: RetryPolicy { max_attempts: scene.attempts, ..RetryPolicy::default() },
@@ -529,6 +520,12 @@ fn print_summary(s: &EvalSummary) {
         if s.interrupted { " (interrupted)" } else { "" }
     );
     println!("{}", s.knowledge.line());
+    if let Some(l) = &s.policy_step_ms {
+        println!(
+            "policy step: p50 {:.1} ms, p99 {:.1} ms over {} steps (wall clock, this machine)",
+            l.p50_ms, l.p99_ms, l.steps
+        );
+    }
     println!(
         "success rate {:.1}%  (95% CI {:.1}% .. {:.1}%)",
         100.0 * s.success_rate,
@@ -595,6 +592,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             crate::demo::demo(&config, args.episode, &args.out)
         }
         Command::Bench(args) => bench(&args),
+        Command::Policy { command } => crate::policy_cmd::policy(&command),
         Command::Tools { command } => tools(&command),
         Command::Plan(args) => plan(&args),
         Command::Map(args) => map(&args),
@@ -777,6 +775,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
         "other_ms_per_env_step": 1e3 * (summary.wall_s - render_s - physics_s).max(0.0) / steps.max(1) as f64,
         "speedup_vs_authors_mujoco_6_5_steps_per_s": summary.env_steps_per_s / 6.5,
         "success_rate": summary.success_rate,
+        "policy_step_ms": summary.policy_step_ms,
     });
     println!("{}", serde_json::to_string_pretty(&figures)?);
     if let Some(p) = &args.json {

@@ -9,6 +9,7 @@ mod images;
 mod label_cmd;
 mod mission_cmd;
 mod model_args;
+mod policy_cmd;
 mod providers_cmd;
 mod robots_cmd;
 

@@ -63,6 +63,10 @@ pub(crate) struct TrialArgs {
     limits: ModelLimits,
     #[command(flatten)]
     robot: crate::bridge_cmd::RobotArgs,
+    /// Policy for Pick, Open and Close: geometric, expert, or cap:DIR (a folder with pick, open
+    /// and close checkpoints, .safetensors or .pt).
+    #[arg(long, default_value = "geometric", value_parser = crate::policy_cmd::parse_policy)]
+    policy: crate::policy_cmd::PolicyArg,
 }
 
 /// How the simulated base knows where it is.
@@ -118,6 +122,7 @@ impl TrialArgs {
         config.verifier = self.verifier.kind(&self.limits)?;
         config.pointer = self.pointer.kind(&self.limits)?;
         config.robot = self.robot.mission_robot()?;
+        config.policy = crate::policy_cmd::load_policy(&self.policy, crate::policy_cmd::PolicyScope::AllTasks)?;
         Ok(config)
     }
 }

@@ -38,6 +38,25 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         (&["eval", "pick", "--episodes", "0"], "at least 1"),
         (&["eval", "pick", "--jobs", "0"], "at least 1"),
         (&["eval", "pick", "--policy", "magic"], "magic"),
+        (&["eval", "pick", "--episodes", "1", "--policy", "cap:/no/such/pick.pt"], "no such file"),
+        (&["eval", "pick", "--episodes", "1", "--policy", "cap:Cargo.toml"], "cannot use Cargo.toml as a CAP policy"),
+        (
+            &[
+                "mission",
+                "coffee",
+                "--trials",
+                "1",
+                "--no-record",
+                "--policy",
+                "cap:learned/tests/fixtures/small_basic.pt",
+            ],
+            "give a folder with pick, open and close checkpoints",
+        ),
+        (&["eval", "close", "--episodes", "1", "--policy", "cap:learned/tests/fixtures"], "has no close.safetensors"),
+        (
+            &["policy", "predict", "--weights", "learned/tests/fixtures/small_basic.pt", "--input", "Cargo.toml"],
+            "not a window file",
+        ),
         (&["eval", "pick", "--episodes", "1", "--json", "/proc/no/such/dir/out.json"], "cannot"),
         // A recording that cannot be created stops the run before it starts, saying where.
         (&["mission", "coffee", "--trials", "1", "--record", "/proc/no/such/dir/run.mcap"], "recording: /proc/no/such"),
@@ -533,4 +552,52 @@ fn analyze_fails_when_no_file_can_be_read_and_bounds_are_clear_errors() {
         assert!(stderr(&o).contains(needle) && !stderr(&o).contains("panicked"), "{args:?}: {}", stderr(&o));
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `capstan policy convert` and `predict` on a fixture in the released layout: the action PyTorch
+/// computed for the window, from the `.pt` and from its safetensors.
+#[test]
+fn policy_convert_and_predict_give_the_reference_action() {
+    let fixtures = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("learned/tests/fixtures");
+    let cases: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixtures.join("cases.json")).unwrap()).unwrap();
+    let case = &cases["small_basic"]["cases"][1];
+    let dir = std::env::temp_dir().join(format!("capstan-cli-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let frames: Vec<serde_json::Value> = case["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| {
+            let image = fixtures.join(f["image"].as_str().unwrap());
+            serde_json::json!({"image": image.display().to_string(), "anchor_cap": f["anchor_cap"]})
+        })
+        .collect();
+    let window = dir.join("window.json");
+    std::fs::write(&window, serde_json::json!({ "frames": frames }).to_string()).unwrap();
+    let st = dir.join("small_basic.safetensors");
+    let pt = fixtures.join("small_basic.pt");
+    let o = capstan(&["policy", "convert", pt.to_str().unwrap(), st.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for weights in [&pt, &st] {
+        let out = dir.join("predicted.json");
+        let o = capstan(&[
+            "policy",
+            "predict",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--input",
+            window.to_str().unwrap(),
+            "--json",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let got: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        assert_eq!(got["codes"], case["expected"]["codes"], "{}", weights.display());
+        let (a, b) = (got["action"].as_array().unwrap(), case["expected"]["action"].as_array().unwrap());
+        for (x, y) in a.iter().zip(b) {
+            assert!((x.as_f64().unwrap() - y.as_f64().unwrap()).abs() < 1e-4, "{a:?} vs {b:?}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

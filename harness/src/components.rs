@@ -2,9 +2,16 @@
 //! gives contact points, which verifier judges. The oracles among them get the simulator's truth
 //! handle here, and nowhere else.
 
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use capstan_learned::{CapModel, CapPolicy};
+use capstan_robots::CapAction;
 use capstan_robots::map::MapPlace;
 use capstan_sim::truth::TruthHandle;
-use capstan_skills::{CapTask, ContactPolicy, GeometricArticulatedPolicy, GeometricPickPolicy};
+use capstan_skills::{
+    CapTask, ContactPolicy, GeometricArticulatedPolicy, GeometricPickPolicy, PolicyInput, SkillError,
+};
 use capstan_verifier::{AllOf, GripperVerifier, ModelVerifier, NoisyVerifier, Verifier};
 use capstan_vlm::provider::{Budget, RetryPolicy as ModelRetry};
 use capstan_vlm::{Endpoint, ModelPointer, PointFormat, Pointer};
@@ -40,26 +47,28 @@ use crate::oracles::{
 };
 
 /// Which policy to evaluate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone)]
 pub enum PolicyKind {
     /// The unprivileged depth-and-anchor policy of the task.
     Geometric,
     /// The privileged expert of the task.
     Expert,
+    /// Learned CAPs (the paper's VQ-BeT) from checkpoints.
+    Learned(LearnedPolicies),
 }
 
 impl PolicyKind {
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
+    /// Lower-case name ("geometric", "expert", "cap:PATH").
+    pub fn name(&self) -> String {
         match self {
-            PolicyKind::Geometric => "geometric",
-            PolicyKind::Expert => "expert",
+            PolicyKind::Geometric => "geometric".into(),
+            PolicyKind::Expert => "expert".into(),
+            PolicyKind::Learned(l) => l.label(),
         }
     }
 
     /// A fresh policy of this kind for a task; an expert reads `truth`.
-    pub fn build(self, task: CapTask, truth: &TruthHandle) -> Box<dyn ContactPolicy> {
+    pub fn build(&self, task: CapTask, truth: &TruthHandle) -> Box<dyn ContactPolicy> {
         match (self, task) {
             (PolicyKind::Geometric, CapTask::Pick) => Box::new(GeometricPickPolicy::new()),
             (PolicyKind::Expert, CapTask::Pick) => Box::new(PickExpert::new(truth.clone())),
@@ -67,7 +76,131 @@ impl PolicyKind {
             (PolicyKind::Expert, CapTask::Open) => Box::new(ArticulatedExpert::open(truth.clone())),
             (PolicyKind::Geometric, CapTask::Close) => Box::new(GeometricArticulatedPolicy::close()),
             (PolicyKind::Expert, CapTask::Close) => Box::new(ArticulatedExpert::close(truth.clone())),
+            (PolicyKind::Learned(l), task) => l.build(task),
         }
+    }
+
+    /// Per-step latency of a learned policy over everything built from this kind so far.
+    pub fn step_latency(&self) -> Option<StepLatency> {
+        match self {
+            PolicyKind::Learned(l) => l.step_latency(),
+            _ => None,
+        }
+    }
+}
+
+/// Learned CAPs for Pick, Open and Close: one checkpoint for all tasks (an evaluation of one
+/// skill), or one per task. Each built policy has its own frame cache; the weights are shared.
+#[derive(Debug, Clone)]
+pub struct LearnedPolicies {
+    models: Vec<(CapTask, Arc<CapModel>)>,
+    source: String,
+    step_ms: Arc<Mutex<Vec<f64>>>,
+}
+
+/// Per-step latency of a learned policy, ms (wall clock on this machine).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepLatency {
+    /// Median.
+    pub p50_ms: f64,
+    /// 99th percentile.
+    pub p99_ms: f64,
+    /// Steps timed.
+    pub steps: usize,
+}
+
+impl LearnedPolicies {
+    /// One model for every task; `source` names it in reports (`cap:pick.safetensors`).
+    pub fn single(model: CapModel, source: impl Into<String>) -> Self {
+        let model = Arc::new(model);
+        Self {
+            models: [CapTask::Pick, CapTask::Open, CapTask::Close].into_iter().map(|t| (t, model.clone())).collect(),
+            source: source.into(),
+            step_ms: Arc::default(),
+        }
+    }
+
+    /// One model per task.
+    pub fn per_task(models: Vec<(CapTask, CapModel)>, source: impl Into<String>) -> Self {
+        Self {
+            models: models.into_iter().map(|(t, m)| (t, Arc::new(m))).collect(),
+            source: source.into(),
+            step_ms: Arc::default(),
+        }
+    }
+
+    /// The name in reports.
+    pub fn label(&self) -> String {
+        self.source.clone()
+    }
+
+    /// The model of a task, if there is one.
+    pub fn model(&self, task: CapTask) -> Option<&Arc<CapModel>> {
+        self.models.iter().find(|(t, _)| *t == task).map(|(_, m)| m)
+    }
+
+    fn build(&self, task: CapTask) -> Box<dyn ContactPolicy> {
+        match self.model(task) {
+            Some(model) => Box::new(TimedPolicy {
+                inner: CapPolicy::new(model.clone(), format!("{} ({})", self.source, task.name())),
+                step_ms: self.step_ms.clone(),
+            }),
+            None => Box::new(MissingModel { name: format!("{} has no {} checkpoint", self.source, task.name()) }),
+        }
+    }
+
+    fn step_latency(&self) -> Option<StepLatency> {
+        let mut ms = self.step_ms.lock().ok()?.clone();
+        if ms.is_empty() {
+            return None;
+        }
+        ms.sort_by(f64::total_cmp);
+        let at = |q: f64| ms[((ms.len() as f64 * q) as usize).min(ms.len() - 1)];
+        Some(StepLatency { p50_ms: at(0.5), p99_ms: at(0.99), steps: ms.len() })
+    }
+}
+
+/// A learned policy whose steps are timed for the run's summary.
+#[derive(Debug)]
+struct TimedPolicy {
+    inner: CapPolicy,
+    step_ms: Arc<Mutex<Vec<f64>>>,
+}
+
+impl ContactPolicy for TimedPolicy {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn act(&mut self, input: &PolicyInput<'_>) -> capstan_skills::Result<CapAction> {
+        let start = Instant::now();
+        let action = self.inner.act(input);
+        if let Ok(mut ms) = self.step_ms.lock() {
+            ms.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        action
+    }
+}
+
+/// The policy of a task a folder of checkpoints has none for: every step fails with that reason.
+#[derive(Debug)]
+struct MissingModel {
+    name: String,
+}
+
+impl ContactPolicy for MissingModel {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn reset(&mut self) {}
+
+    fn act(&mut self, _input: &PolicyInput<'_>) -> capstan_skills::Result<CapAction> {
+        Err(SkillError::Policy { policy: self.name.clone(), reason: "no checkpoint for this task".into() })
     }
 }
 

@@ -18,7 +18,9 @@ use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, Verdict};
 use serde::{Serialize, Serializer};
 use serde_json::Value;
 
-pub use crate::components::{Knowledge, ModelChoice, PointerKind, PolicyKind, VerifierKind};
+pub use crate::components::{
+    Knowledge, LearnedPolicies, ModelChoice, PointerKind, PolicyKind, StepLatency, VerifierKind,
+};
 #[cfg(feature = "zenoh")]
 use crate::episode_world::RemoteWorld;
 use crate::episode_world::{EpisodeFacts, EpisodeScene, EpisodeSpec, EpisodeWorld, LocalWorld};
@@ -531,6 +533,9 @@ pub struct EvalSummary {
     pub task: String,
     /// Policy name.
     pub policy: String,
+    /// A learned policy's per-step latency, wall clock on this machine (none for the others).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_step_ms: Option<StepLatency>,
     /// Episodes finished.
     pub episodes: usize,
     /// Episodes asked for.
@@ -631,7 +636,8 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
     #[allow(clippy::cast_precision_loss)]
     EvalSummary {
         task: config.task.name().into(),
-        policy: config.policy.name().into(),
+        policy: config.policy.name(),
+        policy_step_ms: config.policy.step_latency(),
         episodes: n,
         episodes_requested: config.episodes,
         seed: config.seed,

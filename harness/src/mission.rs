@@ -496,7 +496,7 @@ impl TrialWorld {
         let TrialWorld { world, truth, map } = self;
         let places = map.places.clone();
         let verifier = config.verifier.build(seed, &truth, &places)?;
-        let (policy, policy_truth) = (config.policy, truth.clone());
+        let (policy, policy_truth) = (config.policy.clone(), truth.clone());
         let components = Components {
             pointer: config.pointer.build(seed, &truth)?,
             verifier: Box::new(ScoredVerifier::new(verifier, truth.clone(), places, log.clone())),

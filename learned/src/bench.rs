@@ -73,7 +73,9 @@ fn time(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<Latency> {
 pub fn peak_rss_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
         .map_or(0.0, |kib| kib / 1024.0)
 }
 
@@ -93,7 +95,12 @@ fn frame(rng: &mut ChaCha8Rng, t: f64) -> Result<PolicyFrame> {
 }
 
 /// Runs the benchmark on a random full-size model of `task`'s sizes.
-pub fn run_bench(task: ReleasedTask, engine: EncoderEngine, reps: usize, on_progress: &dyn Fn(&str)) -> Result<BenchReport> {
+pub fn run_bench(
+    task: ReleasedTask,
+    engine: EncoderEngine,
+    reps: usize,
+    on_progress: &dyn Fn(&str),
+) -> Result<BenchReport> {
     let reps = reps.max(1);
     on_progress("building a random full-size model");
     let config = ModelConfig::released(task);

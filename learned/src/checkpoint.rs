@@ -47,10 +47,8 @@ fn read_error(path: &Path, reason: impl std::fmt::Display) -> LearnedError {
 impl Checkpoint {
     /// A checkpoint from named tensors (converted to f32).
     pub fn from_tensors(tensors: impl IntoIterator<Item = (String, Tensor)>, meta: CheckpointMeta) -> Result<Self> {
-        let tensors = tensors
-            .into_iter()
-            .map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?)))
-            .collect::<Result<BTreeMap<_, _>>>()?;
+        let tensors =
+            tensors.into_iter().map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?))).collect::<Result<BTreeMap<_, _>>>()?;
         Ok(Self { tensors, meta })
     }
 
@@ -131,7 +129,11 @@ impl Checkpoint {
 
     /// The tensor under a full name, or a missing-key error that names it.
     pub fn require(&self, key: &str) -> Result<&Tensor> {
-        self.tensors.get(key).ok_or_else(|| LearnedError::MissingKey { key: key.to_owned(), expected: Vec::new(), unexpected: None })
+        self.tensors.get(key).ok_or_else(|| LearnedError::MissingKey {
+            key: key.to_owned(),
+            expected: Vec::new(),
+            unexpected: None,
+        })
     }
 
     /// The shape of a tensor the configuration is read from.

@@ -190,10 +190,16 @@ impl ModelConfig {
     pub fn validate(&self) -> Result<()> {
         let g = &self.head.gpt;
         if g.heads == 0 || !g.width.is_multiple_of(g.heads) {
-            return Err(LearnedError::Config(format!("{} attention heads do not divide the GPT width {}", g.heads, g.width)));
+            return Err(LearnedError::Config(format!(
+                "{} attention heads do not divide the GPT width {}",
+                g.heads, g.width
+            )));
         }
         if self.head.window > g.block_size {
-            return Err(LearnedError::Config(format!("window {} is longer than the GPT block {}", self.head.window, g.block_size)));
+            return Err(LearnedError::Config(format!(
+                "window {} is longer than the GPT block {}",
+                self.head.window, g.block_size
+            )));
         }
         if !g.input_dim.is_multiple_of(2) {
             return Err(LearnedError::Config(format!("GPT input {} is not two equal halves", g.input_dim)));
@@ -205,7 +211,10 @@ impl ModelConfig {
             )));
         }
         if self.encoder.image_size < 32 {
-            return Err(LearnedError::Config(format!("encoder input {} px is below ResNet's 32", self.encoder.image_size)));
+            return Err(LearnedError::Config(format!(
+                "encoder input {} px is below ResNet's 32",
+                self.encoder.image_size
+            )));
         }
         Ok(())
     }
@@ -355,7 +364,8 @@ fn read_encoder(ckpt: &Checkpoint) -> Result<EncoderConfig> {
     }
     let stem_key = format!("{p}conv1.weight");
     let stem_width = dim(&ckpt.shape(&stem_key)?, 0, &stem_key)?;
-    let block = if ckpt.contains(&format!("{p}layer1.0.conv3.weight")) { BlockKind::Bottleneck } else { BlockKind::Basic };
+    let block =
+        if ckpt.contains(&format!("{p}layer1.0.conv3.weight")) { BlockKind::Bottleneck } else { BlockKind::Basic };
     let mut stages = Vec::new();
     for i in 1.. {
         let first = format!("{p}layer{i}.0.conv1.weight");
@@ -376,7 +386,11 @@ fn read_encoder(ckpt: &Checkpoint) -> Result<EncoderConfig> {
         stages.push(StageConfig { blocks, width, out_channels, stride: if i == 1 { 1 } else { 2 } });
     }
     if stages.is_empty() {
-        return Err(LearnedError::MissingKey { key: format!("{p}layer1.0.conv1.weight"), expected: Vec::new(), unexpected: None });
+        return Err(LearnedError::MissingKey {
+            key: format!("{p}layer1.0.conv1.weight"),
+            expected: Vec::new(),
+            unexpected: None,
+        });
     }
     let image_size = ckpt.meta.image_size.unwrap_or(RELEASED_IMAGE_SIZE);
     Ok(EncoderConfig { block, stem_width, stages, image_size })
@@ -393,7 +407,11 @@ fn read_mlp(ckpt: &Checkpoint, name: &str) -> Result<(Vec<usize>, usize)> {
         outs.push(dim(&ckpt.shape(&key)?, 0, &key)?);
     }
     let Some(last) = outs.pop() else {
-        return Err(LearnedError::MissingKey { key: format!("{name}.0.weight"), expected: Vec::new(), unexpected: None });
+        return Err(LearnedError::MissingKey {
+            key: format!("{name}.0.weight"),
+            expected: Vec::new(),
+            unexpected: None,
+        });
     };
     Ok((outs, last))
 }
@@ -424,7 +442,9 @@ fn read_head(ckpt: &Checkpoint, feature_dim: usize) -> Result<HeadConfig> {
     };
     let embed_key = format!("{p}_vqbet._vqvae_model.vq_layer.layers.0._codebook.embed");
     let embed = ckpt.shape(&embed_key)?;
-    let groups = (0..).take_while(|g| ckpt.contains(&format!("{p}_vqbet._vqvae_model.vq_layer.layers.{g}._codebook.embed"))).count();
+    let groups = (0..)
+        .take_while(|g| ckpt.contains(&format!("{p}_vqbet._vqvae_model.vq_layer.layers.{g}._codebook.embed")))
+        .count();
     let dec_key = format!("{p}_vqbet._vqvae_model.decoder.fc.weight");
     let dec = ckpt.shape(&dec_key)?;
     let (bin1_hidden, codebook_size) = read_mlp(ckpt, &format!("{vq}_bin1"))?;

@@ -237,7 +237,13 @@ mod tests {
                 weight: (0..kernel * kernel * cin * cout).map(|i| ((i * 37 % 11) as f32 - 5.0) / 7.0).collect(),
                 bias: (0..cout).map(|i| i as f32 / 10.0).collect(),
             };
-            let x = Activation { n: 1, h: 9, w: 7, c: cin, data: (0..9 * 7 * cin).map(|i| ((i * 13 % 17) as f32) / 17.0).collect() };
+            let x = Activation {
+                n: 1,
+                h: 9,
+                w: 7,
+                c: cin,
+                data: (0..9 * 7 * cin).map(|i| ((i * 13 % 17) as f32) / 17.0).collect(),
+            };
             let got = conv.forward(&x, None, false);
             let want = direct(&conv, &x);
             let worst = got.data.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);

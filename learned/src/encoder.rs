@@ -30,7 +30,11 @@ impl FoldedConv {
     fn load(ckpt: &Checkpoint, conv: &str, bn: &str, stride: usize) -> Result<Self> {
         let shape = ckpt.shape(&format!("{conv}.weight"))?;
         let [cout, cin, kernel, _] = shape[..] else {
-            return Err(LearnedError::ShapeMismatch { key: format!("{conv}.weight"), expected: vec![0; 4], actual: shape });
+            return Err(LearnedError::ShapeMismatch {
+                key: format!("{conv}.weight"),
+                expected: vec![0; 4],
+                actual: shape,
+            });
         };
         let mut weight_oihw = ckpt.values(&format!("{conv}.weight"))?;
         let gamma = ckpt.values(&format!("{bn}.weight"))?;
@@ -54,7 +58,8 @@ impl FoldedConv {
             for ci in 0..cin {
                 for ky in 0..k {
                     for kx in 0..k {
-                        weight[((ky * k + kx) * cin + ci) * cout + o] = self.weight_oihw[((o * cin + ci) * k + ky) * k + kx];
+                        weight[((ky * k + kx) * cin + ci) * cout + o] =
+                            self.weight_oihw[((o * cin + ci) * k + ky) * k + kx];
                     }
                 }
             }
@@ -86,14 +91,21 @@ impl FoldedResNet {
             for b in 0..stage.blocks {
                 let name = format!("{p}layer{}.{b}", i + 1);
                 let stride = if b == 0 { stage.stride } else { 1 };
-                let conv = |n: usize, s: usize| FoldedConv::load(ckpt, &format!("{name}.conv{n}"), &format!("{name}.bn{n}"), s);
+                let conv = |n: usize, s: usize| {
+                    FoldedConv::load(ckpt, &format!("{name}.conv{n}"), &format!("{name}.bn{n}"), s)
+                };
                 // timm puts a bottleneck's stride on its 3x3 and a basic block's on its first conv.
                 let convs = match config.block {
                     BlockKind::Bottleneck => vec![conv(1, 1)?, conv(2, stride)?, conv(3, 1)?],
                     BlockKind::Basic => vec![conv(1, stride)?, conv(2, 1)?],
                 };
                 let downsample = if ckpt.contains(&format!("{name}.downsample.0.weight")) {
-                    Some(FoldedConv::load(ckpt, &format!("{name}.downsample.0"), &format!("{name}.downsample.1"), stride)?)
+                    Some(FoldedConv::load(
+                        ckpt,
+                        &format!("{name}.downsample.0"),
+                        &format!("{name}.downsample.1"),
+                        stride,
+                    )?)
                 } else {
                     None
                 };
@@ -134,7 +146,11 @@ pub trait ImageEncoder: Send + Sync + std::fmt::Debug {
 }
 
 /// Builds an encoder on the chosen engine from a checkpoint.
-pub fn build_encoder(ckpt: &Checkpoint, config: &EncoderConfig, engine: EncoderEngine) -> Result<Box<dyn ImageEncoder>> {
+pub fn build_encoder(
+    ckpt: &Checkpoint,
+    config: &EncoderConfig,
+    engine: EncoderEngine,
+) -> Result<Box<dyn ImageEncoder>> {
     let net = FoldedResNet::load(ckpt, config)?;
     Ok(match engine {
         EncoderEngine::Gemm => Box::new(GemmEncoder::new(&net)),
@@ -269,7 +285,8 @@ impl ImageEncoder for CandleEncoder {
             return Ok(Vec::new());
         }
         let data: Vec<f32> = images.iter().flat_map(|i| i.hwc.iter().copied()).collect();
-        let x = Tensor::from_vec(data, (images.len(), size, size, 3), &Device::Cpu)?.permute((0, 3, 1, 2))?.contiguous()?;
+        let x =
+            Tensor::from_vec(data, (images.len(), size, size, 3), &Device::Cpu)?.permute((0, 3, 1, 2))?.contiguous()?;
         let x = self.stem.forward(&x)?.relu()?;
         // Zero padding equals -inf padding here: the input follows a ReLU.
         let mut x = x.pad_with_zeros(2, 1, 1)?.pad_with_zeros(3, 1, 1)?.max_pool2d_with_stride(3, 2)?;

@@ -76,7 +76,11 @@ fn linear(ckpt: &Checkpoint, name: &str, bias: bool) -> Result<Linear> {
 }
 
 fn layer_norm(ckpt: &Checkpoint, name: &str) -> Result<LayerNorm> {
-    Ok(LayerNorm::new(ckpt.require(&format!("{name}.weight"))?.clone(), ckpt.require(&format!("{name}.bias"))?.clone(), LN_EPS))
+    Ok(LayerNorm::new(
+        ckpt.require(&format!("{name}.weight"))?.clone(),
+        ckpt.require(&format!("{name}.bias"))?.clone(),
+        LN_EPS,
+    ))
 }
 
 /// The authors' MLP: linears at 0, 3, 6, … with ReLU between them (dropout is off in eval).
@@ -193,7 +197,11 @@ impl Head {
     /// The image half of a GPT input step from an encoder feature (what the frame cache keeps).
     pub fn adapt_feature(&self, feature: &[f32]) -> Result<Vec<f32>> {
         if feature.len() != self.config.feature_dim {
-            return Err(LearnedError::Input(format!("feature of {} values, expected {}", feature.len(), self.config.feature_dim)));
+            return Err(LearnedError::Input(format!(
+                "feature of {} values, expected {}",
+                feature.len(),
+                self.config.feature_dim
+            )));
         }
         let x = Tensor::from_slice(feature, (1, feature.len()), &Device::Cpu)?;
         Ok(self.obs_adapter.forward(&x)?.squeeze(0)?.to_vec1()?)
@@ -204,7 +212,9 @@ impl Head {
         let heads = self.config.gpt.heads;
         let hs = c / heads;
         let qkv = block.c_attn.forward(x)?;
-        let split = |i: usize| -> Result<Tensor> { Ok(qkv.narrow(1, i * c, c)?.reshape((t, heads, hs))?.transpose(0, 1)?.contiguous()?) };
+        let split = |i: usize| -> Result<Tensor> {
+            Ok(qkv.narrow(1, i * c, c)?.reshape((t, heads, hs))?.transpose(0, 1)?.contiguous()?)
+        };
         let (q, k, v) = (split(0)?, split(1)?, split(2)?);
         let att = (q.matmul(&k.t()?)? / (hs as f64).sqrt())?.broadcast_add(mask)?;
         let att = candle_nn::ops::softmax_last_dim(&att)?;

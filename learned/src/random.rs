@@ -20,7 +20,8 @@ fn normal(rng: &mut ChaCha8Rng) -> f32 {
 fn values(name: &str, shape: &[usize], rng: &mut ChaCha8Rng) -> Vec<f32> {
     let n: usize = shape.iter().product();
     let leaf = name.rsplit('.').next().unwrap_or(name);
-    let is_norm = name.contains(".bn") || name.contains("downsample.1") || name.contains(".ln_") || name.contains("ln_f");
+    let is_norm =
+        name.contains(".bn") || name.contains("downsample.1") || name.contains(".ln_") || name.contains("ln_f");
     match leaf {
         "running_var" => (0..n).map(|_| rng.random_range(0.5..1.5)).collect(),
         "running_mean" => (0..n).map(|_| 0.1 * normal(rng)).collect(),

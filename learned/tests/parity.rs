@@ -4,9 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use capstan_learned::{
-    CapModel, Checkpoint, EncoderEngine, LearnedError, ModelConfig, ReleasedTask, read_rgb_png,
-};
+use capstan_learned::{CapModel, Checkpoint, EncoderEngine, LearnedError, ModelConfig, ReleasedTask, read_rgb_png};
 use serde_json::Value;
 
 const TOLERANCE: f32 = 1e-4;
@@ -59,7 +57,8 @@ fn run_case(model: &CapModel, case: &Value) -> (Diffs, bool, Vec<f32>) {
         d.gpt = d.gpt.max(worst(got, &floats(want)));
     }
     d.action = worst(&p.output.action, &floats(&e["action"]));
-    let codes: Vec<usize> = e["codes"].as_array().expect("codes").iter().map(|c| c.as_u64().expect("code") as usize).collect();
+    let codes: Vec<usize> =
+        e["codes"].as_array().expect("codes").iter().map(|c| c.as_u64().expect("code") as usize).collect();
     (d, codes == p.output.codes.to_vec(), p.output.action)
 }
 
@@ -151,12 +150,25 @@ fn a_renamed_key_and_a_wrong_shape_are_named_in_the_error() {
 
     let mut wrong = good.clone();
     let key = "model.model.layer3.0.bn2.running_var";
-    wrong.insert(key.into(), candle_core::Tensor::ones(7, candle_core::DType::F32, &candle_core::Device::Cpu).expect("t")).expect("insert");
+    wrong
+        .insert(
+            key.into(),
+            candle_core::Tensor::ones(7, candle_core::DType::F32, &candle_core::Device::Cpu).expect("t"),
+        )
+        .expect("insert");
     let err = CapModel::from_checkpoint(&wrong, EncoderEngine::Gemm).expect_err("wrong shape must fail");
-    assert!(matches!(&err, LearnedError::ShapeMismatch { key: k, actual, .. } if k == key && actual == &vec![7]), "{err}");
+    assert!(
+        matches!(&err, LearnedError::ShapeMismatch { key: k, actual, .. } if k == key && actual == &vec![7]),
+        "{err}"
+    );
 
     let mut extra = good.clone();
-    extra.insert("loss_fn._depth_net.weight".into(), candle_core::Tensor::ones(3, candle_core::DType::F32, &candle_core::Device::Cpu).expect("t")).expect("insert");
+    extra
+        .insert(
+            "loss_fn._depth_net.weight".into(),
+            candle_core::Tensor::ones(3, candle_core::DType::F32, &candle_core::Device::Cpu).expect("t"),
+        )
+        .expect("insert");
     let err = CapModel::from_checkpoint(&extra, EncoderEngine::Gemm).expect_err("an extra key must fail");
     assert!(err.to_string().contains("_depth_net.weight"), "{err}");
 

@@ -230,6 +230,7 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
             ("odometry", knowledge.odometry.clone()),
             ("planner", args.planner.label()),
             ("robot", args.robot.label().to_string()),
+            ("policy", config.policy.name()),
         ],
         &args.live,
     )?;
@@ -288,6 +289,15 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
             "false_negatives": reports.iter().map(|r| r.false_negatives).sum::<usize>(),
         });
         recorded = Some(finish_recording(r, &summary, &args.live));
+    }
+    if let Some(l) = config.policy.step_latency() {
+        println!(
+            "{} step: p50 {:.1} ms, p99 {:.1} ms over {} steps (wall clock, this machine)",
+            config.policy.name(),
+            l.p50_ms,
+            l.p99_ms,
+            l.steps
+        );
     }
     Ok(TrialsOutcome { reports, recorded, failure, knowledge })
 }

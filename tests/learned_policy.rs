@@ -41,9 +41,11 @@ fn constant_action_model(action: [f32; 7]) -> CapModel {
 fn one_step(policy: &mut dyn ContactPolicy, seed: u64) -> (nalgebra::Isometry3<f64>, capstan_skills::Result<()>) {
     let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
     let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
+    // The truth handle follows the frames observed after it is taken.
+    let truth = robot.truth_handle();
     let first = robot.observe().unwrap();
     let before = first.world_from_camera;
-    let pixel = OraclePointer::new(robot.truth_handle()).point(&first, &scene.target().name).unwrap();
+    let pixel = OraclePointer::new(truth).point(&first, &scene.target().name).unwrap();
     let skill = CapSkillConfig { horizon_steps: 1, ..CapSkillConfig::pick() };
     let ran = run_cap_skill(&mut robot, policy, first, pixel, &skill, &CancelToken::new(), &mut |_| {}).map(drop);
     let after = robot.observe().unwrap().world_from_camera;
@@ -60,6 +62,7 @@ fn a_constant_cap_action_moves_the_camera_by_exactly_that() {
         ran.unwrap();
         // In the optical frame (x right, y down, z forward) that is +1 cm along z.
         let t = moved.translation.vector;
+        eprintln!("seed {seed}: camera moved ({:.5}, {:.5}, {:.5}) m in its optical frame", t.x, t.y, t.z);
         assert!((t.z - 0.01).abs() < 5e-4 && t.x.abs() < 5e-4 && t.y.abs() < 5e-4, "seed {seed}: moved {t:?}");
         assert!(moved.rotation.angle() < 1e-3, "seed {seed}: turned {} rad", moved.rotation.angle());
     }

@@ -6,8 +6,8 @@ mod common;
 use capstan_harness::eval::{PolicyKind, run_episode, run_eval};
 use capstan_skills::CancelToken;
 
-fn trace(policy: PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_harness::eval::EpisodeResult) {
-    let cfg = common::config(policy, index + 1, (0, 4), 7);
+fn trace(policy: &PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_harness::eval::EpisodeResult) {
+    let cfg = common::config(policy.clone(), index + 1, (0, 4), 7);
     let mut steps = Vec::new();
     let result = run_episode(index, &cfg, &CancelToken::new(), &mut |ev, _| {
         let p = ev.observation.world_from_camera;
@@ -22,8 +22,8 @@ fn trace(policy: PolicyKind, index: usize) -> (Vec<[f64; 8]>, capstan_harness::e
 #[test]
 fn same_seed_gives_a_bit_identical_episode() {
     for (policy, index) in [(PolicyKind::Geometric, 3), (PolicyKind::Expert, 5)] {
-        let (a, ra) = trace(policy, index);
-        let (b, rb) = trace(policy, index);
+        let (a, ra) = trace(&policy, index);
+        let (b, rb) = trace(&policy, index);
         assert!(!a.is_empty());
         assert_eq!(a, b, "{policy:?} episode {index} diverged");
         // Everything but the wall-clock timings must match.
@@ -38,8 +38,8 @@ fn same_seed_gives_a_bit_identical_episode() {
 
 #[test]
 fn different_seeds_give_different_episodes() {
-    let (a, _) = trace(PolicyKind::Geometric, 1);
-    let (b, _) = trace(PolicyKind::Geometric, 2);
+    let (a, _) = trace(&PolicyKind::Geometric, 1);
+    let (b, _) = trace(&PolicyKind::Geometric, 2);
     assert_ne!(a.first(), b.first());
 }
 

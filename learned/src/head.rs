@@ -219,7 +219,7 @@ impl Head {
         let att = (q.matmul(&k.t()?)? / (hs as f64).sqrt())?.broadcast_add(mask)?;
         let att = candle_nn::ops::softmax_last_dim(&att)?;
         let y = att.matmul(&v)?.transpose(0, 1)?.reshape((t, c))?;
-        Ok(block.attn_proj.forward(&y)?)
+        block.attn_proj.forward(&y)
     }
 
     /// The GPT over a window of (image half, anchor) steps, oldest first.
@@ -245,7 +245,7 @@ impl Head {
             let m = block.mlp_proj.forward(&block.c_fc.forward(&block.ln_2.forward(&x)?)?.gelu()?)?;
             x = (x + m)?;
         }
-        Ok(self.lm_head.forward(&self.ln_f.forward(&x)?)?)
+        self.lm_head.forward(&self.ln_f.forward(&x)?)
     }
 
     /// The action for the newest step of a full window: codes by argmax (the released

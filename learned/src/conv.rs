@@ -1,9 +1,9 @@
 //! A channels-last convolution engine on the `gemm` crate: each convolution is one matrix product
 //! of an im2col buffer (or, for a 1x1 stride-1 convolution, the activation itself) with the folded
 //! weights, then one parallel pass adds the bias and, where a block ends, the shortcut, and
-//! applies ReLU. candle's convolution is NCHW with a separate bias add and
-//! copy per op; this path measured about twice as fast on the authors' ResNet-50 (see
-//! `capstan policy bench`).
+//! applies ReLU. candle's convolution is NCHW with a separate bias add and copy per op; on the
+//! authors' ResNet-50 this path measured 2.6x faster (one frame: 117 against 304 ms on the 2-core
+//! build machine, `capstan policy bench`).
 
 use gemm::Parallelism;
 use rayon::prelude::*;

@@ -112,6 +112,12 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
         }
         let _ = writeln!(s, "  failed trials after a false positive: {}", m.failed_after_false_positive);
     }
+    for (mission, fnr, points) in a.success_against_false_positives() {
+        let _ = writeln!(s, "\nmission {mission}: success against the verifier's false-positive rate (fn {fnr})");
+        for (fp, r) in &points {
+            let _ = writeln!(s, "  fp {fp:<5}  {}", rate(r));
+        }
+    }
     for (task, e) in &a.evals {
         let _ = writeln!(s, "\neval {task}: {}", rate(&e.success));
         let by: Vec<String> =
@@ -191,6 +197,13 @@ fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
         let mut bars: Vec<(String, f64, String)> = m.stages.iter().map(|(s, r)| bar(s, r)).collect();
         bars.push(bar("overall", &m.overall));
         out.push((format!("mission-{name}-stages"), bar_chart(&format!("{name}: stages reached"), &bars)));
+    }
+    for (mission, fnr, points) in a.success_against_false_positives() {
+        let bars: Vec<(String, f64, String)> = points.iter().map(|(fp, r)| bar(&format!("fp {fp}"), r)).collect();
+        out.push((
+            format!("mission-{mission}-success-vs-fp-fn{fnr}"),
+            bar_chart(&format!("{mission}: success against the verifier's false-positive rate (fn {fnr})"), &bars),
+        ));
     }
     for (tool, k) in &a.skills {
         let total = k.success.trials.max(1) as f64;

@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 
 use base64::Engine;
-use capstan_agent::recording::{Recorder, Topic, read_recording};
+use capstan_agent::recording::{Recorder, Topic, read_recording, recording_metadata};
 use capstan_harness::mission::{MissionFile, TrialConfig, run_trial};
 use capstan_skills::CancelToken;
 
@@ -13,7 +13,11 @@ use capstan_skills::CancelToken;
 fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chunk() {
     let dir = std::env::temp_dir().join(format!("capstan-recording-{}", std::process::id()));
     let path = dir.join("coffee.mcap");
-    let meta = BTreeMap::from([("command".to_string(), "test".to_string())]);
+    // The settings as `capstan mission` writes them (this trial's verifier is ground truth; the
+    // label only has to be carried).
+    let verifier = "noisy (fp 0.25, fn 0.1)";
+    let meta =
+        BTreeMap::from([("command".to_string(), "test".to_string()), ("verifier".to_string(), verifier.to_string())]);
     let mut recorder = Some(Recorder::create(&path, &meta).unwrap());
     let mission = MissionFile::builtin("coffee").unwrap();
     let report =
@@ -60,6 +64,11 @@ fn a_mission_trial_reads_back_on_every_channel_and_a_cut_file_up_to_its_last_chu
     assert_eq!(coffee.stages.len(), report.stages.len());
     assert_eq!(analysis.files[0].truncated, None);
     assert!(analysis.files[1].truncated.is_some());
+    // The settings are read back from both files, and the trial is counted under its verifier.
+    for file in [&path, &cut] {
+        assert_eq!(recording_metadata(file).unwrap(), meta, "{}", file.display());
+    }
+    assert_eq!(analysis.missions_by_verifier["coffee"][verifier].trials, 1);
     let calls = report.episode.calls.len();
     assert!(analysis.skills.values().map(|k| k.success.trials).sum::<usize>() >= calls);
     // A file that is not MCAP is an error, not an empty recording.

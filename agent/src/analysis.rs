@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::recording::{Topic, read_recording};
+use crate::recording::{Topic, read_recording, recording_metadata};
 use crate::stats::wilson_interval;
 use crate::{AgentError, Result};
 
@@ -143,6 +143,41 @@ pub struct Analysis {
     pub evals: BTreeMap<String, EvalStats>,
     /// Model calls recorded, by who made them (planner, pointer, verifier); none offline.
     pub models: BTreeMap<String, ModelCalls>,
+    /// Whole-mission success by mission, then by the verifier the recording names
+    /// ("ground truth", "noisy (fp 0.25, fn 0.1)", ...).
+    pub missions_by_verifier: BTreeMap<String, BTreeMap<String, Rate>>,
+}
+
+/// The false-positive and false-negative rates of a noisy verifier's label
+/// ("noisy (fp 0.25, fn 0.1)"); `None` for any other verifier.
+pub fn noisy_verifier_rates(label: &str) -> Option<(f64, f64)> {
+    let inner = label.strip_prefix("noisy (fp ")?.strip_suffix(')')?;
+    let (fp, fnr) = inner.split_once(", fn ")?;
+    Some((fp.trim().parse().ok()?, fnr.trim().parse().ok()?))
+}
+
+impl Analysis {
+    /// Each mission's success against the false-positive rate of a noisy verifier, one series
+    /// per false-negative rate with at least two points: (mission, fn rate, [(fp rate, success)]),
+    /// by rising fp rate.
+    pub fn success_against_false_positives(&self) -> Vec<(String, f64, Vec<(f64, Rate)>)> {
+        let mut out = Vec::new();
+        for (mission, by) in &self.missions_by_verifier {
+            let mut series: Vec<(f64, Vec<(f64, Rate)>)> = Vec::new();
+            for (label, rate) in by {
+                let Some((fp, fnr)) = noisy_verifier_rates(label) else { continue };
+                match series.iter_mut().find(|(f, _)| *f == fnr) {
+                    Some((_, points)) => points.push((fp, rate.clone())),
+                    None => series.push((fnr, vec![(fp, rate.clone())])),
+                }
+            }
+            for (fnr, mut points) in series.into_iter().filter(|(_, p)| p.len() >= 2) {
+                points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                out.push((mission.clone(), fnr, points));
+            }
+        }
+        out
+    }
 }
 
 /// The recorded calls of one model role.
@@ -294,6 +329,7 @@ impl Analysis {
             )
         };
         let read = read_recording(path, &wanted)?;
+        let verifier = recording_metadata(path)?.get("verifier").cloned().unwrap_or_else(|| "unknown".into());
         let mut trials = 0;
         let mut mission = String::from("request");
         let mut call_started_ns = None;
@@ -321,6 +357,12 @@ impl Analysis {
                     let stats = self.missions.entry(mission.clone()).or_default();
                     let success = m["success"].as_bool().unwrap_or(false);
                     stats.overall.add(success);
+                    self.missions_by_verifier
+                        .entry(mission.clone())
+                        .or_default()
+                        .entry(verifier.clone())
+                        .or_default()
+                        .add(success);
                     if !success && m["failed_from_false_positive"].as_bool().unwrap_or(false) {
                         stats.failed_after_false_positive += 1;
                     }
@@ -375,5 +417,36 @@ impl Confusion {
             (Some("uncertain"), _) => self.uncertain += 1,
             _ => self.unknown += 1,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn noisy_verifier_labels_give_their_rates_and_others_none() {
+        assert_eq!(noisy_verifier_rates("noisy (fp 0.25, fn 0.1)"), Some((0.25, 0.1)));
+        assert_eq!(noisy_verifier_rates("noisy (fp 0, fn 0.1)"), Some((0.0, 0.1)));
+        assert_eq!(noisy_verifier_rates("ground truth"), None);
+        assert_eq!(noisy_verifier_rates("noisy (fp x, fn 0.1)"), None);
+    }
+
+    #[test]
+    fn success_against_false_positives_is_one_sorted_series_per_false_negative_rate() {
+        let mut a = Analysis::default();
+        let by = a.missions_by_verifier.entry("coffee".into()).or_default();
+        by.insert("noisy (fp 0.5, fn 0.1)".into(), Rate::new(30, 100));
+        by.insert("noisy (fp 0, fn 0.1)".into(), Rate::new(90, 100));
+        by.insert("noisy (fp 0.25, fn 0.1)".into(), Rate::new(60, 100));
+        // A lone point of another series and a verifier without rates are left out.
+        by.insert("noisy (fp 0.1, fn 0.2)".into(), Rate::new(80, 100));
+        by.insert("ground truth".into(), Rate::new(95, 100));
+        let curves = a.success_against_false_positives();
+        assert_eq!(curves.len(), 1);
+        let (mission, fnr, points) = &curves[0];
+        assert_eq!((mission.as_str(), *fnr), ("coffee", 0.1));
+        let got: Vec<(f64, usize)> = points.iter().map(|(fp, r)| (*fp, r.successes)).collect();
+        assert_eq!(got, vec![(0.0, 90), (0.25, 60), (0.5, 30)]);
     }
 }

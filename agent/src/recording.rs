@@ -660,6 +660,23 @@ pub fn read_recording(path: &Path, wanted: &dyn Fn(Topic) -> bool) -> Result<Rea
     Ok(ReadBack { messages, counts, truncated })
 }
 
+/// The `capstan` metadata record of a recording (the command's settings: mission, seeds,
+/// pointer, verifier, map error, odometry, planner, robot, policy); empty if it has none. Written
+/// when the file is created, so a recording cut short still has it.
+pub fn recording_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
+    let bytes = std::fs::read(path).map_err(|e| AgentError::Recording(format!("{}: {e}", path.display())))?;
+    let records = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|e| AgentError::Recording(format!("{}: not an MCAP file: {e}", path.display())))?;
+    for record in records {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "capstan" => return Ok(m.metadata),
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(BTreeMap::new())
+}
+
 /// Message counts by topic name, and why the file ends early (if it does).
 pub type Visited = (BTreeMap<String, u64>, Option<String>);
 

@@ -112,9 +112,10 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
         }
         let _ = writeln!(s, "  failed trials after a false positive: {}", m.failed_after_false_positive);
     }
-    for (mission, fnr, points) in a.success_against_false_positives() {
+    for c in a.success_against_false_positives() {
+        let (mission, fnr) = (&c.mission, c.false_negative_rate);
         let _ = writeln!(s, "\nmission {mission}: success against the verifier's false-positive rate (fn {fnr})");
-        for (fp, r) in &points {
+        for (fp, r) in &c.points {
             let _ = writeln!(s, "  fp {fp:<5}  {}", rate(r));
         }
     }
@@ -198,8 +199,9 @@ fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
         bars.push(bar("overall", &m.overall));
         out.push((format!("mission-{name}-stages"), bar_chart(&format!("{name}: stages reached"), &bars)));
     }
-    for (mission, fnr, points) in a.success_against_false_positives() {
-        let bars: Vec<(String, f64, String)> = points.iter().map(|(fp, r)| bar(&format!("fp {fp}"), r)).collect();
+    for c in a.success_against_false_positives() {
+        let (mission, fnr) = (&c.mission, c.false_negative_rate);
+        let bars: Vec<(String, f64, String)> = c.points.iter().map(|(fp, r)| bar(&format!("fp {fp}"), r)).collect();
         out.push((
             format!("mission-{mission}-success-vs-fp-fn{fnr}"),
             bar_chart(&format!("{mission}: success against the verifier's false-positive rate (fn {fnr})"), &bars),

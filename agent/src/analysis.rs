@@ -156,11 +156,21 @@ pub fn noisy_verifier_rates(label: &str) -> Option<(f64, f64)> {
     Some((fp.trim().parse().ok()?, fnr.trim().parse().ok()?))
 }
 
+/// A mission's success against a noisy verifier's false-positive rate, at one false-negative rate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FalsePositiveCurve {
+    /// The mission.
+    pub mission: String,
+    /// The verifier's false-negative rate along the curve.
+    pub false_negative_rate: f64,
+    /// (false-positive rate, whole-mission success), by rising rate.
+    pub points: Vec<(f64, Rate)>,
+}
+
 impl Analysis {
-    /// Each mission's success against the false-positive rate of a noisy verifier, one series
-    /// per false-negative rate with at least two points: (mission, fn rate, [(fp rate, success)]),
-    /// by rising fp rate.
-    pub fn success_against_false_positives(&self) -> Vec<(String, f64, Vec<(f64, Rate)>)> {
+    /// Each mission's success against the false-positive rate of a noisy verifier, one curve
+    /// per false-negative rate with at least two points.
+    pub fn success_against_false_positives(&self) -> Vec<FalsePositiveCurve> {
         let mut out = Vec::new();
         for (mission, by) in &self.missions_by_verifier {
             let mut series: Vec<(f64, Vec<(f64, Rate)>)> = Vec::new();
@@ -173,7 +183,7 @@ impl Analysis {
             }
             for (fnr, mut points) in series.into_iter().filter(|(_, p)| p.len() >= 2) {
                 points.sort_by(|a, b| a.0.total_cmp(&b.0));
-                out.push((mission.clone(), fnr, points));
+                out.push(FalsePositiveCurve { mission: mission.clone(), false_negative_rate: fnr, points });
             }
         }
         out
@@ -444,9 +454,9 @@ mod tests {
         by.insert("ground truth".into(), Rate::new(95, 100));
         let curves = a.success_against_false_positives();
         assert_eq!(curves.len(), 1);
-        let (mission, fnr, points) = &curves[0];
-        assert_eq!((mission.as_str(), *fnr), ("coffee", 0.1));
-        let got: Vec<(f64, usize)> = points.iter().map(|(fp, r)| (*fp, r.successes)).collect();
+        let c = &curves[0];
+        assert_eq!((c.mission.as_str(), c.false_negative_rate), ("coffee", 0.1));
+        let got: Vec<(f64, usize)> = c.points.iter().map(|(fp, r)| (*fp, r.successes)).collect();
         assert_eq!(got, vec![(0.0, 90), (0.25, 60), (0.5, 30)]);
     }
 }

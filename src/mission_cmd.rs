@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use capstan_agent::executor::{ReasonCode, ToolResult};
-use capstan_harness::components::Knowledge;
+use capstan_harness::components::{Knowledge, PolicyKind};
 use capstan_harness::mission::{MissionFile, TrialConfig, TrialReport, run_trial_with};
 use capstan_sim::mission::MapError;
 use capstan_sim::stretch::Odometry;
@@ -216,6 +216,15 @@ fn run_trials(mission: &MissionFile, trials: usize, args: &TrialArgs, show_calls
     // Every model is checked (its key, its options) before anything runs or is recorded.
     let config = args.config()?;
     let knowledge = config.knowledge();
+    // The default (the unprivileged geometric skills) goes without saying; anything else is said,
+    // the experts as what they are.
+    match &config.policy {
+        PolicyKind::Geometric => {}
+        PolicyKind::Expert => {
+            println!("policy: expert (privileged: reads the simulator's truth; not a robot's figure)")
+        }
+        other => println!("policy: {}", other.name()),
+    }
     let factory = args.planner.factory(&args.limits)?;
     let mut recorder = start_recording(
         (!args.no_record).then_some(args.record.as_path()),

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::recording::{Topic, read_recording, recording_metadata};
+use crate::recording::{Topic, read_recording};
 use crate::stats::wilson_interval;
 use crate::{AgentError, Result};
 
@@ -339,7 +339,7 @@ impl Analysis {
             )
         };
         let read = read_recording(path, &wanted)?;
-        let verifier = recording_metadata(path)?.get("verifier").cloned().unwrap_or_else(|| "unknown".into());
+        let verifier = read.metadata.get("verifier").cloned().unwrap_or_else(|| "unknown".into());
         let mut trials = 0;
         let mut mission = String::from("request");
         let mut call_started_ns = None;

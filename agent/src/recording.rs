@@ -639,6 +639,8 @@ pub struct ReadBack {
     /// Why the file ends early (a run killed mid-way), if it does; everything before that point
     /// was read.
     pub truncated: Option<String>,
+    /// The `capstan` metadata record (see [`recording_metadata`]).
+    pub metadata: BTreeMap<String, String>,
 }
 
 impl ReadBack {
@@ -652,29 +654,47 @@ impl ReadBack {
 /// summary, a chunk half written) is read up to the last whole chunk and reported as truncated;
 /// a file that is not MCAP at all is an error.
 pub fn read_recording(path: &Path, wanted: &dyn Fn(Topic) -> bool) -> Result<ReadBack> {
+    let bytes = read_mcap_bytes(path)?;
     let mut messages = Vec::new();
-    let (counts, truncated) = visit_recording(path, wanted, &mut |topic, time, value| {
+    let (counts, truncated) = visit_bytes(path, &bytes, wanted, &mut |topic, time, value| {
         messages.push((topic, time, value));
         Ok(())
     })?;
-    Ok(ReadBack { messages, counts, truncated })
+    Ok(ReadBack { messages, counts, truncated, metadata: capstan_metadata(&bytes) })
 }
 
 /// The `capstan` metadata record of a recording (the command's settings: mission, seeds,
 /// pointer, verifier, map error, odometry, planner, robot, policy); empty if it has none. Written
 /// when the file is created, so a recording cut short still has it.
 pub fn recording_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
-    let bytes = std::fs::read(path).map_err(|e| AgentError::Recording(format!("{}: {e}", path.display())))?;
-    let records = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|e| AgentError::Recording(format!("{}: not an MCAP file: {e}", path.display())))?;
+    Ok(capstan_metadata(&read_mcap_bytes(path)?))
+}
+
+fn capstan_metadata(bytes: &[u8]) -> BTreeMap<String, String> {
+    let Ok(records) = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
+    else {
+        return BTreeMap::new();
+    };
     for record in records {
         match record {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == "capstan" => return Ok(m.metadata),
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "capstan" => return m.metadata,
             Ok(_) => {}
             Err(_) => break,
         }
     }
-    Ok(BTreeMap::new())
+    BTreeMap::new()
+}
+
+/// The file's bytes, if it starts as an MCAP file does.
+fn read_mcap_bytes(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).map_err(|e| AgentError::Recording(format!("{}: {e}", path.display())))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(AgentError::Recording(format!(
+            "{}: not an MCAP file (no MCAP magic at the start)",
+            path.display()
+        )));
+    }
+    Ok(bytes)
 }
 
 /// Message counts by topic name, and why the file ends early (if it does).
@@ -688,14 +708,16 @@ pub fn visit_recording(
     wanted: &dyn Fn(Topic) -> bool,
     visit: &mut dyn FnMut(Topic, u64, Value) -> Result<()>,
 ) -> Result<Visited> {
-    let bytes = std::fs::read(path).map_err(|e| AgentError::Recording(format!("{}: {e}", path.display())))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(AgentError::Recording(format!(
-            "{}: not an MCAP file (no MCAP magic at the start)",
-            path.display()
-        )));
-    }
-    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+    visit_bytes(path, &read_mcap_bytes(path)?, wanted, visit)
+}
+
+fn visit_bytes(
+    path: &Path,
+    bytes: &[u8],
+    wanted: &dyn Fn(Topic) -> bool,
+    visit: &mut dyn FnMut(Topic, u64, Value) -> Result<()>,
+) -> Result<Visited> {
+    let stream = mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| AgentError::Recording(format!("{}: not an MCAP file: {e}", path.display())))?;
     let mut counts = BTreeMap::new();
     let mut truncated = None;
@@ -720,7 +742,7 @@ pub fn visit_recording(
             }
         }
     }
-    if truncated.is_none() && mcap::read::footer(&bytes).is_err() {
+    if truncated.is_none() && mcap::read::footer(bytes).is_err() {
         truncated = Some("the file ends before its summary (the run did not finish)".into());
     }
     Ok((counts, truncated))

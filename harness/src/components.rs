@@ -5,6 +5,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use capstan_learned::bench::Latency;
 use capstan_learned::{CapModel, CapPolicy};
 use capstan_robots::CapAction;
 use capstan_robots::map::MapPlace;
@@ -150,13 +151,10 @@ impl LearnedPolicies {
     }
 
     fn step_latency(&self) -> Option<StepLatency> {
-        let mut ms = self.step_ms.lock().ok()?.clone();
-        if ms.is_empty() {
-            return None;
-        }
-        ms.sort_by(f64::total_cmp);
-        let at = |q: f64| ms[((ms.len() as f64 * q) as usize).min(ms.len() - 1)];
-        Some(StepLatency { p50_ms: at(0.5), p99_ms: at(0.99), steps: ms.len() })
+        let ms = self.step_ms.lock().ok()?.clone();
+        let steps = ms.len();
+        let l = Latency::of_ms(ms)?;
+        Some(StepLatency { p50_ms: l.p50_ms, p99_ms: l.p99_ms, steps })
     }
 }
 

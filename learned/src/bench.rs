@@ -28,10 +28,18 @@ pub struct Latency {
 }
 
 impl Latency {
-    fn of(mut ms: Vec<f64>) -> Self {
+    /// The percentiles of timings in ms; `None` for no timings.
+    pub fn of_ms(mut ms: Vec<f64>) -> Option<Self> {
+        if ms.is_empty() {
+            return None;
+        }
         ms.sort_by(f64::total_cmp);
         let at = |q: f64| ms[((ms.len() as f64 * q) as usize).min(ms.len() - 1)];
-        Self { p50_ms: at(0.5), p99_ms: at(0.99) }
+        Some(Self { p50_ms: at(0.5), p99_ms: at(0.99) })
+    }
+
+    fn of(ms: Vec<f64>) -> Result<Self> {
+        Self::of_ms(ms).ok_or_else(|| LearnedError::Input("no timings".into()))
     }
 }
 
@@ -66,7 +74,7 @@ fn time(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<Latency> {
         f()?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    Ok(Latency::of(ms))
+    Latency::of(ms)
 }
 
 /// Peak resident set size, MiB, from `/proc/self/status`.
@@ -134,7 +142,7 @@ pub fn run_bench(
                 ms.push(start.elapsed().as_secs_f64() * 1e3);
             }
         }
-        Ok(Latency::of(ms))
+        Latency::of(ms)
     };
     let step_cached = step(&mut CapPolicy::new(model.clone(), "bench"), "policy step, frame cache")?;
     let step_uncached = step(&mut CapPolicy::new(model.clone(), "bench").without_cache(), "policy step, no cache")?;

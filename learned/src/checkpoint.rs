@@ -191,8 +191,9 @@ impl Checkpoint {
                 Some(_) => {}
             }
         }
-        if let Some((key, t)) = self.tensors.iter().find(|(k, _)| !wanted.contains_key(k.as_str())) {
-            return Err(LearnedError::UnexpectedKey { key: key.clone(), shape: t.dims().to_vec() });
+        if let Some(key) = unexpected {
+            let shape = self.tensors[&key].dims().to_vec();
+            return Err(LearnedError::UnexpectedKey { key, shape });
         }
         Ok(())
     }

@@ -83,7 +83,8 @@ fn layer_norm(ckpt: &Checkpoint, name: &str) -> Result<LayerNorm> {
     ))
 }
 
-/// The authors' MLP: linears at 0, 3, 6, … with ReLU between them (dropout is off in eval).
+/// Linears with ReLU between them: the authors' MLP (linears at 0, 3, 6, …; dropout is off in
+/// eval) and the VQ-VAE's decoder.
 #[derive(Debug)]
 struct Mlp(Vec<Linear>);
 
@@ -141,7 +142,8 @@ pub struct Head {
     offset: Mlp,
     /// `groups` codebooks of `codebook_size x latent_dim`.
     codebooks: Vec<Tensor>,
-    decoder: Vec<Linear>,
+    /// The VQ-VAE decoder (latent -> hidden -> hidden -> action, ReLU between).
+    decoder: Mlp,
 }
 
 impl Head {
@@ -171,7 +173,8 @@ impl Head {
         let decoder = ["encoder.0", "encoder.2", "fc"]
             .iter()
             .map(|n| linear(ckpt, &format!("{vqvae}.decoder.{n}"), true))
-            .collect::<Result<_>>()?;
+            .collect::<Result<_>>()
+            .map(Mlp)?;
         Ok(Self {
             config: config.clone(),
             obs_adapter: linear(ckpt, &format!("{p}_obs_adapter"), false)?,
@@ -263,14 +266,7 @@ impl Head {
         let a = self.config.action_dim;
         let offsets: Vec<f32> = self.offset.forward(&last)?.squeeze(0)?.to_vec1()?;
         let latent = (self.codebooks[0].get(code1)? + self.codebooks[1].get(code2)?)?.unsqueeze(0)?;
-        let mut decoded = latent;
-        for (i, l) in self.decoder.iter().enumerate() {
-            decoded = l.forward(&decoded)?;
-            if i + 1 < self.decoder.len() {
-                decoded = decoded.relu()?;
-            }
-        }
-        let decoded: Vec<f32> = decoded.squeeze(0)?.to_vec1()?;
+        let decoded: Vec<f32> = self.decoder.forward(&latent)?.squeeze(0)?.to_vec1()?;
         // Offsets are laid out (group, code, value).
         let action: Vec<f32> =
             (0..a).map(|j| decoded[j] + offsets[code1 * a + j] + offsets[(c + code2) * a + j]).collect();

@@ -51,6 +51,18 @@ fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
 }
 
 #[test]
+fn the_cabinet_door_closes_in_one_attempt() {
+    // The door left open by Open is closed in one pass of the Close skill, from a base station
+    // chosen for the handle's whole way back (seeds 0 and 1 with the defaults).
+    for seed in [0, 1] {
+        let r = trial("coffee", seed);
+        let close = r.episode.calls.iter().find(|c| c.tool == "close").expect("a close call");
+        assert!(close.success, "seed {seed}: {close:#?}");
+        assert_eq!(close.attempts, 1, "seed {seed}: {close:#?}");
+    }
+}
+
+#[test]
 fn the_clear_table_mission_tries_every_object() {
     let r = trial("clear_table", 3);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();

@@ -426,10 +426,17 @@ impl RemoteTruth {
 
     fn ask<T: serde::de::DeserializeOwned>(&mut self, name: &str) -> capstan_sim::Result<T> {
         let failed = |e: String| capstan_sim::Error::Truth(format!("the robot server's {name}: {e}"));
-        let mut link = self.host.take_truth_link().map_err(|e| failed(e.to_string()))?;
+        // A server gone is told apart from a bad answer: it ends the run, keeping what finished.
+        let robot_failed = |e: capstan_robots::Error| match e {
+            capstan_robots::Error::Link(_) => {
+                capstan_sim::Error::TruthLinkLost(format!("the robot server's {name}: {e}"))
+            }
+            other => failed(other.to_string()),
+        };
+        let mut link = self.host.take_truth_link().map_err(robot_failed)?;
         let answer = link.extension(name, Value::Null);
         self.host.put_truth_link(link);
-        serde_json::from_value(answer.map_err(|e| failed(e.to_string()))?).map_err(|e| failed(e.to_string()))
+        serde_json::from_value(answer.map_err(robot_failed)?).map_err(|e| failed(e.to_string()))
     }
 }
 

@@ -59,6 +59,7 @@ impl HarnessError {
             self,
             HarnessError::Robot(capstan_robots::Error::Link(_))
                 | HarnessError::Agent(capstan_agent::AgentError::Robot(capstan_robots::Error::Link(_)))
+                | HarnessError::Sim(capstan_sim::Error::TruthLinkLost(_))
         )
     }
 }

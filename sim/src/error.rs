@@ -9,6 +9,9 @@ pub enum Error {
     /// over a link, the server's answer).
     #[error("ground truth: {0}")]
     Truth(String),
+    /// Ground truth is asked of a robot server that is gone: nothing after this can be scored.
+    #[error("ground truth: {0}")]
+    TruthLinkLost(String),
 }
 
 /// Result alias for this crate.

@@ -243,6 +243,8 @@ pub struct Executor {
 struct Attempted {
     judgement: Judgement,
     error: Option<String>,
+    /// The pointer did not see the target from the start: it moved or left the view.
+    unseen: bool,
 }
 
 /// What a run of CAP attempts does.
@@ -257,6 +259,9 @@ struct AttemptSpec<'a> {
     start: Isometry3<f64>,
     /// Where to let go and back off from after each attempt (Open and Close).
     back_off_from: Option<&'a MapPlace>,
+    /// End the run after an attempt whose start did not show the target, with reason
+    /// `NotVisible`, so that the caller looks for it again (a knocked object has moved).
+    stop_when_unseen: bool,
 }
 
 impl std::fmt::Debug for Executor {
@@ -324,8 +329,12 @@ impl Executor {
         Ok(obs)
     }
 
-    /// A contact pixel for `target` from the pointer, its model calls recorded.
+    /// A contact pixel for `target` from the pointer, its model calls recorded, and the frame it
+    /// was asked about (a view that did not show the target is evidence of why a call failed).
     fn point(&mut self, observation: &capstan_robots::Observation, target: &str) -> capstan_vlm::Result<Pixel> {
+        if let Some(r) = self.recorder.as_mut() {
+            r.log_observation(observation);
+        }
         self.ask_pointer(|pointer| pointer.point(observation, target))
     }
 
@@ -463,6 +472,7 @@ impl Executor {
         let mut policy = (self.policies)(spec.task);
         let mut last_error = String::new();
         let mut started = false;
+        let last_attempt = *attempt_range.end();
         for attempt in attempt_range {
             if self.cancel.is_cancelled() {
                 return r.failed(ReasonCode::Stopped, "stopped");
@@ -487,6 +497,9 @@ impl Executor {
                 r.reason = None;
                 r.message = format!("{} {}: done in {attempt} attempt(s)", spec.task.name(), spec.check_target);
                 return r;
+            }
+            if attempted.unseen && spec.stop_when_unseen && attempt < last_attempt {
+                return r.failed(ReasonCode::NotVisible, last_error);
             }
             if !self.config.retry.should_retry(attempt, verdict) {
                 break;
@@ -567,7 +580,8 @@ impl Executor {
             ),
         };
         let judgement = judged.map_err(|e| (ReasonCode::VerifierFailed, e.to_string()))?;
-        Ok(Attempted { judgement, error })
+        let unseen = matches!(pointed, Err(capstan_vlm::VlmError::NotVisible { .. }));
+        Ok(Attempted { judgement, error, unseen })
     }
 }
 

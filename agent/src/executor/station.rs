@@ -29,10 +29,18 @@ pub(super) const MIN_CAMERA_REACH_M: f64 = 0.3;
 /// How far around the pointed point a container's rim is looked for, m (bins are up to 0.4 m
 /// across).
 pub(super) const CONTAINER_SEARCH_M: f64 = 0.25;
+/// How far from a container's centre the grasp point may let go when it cannot get lower, m
+/// (openings are at least 0.24 m across).
+pub(super) const OVER_OPENING_M: f64 = 0.06;
 /// Shallowest a release point on a surface lies behind its front edge, m.
 pub(super) const MIN_RELEASE_DEPTH_M: f64 = 0.12;
 /// Deepest a release point on a surface lies behind its front edge, m.
 pub(super) const MAX_RELEASE_DEPTH_M: f64 = 0.22;
+/// How many times a Pick looks for its object again after an attempt lost sight of it.
+pub(super) const MAX_PICK_LOOKS: usize = 3;
+/// Where along the front the base stands instead when the way to a place's station is
+/// blocked, m, in order of preference.
+pub(super) const BLOCKED_STATION_SHIFTS_M: [f64; 2] = [0.25, -0.25];
 /// Holding something, the base does not re-station for a drop when it is this close already, m.
 pub(super) const HOLDING_STATION_TOLERANCE_M: f64 = 0.25;
 /// A drive that turns less than this in all counts as straight: the arm need not tuck, rad.
@@ -58,12 +66,30 @@ pub(super) const MIN_START_ABOVE_M: f64 = 0.03;
 pub(super) const START_HEADROOM_M: f64 = 0.06;
 /// Standoff changes for the attempts at a drop, m: as planned, then further back, then closer.
 pub(super) const DROP_STANDOFF_SHIFTS_M: [f64; 3] = [0.0, 0.08, -0.06];
-/// Passes over which an open door is closed.
-pub(super) const CLOSE_PASSES: usize = 3;
+/// How far a Close start may turn from square to the door towards the robot, rad, in order of
+/// preference.
+pub(super) const CLOSE_START_TURNS_RAD: [f64; 3] = [0.0, 0.3, 0.6];
+/// How far out from an open door's face a Close starts, m, in order of preference.
+pub(super) const CLOSE_START_BACK_M: [f64; 2] = [0.37, 0.3];
+/// How far above the handle a Close starts, m, in order of preference.
+pub(super) const CLOSE_START_UP_M: [f64; 2] = [0.05, 0.15];
+/// Farthest a sighting of an open door's handle may be from its arc, m (the map's error and
+/// the handle's standoff from the face included).
+pub(super) const ARC_TOLERANCE_M: f64 = 0.12;
+/// Standoff changes for a Close's station when no start is within reach, m.
+pub(super) const CLOSE_STANDOFF_SHIFTS_M: [f64; 3] = [0.0, 0.1, -0.08];
+/// View stations along the front from which an open door's handle is looked for.
+pub(super) const CLOSE_VIEW_STATIONS: usize = 3;
 /// Where the base stands to find an open door's handle, m from the front.
 pub(super) const OPEN_DOOR_STANDOFF_M: f64 = 0.9;
 /// How far from an open door's outer face the camera looks for its handle, m.
 pub(super) const OPEN_DOOR_VIEW_M: f64 = 0.35;
+/// Views further than this to the hinge side of an open door are left out, m.
+pub(super) const HINGE_SIDE_VIEW_M: f64 = 0.05;
+/// How much closer the lean-in views into a cabinet are than its other views, m.
+pub(super) const LEAN_IN_M: f64 = 0.2;
+/// How far along the front the lean-in views look from, m.
+pub(super) const LEAN_SHIFT_M: f64 = 0.32;
 /// How far along the front the side views look from, m.
 pub(super) const VIEW_SHIFT_M: f64 = 0.2;
 /// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
@@ -78,7 +104,18 @@ impl Executor {
         if self.at_place.as_deref() == Some(place.name.as_str()) {
             return Ok(());
         }
-        self.drive_to(place, &place.world_from_station())
+        // Something on the floor (a dropped object) in front of the station: stand further
+        // along the front instead, where the base's translation still covers the place.
+        let mut result = self.drive_to(place, &place.world_from_station());
+        for along_m in BLOCKED_STATION_SHIFTS_M {
+            match result {
+                Err((ReasonCode::Blocked, _)) => {
+                    result = self.drive_to(place, &place.work_station(along_m, place.standoff_m));
+                }
+                _ => break,
+            }
+        }
+        result
     }
 
     /// Drives to a base pose at a place (arm pulled back and raised first), unless already there.
@@ -158,8 +195,35 @@ impl Executor {
         Ok(())
     }
 
-    /// Drives the base to `goal` with MoveBase (slower when holding something).
+    /// Drives the base to `goal` with MoveBase (slower when holding something). In front of a
+    /// door this executor left open, the base first turns so that the arm, out to its side,
+    /// points to the door's free side while it drives: turning the other way would sweep the
+    /// arm through the door and swing it shut.
     pub(super) fn run_base(&mut self, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
+        if let Some(place) = self.at_place.as_deref().and_then(|p| self.map.place(p)).cloned()
+            && let Some(free) = self.open_door_free_side(&place)
+            && let Ok(here) = self.world.robot().world_from_base()
+        {
+            let to_goal = goal.translation.vector - here.translation.vector;
+            let to_goal = Vector3::new(to_goal.x, to_goal.y, 0.0);
+            // Only a drive with a part towards or away from the front turns the arm round.
+            if to_goal.norm() > 0.05 && to_goal.normalize().dot(&place.towards_robot()).abs() > 0.3 {
+                let free_dir = place.along() * free;
+                // The base drives along its x, the arm out along its -y: of the two headings
+                // along the way (forwards or backwards), the one with the arm to the free side.
+                let forward = to_goal.normalize();
+                let arm_of = |x: Vector3<f64>| Vector3::z().cross(&x) * -1.0;
+                let x = if arm_of(forward).dot(&free_dir) >= 0.0 { forward } else { -forward };
+                let heading = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x));
+                let turned = Isometry3::from_parts(here.translation, heading);
+                self.run_base_directly(&turned)?;
+            }
+        }
+        self.run_base_directly(goal)
+    }
+
+    /// Drives the base to `goal` with MoveBase as it plans the way.
+    fn run_base_directly(&mut self, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
         let obstacles = self.obstacles.obstacles();
         let config = if self.holding.is_some() { MoveBaseConfig::carrying() } else { MoveBaseConfig::default() };
         let report =
@@ -208,7 +272,27 @@ impl Executor {
         for s in [0.3, -0.3] {
             views.push(look_at(&eye, &(look_at_world + side * s)));
         }
+        // Into a cabinet, lean in from further to either side (the free side first): a door
+        // open part way hides the compartment from the front.
+        if place.kind == PlaceKind::Cabinet {
+            let lean = look_at_world + place.towards_robot() * (dist - LEAN_IN_M).max(0.2) + Vector3::z() * up;
+            let first = if first_shift_m == 0.0 { 1.0 } else { first_shift_m.signum() };
+            for s in [LEAN_SHIFT_M * first, -LEAN_SHIFT_M * first] {
+                views.push(look_at(&(lean + side * s), &(look_at_world + side * (s / 3.0))));
+            }
+        }
         views
+    }
+
+    /// The free side (+1 or -1 along the front) of a door at `place` that this executor opened
+    /// and has not closed again: the other side is behind the open door.
+    pub(super) fn open_door_free_side(&self, place: &MapPlace) -> Option<f64> {
+        self.closed_handles
+            .iter()
+            .filter(|(name, _)| self.map.part(name).is_some_and(|p| p.place == place.name && p.is_door()))
+            .map(|(_, p)| place.along_m(p))
+            .find(|a| a.abs() > 0.02)
+            .map(f64::signum)
     }
 
     /// Where to look from first at a place, m along its front: at a cabinet whose door was
@@ -240,6 +324,19 @@ impl Executor {
     /// its door row: an open door stands out from the front, and a straight line from the handle
     /// to a view would sweep it shut.
     pub(super) fn transit(&mut self, place: &MapPlace, goal: &Isometry3<f64>, gripper: f64) {
+        let from = self.world.proprioception().world_from_camera.translation.vector;
+        self.transit_cartesian(place, goal, gripper);
+        // An arm that could not even start along the straight way (a wrist at its limits after a
+        // drop) goes to the pose in joint space, the joints for it being known; with nothing
+        // held, as a hand moved that way swings what it carries.
+        let here = self.world.proprioception().world_from_camera.translation.vector;
+        if self.holding.is_none() && (here - from).norm() < 0.01 && (here - goal.translation.vector).norm() > 0.02 {
+            let _ = self.world.robot().home();
+        }
+    }
+
+    /// [`Self::transit`]'s straight moves.
+    fn transit_cartesian(&mut self, place: &MapPlace, goal: &Isometry3<f64>, gripper: f64) {
         // Over the lowest row of fronts (the door's).
         let lowest_top_m = self.map.parts_of(&place.name).map(|p| p.top_height_m).reduce(f64::min);
         let safe_z = match place.kind {
@@ -252,8 +349,11 @@ impl Executor {
                 up.translation.z = z;
                 self.move_camera(&up, gripper, 24);
             }
+            // Across at the height the lift got to: aiming higher than it reaches would fail
+            // every step across, and the way down would then cut through the door.
+            let reached_z = self.world.proprioception().world_from_camera.translation.z.min(z);
             let mut over = *goal;
-            over.translation.z = over.translation.z.max(z);
+            over.translation.z = over.translation.z.max(reached_z);
             self.move_camera(&over, gripper, 24);
         }
         self.move_camera(goal, gripper, 24);
@@ -306,14 +406,29 @@ impl Executor {
             // Close enough to release from: the base's own translation covers the rest.
             return Ok((obs, px));
         }
-        self.drive_to(place, &station)?;
+        match self.drive_to(place, &station) {
+            // The way to the better station blocked: work from where the base stopped, short of
+            // the obstacle, and near enough that the base's own translation covers the rest.
+            Err((ReasonCode::Blocked, _)) => {
+                self.at_place = Some(place.name.clone());
+                return Ok((obs, px));
+            }
+            other => other?,
+        }
         // Look at what was found, but never from lower than over the place's working height (a
         // point on a bin's floor is seen over its rim).
         let mut again = p;
         if place.kind != PlaceKind::Cabinet {
             again.z = again.z.max(place.look_at_world().z);
         }
-        self.look_for(place, &again, target, gripper)
+        // Closer in, the views may all be out of the arm's reach or hidden by the front (a
+        // cabinet's drawer row over its opening): then what was seen before the drive stands.
+        // The drive was short, so odometry moved the world point by millimetres, and every
+        // attempt points again from its own start.
+        match self.look_for(place, &again, target, gripper) {
+            Err((ReasonCode::NotVisible, _)) => Ok((obs, px)),
+            other => other,
+        }
     }
 
     pub(super) fn look_for(
@@ -335,7 +450,28 @@ impl Executor {
         let base_out_m = self.world.robot().world_from_base().map_or(place.standoff_m, |b| {
             place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
         });
+        // Holding something over a container, never look from lower than the camera is: what
+        // hangs below the fingers would be swept through the table beside it and what stands
+        // on it on the way down to the container's view.
+        let lowest_z = (self.holding.is_some() && place.kind == PlaceKind::Container)
+            .then(|| self.world.proprioception().world_from_camera.translation.z);
+        let free_side = self.open_door_free_side(place);
         for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
+            // A view on the hinge side of a door left open is behind it, and the way there
+            // sweeps the door shut.
+            if let Some(side) = free_side
+                && place.along_m(&Point3::from(view.translation.vector)) * side < -HINGE_SIDE_VIEW_M
+            {
+                continue;
+            }
+            let view = match lowest_z {
+                Some(z) if view.translation.z < z => {
+                    let mut eye = Point3::from(view.translation.vector);
+                    eye.z = z;
+                    look_at(&eye, look_at_world)
+                }
+                _ => view,
+            };
             // Above the lift's reach (a view of a tall object), look from lower at the same point.
             let aim = view * Point3::new(0.0, 0.0, (view.translation.vector - look_at_world.coords).norm());
             let lowered = |by_m: f64| look_at(&(Point3::from(view.translation.vector) - Vector3::z() * by_m), &aim);
@@ -367,11 +503,13 @@ impl Executor {
             .map(|(p, _)| obs.world_from_camera * p)
     }
 
-    /// Closes a door this executor opened. The handle is looked for on the arc it turns on
-    /// about the hinge (on the far side from where the handle was seen closed), from outside the
-    /// door's outer face. A wide-open door's handle travels further along the front than the
-    /// base's own translation covers, so the closing goes in passes, each from a base station
-    /// further towards the closed position, sharing the attempt budget.
+    /// Closes a door this executor opened, one attempt per sighting of its handle. The handle is
+    /// looked for on the arc it turns on about the hinge (on the far side from where the handle
+    /// was seen closed), from outside the door's outer face: first from where the base stands,
+    /// then from view stations along the front. Once it is found, the base stands where its own
+    /// translation covers the handle's whole way from there to closed, and the Close skill
+    /// pushes it shut in one call. A failed attempt (the door left part open) looks for the
+    /// handle again where it now is.
     pub(super) fn close_open_door(
         &mut self,
         mut r: ToolResult,
@@ -384,60 +522,29 @@ impl Executor {
         let side = if a >= 0.0 { 1.0 } else { -1.0 };
         // Handles sit about 5 cm in from a door's free edge.
         let hinge = -side * (a.abs() + 0.05);
-        let radius = (a - hinge).abs();
-        let (along, towards) = (place.along(), place.towards_robot());
-        let front = place.front_world() + along * hinge;
+        let arc = DoorArc { place, hinge, side, radius: (a - hinge).abs(), closed: *closed };
         let max_attempts = self.config.retry.max_attempts;
-        let per_pass = max_attempts.div_ceil(CLOSE_PASSES);
-        let mut next_attempt = 1;
         let mut last_error = String::from("no view of the door's arc was within reach");
-        for pass in 0..CLOSE_PASSES {
-            if next_attempt > max_attempts {
-                break;
-            }
-            #[allow(clippy::cast_precision_loss)]
-            let station_along = hinge + side * (-0.25 + 0.35 * pass as f64);
-            if let Err((code, msg)) = self.drive_to(place, &place.work_station(station_along, OPEN_DOOR_STANDOFF_M)) {
-                return r.failed(code, msg);
-            }
-            let mut found = None;
-            for angle in [1.57f64, 1.9, 1.25, 0.95, 0.6, 0.3] {
-                let on_arc = front + along * (side * radius * angle.cos()) + towards * (radius * angle.sin());
-                let candidate = Point3::new(on_arc.x, on_arc.y, closed.z);
-                let outward = towards * angle.cos() - along * (side * angle.sin());
-                let eye = candidate + outward * OPEN_DOOR_VIEW_M + Vector3::z() * 0.05;
-                if self.world.robot().set_start_pose(&look_at(&eye, &candidate)).is_err() {
-                    continue;
-                }
-                let goal = self.world.robot().start_pose();
-                self.transit(place, &goal, 1.0);
-                let obs = match self.observe() {
-                    Ok(o) => o,
-                    Err(e) => return r.failed(ReasonCode::RobotError, e.to_string()),
-                };
-                match self.point(&obs, handle) {
-                    Ok(px) => {
-                        found = Self::point_world(&obs, px);
-                        break;
-                    }
-                    Err(e) => last_error = e.to_string(),
-                }
-            }
-            let Some(h) = found else { continue };
-            // The face's normal where the handle is.
-            let out = place.out_m(&h);
-            let turned = out.atan2(side * (place.along_m(&h) - hinge));
-            let outward = towards * turned.cos() - along * (side * turned.sin());
-            let start = look_at(&(h + outward * 0.37 + Vector3::z() * 0.05), &h);
-            let last = (next_attempt + per_pass - 1).min(max_attempts);
+        let mut next_attempt = 1;
+        while next_attempt <= max_attempts {
+            let h = match self.find_on_arc(&arc, handle, &mut last_error) {
+                Ok(Some(h)) => h,
+                Ok(None) => break,
+                Err((code, msg)) => return r.failed(code, msg),
+            };
+            let start = match self.close_start(&arc, &h) {
+                Ok(start) => start,
+                Err((code, msg)) => return r.failed(code, msg),
+            };
             let spec = AttemptSpec {
                 task: CapTask::Close,
                 pointing_target: handle,
                 check_target: target,
                 start,
                 back_off_from: Some(place),
+                stop_when_unseen: false,
             };
-            r = self.attempts(r, &spec, next_attempt..=last);
+            r = self.attempts(r, &spec, next_attempt..=next_attempt);
             if r.success || r.reason == Some(ReasonCode::Stopped) {
                 return r;
             }
@@ -448,6 +555,99 @@ impl Executor {
                 .failed(ReasonCode::NotVisible, format!("could not see the {handle} on the open door: {last_error}"));
         }
         r
+    }
+
+    /// Stands the base for closing the door whose handle is at `h`, and returns the Close's
+    /// start: the station is centred on the way from the start to the handle's closed
+    /// position, where the base's own translation covers all of it, and far enough out that the
+    /// arm reaches the start.
+    fn close_start(
+        &mut self,
+        arc: &DoorArc<'_>,
+        h: &Point3<f64>,
+    ) -> std::result::Result<Isometry3<f64>, (ReasonCode, String)> {
+        let place = arc.place;
+        let square = arc.start_for(h, 0.0, CLOSE_START_BACK_M[0], CLOSE_START_UP_M[0]);
+        let start_at = Point3::from(square.translation.vector);
+        let standoff_m = OPEN_DOOR_STANDOFF_M.max(place.out_m(&start_at) + MIN_CAMERA_REACH_M + 0.05);
+        let (from_m, to_m) = (place.along_m(&start_at), place.along_m(&arc.closed));
+        // Centred on the way; failing that, nearer the start, where a wide-open door's first
+        // push goes along the front.
+        let stations = [(from_m + to_m) / 2.0, (3.0 * from_m + to_m) / 4.0]
+            .into_iter()
+            .flat_map(|along_m| CLOSE_STANDOFF_SHIFTS_M.iter().map(move |shift_m| (along_m, standoff_m + shift_m)));
+        for (along_m, standoff_m) in stations {
+            self.drive_to(place, &place.work_station(along_m, standoff_m))?;
+            // Square to the door's face, or, where the wrist cannot turn that far, turned
+            // towards the robot (the policy squares up to the face as it pushes), closer or
+            // higher.
+            let start = CLOSE_START_BACK_M
+                .iter()
+                .flat_map(|back| {
+                    CLOSE_START_TURNS_RAD
+                        .iter()
+                        .flat_map(move |turn| CLOSE_START_UP_M.iter().map(move |up| (*back, *turn, *up)))
+                })
+                .map(|(back, turn, up)| arc.start_for(h, turn, back, up))
+                .find(|s| self.reachable(s));
+            if let Some(start) = start {
+                return Ok(start);
+            }
+        }
+        Ok(square)
+    }
+
+    /// Looks for an open door's handle on its arc: from where the base stands, then from each
+    /// view station along the front. `None` when no view shows it.
+    fn find_on_arc(
+        &mut self,
+        arc: &DoorArc<'_>,
+        handle: &str,
+        last_error: &mut String,
+    ) -> std::result::Result<Option<Point3<f64>>, (ReasonCode, String)> {
+        let mut stations: Vec<Option<Isometry3<f64>>> = vec![None];
+        for pass in 0..CLOSE_VIEW_STATIONS {
+            #[allow(clippy::cast_precision_loss)]
+            let along = arc.hinge + arc.side * (-0.25 + 0.35 * pass as f64);
+            stations.push(Some(arc.place.work_station(along, OPEN_DOOR_STANDOFF_M)));
+        }
+        for station in stations {
+            if let Some(s) = station {
+                self.drive_to(arc.place, &s)?;
+            } else if self.at_place.as_deref() != Some(arc.place.name.as_str()) {
+                continue;
+            }
+            for angle in [1.57f64, 1.9, 1.25, 0.95, 0.6, 0.3, 0.1] {
+                let candidate = arc.handle_at(angle);
+                let eye = candidate + arc.outward(angle) * OPEN_DOOR_VIEW_M + Vector3::z() * 0.05;
+                if self.world.robot().set_start_pose(&look_at(&eye, &candidate)).is_err() {
+                    continue;
+                }
+                let goal = self.world.robot().start_pose();
+                self.transit(arc.place, &goal, 1.0);
+                let obs = self.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+                match self.point(&obs, handle) {
+                    Ok(px) => match Self::point_world(&obs, px) {
+                        // A point off the arc is not the handle (depth through an edge-on
+                        // handle to what is behind it): look on.
+                        Some(h) if arc.off_arc_m(&h) < ARC_TOLERANCE_M => return Ok(Some(h)),
+                        Some(h) => {
+                            *last_error = format!("the handle was seen {:.2} m off its arc", arc.off_arc_m(&h));
+                        }
+                        None => *last_error = "no depth where the handle was pointed at".into(),
+                    },
+                    Err(e) => *last_error = e.to_string(),
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// Whether the grasp point is over a container's opening whose rim centre is `opening`:
+    /// horizontally within [`OVER_OPENING_M`] of it and above the rim.
+    fn over_opening(&mut self, opening: &Point3<f64>) -> bool {
+        let tcp = self.world.proprioception().world_from_camera * Point3::from(capstan_skills::grasp::TCP_CAMERA);
+        (tcp.xy() - opening.xy()).norm() < OVER_OPENING_M && tcp.z > opening.z
     }
 
     /// Whether the arm reaches a camera pose from where the base stands now.
@@ -500,6 +700,7 @@ impl Executor {
         place: Option<&MapPlace>,
         attempts: &mut usize,
     ) -> std::result::Result<Option<Released>, (ReasonCode, String)> {
+        let into = place.is_some_and(|p| p.kind == PlaceKind::Container);
         let config = DropConfig { point_down_before_release: true, ..DropConfig::default() };
         let mut released = None;
         for (k, shift_m) in DROP_STANDOFF_SHIFTS_M.iter().enumerate() {
@@ -510,6 +711,21 @@ impl Executor {
             match run_drop(self.world.robot(), released.as_ref().map(|(pt, _)| *pt), &config, &self.cancel) {
                 Ok(_) => break,
                 Err(capstan_skills::SkillError::Robot(e @ capstan_robots::Error::Unreachable { .. })) => {
+                    // The last bit of the way down into a container out of reach, the hand
+                    // already over its opening: let go there (it was left holding the object,
+                    // and the next call failed on a full hand).
+                    if into
+                        && let Some((opening, _)) = &released
+                        && self.over_opening(opening)
+                    {
+                        for _ in 0..config.open_steps {
+                            self.world
+                                .robot()
+                                .command_gripper(1.0)
+                                .map_err(|e| (ReasonCode::RobotError, format!("drop failed: {e}")))?;
+                        }
+                        break;
+                    }
                     if place.is_none() || k + 1 == DROP_STANDOFF_SHIFTS_M.len() {
                         return Err((ReasonCode::Unreachable, format!("drop failed: {e}")));
                     }
@@ -526,5 +742,121 @@ impl Executor {
             self.move_camera(&back, 1.0, 6);
         }
         Ok(released)
+    }
+}
+
+/// The arc an open door's handle turns on about its hinge, as the map and the handle's closed
+/// position give it.
+struct DoorArc<'a> {
+    place: &'a MapPlace,
+    /// The hinge, m along the front.
+    hinge: f64,
+    /// +1 when the handle is on the +along side of the hinge.
+    side: f64,
+    /// The handle's distance from the hinge, m.
+    radius: f64,
+    /// Where the handle was seen with the door closed.
+    closed: Point3<f64>,
+}
+
+impl DoorArc<'_> {
+    /// The handle with the door turned `angle` rad open.
+    fn handle_at(&self, angle: f64) -> Point3<f64> {
+        let front = self.place.front_world() + self.place.along() * self.hinge;
+        let p = front
+            + self.place.along() * (self.side * self.radius * angle.cos())
+            + self.place.towards_robot() * (self.radius * angle.sin());
+        Point3::new(p.x, p.y, self.closed.z)
+    }
+
+    /// How far a world point is from the arc, m: horizontally from the circle the handle turns
+    /// on, and in height from where it was seen closed.
+    fn off_arc_m(&self, p: &Point3<f64>) -> f64 {
+        let hinge = self.place.front_world() + self.place.along() * self.hinge;
+        let radial = ((p.xy() - hinge.xy()).norm() - self.radius).abs();
+        radial.max((p.z - self.closed.z).abs())
+    }
+
+    /// The door's outer face normal with the door turned `angle` rad open.
+    fn outward(&self, angle: f64) -> Vector3<f64> {
+        self.place.towards_robot() * angle.cos() - self.place.along() * (self.side * angle.sin())
+    }
+
+    /// The Close skill's start for a handle seen at `h`: in front of the door's outer face
+    /// there, looking at it, as in the Close evaluation; `back_m` out from the face and `up_m`
+    /// above the handle, turned `towards_robot_rad` from the face's normal towards the robot.
+    fn start_for(&self, h: &Point3<f64>, towards_robot_rad: f64, back_m: f64, up_m: f64) -> Isometry3<f64> {
+        let angle = self.place.out_m(h).atan2(self.side * (self.place.along_m(h) - self.hinge));
+        let turned = (angle - towards_robot_rad).max(0.0);
+        look_at(&(h + self.outward(turned) * back_m + Vector3::z() * up_m), h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A cabinet whose front is at the origin facing -y, its door's handle seen closed 0.2 m
+    /// along the front (+x) at 0.6 m up: the hinge is on the other side.
+    fn cabinet() -> MapPlace {
+        MapPlace {
+            name: "cabinet".into(),
+            kind: PlaceKind::Cabinet,
+            front_m: [0.0, 0.0],
+            facing_xy: [0.0, -1.0],
+            standoff_m: 0.85,
+            look_at_m: [0.0, 0.0, 0.5],
+            top_height_m: 1.0,
+            footprint_m: vec![[-0.3, -0.04], [0.3, -0.04], [0.3, 0.45], [-0.3, 0.45]],
+        }
+    }
+
+    fn arc(place: &MapPlace) -> DoorArc<'_> {
+        let closed = Point3::new(0.2, 0.0, 0.6);
+        let a = place.along_m(&closed);
+        let hinge = -a.signum() * (a.abs() + 0.05);
+        DoorArc { place, hinge, side: a.signum(), radius: (a - hinge).abs(), closed }
+    }
+
+    #[test]
+    fn an_open_doors_handle_turns_on_the_arc_about_its_hinge() {
+        let place = cabinet();
+        let arc = arc(&place);
+        // Closed, the handle is where it was seen; a quarter turn open, it stands out towards
+        // the robot in front of the hinge, the radius away.
+        assert!((arc.handle_at(0.0) - arc.closed).norm() < 1e-9);
+        let quarter = arc.handle_at(std::f64::consts::FRAC_PI_2);
+        assert!((place.along_m(&quarter) - arc.hinge).abs() < 1e-9);
+        assert!((place.out_m(&quarter) - arc.radius).abs() < 1e-9);
+        // The outer face's normal: towards the robot when closed, towards the hinge's far side
+        // (away from where the handle was) when a quarter open.
+        assert!((arc.outward(0.0) - place.towards_robot()).norm() < 1e-9);
+        assert!((arc.outward(std::f64::consts::FRAC_PI_2) + place.along() * arc.side).norm() < 1e-9);
+        // Every point of the arc is on it; a point through the handle onto what is behind is not.
+        for k in 0..=10 {
+            assert!(arc.off_arc_m(&arc.handle_at(0.16 * f64::from(k))) < 1e-9);
+        }
+        let behind = arc.handle_at(1.0) + place.towards_robot() * -0.3;
+        assert!(arc.off_arc_m(&behind) > ARC_TOLERANCE_M);
+    }
+
+    #[test]
+    fn a_close_start_looks_at_the_handle_from_in_front_of_the_doors_face() {
+        let place = cabinet();
+        let arc = arc(&place);
+        for angle in [0.3, 0.9, 1.4] {
+            let h = arc.handle_at(angle);
+            let start = arc.start_for(&h, 0.0, 0.37, 0.05);
+            let eye = Point3::from(start.translation.vector);
+            // 0.37 m out along the face's normal, 5 cm up, and the optical axis on the handle.
+            let out = eye - h;
+            assert!((Vector3::new(out.x, out.y, 0.0) - arc.outward(angle) * 0.37).norm() < 1e-9);
+            assert!((out.z - 0.05).abs() < 1e-9);
+            let axis = start.rotation * Vector3::z();
+            assert!(axis.angle(&(h - eye)) < 1e-6, "{}", axis.angle(&(h - eye)));
+            // Turned towards the robot, the start stands more in front of the cabinet.
+            let turned = Point3::from(arc.start_for(&h, 0.3, 0.37, 0.05).translation.vector);
+            assert!(place.out_m(&turned) > place.out_m(&eye) - 1e-9);
+        }
     }
 }

@@ -101,47 +101,61 @@ impl Executor {
         };
         // Into a cabinet the base stands closer than it looks from, so the arm reaches inside.
         let standoff = if place.kind == PlaceKind::Cabinet { CABINET_PICK_STANDOFF_M } else { place.standoff_m };
-        let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a), standoff) {
-            Ok(x) => x,
-            Err((code, msg)) => return r.failed(code, msg),
-        };
-        let Some(p) = Self::point_world(&obs, px) else {
-            return r.failed(ReasonCode::NotVisible, format!("no depth where the {target} was pointed at"));
-        };
-        // Start like the Pick evaluation: behind and above the object, looking at it.
-        // Closer to the base than the arm's shortest reach, the start moves up instead of back.
-        let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
-        let base_out_m = self
-            .world
-            .robot()
-            .world_from_base()
-            .map_or(place.standoff_m, |b| place.out_m(&Point3::from(b.translation.vector)) - place.out_m(&p));
-        let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
-        let up = up + (back - reachable_back) * 0.5;
-        // A tall object (a bottle) puts that start above the lift's reach: look at it from
-        // lower, more from the side, leaving the arm room to move above the start.
-        let start_at = |up: f64| look_at(&(p + place.towards_robot() * reachable_back + Vector3::z() * up), &p);
-        let start = START_LOWERINGS_M
-            .iter()
-            .map(|lower| start_at((up - lower).max(MIN_START_ABOVE_M)))
-            .find(|s| self.reachable(&(Isometry3::translation(0.0, 0.0, START_HEADROOM_M) * s)))
-            .unwrap_or_else(|| start_at(up));
-        let r = self.attempts(
-            r,
-            &AttemptSpec {
+        let max_attempts = self.config.retry.max_attempts;
+        let mut r = r;
+        let mut next_attempt = 1;
+        for looks in 0.. {
+            let (obs, px) = match self.find(&place, target, 1.0, &|a| (a, a), standoff) {
+                Ok(x) => x,
+                Err((code, msg)) => return r.failed(code, msg),
+            };
+            let Some(p) = Self::point_world(&obs, px) else {
+                return r.failed(ReasonCode::NotVisible, format!("no depth where the {target} was pointed at"));
+            };
+            let spec = AttemptSpec {
                 task: CapTask::Pick,
                 pointing_target: target,
                 check_target: target,
-                start,
+                start: self.pick_start(&place, &p),
                 back_off_from: None,
-            },
-            1..=self.config.retry.max_attempts,
-        );
+                stop_when_unseen: looks < MAX_PICK_LOOKS,
+            };
+            r = self.attempts(r, &spec, next_attempt..=max_attempts);
+            // An attempt that no longer saw the target from its start (a failed grasp knocked
+            // it away): look for it again from the place's views and start over from where it
+            // is now, with the attempts left.
+            if r.success || r.reason != Some(ReasonCode::NotVisible) || r.attempts >= max_attempts {
+                break;
+            }
+            next_attempt = r.attempts + 1;
+        }
         if r.success {
             self.holding = Some(target.to_string());
             self.object_places.retain(|(o, _)| o != target);
         }
         r
+    }
+
+    /// A Pick's start for an object seen at `p`, like the Pick evaluation's: behind and above
+    /// it, looking at it. Closer to the base than the arm's shortest reach, the start moves up
+    /// instead of back.
+    fn pick_start(&mut self, place: &MapPlace, p: &Point3<f64>) -> Isometry3<f64> {
+        let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
+        let base_out_m = self
+            .world
+            .robot()
+            .world_from_base()
+            .map_or(place.standoff_m, |b| place.out_m(&Point3::from(b.translation.vector)) - place.out_m(p));
+        let reachable_back = (base_out_m - MIN_CAMERA_REACH_M).clamp(0.1, back);
+        let up = up + (back - reachable_back) * 0.5;
+        // A tall object (a bottle) puts that start above the lift's reach: look at it from
+        // lower, more from the side, leaving the arm room to move above the start.
+        let start_at = |up: f64| look_at(&(p + place.towards_robot() * reachable_back + Vector3::z() * up), p);
+        START_LOWERINGS_M
+            .iter()
+            .map(|lower| start_at((up - lower).max(MIN_START_ABOVE_M)))
+            .find(|s| self.reachable(&(Isometry3::translation(0.0, 0.0, START_HEADROOM_M) * s)))
+            .unwrap_or_else(|| start_at(up))
     }
 
     pub(super) fn articulated(&mut self, call: &ToolCall, task: CapTask, target: &str) -> ToolResult {
@@ -167,7 +181,12 @@ impl Executor {
             && part.is_door()
             && let Some(closed) = closed_handle
         {
-            return self.close_open_door(r, &place, &handle, target, &closed);
+            let r = self.close_open_door(r, &place, &handle, target, &closed);
+            if r.success {
+                // Closed again: no longer in the way of views and arm motions.
+                self.closed_handles.retain(|(n, _)| n != target);
+            }
+            return r;
         }
         let span = move |a: f64| match (task, closed_at) {
             (CapTask::Close, Some(c)) => (a, c),
@@ -187,8 +206,14 @@ impl Executor {
         }
         // In front of the handle, looking at it, as in the Open and Close evaluations.
         let start = look_at(&(h + place.towards_robot() * 0.37 + Vector3::z() * 0.05), &h);
-        let spec =
-            AttemptSpec { task, pointing_target: &handle, check_target: target, start, back_off_from: Some(&place) };
+        let spec = AttemptSpec {
+            task,
+            pointing_target: &handle,
+            check_target: target,
+            start,
+            back_off_from: Some(&place),
+            stop_when_unseen: false,
+        };
         self.attempts(r, &spec, 1..=self.config.retry.max_attempts)
     }
 

@@ -1,7 +1,7 @@
 //! The Stretch's way of working a station: where the base stands at a place (standoffs, the
-//! stations along a front), the views it looks for things from, how the arm travels between
-//! them without sweeping a door, how it backs off a handle, and the passes that close a door it
-//! opened; with the tuning constants of all of it. The generic loop (go there, look, point, run,
+//! stations along a front, others when the way is blocked), the views it looks for things from,
+//! how the arm and base move without sweeping an open door, how it backs off a handle, and how it
+//! finds and closes a door it opened; with the tuning constants of all of it. The generic loop (go there, look, point, run,
 //! verify, retry) is in the parent module; a robot of another shape would replace this one.
 
 use std::f64::consts::PI;
@@ -241,8 +241,8 @@ impl Executor {
 
     /// Camera poses from which to look for things at a place: from `first_shift_m` along the
     /// front (past an open door: from its free side), straight at it, from either side, then
-    /// turned to either side (an open door swings out of the straight view).
-    /// `base_out_m` is how far the base stands out from the point looked at: the camera keeps
+    /// turned to either side (an open door swings out of the straight view), and into a cabinet
+    /// leaning in from either side, the free side first. `base_out_m` is how far the base stands out from the point looked at: the camera keeps
     /// the telescoping arm's shortest reach from it.
     pub(super) fn views(
         place: &MapPlace,

@@ -518,11 +518,7 @@ impl Executor {
         target: &str,
         closed: &Point3<f64>,
     ) -> ToolResult {
-        let a = place.along_m(closed);
-        let side = if a >= 0.0 { 1.0 } else { -1.0 };
-        // Handles sit about 5 cm in from a door's free edge.
-        let hinge = -side * (a.abs() + 0.05);
-        let arc = DoorArc { place, hinge, side, radius: (a - hinge).abs(), closed: *closed };
+        let arc = DoorArc::new(place, closed);
         let max_attempts = self.config.retry.max_attempts;
         let mut last_error = String::from("no view of the door's arc was within reach");
         let mut next_attempt = 1;
@@ -759,7 +755,17 @@ struct DoorArc<'a> {
     closed: Point3<f64>,
 }
 
-impl DoorArc<'_> {
+impl<'a> DoorArc<'a> {
+    /// The arc of the door at `place` whose handle was seen closed at `closed`: the hinge is on
+    /// the far side of the front's centre from the handle.
+    fn new(place: &'a MapPlace, closed: &Point3<f64>) -> Self {
+        let a = place.along_m(closed);
+        let side = if a >= 0.0 { 1.0 } else { -1.0 };
+        // Handles sit about 5 cm in from a door's free edge.
+        let hinge = -side * (a.abs() + 0.05);
+        Self { place, hinge, side, radius: (a - hinge).abs(), closed: *closed }
+    }
+
     /// The handle with the door turned `angle` rad open.
     fn handle_at(&self, angle: f64) -> Point3<f64> {
         let front = self.place.front_world() + self.place.along() * self.hinge;
@@ -812,10 +818,7 @@ mod tests {
     }
 
     fn arc(place: &MapPlace) -> DoorArc<'_> {
-        let closed = Point3::new(0.2, 0.0, 0.6);
-        let a = place.along_m(&closed);
-        let hinge = -a.signum() * (a.abs() + 0.05);
-        DoorArc { place, hinge, side: a.signum(), radius: (a - hinge).abs(), closed }
+        DoorArc::new(place, &Point3::new(0.2, 0.0, 0.6))
     }
 
     #[test]

@@ -98,7 +98,7 @@ enum BridgeCommand {
 
 #[derive(Debug, Args)]
 struct MapArgs {
-    /// A built-in scene (kitchen, clear_table) or a scene file (TOML).
+    /// A built-in scene (kitchen, clear_table, drawer_kitchen, two_cabinets, counter_bin) or a scene file (TOML).
     #[arg(default_value = "kitchen")]
     scene: String,
     /// The scene's seed.
@@ -116,7 +116,7 @@ struct MapArgs {
 struct PlanArgs {
     /// The request, in plain words ("put the red mug on the table").
     request: String,
-    /// Which scene's names to plan against: a mission scene (kitchen, clear_table, or a scene
+    /// Which scene's names to plan against: a mission scene (kitchen, clear_table, drawer_kitchen, two_cabinets, counter_bin, or a scene
     /// file), or the evaluation scenes `table` (Pick) and `cabinet` (Open/Close).
     #[arg(long, default_value = "kitchen")]
     scene: String,
@@ -633,6 +633,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
                 articulated: Vec::new(),
                 places: vec!["table".into()],
+                object_places: Vec::new(),
             }
         }
         "cabinet" => {
@@ -642,6 +643,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 objects: scene.objects.iter().map(|o| o.name.clone()).collect(),
                 articulated: scene.cabinet.parts.iter().map(|p| p.name.clone()).collect(),
                 places: Vec::new(),
+                object_places: Vec::new(),
             }
         }
         other => {

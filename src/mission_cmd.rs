@@ -87,7 +87,7 @@ fn parse_map_error(text: &str) -> std::result::Result<MapError, String> {
 pub(crate) struct RunArgs {
     /// The request, in plain words.
     request: String,
-    /// Scene: a built-in one (kitchen, clear_table) or a scene file (TOML).
+    /// Scene: a built-in one (kitchen, clear_table, drawer_kitchen, two_cabinets, counter_bin) or a scene file (TOML).
     #[arg(long, default_value = "kitchen")]
     scene: String,
     /// Trials, each from its own seed (at most 100,000).
@@ -100,7 +100,7 @@ pub(crate) struct RunArgs {
 /// `capstan mission`.
 #[derive(Debug, Args)]
 pub(crate) struct MissionArgs {
-    /// A built-in mission (coffee, clear_table) or a mission file (TOML).
+    /// A built-in mission (coffee, clear_table, mug_drawer, set_table, clear_counter) or a mission file (TOML).
     mission: String,
     /// Trials, each from its own seed (at most 100,000).
     #[arg(long, default_value = "10", value_parser = crate::cli::parse_trials)]

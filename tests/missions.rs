@@ -1,5 +1,5 @@
-//! The paper's two missions from seeds, end to end on the simulated Stretch with the offline
-//! planner, and malformed tool calls from a planner into the executor.
+//! The paper's two missions and a harder one from seeds, end to end on the simulated Stretch with the
+//! offline planner, and malformed tool calls from a planner into the executor.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use capstan_agent::episode::EpisodeEnd;
@@ -60,6 +60,16 @@ fn the_cabinet_door_closes_in_one_attempt() {
         assert!(close.success, "seed {seed}: {close:#?}");
         assert_eq!(close.attempts, 1, "seed {seed}: {close:#?}");
     }
+}
+
+#[test]
+fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
+    // Seed 0 of the harder drawer mission does its four stages: the mug is seen from above
+    // in the open drawer, picked between its walls, set on the counter, and the drawer shut.
+    let r = trial("mug_drawer", 0);
+    assert!(r.success, "{:#?}", r.episode.calls);
+    let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
+    assert_eq!(tools, ["open", "pick", "drop", "close"]);
 }
 
 #[test]

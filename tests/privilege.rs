@@ -7,7 +7,6 @@ use capstan_harness::components::PolicyKind;
 use capstan_harness::mission::TrialWorld;
 use capstan_harness::mission_world::{MissionRobot, MissionSpec};
 use capstan_harness::oracles::{GroundTruthVerifier, OraclePointer, object_at};
-use capstan_robots::map::PlaceKind;
 use capstan_sim::mission::{MapError, SceneFile};
 use capstan_sim::stretch::Odometry;
 use capstan_skills::CancelToken;
@@ -39,6 +38,7 @@ fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
     };
     let TrialWorld { world, truth, map } = TrialWorld::start(&spec, &MissionRobot::Sim).unwrap();
     let places = map.places.clone();
+    let table = map.place("table").cloned();
     let policy_truth = truth.clone();
     let components = Components {
         pointer: Box::new(OraclePointer::new(truth.clone())),
@@ -55,7 +55,7 @@ fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
     }
     let r = ex.execute_raw("drop", &serde_json::json!({"place": "table"}));
     // The bag is on the table, by the simulator's account; the robot has only its verifier's.
-    assert!(object_at(&truth.scene().unwrap(), bag, Some(PlaceKind::Surface)), "seed 0's bag lands on the table");
+    assert!(object_at(&truth.scene().unwrap(), bag, table.as_ref()), "seed 0's bag lands on the table");
     assert!(!r.success, "{r:?}");
     assert_eq!(r.reason, Some(ReasonCode::NotAchieved));
     assert_eq!(r.judgements.len(), 1);

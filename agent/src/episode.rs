@@ -335,6 +335,7 @@ mod tests {
             objects: vec!["red mug".into(), "blue can".into()],
             articulated: vec!["cabinet door".into()],
             places: vec!["table".into(), "bin".into()],
+            object_places: Vec::new(),
         }
     }
 

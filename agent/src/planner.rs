@@ -19,6 +19,9 @@ pub struct SceneVocabulary {
     pub articulated: Vec<String>,
     /// Places things can be put or driven to ("table", "bin").
     pub places: Vec<String>,
+    /// Where each object was when the map was made: (object, place), for "everything on the
+    /// counter". Objects it does not list are at no known place.
+    pub object_places: Vec<(String, String)>,
 }
 
 impl SceneVocabulary {
@@ -267,11 +270,13 @@ fn find_articulated(phrase: &str, vocab: &SceneVocabulary) -> Result<String, Pla
     }
 }
 
-/// A door or drawer by name, or "it" for the one named last.
+/// A door or drawer by name, or "it" for the one named last; a name that fits several ("the
+/// drawer") means the one named last when it is among them.
 fn articulated_or_pronoun(phrase: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<String, PlanError> {
     let phrase = phrase.trim().trim_end_matches(" again").trim_end_matches(" back");
     let target = match (&st.last_articulated, is_pronoun(phrase)) {
         (Some(last), true) => last.clone(),
+        (Some(last), false) if resolve(phrase, &vocab.articulated).is_err_and(|c| c.contains(&last)) => last.clone(),
         _ => find_articulated(phrase, vocab)?,
     };
     st.last_articulated = Some(target.clone());
@@ -313,8 +318,16 @@ fn pick(phrase: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
     if let Some(door) = door
         && !st.opened.contains(&door)
     {
+        // A careful robot shuts what it opened for an earlier fetch before opening the next:
+        // an open door stands out into the way to the next one.
+        if st.holding.is_none() {
+            for earlier in std::mem::take(&mut st.opened) {
+                st.calls.push(ToolCall::Close(CloseArgs { target: earlier }));
+            }
+        }
         st.calls.push(ToolCall::Open(OpenArgs { target: door.clone() }));
-        st.opened.push(door);
+        st.opened.push(door.clone());
+        st.last_articulated = Some(door);
     }
     let target = find(what, &vocab.objects, vocab)?.clone();
     st.calls.push(ToolCall::Pick(PickArgs { target: target.clone() }));
@@ -388,7 +401,9 @@ fn step(clause: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
                 return clear(what, place.as_deref(), clause, vocab, st);
             }
             if !is_pronoun(what) {
-                let target = find(what, &vocab.objects, vocab)?;
+                // "the mug from the top drawer": the object is named before "from".
+                let object = what.split(" from ").next().unwrap_or(what);
+                let target = find(object, &vocab.objects, vocab)?;
                 if st.holding.as_deref() != Some(target.as_str()) {
                     pick(what, vocab, st)?;
                 }
@@ -415,8 +430,10 @@ fn step(clause: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
     }
 }
 
+/// "All (the objects) on the counter" into `place`: every object the map has at that surface
+/// (every object it knows when the request names no surface), except those already at `place`.
 fn clear(
-    _what: &str,
+    what: &str,
     place: Option<&str>,
     clause: &str,
     vocab: &SceneVocabulary,
@@ -424,10 +441,21 @@ fn clear(
 ) -> Result<(), PlanError> {
     let place = place.ok_or_else(|| PlanError::NotUnderstood { clause: clause.to_string() })?;
     let place = find(place, &vocab.places, vocab)?.clone();
-    if vocab.objects.is_empty() {
-        return Err(unknown("any object", vocab));
+    let from = [" on top of ", " on ", " from ", " in ", " at "]
+        .iter()
+        .find_map(|prep| what.find(prep).map(|i| &what[i + prep.len()..]))
+        .map(|surface| find(surface, &vocab.places, vocab))
+        .transpose()?;
+    let at = |o: &String, p: &String| vocab.object_places.iter().any(|(object, at)| object == o && at == p);
+    let objects: Vec<&String> = vocab
+        .objects
+        .iter()
+        .filter(|o| from.is_none_or(|f| vocab.object_places.is_empty() || at(o, f)) && !at(o, &place))
+        .collect();
+    if objects.is_empty() {
+        return Err(unknown(from.map_or("any object", |f| f.as_str()), vocab));
     }
-    for o in &vocab.objects {
+    for o in objects {
         st.calls.push(ToolCall::Pick(PickArgs { target: o.clone() }));
         st.calls.push(ToolCall::Drop(DropArgs { place: Some(place.clone()) }));
     }
@@ -475,6 +503,7 @@ mod tests {
             ],
             articulated: vec!["left cabinet door".into(), "right cabinet door".into(), "top drawer".into()],
             places: vec!["table".into(), "bin".into(), "kitchen counter".into()],
+            object_places: Vec::new(),
         }
     }
 
@@ -593,5 +622,66 @@ mod tests {
         assert!(matches!(plan("put it in the bin", &kitchen()), Err(PlanError::NothingHeld { .. })));
         let two_doors = plan("close the cabinet door", &kitchen()).unwrap_err();
         assert!(matches!(two_doors, PlanError::Ambiguous { .. }), "{two_doors:?}");
+    }
+
+    #[test]
+    fn the_harder_missions_requests_plan_as_a_careful_robot_would() {
+        let strings = |v: &[&str]| v.iter().map(|s| (*s).to_string()).collect::<Vec<_>>();
+        let drawers = SceneVocabulary {
+            objects: strings(&["red mug", "blue can"]),
+            articulated: strings(&["bottom drawer", "middle drawer", "top drawer"]),
+            places: strings(&["drawers", "counter"]),
+            object_places: vec![("red mug".into(), "drawers".into()), ("blue can".into(), "counter".into())],
+        };
+        let got =
+            names(&plan("put the mug from the top drawer on the counter and close the drawer", &drawers).unwrap());
+        // "the drawer" is the one it opened, closed once (not again at the end).
+        assert_eq!(got, ["open top drawer", "pick red mug", "drop counter", "close top drawer", "done"]);
+
+        let cabinets = SceneVocabulary {
+            objects: strings(&["red mug", "green bowl"]),
+            articulated: strings(&["left cabinet door", "right cabinet door"]),
+            places: strings(&["left cabinet", "right cabinet", "table"]),
+            object_places: Vec::new(),
+        };
+        let request = "bring the red mug from the left cabinet to the table, then bring the green bowl from the right cabinet to the table";
+        // The left door is shut before the right one opens: an open door stands in the way.
+        assert_eq!(
+            names(&plan(request, &cabinets).unwrap()),
+            [
+                "open left cabinet door",
+                "pick red mug",
+                "drop table",
+                "close left cabinet door",
+                "open right cabinet door",
+                "pick green bowl",
+                "drop table",
+                "close right cabinet door",
+                "done"
+            ]
+        );
+
+        let counter = SceneVocabulary {
+            objects: strings(&["red mug", "orange mug", "blue can", "teal can"]),
+            articulated: Vec::new(),
+            places: strings(&["counter", "table", "bin"]),
+            object_places: vec![
+                ("red mug".into(), "counter".into()),
+                ("orange mug".into(), "table".into()),
+                ("blue can".into(), "counter".into()),
+                ("teal can".into(), "table".into()),
+            ],
+        };
+        // Only what stands on the counter; the look-alikes on the table stay.
+        assert_eq!(
+            names(&plan("put everything on the counter in the bin", &counter).unwrap()),
+            ["pick red mug", "drop bin", "pick blue can", "drop bin", "done"]
+        );
+        assert_eq!(
+            names(&plan("clear the table into the bin", &counter).unwrap()),
+            ["pick orange mug", "drop bin", "pick teal can", "drop bin", "done"]
+        );
+        let e = plan("put everything on the garage in the bin", &counter).unwrap_err();
+        assert!(matches!(e, PlanError::UnknownTarget { .. }), "{e:?}");
     }
 }

@@ -22,7 +22,7 @@ use capstan_agent::executor::{Components, Executor, ExecutorConfig, ToolResult};
 use capstan_agent::mission_world::MissionWorld;
 use capstan_agent::planner::SceneVocabulary;
 use capstan_agent::recording::{Recorder, Topic};
-use capstan_robots::map::{Map, MapPlace, PlaceKind};
+use capstan_robots::map::{Map, MapPlace, PlaceKind, StoredObject};
 use capstan_sim::mission::{MapError, SceneFile};
 use capstan_sim::stretch::Odometry;
 use capstan_sim::truth::{SceneTruth, TruthHandle};
@@ -40,6 +40,15 @@ use crate::{HarnessError, Result};
 pub const COFFEE_MISSION: &str = include_str!("../missions/coffee.toml");
 /// The paper's clear-table mission.
 pub const CLEAR_TABLE_MISSION: &str = include_str!("../missions/clear_table.toml");
+/// The mug from the top drawer onto the counter, and the drawer closed.
+pub const MUG_DRAWER_MISSION: &str = include_str!("../missions/mug_drawer.toml");
+/// Two objects from two cabinets onto the table, both doors closed.
+pub const SET_TABLE_MISSION: &str = include_str!("../missions/set_table.toml");
+/// Everything on the counter into the bin, the look-alikes on the table left alone.
+pub const CLEAR_COUNTER_MISSION: &str = include_str!("../missions/clear_counter.toml");
+
+/// The built-in missions' names, as [`MissionFile::builtin`] takes them.
+pub const BUILTIN_MISSIONS: [&str; 5] = ["coffee", "clear_table", "mug_drawer", "set_table", "clear_counter"];
 
 /// A simulator predicate a stage is judged by.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,7 +66,18 @@ pub enum StageCheck {
     InBin(String),
     /// At least this many objects are in the bin.
     InBinCount(usize),
+    /// The object rests at the place: `on = ["red mug", "counter"]` (a surface, or the bin).
+    On([String; 2]),
+    /// Every object that started at this place is in the bin.
+    AllInBin(String),
+    /// Every object that started at this place is still where it started (within
+    /// [`UNMOVED_TOLERANCE_M`]). Judged once more when the trial ends: a later knock undoes it.
+    Unmoved(String),
 }
+
+/// How far an object may be from where it started and still count as unmoved, m (a touch that
+/// nudges it a little is forgiven; a push or a pick is not).
+pub const UNMOVED_TOLERANCE_M: f64 = 0.03;
 
 impl std::fmt::Display for StageCheck {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -68,6 +88,9 @@ impl std::fmt::Display for StageCheck {
             StageCheck::OnTable(o) => write!(f, "{o} on the table"),
             StageCheck::InBin(o) => write!(f, "{o} in the bin"),
             StageCheck::InBinCount(n) => write!(f, "{n} object(s) in the bin"),
+            StageCheck::On([o, p]) => write!(f, "{o} at the {p}"),
+            StageCheck::AllInBin(p) => write!(f, "everything from the {p} in the bin"),
+            StageCheck::Unmoved(p) => write!(f, "everything on the {p} where it was"),
         }
     }
 }
@@ -149,13 +172,17 @@ impl MissionFile {
         Ok(m)
     }
 
-    /// A built-in mission ("coffee", "clear_table").
+    /// A built-in mission (one of [`BUILTIN_MISSIONS`]).
     pub fn builtin(name: &str) -> Result<Self> {
         match name {
             "coffee" => Self::from_toml(COFFEE_MISSION),
             "clear_table" => Self::from_toml(CLEAR_TABLE_MISSION),
+            "mug_drawer" => Self::from_toml(MUG_DRAWER_MISSION),
+            "set_table" => Self::from_toml(SET_TABLE_MISSION),
+            "clear_counter" => Self::from_toml(CLEAR_COUNTER_MISSION),
             other => Err(HarnessError::InvalidConfig(format!(
-                "no built-in mission {other:?}; the built-in ones are coffee and clear_table, or give a file"
+                "no built-in mission {other:?}; the built-in ones are {}, or give a file",
+                BUILTIN_MISSIONS.join(", ")
             ))),
         }
     }
@@ -208,6 +235,12 @@ impl MissionFile {
                     (format!("{o:?}"), map.stored_at(o).is_some())
                 }
                 StageCheck::InBinCount(n) => (format!("{n} objects"), *n <= map.inventory.len()),
+                StageCheck::On([o, p]) => {
+                    (format!("{o:?} at {p:?}"), map.stored_at(o).is_some() && map.place(p).is_some())
+                }
+                StageCheck::AllInBin(p) | StageCheck::Unmoved(p) => {
+                    (format!("the objects at {p:?}"), map.inventory.iter().any(|s| s.place == *p))
+                }
             };
             if !known {
                 let objects = map.inventory.iter().map(|s| s.object.as_str());
@@ -251,19 +284,48 @@ pub fn vocabulary(map: &Map) -> SceneVocabulary {
         objects: map.inventory.iter().map(|s| s.object.clone()).collect(),
         articulated: map.parts.iter().map(|p| p.name.clone()).collect(),
         places: map.places.iter().map(|p| p.name.clone()).collect(),
+        object_places: map.inventory.iter().map(|s| (s.object.clone(), s.place.clone())).collect(),
     }
 }
 
-/// Whether a stage's check holds in the simulator's ground truth of a scene with `places`.
-pub fn stage_holds(truth: &SceneTruth, places: &[MapPlace], check: &StageCheck) -> bool {
-    let at = |kind: PlaceKind, o: &str| places.iter().any(|p| p.kind == kind) && object_at(truth, o, Some(kind));
+/// What the stage checks of one trial are judged against besides the scene now: the places, and
+/// where each object started (the map's inventory and the simulator's truth at the start).
+#[derive(Debug, Clone, Copy)]
+pub struct StageContext<'a> {
+    /// The scene's places.
+    pub places: &'a [MapPlace],
+    /// Which place each object started at.
+    pub inventory: &'a [StoredObject],
+    /// The scene when the trial started.
+    pub start: &'a SceneTruth,
+}
+
+impl StageContext<'_> {
+    /// The objects that started at `place`.
+    fn objects_from<'b>(&'b self, place: &'b str) -> impl Iterator<Item = &'b str> + 'b {
+        self.inventory.iter().filter(move |s| s.place == place).map(|s| s.object.as_str())
+    }
+}
+
+/// Whether a stage's check holds in the simulator's ground truth `truth` of a trial.
+pub fn stage_holds(truth: &SceneTruth, context: &StageContext<'_>, check: &StageCheck) -> bool {
+    let places = context.places;
+    let first_of = |kind: PlaceKind| places.iter().find(|p| p.kind == kind);
+    let in_bin = |o: &str| object_at(truth, o, first_of(PlaceKind::Container));
     match check {
         StageCheck::Open(p) => check_holds(&Check::new("open", p), truth, places) == Some(true),
         StageCheck::Closed(p) => check_holds(&Check::new("close", p), truth, places) == Some(true),
         StageCheck::Held(o) => object_held(truth, o),
-        StageCheck::OnTable(o) => at(PlaceKind::Surface, o),
-        StageCheck::InBin(o) => at(PlaceKind::Container, o),
+        StageCheck::OnTable(o) => object_at(truth, o, places.iter().find(|p| p.name == "table")),
+        StageCheck::InBin(o) => in_bin(o),
         StageCheck::InBinCount(n) => truth.objects.iter().filter(|s| s.in_bin).count() >= *n,
+        StageCheck::On([o, p]) => object_at(truth, o, places.iter().find(|place| place.name == *p)),
+        StageCheck::AllInBin(p) => context.objects_from(p).all(in_bin),
+        StageCheck::Unmoved(p) => context.objects_from(p).all(|o| {
+            let (Some(now), Some(then)) = (truth.object(o), context.start.object(o)) else { return false };
+            (now.world_from_object.translation.vector - then.world_from_object.translation.vector).norm()
+                <= UNMOVED_TOLERANCE_M
+        }),
     }
 }
 
@@ -362,7 +424,7 @@ impl StageTracker {
         &mut self,
         checks: &[Stage],
         truth: &SceneTruth,
-        places: &[MapPlace],
+        context: &StageContext<'_>,
         call_index: usize,
         attempts: usize,
     ) {
@@ -373,13 +435,26 @@ impl StageTracker {
             if i > 0 && !self.stages[i - 1].reached {
                 break;
             }
-            if stage_holds(truth, places, &stage.check) {
+            if stage_holds(truth, context, &stage.check) {
                 self.stages[i].reached = true;
                 self.stages[i].at_call = Some(call_index);
                 self.stages[i].attempts = Some(attempts);
             } else {
                 break;
             }
+        }
+    }
+
+    /// At the trial's end: an `unmoved` stage that no longer holds is not reached, nor is any
+    /// stage after it (the robot knocked what it had left alone).
+    fn finish(&mut self, checks: &[Stage], truth: &SceneTruth, context: &StageContext<'_>) {
+        let undone = checks.iter().zip(&self.stages).position(|(stage, outcome)| {
+            outcome.reached
+                && matches!(stage.check, StageCheck::Unmoved(_))
+                && !stage_holds(truth, context, &stage.check)
+        });
+        for outcome in self.stages.iter_mut().skip(undone.unwrap_or(usize::MAX)) {
+            *outcome = StageOutcome { name: outcome.name.clone(), reached: false, at_call: None, attempts: None };
         }
     }
 }
@@ -575,6 +650,8 @@ pub fn run_trial_with(
         );
     }
     let mut tracker = StageTracker::new(&mission.stages);
+    let start = truth.scene()?;
+    let context = StageContext { places: &map.places, inventory: &map.inventory, start: &start };
     let mut scored: Vec<ScoredCall> = Vec::new();
     let mut truths_seen = 0;
     let episode = run_episode(&mut executor, planner.as_mut(), &mut |_, result| {
@@ -583,10 +660,13 @@ pub fn run_trial_with(
         truths_seen += truths.len();
         scored.push(ScoredCall::new(result, &truths));
         if let Ok(now) = truth.scene() {
-            tracker.update(&mission.stages, &now, &map.places, scored.len() - 1, result.attempts);
+            tracker.update(&mission.stages, &now, &context, scored.len() - 1, result.attempts);
         }
         progress(result);
     });
+    if let Ok(now) = truth.scene() {
+        tracker.finish(&mission.stages, &now, &context);
+    }
     let stages = tracker.stages;
     let success = stages.iter().all(|s| s.reached);
     let episode = episode.with_calls(scored);
@@ -649,6 +729,87 @@ mod tests {
             assert!(e.contains(needle), "{e} should name {needle}");
         }
         assert!(MissionFile::builtin("moon").unwrap_err().to_string().contains("coffee"));
+    }
+
+    #[test]
+    fn every_builtin_mission_plans_offline_and_asks_about_what_its_scene_has() {
+        for name in BUILTIN_MISSIONS {
+            let mission = MissionFile::builtin(name).unwrap();
+            for seed in [0, 1000] {
+                let scene = capstan_sim::mission::generate_mission_scene(&mission.scene_file().unwrap(), seed).unwrap();
+                let map = scene.robot_map();
+                mission.check_stages(&map).unwrap_or_else(|e| panic!("{name} seed {seed}: {e}"));
+                let request = mission.request.as_deref().unwrap();
+                capstan_agent::planner::plan(request, &vocabulary(&map))
+                    .unwrap_or_else(|e| panic!("{name} seed {seed}: {e}"));
+            }
+        }
+    }
+
+    fn object(name: &str, at: [f64; 3], in_bin: bool, on_counter: bool) -> capstan_sim::truth::ObjectTruth {
+        capstan_sim::truth::ObjectTruth {
+            name: name.into(),
+            id: 10,
+            world_from_object: nalgebra::Isometry3::translation(at[0], at[1], at[2]),
+            lift_m: 0.0,
+            in_finger_contact: false,
+            in_bin,
+            on_table: false,
+            on_counter,
+        }
+    }
+
+    #[test]
+    fn stages_about_where_things_started_judge_by_the_inventory_and_the_start() {
+        let place = |name: &str, kind| MapPlace {
+            name: name.into(),
+            kind,
+            front_m: [0.0, 0.0],
+            facing_xy: [0.0, -1.0],
+            standoff_m: 0.4,
+            look_at_m: [0.0, 0.0, 0.8],
+            top_height_m: 0.8,
+            footprint_m: Vec::new(),
+        };
+        let places = vec![place("counter", PlaceKind::Surface), place("bin", PlaceKind::Container)];
+        let stored = |o: &str, p: &str| StoredObject { object: o.into(), place: p.into() };
+        let inventory =
+            vec![stored("red mug", "counter"), stored("blue can", "counter"), stored("orange mug", "table")];
+        let scene = |objects| SceneTruth { objects, ..SceneTruth::default() };
+        let start = scene(vec![
+            object("red mug", [0.0, 0.0, 0.9], false, true),
+            object("blue can", [0.2, 0.0, 0.9], false, true),
+            object("orange mug", [-1.5, 0.0, 0.8], false, false),
+        ]);
+        let context = StageContext { places: &places, inventory: &inventory, start: &start };
+        let cleared = StageCheck::AllInBin("counter".into());
+        let untouched = StageCheck::Unmoved("table".into());
+        let on_counter = StageCheck::On(["red mug".into(), "counter".into()]);
+        assert!(!stage_holds(&start, &context, &cleared));
+        assert!(stage_holds(&start, &context, &untouched) && stage_holds(&start, &context, &on_counter));
+        let done = scene(vec![
+            object("red mug", [0.9, -0.1, 0.1], true, false),
+            object("blue can", [0.9, 0.0, 0.1], true, false),
+            object("orange mug", [-1.5, 0.02, 0.8], false, false),
+        ]);
+        assert!(stage_holds(&done, &context, &cleared) && stage_holds(&done, &context, &untouched));
+        assert!(!stage_holds(&done, &context, &on_counter));
+        // A look-alike knocked after its stage was reached undoes it when the trial ends.
+        let stages = [
+            Stage { name: "Counter cleared".into(), check: cleared },
+            Stage { name: "Table untouched".into(), check: untouched },
+        ];
+        let mut tracker = StageTracker::new(&stages);
+        tracker.update(&stages, &done, &context, 7, 1);
+        assert!(tracker.stages.iter().all(|s| s.reached));
+        let knocked = scene(vec![
+            object("red mug", [0.9, -0.1, 0.1], true, false),
+            object("blue can", [0.9, 0.0, 0.1], true, false),
+            object("orange mug", [-1.4, 0.0, 0.0], false, false),
+        ]);
+        tracker.finish(&stages, &knocked, &context);
+        assert!(tracker.stages[0].reached && !tracker.stages[1].reached);
+        assert_eq!(tracker.stages[1].at_call, None);
     }
 
     #[test]

@@ -123,7 +123,7 @@ pub fn scene_record(after_call: &Value, scene: &SceneTruth) -> Value {
             let (t, q) = (o.world_from_object.translation.vector, o.world_from_object.rotation);
             json!({"name": o.name, "position_m": [t.x, t.y, t.z], "rotation_xyzw": [q.i, q.j, q.k, q.w],
                    "lift_m": o.lift_m, "in_finger_contact": o.in_finger_contact, "in_bin": o.in_bin,
-                   "on_table": o.on_table})
+                   "on_table": o.on_table, "on_counter": o.on_counter})
         })
         .collect();
     let parts: Vec<Value> =

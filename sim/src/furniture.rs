@@ -202,6 +202,9 @@ impl CabinetSpec {
     }
 }
 
+/// Height of a drawer box's floor above the bottom edge of its front, m.
+pub const DRAWER_BOTTOM_M: f64 = 0.03;
+
 /// Gap between neighbouring fronts, m.
 const FRONT_GAP_M: f64 = 0.003;
 

@@ -59,10 +59,15 @@ impl Range {
     }
 }
 
-/// The cabinet of a scene file.
+/// A cabinet or drawer unit of a scene file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CabinetFile {
+    /// Its place name in the robot's map ("cabinet" by default; "left cabinet", "drawers"). A
+    /// cabinet not called "cabinet" prefixes its doors' names with its own ("left cabinet
+    /// door"), and those of its drawers when it also has a door ("left cabinet top drawer").
+    #[serde(default = "cabinet_name")]
+    pub name: String,
     /// Centre of the front at the floor, x and y, m (default `[0, 0]`).
     #[serde(default = "zero_xy")]
     pub front_center_m: [Range; 2],
@@ -78,15 +83,29 @@ pub struct CabinetFile {
     /// Height of the door, m (default 0.55..0.65).
     #[serde(default = "cabinet_door")]
     pub door_height_m: Range,
-    /// A drawer row above the door (default true).
+    /// A row with a door at the bottom (default true); without one the cabinet is a drawer unit.
+    #[serde(default = "yes")]
+    pub door: bool,
+    /// A drawer row above the door (default true), when `drawers` is not given.
     #[serde(default = "yes")]
     pub top_drawer: bool,
+    /// How many rows of drawers stand above the door (or make up a drawer unit); each row is
+    /// 0.15 to 0.2 m high. Default: one if `top_drawer`, else none.
+    #[serde(default)]
+    pub drawers: Option<usize>,
     /// "white" (default) or "wood".
     #[serde(default = "white")]
     pub color: String,
-    /// Objects standing inside, behind the door (names like "yellow bag of coffee beans").
+    /// Objects standing inside, behind the door (names like "yellow bag of coffee beans"); in a
+    /// drawer unit, in its top drawer.
     #[serde(default)]
     pub inside: Vec<String>,
+}
+
+impl CabinetFile {
+    fn drawer_rows(&self) -> usize {
+        self.drawers.unwrap_or(usize::from(self.top_drawer))
+    }
 }
 
 /// The table of a scene file.
@@ -102,15 +121,24 @@ pub struct TableFile {
     /// Height of the top, m (default 0.72..0.78).
     #[serde(default = "table_height")]
     pub height_m: Range,
-    /// Objects on the top: names ("red mug") or "random".
+    /// Objects on the top: names ("red mug"), "random", or "similar" (the kind of an object
+    /// placed before it elsewhere in the scene, in the nearest other colour: a look-alike that a
+    /// careless robot would confuse with it).
     #[serde(default)]
     pub objects: Vec<String>,
+    /// How many more random objects stand on it, drawn per seed from `[low, high]` (default none).
+    #[serde(default)]
+    pub random_objects: [usize; 2],
 }
 
-/// The bin of a scene file: it stands beside the table's right end, on the robot's side.
+/// The bin of a scene file: it stands beside the right end of the table (or the counter), on the
+/// robot's side.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BinFile {
+    /// The surface it stands beside: "table" (default) or "counter".
+    #[serde(default = "table_name")]
+    pub beside: String,
     /// Wall height, m (default 0.28..0.36).
     #[serde(default = "bin_height")]
     pub height_m: Range,
@@ -125,15 +153,22 @@ pub struct BinFile {
 pub struct SceneFile {
     /// Name of the scene.
     pub name: String,
-    /// Where the robot starts: a place name (default: the first of cabinet, table).
+    /// Where the robot starts: a place name (default: the first of the cabinets, the table, the
+    /// counter).
     #[serde(default)]
     pub start: Option<String>,
     /// A cabinet.
     #[serde(default)]
     pub cabinet: Option<CabinetFile>,
+    /// More cabinets and drawer units (`[[cabinets]]`), each with its own `name`.
+    #[serde(default)]
+    pub cabinets: Vec<CabinetFile>,
     /// A table.
     #[serde(default)]
     pub table: Option<TableFile>,
+    /// A kitchen counter: a second surface, described like the table.
+    #[serde(default)]
+    pub counter: Option<TableFile>,
     /// A bin beside the table.
     #[serde(default)]
     pub bin: Option<BinFile>,
@@ -169,6 +204,12 @@ fn bin_size() -> [Range; 2] {
 fn yes() -> bool {
     true
 }
+fn cabinet_name() -> String {
+    "cabinet".into()
+}
+fn table_name() -> String {
+    "table".into()
+}
 fn white() -> String {
     "white".into()
 }
@@ -182,6 +223,15 @@ pub const MAX_SCENE_OBJECTS: usize = 40;
 pub const KITCHEN_TOML: &str = include_str!("../scenes/kitchen.toml");
 /// The scene of the paper's clear-table mission: five assorted objects on a table, a bin beside it.
 pub const CLEAR_TABLE_TOML: &str = include_str!("../scenes/clear_table.toml");
+/// A drawer unit with a mug in its top drawer, and a counter.
+pub const DRAWER_KITCHEN_TOML: &str = include_str!("../scenes/drawer_kitchen.toml");
+/// Two cabinets with an object behind each door, and a table.
+pub const TWO_CABINETS_TOML: &str = include_str!("../scenes/two_cabinets.toml");
+/// A counter with five to eight objects and a bin beside it, and a table with look-alikes.
+pub const COUNTER_BIN_TOML: &str = include_str!("../scenes/counter_bin.toml");
+
+/// The built-in scenes' names, as [`SceneFile::builtin`] takes them.
+pub const BUILTIN_SCENES: [&str; 5] = ["kitchen", "clear_table", "drawer_kitchen", "two_cabinets", "counter_bin"];
 
 impl SceneFile {
     /// Parses a scene file, with the line and column of any mistake.
@@ -191,30 +241,67 @@ impl SceneFile {
         Ok(file)
     }
 
-    /// A built-in scene by name ("kitchen", "clear_table").
+    /// A built-in scene by name (one of [`BUILTIN_SCENES`]).
     pub fn builtin(name: &str) -> Result<Self> {
         match name {
             "kitchen" => Self::from_toml(KITCHEN_TOML),
             "clear_table" | "clear-table" | "table" => Self::from_toml(CLEAR_TABLE_TOML),
+            "drawer_kitchen" => Self::from_toml(DRAWER_KITCHEN_TOML),
+            "two_cabinets" => Self::from_toml(TWO_CABINETS_TOML),
+            "counter_bin" => Self::from_toml(COUNTER_BIN_TOML),
             other => Err(Error::InvalidConfig(format!(
-                "no built-in scene {other:?}; the built-in scenes are kitchen and clear_table, or give a .toml file"
+                "no built-in scene {other:?}; the built-in scenes are {}, or give a .toml file",
+                BUILTIN_SCENES.join(", ")
             ))),
         }
     }
 
+    /// The cabinet and then the further cabinets, in the order they are generated.
+    pub fn all_cabinets(&self) -> impl Iterator<Item = &CabinetFile> {
+        self.cabinet.iter().chain(&self.cabinets)
+    }
+
+    /// The table and then the counter, with their place names.
+    fn surfaces(&self) -> impl Iterator<Item = (&'static str, &TableFile)> {
+        self.table.iter().map(|t| ("table", t)).chain(self.counter.iter().map(|t| ("counter", t)))
+    }
+
     fn validate(&self) -> Result<()> {
-        if self.cabinet.is_none() && self.table.is_none() {
-            return Err(Error::InvalidConfig(format!("scene {:?} has neither a cabinet nor a table", self.name)));
+        if self.all_cabinets().next().is_none() && self.surfaces().next().is_none() {
+            return Err(Error::InvalidConfig(format!("scene {:?} has no cabinet, table or counter", self.name)));
         }
-        if self.bin.is_some() && self.table.is_none() {
-            return Err(Error::InvalidConfig("a bin stands beside the table, so the scene needs a table".into()));
+        if let Some(b) = &self.bin {
+            let has = match b.beside.as_str() {
+                "table" => self.table.is_some(),
+                "counter" => self.counter.is_some(),
+                other => {
+                    return Err(Error::InvalidConfig(format!(
+                        "bin beside {other:?}: it stands beside \"table\" or \"counter\""
+                    )));
+                }
+            };
+            if !has {
+                return Err(Error::InvalidConfig(format!(
+                    "a bin stands beside the {}, so the scene needs a {}",
+                    b.beside, b.beside
+                )));
+            }
         }
-        if let Some(c) = &self.cabinet
-            && !matches!(c.color.as_str(), "white" | "wood")
-        {
-            return Err(Error::InvalidConfig(format!("cabinet color {:?}: use \"white\" or \"wood\"", c.color)));
+        for c in self.all_cabinets() {
+            if !matches!(c.color.as_str(), "white" | "wood") {
+                return Err(Error::InvalidConfig(format!("{} color {:?}: use \"white\" or \"wood\"", c.name, c.color)));
+            }
+            if !c.door && c.drawer_rows() == 0 {
+                return Err(Error::InvalidConfig(format!("{}: it has neither a door nor drawers", c.name)));
+            }
+            if c.drawer_rows() > 4 {
+                return Err(Error::InvalidConfig(format!("{}: at most 4 rows of drawers", c.name)));
+            }
         }
         let places = self.place_names();
+        if let Some(dup) = places.iter().enumerate().find_map(|(i, p)| places[..i].contains(p).then_some(p)) {
+            return Err(Error::InvalidConfig(format!("two places are called {dup:?}; name each cabinet differently")));
+        }
         if let Some(s) = &self.start
             && !places.contains(&s.as_str())
         {
@@ -223,30 +310,34 @@ impl SceneFile {
                 places.join(", ")
             )));
         }
-        let count = self.cabinet.iter().map(|c| c.inside.len()).sum::<usize>()
-            + self.table.iter().map(|t| t.objects.len()).sum::<usize>();
+        let count = self.all_cabinets().map(|c| c.inside.len()).sum::<usize>()
+            + self.surfaces().map(|(_, t)| t.objects.len() + t.random_objects[1]).sum::<usize>();
         if count > MAX_SCENE_OBJECTS {
             return Err(Error::InvalidConfig(format!(
                 "scene {:?} has {count} objects; a scene holds at most {MAX_SCENE_OBJECTS}",
                 self.name
             )));
         }
-        for name in self.cabinet.iter().flat_map(|c| &c.inside).chain(self.table.iter().flat_map(|t| &t.objects)) {
-            if name != "random" {
+        for (place, t) in self.surfaces() {
+            if t.random_objects[0] > t.random_objects[1] {
+                return Err(Error::InvalidConfig(format!(
+                    "{place} random_objects {:?}: give [fewest, most]",
+                    t.random_objects
+                )));
+            }
+        }
+        let cabinet_objects = self.all_cabinets().flat_map(|c| &c.inside);
+        for name in cabinet_objects.chain(self.surfaces().flat_map(|(_, t)| &t.objects)) {
+            if name != "random" && name != "similar" {
                 parse_object_name(name)?;
             }
         }
         Ok(())
     }
 
-    fn place_names(&self) -> Vec<&'static str> {
-        let mut out = Vec::new();
-        if self.cabinet.is_some() {
-            out.push("cabinet");
-        }
-        if self.table.is_some() {
-            out.push("table");
-        }
+    fn place_names(&self) -> Vec<&str> {
+        let mut out: Vec<&str> = self.all_cabinets().map(|c| c.name.as_str()).collect();
+        out.extend(self.surfaces().map(|(name, _)| name));
         if self.bin.is_some() {
             out.push("bin");
         }
@@ -349,8 +440,12 @@ pub struct MissionScene {
     pub name: String,
     /// The table.
     pub table: Option<TableSpec>,
-    /// The cabinet.
-    pub cabinet: Option<CabinetSpec>,
+    /// The counter.
+    pub counter: Option<TableSpec>,
+    /// The cabinets and drawer units, in the file's order (`cabinet` first).
+    pub cabinets: Vec<CabinetSpec>,
+    /// Each cabinet's place name, in the order of `cabinets`.
+    pub cabinet_names: Vec<String>,
     /// The bin.
     pub bin: Option<BinSpec>,
     /// Loose objects.
@@ -373,6 +468,8 @@ pub struct MissionScene {
 /// forward translation (the IK's first joint, +-0.5 m) along the front, and the lift up and down.
 /// With the wrist straight the point between the pads reaches 0.42 to 0.94 m from the base.
 const CABINET_STANDOFF_M: f64 = 0.85;
+/// Room above what stands in a drawer, under the divider or top above it, m.
+const DRAWER_HEADROOM_M: f64 = 0.04;
 const TABLE_STANDOFF_M: f64 = 0.36;
 const BIN_STANDOFF_M: f64 = 0.45;
 
@@ -380,7 +477,11 @@ fn object_at(
     name: &str,
     rng: &mut ChaCha8Rng,
     used: &mut BTreeSet<String>,
+    placed: &[PlacedObject],
 ) -> Result<(String, crate::objects::ObjectModel)> {
+    if name == "similar" {
+        return similar_object(rng, used, placed);
+    }
     if name == "random" {
         for _ in 0..100 {
             let family = ObjectFamily::ALL[rng.random_range(0..ObjectFamily::ALL.len())];
@@ -397,6 +498,35 @@ fn object_at(
         return Err(Error::InvalidConfig(format!("object {name:?} appears twice")));
     }
     Ok((name.to_string(), sample_object(family, color, rng)))
+}
+
+/// A look-alike of an object already placed: its kind, in the nearest colour (RGB distance) that
+/// no object of that kind has yet.
+fn similar_object(
+    rng: &mut ChaCha8Rng,
+    used: &mut BTreeSet<String>,
+    placed: &[PlacedObject],
+) -> Result<(String, ObjectModel)> {
+    if placed.is_empty() {
+        return Err(Error::InvalidConfig(
+            "a \"similar\" object copies one placed before it: list it after the object it resembles".into(),
+        ));
+    }
+    let start = rng.random_range(0..placed.len());
+    for k in 0..placed.len() {
+        let model = &placed[(start + k) % placed.len()].model;
+        let rgb = COLORS[model.color_index].1;
+        let distance = |c: [f32; 3]| (0..3).map(|i| (c[i] - rgb[i]).powi(2)).sum::<f32>();
+        let mut colours: Vec<usize> = (0..COLORS.len()).filter(|&c| c != model.color_index).collect();
+        colours.sort_by(|a, b| distance(COLORS[*a].1).total_cmp(&distance(COLORS[*b].1)));
+        for c in colours {
+            let name = format!("{} {}", COLORS[c].0, model.family.noun());
+            if used.insert(name.clone()) {
+                return Ok((name, sample_object(model.family, c, rng)));
+            }
+        }
+    }
+    Err(Error::InvalidConfig("no colour is left for a \"similar\" object".into()))
 }
 
 /// What a scene's furniture holds and the map's places, gathered as each piece is generated.
@@ -422,11 +552,26 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     file.validate()?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6d15_5100_0000_0000);
     let mut stock = SceneStock::default();
-    // The draws happen in this order (cabinet, table, bin, room): a scene is its seed's.
-    let cabinet = file.cabinet.as_ref().map(|c| generate_cabinet(c, &mut rng, &mut stock)).transpose()?;
-    let table = file.table.as_ref().map(|t| generate_table(t, &mut rng, &mut stock)).transpose()?;
-    let bin = match (&file.bin, &table) {
-        (Some(b), Some(t)) => Some(generate_bin(b, t, &mut rng, &mut stock)?),
+    // The draws happen in this order (cabinets, counter, table, bin, room): a scene is its seed's.
+    let mut cabinets: Vec<CabinetSpec> = Vec::new();
+    let mut first_part_id = FIRST_OBJECT_ID + u16::try_from(MAX_SCENE_OBJECTS).unwrap_or(40);
+    for c in file.all_cabinets() {
+        let spec = generate_cabinet(c, first_part_id, &mut rng, &mut stock)?;
+        first_part_id += 2 * u16::try_from(spec.parts.len()).unwrap_or(0);
+        cabinets.push(spec);
+    }
+    let part_names: Vec<&str> = cabinets.iter().flat_map(|c| c.parts.iter().map(|p| p.name.as_str())).collect();
+    if let Some(dup) = part_names.iter().enumerate().find_map(|(i, n)| part_names[..i].contains(n).then_some(n)) {
+        return Err(Error::InvalidConfig(format!(
+            "two doors or drawers are called {dup:?}; give the cabinets names of their own"
+        )));
+    }
+    // The counter before the table: look-alikes on the table copy what stands on the counter.
+    let counter = file.counter.as_ref().map(|t| generate_table(t, "counter", &mut rng, &mut stock)).transpose()?;
+    let table = file.table.as_ref().map(|t| generate_table(t, "table", &mut rng, &mut stock)).transpose()?;
+    let bin = match (&file.bin, &table, &counter) {
+        (Some(b), Some(t), _) if b.beside == "table" => Some(generate_bin(b, t, &mut rng, &mut stock)?),
+        (Some(b), _, Some(t)) if b.beside == "counter" => Some(generate_bin(b, t, &mut rng, &mut stock)?),
         _ => None,
     };
     let SceneStock { objects, object_places, places, .. } = stock;
@@ -442,7 +587,9 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
         seed,
         name: file.name.clone(),
         table,
-        cabinet,
+        counter,
+        cabinet_names: file.all_cabinets().map(|c| c.name.clone()).collect(),
+        cabinets,
         bin,
         objects,
         object_places,
@@ -453,16 +600,35 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     })
 }
 
-/// The cabinet of a scene and what is stored inside it.
-fn generate_cabinet(c: &CabinetFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<CabinetSpec> {
+/// A cabinet of a scene and what is stored inside it; its doors and drawers take segmentation
+/// ids from `first_part_id` on.
+fn generate_cabinet(
+    c: &CabinetFile,
+    first_part_id: u16,
+    rng: &mut ChaCha8Rng,
+    stock: &mut SceneStock,
+) -> Result<CabinetSpec> {
     let (fx, fy) = (
         c.front_center_m[0].draw(rng, "cabinet front_center_m")?,
         c.front_center_m[1].draw(rng, "cabinet front_center_m")?,
     );
     let door_h = c.door_height_m.draw(rng, "cabinet door_height_m")?;
-    let mut rows = vec![door_h];
-    if c.top_drawer {
+    // What a drawer unit holds is drawn first: its top drawer is made tall enough for it.
+    let mut in_drawer = Vec::new();
+    if !c.door {
+        for name in &c.inside {
+            in_drawer.push(object_at(name, rng, &mut stock.used, &stock.objects)?);
+        }
+    }
+    let mut rows = if c.door { vec![door_h] } else { Vec::new() };
+    for _ in 0..c.drawer_rows() {
         rows.push(rng.random_range(0.15..0.2));
+    }
+    let tallest_m = in_drawer.iter().map(|(_, m)| 2.0 * m.half_extents_m.z).fold(0.0, f64::max);
+    if let Some(top) = rows.last_mut().filter(|_| !in_drawer.is_empty()) {
+        // Front gaps, the drawer's floor and headroom: a drawer that opens drags what it holds
+        // along only if nothing above rubs it.
+        *top = top.max(tallest_m + crate::furniture::DRAWER_BOTTOM_M + DRAWER_HEADROOM_M);
     }
     let (carcass, fronts) = if c.color == "white" {
         (white_material(rng), white_material(rng))
@@ -480,39 +646,66 @@ fn generate_cabinet(c: &CabinetFile, rng: &mut ChaCha8Rng, stock: &mut SceneStoc
         depth_m: c.depth_m.draw(rng, "cabinet depth_m")?,
         base_m: c.plinth_m.draw(rng, "cabinet plinth_m")?,
         row_heights_m: rows,
-        door_row: Some(0),
+        door_row: c.door.then_some(0),
         double_door: Some(false),
         carcass,
         fronts,
         handles: Material::solid([v, v, v]),
     };
-    if layout.width_m < 0.3 || layout.depth_m < 0.3 || door_h < 0.4 {
-        return Err(Error::InvalidConfig(
-            "the cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m".into(),
-        ));
+    if layout.width_m < 0.3 || layout.depth_m < 0.3 || (c.door && door_h < 0.4) {
+        return Err(Error::InvalidConfig(format!(
+            "{}: a cabinet must be at least 0.3 m wide and deep with a door of at least 0.4 m",
+            c.name
+        )));
     }
-    let first_part_id = FIRST_OBJECT_ID + u16::try_from(MAX_SCENE_OBJECTS).unwrap_or(40);
     let mut spec = build_cabinet(rng, &layout, first_part_id);
     spec.world_from_cabinet = Isometry3::translation(fx, fy, 0.0);
-    // Inside, on the floor of the door's compartment, towards the handle's side so that
-    // the open door does not hide it.
-    let door = &spec.parts[0];
-    let free_side = match door.joint {
-        PartJoint::Hinge(crate::furniture::HingeSide::Left) => 1.0,
-        _ => -1.0,
+    if c.name != "cabinet" {
+        for part in &mut spec.parts {
+            part.name = match (&part.joint, c.door) {
+                (PartJoint::Hinge(_), _) => part.name.replacen("cabinet", &c.name, 1),
+                (PartJoint::Slide, true) => format!("{} {}", c.name, part.name),
+                (PartJoint::Slide, false) => part.name.clone(),
+            };
+        }
+    }
+    // Inside, on the floor of the door's compartment, towards the handle's side so that the
+    // open door does not hide it; in a drawer unit, in the top drawer's box, across its width.
+    let (free_side, floor_z, row) = if c.door {
+        let free = match spec.parts[0].joint {
+            PartJoint::Hinge(crate::furniture::HingeSide::Left) => 1.0,
+            _ => -1.0,
+        };
+        (free, spec.rows[0].0, 0)
+    } else {
+        let top = spec.parts.last().map_or(0.0, |p| p.cabinet_from_part_closed.translation.z - p.panel_half_m.z);
+        (1.0, top + crate::furniture::DRAWER_BOTTOM_M, spec.rows.len() - 1)
     };
-    let floor_z = spec.rows[0].0;
+    let mut in_drawer = in_drawer.into_iter();
     for (k, name) in c.inside.iter().enumerate() {
-        let (name, model) = object_at(name, rng, &mut stock.used)?;
+        let (name, model) = match in_drawer.next() {
+            Some(drawn) => drawn,
+            None => object_at(name, rng, &mut stock.used, &stock.objects)?,
+        };
         #[allow(clippy::cast_precision_loss)]
-        let x = fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02);
+        let x = if c.door {
+            fx + free_side * (0.06 + 0.12 * k as f64) + rng.random_range(-0.02..0.02)
+        } else {
+            fx + (k as f64 - (c.inside.len() as f64 - 1.0) / 2.0) * 0.14 + rng.random_range(-0.02..0.02)
+        };
         let y = fy + rng.random_range(0.16..0.22);
         // Inside the door's compartment, clear of the walls.
         let r = model.half_extents_m.xy().norm();
-        let room = (x - fx).abs() + r <= spec.width_m / 2.0 - spec.wall_m && y + r <= fy + spec.depth_m - spec.wall_m;
+        let headroom_m = if c.door { 0.0 } else { DRAWER_HEADROOM_M - 0.01 };
+        let fits_under = floor_z + 2.0 * model.half_extents_m.z + headroom_m <= spec.rows[row].1;
+        // A drawer's box stands 3.5 cm inside the carcass's sides and 5 cm short of its back.
+        let (side_m, back_m) = if c.door { (spec.wall_m, spec.wall_m) } else { (0.05, 0.05) };
+        let room =
+            (x - fx).abs() + r <= spec.width_m / 2.0 - side_m && y + r <= fy + spec.depth_m - back_m && fits_under;
         if !room {
             return Err(Error::InvalidConfig(format!(
-                "the cabinet ({:.2} m wide, {:.2} m deep) has no room inside for {name:?}: it holds {k} of the {} objects asked",
+                "the {} ({:.2} m wide, {:.2} m deep) has no room inside for {name:?}: it holds {k} of the {} objects asked",
+                c.name,
                 spec.width_m,
                 spec.depth_m,
                 c.inside.len()
@@ -520,16 +713,16 @@ fn generate_cabinet(c: &CabinetFile, rng: &mut ChaCha8Rng, stock: &mut SceneStoc
         }
         let z = floor_z + model.half_extents_m.z + 0.002;
         let yaw = rng.random_range(-0.3..0.3);
-        stock.add(name, model, Isometry3::new(Vector3::new(x, y, z), Vector3::z() * yaw), "cabinet");
+        stock.add(name, model, Isometry3::new(Vector3::new(x, y, z), Vector3::z() * yaw), &c.name);
     }
     let (hw, d) = (spec.width_m / 2.0, spec.depth_m);
     stock.places.push(MapPlace {
-        name: "cabinet".into(),
+        name: c.name.clone(),
         kind: PlaceKind::Cabinet,
         front_m: [fx, fy],
         facing_xy: [0.0, -1.0],
         standoff_m: CABINET_STANDOFF_M,
-        look_at_m: [fx, fy, (spec.rows[0].0 + spec.rows[0].1) / 2.0],
+        look_at_m: [fx, fy, (spec.rows[row].0 + spec.rows[row].1) / 2.0],
         top_height_m: spec.base_m + spec.height_m,
         // The closed fronts stand a few centimetres proud of the carcass.
         footprint_m: vec![[fx - hw, fy - 0.04], [fx + hw, fy - 0.04], [fx + hw, fy + d], [fx - hw, fy + d]],
@@ -537,8 +730,8 @@ fn generate_cabinet(c: &CabinetFile, rng: &mut ChaCha8Rng, stock: &mut SceneStoc
     Ok(spec)
 }
 
-/// The table of a scene and the objects on it.
-fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<TableSpec> {
+/// A surface of a scene (the table or the counter, by `place`) and the objects on it.
+fn generate_table(t: &TableFile, place: &str, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<TableSpec> {
     let spec = TableSpec {
         half_extents_m: Vector3::new(
             t.size_m[0].draw(rng, "table size_m")? / 2.0,
@@ -556,13 +749,18 @@ fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -
         yaw_rad: 0.0,
     };
     if spec.half_extents_m.x < 0.25 || spec.half_extents_m.y < 0.2 || !(0.4..1.2).contains(&spec.top_height_m) {
-        return Err(Error::InvalidConfig("the table must be at least 0.5 x 0.4 m and 0.4 to 1.2 m high".into()));
+        return Err(Error::InvalidConfig(format!("the {place} must be at least 0.5 x 0.4 m and 0.4 to 1.2 m high")));
     }
     // Objects stand in the half of the top nearest the robot, where the arm reaches.
     let (hx, hy) = (spec.half_extents_m.x, spec.half_extents_m.y);
     let mut discs: Vec<(f64, f64, f64)> = Vec::new();
-    for name in &t.objects {
-        let (name, model) = object_at(name, rng, &mut stock.used)?;
+    let mut names = t.objects.clone();
+    let [fewest, most] = t.random_objects;
+    if most > 0 {
+        names.extend(std::iter::repeat_n("random".to_string(), rng.random_range(fewest..=most)));
+    }
+    for name in &names {
+        let (name, model) = object_at(name, rng, &mut stock.used, &stock.objects)?;
         let r = model.half_extents_m.xy().norm() + 0.02;
         let mut placed = None;
         for _ in 0..200 {
@@ -586,12 +784,12 @@ fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -
                 }
             }
         }
-        let (x, y) = placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the table for {name:?}")))?;
+        let (x, y) = placed.ok_or_else(|| Error::InvalidConfig(format!("no room on the {place} for {name:?}")))?;
         discs.push((x, y, r));
         let z = spec.top_height_m + model.half_extents_m.z + 0.002;
         let p = spec.world_from_top() * Point3::new(x, y, 0.0);
         let yaw = rng.random_range(-3.1..3.1);
-        stock.add(name, model, Isometry3::new(Vector3::new(p.x, p.y, z), Vector3::z() * yaw), "table");
+        stock.add(name, model, Isometry3::new(Vector3::new(p.x, p.y, z), Vector3::z() * yaw), place);
     }
     let c = spec.world_from_top();
     let front = c * Point3::new(0.0, -hy, 0.0);
@@ -601,7 +799,7 @@ fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -
         [p.x, p.y]
     };
     stock.places.push(MapPlace {
-        name: "table".into(),
+        name: place.into(),
         kind: PlaceKind::Surface,
         front_m: [front.x, front.y],
         facing_xy: [0.0, -1.0],
@@ -613,7 +811,7 @@ fn generate_table(t: &TableFile, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -
     Ok(spec)
 }
 
-/// The bin beside table `t`.
+/// The bin beside surface `t`.
 fn generate_bin(b: &BinFile, t: &TableSpec, rng: &mut ChaCha8Rng, stock: &mut SceneStock) -> Result<BinSpec> {
     let inner = (b.inner_m[0].draw(rng, "bin inner_m")? / 2.0, b.inner_m[1].draw(rng, "bin inner_m")? / 2.0);
     let height = b.height_m.draw(rng, "bin height_m")?;
@@ -665,7 +863,7 @@ impl MissionScene {
             name: self.name.clone(),
             start_place: self.start_place.clone(),
             places: self.places.clone(),
-            parts: self.cabinet.iter().flat_map(map_parts).collect(),
+            parts: self.cabinets.iter().zip(&self.cabinet_names).flat_map(|(c, name)| map_parts(c, name)).collect(),
             inventory: self
                 .object_places
                 .iter()
@@ -737,7 +935,8 @@ impl MissionScene {
             table: self.table.as_ref(),
             floor_material: self.floor_material,
             objects: &self.objects,
-            cabinet: self.cabinet.as_ref(),
+            cabinets: &self.cabinets,
+            counter: self.counter.as_ref(),
             bin: self.bin.as_ref(),
             world_from_camera_start: camera,
             lighting: self.lighting,
@@ -747,8 +946,9 @@ impl MissionScene {
     }
 }
 
-/// The doors and drawers of a cabinet as a map lists them: how each moves and its heights.
-fn map_parts(cabinet: &CabinetSpec) -> Vec<MapPart> {
+/// The doors and drawers of a cabinet (the map's place `place`) as a map lists them: how each
+/// moves and its heights.
+fn map_parts(cabinet: &CabinetSpec, place: &str) -> Vec<MapPart> {
     cabinet
         .parts
         .iter()
@@ -765,7 +965,7 @@ fn map_parts(cabinet: &CabinetSpec) -> Vec<MapPart> {
                 .unwrap_or((centre_z - p.panel_half_m.z, centre_z + p.panel_half_m.z));
             MapPart {
                 name: p.name.clone(),
-                place: "cabinet".into(),
+                place: place.into(),
                 kind: if p.joint == PartJoint::Slide { PartKind::Drawer } else { PartKind::Door },
                 hinge: match p.joint {
                     PartJoint::Hinge(crate::furniture::HingeSide::Left) => Some(HingeSide::Left),
@@ -786,7 +986,7 @@ mod tests {
 
     #[test]
     fn the_builtin_scenes_parse_and_generate_deterministically() {
-        for name in ["kitchen", "clear_table"] {
+        for name in BUILTIN_SCENES {
             let file = SceneFile::builtin(name).unwrap();
             for seed in 0..20 {
                 let a = generate_mission_scene(&file, seed).unwrap();
@@ -797,10 +997,54 @@ mod tests {
         }
         let kitchen = generate_mission_scene(&SceneFile::builtin("kitchen").unwrap(), 3).unwrap();
         assert!(kitchen.objects.iter().any(|o| o.name == "yellow bag of coffee beans"));
-        assert_eq!(kitchen.cabinet.as_ref().map(|c| c.parts[0].name.as_str()), Some("cabinet door"));
+        assert_eq!(kitchen.cabinets.first().map(|c| c.parts[0].name.as_str()), Some("cabinet door"));
         let clear = generate_mission_scene(&SceneFile::builtin("clear_table").unwrap(), 3).unwrap();
         assert_eq!(clear.objects.len(), 5);
         assert!(clear.bin.is_some());
+    }
+
+    #[test]
+    fn the_harder_kitchens_have_named_fronts_a_filled_drawer_and_look_alikes() {
+        for seed in 0..10 {
+            let drawers = generate_mission_scene(&SceneFile::builtin("drawer_kitchen").unwrap(), seed).unwrap();
+            let map = drawers.robot_map();
+            let top = map.part("top drawer").unwrap();
+            assert_eq!(top.place, "drawers");
+            assert!(map.part("middle drawer").is_some() && map.part("bottom drawer").is_some());
+            // The mug stands in the top drawer's box, under the carcass top with room to spare.
+            let mug = drawers.objects.iter().find(|o| o.name == "red mug").unwrap();
+            let z = mug.world_from_object.translation.z;
+            assert!(z - mug.model.half_extents_m.z > top.bottom_height_m, "seed {seed}");
+            assert!(z + mug.model.half_extents_m.z + 0.02 < top.top_height_m, "seed {seed}");
+            assert_eq!(map.place("counter").map(|p| p.kind), Some(PlaceKind::Surface));
+
+            let two = generate_mission_scene(&SceneFile::builtin("two_cabinets").unwrap(), seed).unwrap();
+            let map = two.robot_map();
+            for (door, place, object) in [
+                ("left cabinet door", "left cabinet", "red mug"),
+                ("right cabinet door", "right cabinet", "green bowl"),
+            ] {
+                assert_eq!(map.part(door).map(|p| p.place.as_str()), Some(place));
+                assert_eq!(map.stored_at(object), Some(place));
+            }
+            let ids: BTreeSet<u16> = two.cabinets.iter().flat_map(|c| c.parts.iter().map(|p| p.id)).collect();
+            assert_eq!(ids.len(), 2, "each door has its own segmentation id");
+
+            let counter = generate_mission_scene(&SceneFile::builtin("counter_bin").unwrap(), seed).unwrap();
+            let on = |place: &str| {
+                counter
+                    .objects
+                    .iter()
+                    .filter(|o| counter.object_places.iter().any(|(n, p)| *n == o.name && p == place))
+                    .collect::<Vec<_>>()
+            };
+            assert!((5..=8).contains(&on("counter").len()), "seed {seed}");
+            // Each look-alike on the table is of a kind on the counter, in another colour.
+            for alike in on("table") {
+                assert!(on("counter").iter().any(|o| o.model.family == alike.model.family && o.model.color_index != alike.model.color_index));
+            }
+            assert!(counter.bin.as_ref().unwrap().bottom_center_m.x > counter.counter.as_ref().unwrap().center_xy_m[0]);
+        }
     }
 
     #[test]
@@ -822,6 +1066,21 @@ mod tests {
         let tiny_bin = "name = \"x\"\n[table]\n[bin]\ninner_m = [0.01, 0.3]\n";
         let e = generate_mission_scene(&SceneFile::from_toml(tiny_bin).unwrap(), 0).unwrap_err().to_string();
         assert!(e.contains("bin must be"), "{e}");
+        let twins = "name = \"x\"\n[cabinet]\n[[cabinets]]\nfront_center_m = [1.0, 0.0]\n";
+        let e = SceneFile::from_toml(twins).unwrap_err().to_string();
+        assert!(e.contains("two places are called \"cabinet\""), "{e}");
+        let e = SceneFile::from_toml("name = \"x\"\n[[cabinets]]\nname = \"c\"\ndoor = false\ndrawers = 0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("neither a door nor drawers"), "{e}");
+        let e = SceneFile::from_toml("name = \"x\"\n[table]\n[bin]\nbeside = \"counter\"\n").unwrap_err().to_string();
+        assert!(e.contains("needs a counter"), "{e}");
+        let alone = "name = \"x\"\n[table]\nobjects = [\"similar\"]\n";
+        let e = generate_mission_scene(&SceneFile::from_toml(alone).unwrap(), 0).unwrap_err().to_string();
+        assert!(e.contains("copies one placed before it"), "{e}");
+        let units = "name = \"x\"\n[[cabinets]]\nname = \"a\"\ndoor = false\n[[cabinets]]\nname = \"b\"\ndoor = false\nfront_center_m = [1.0, 0.0]\n";
+        let e = generate_mission_scene(&SceneFile::from_toml(units).unwrap(), 0).unwrap_err().to_string();
+        assert!(e.contains("two doors or drawers are called \"drawer\""), "{e}");
         let backwards = SceneFile::from_toml("name = \"x\"\n[table]\nsize_m = [[1.0, 0.5], 0.6]\n").unwrap();
         let e = generate_mission_scene(&backwards, 0).unwrap_err().to_string();
         assert!(e.contains("size_m"), "{e}");

@@ -18,6 +18,8 @@ pub const GRIPPER_ID: u16 = 3;
 pub const CARCASS_ID: u16 = 4;
 /// Segmentation id of the bin.
 pub const BIN_ID: u16 = 5;
+/// Segmentation id of a kitchen counter (a second surface beside the table).
+pub const COUNTER_ID: u16 = 6;
 /// Segmentation id of the first movable object.
 pub const FIRST_OBJECT_ID: u16 = 10;
 
@@ -191,7 +193,8 @@ impl PickScene {
             table: Some(&self.table),
             floor_material: self.floor_material,
             objects: &self.objects,
-            cabinet: None,
+            cabinets: &[],
+            counter: None,
             bin: self.bin.as_ref(),
             world_from_camera_start: self.world_from_camera_start,
             lighting: self.lighting,

@@ -199,6 +199,20 @@ pub struct ObjectTruth {
     /// Whether it rests on the table top (its centre no higher than its largest half extent, and
     /// 2 cm, above it; an open finger may still touch it), or lies there out of the hand.
     pub on_table: bool,
+    /// Whether it rests on the counter, as `on_table` says for the table.
+    #[serde(default)]
+    pub on_counter: bool,
+}
+
+impl ObjectTruth {
+    /// Whether it rests on the surface named `surface` ("table" or "counter").
+    pub fn on_surface(&self, surface: &str) -> bool {
+        match surface {
+            "table" => self.on_table,
+            "counter" => self.on_counter,
+            _ => false,
+        }
+    }
 }
 
 /// A door's or drawer's opening now.

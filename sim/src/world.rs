@@ -11,7 +11,7 @@ use crate::furniture::{CabinetSpec, HandleKind, PartJoint, PartSpec};
 use crate::mesh::Mesh;
 use crate::render::Lighting;
 use crate::render::{Frame, Material, RenderItem, Renderer};
-use crate::scene::{BIN_ID, BinSpec, CARCASS_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
+use crate::scene::{BIN_ID, BinSpec, CARCASS_ID, COUNTER_ID, FLOOR_ID, GRIPPER_ID, PlacedObject, TABLE_ID, TableSpec};
 use crate::truth::{
     ArticulationJoint, FingerContact, FrameArticulation, FrameObject, FramePlace, FrameTruth, ObjectTruth, PartTruth,
     SceneTruth, TruthHandle, TruthSlot,
@@ -113,8 +113,12 @@ pub struct WorldSpec<'a> {
     pub floor_material: Material,
     /// Loose objects.
     pub objects: &'a [PlacedObject],
-    /// A cabinet, if the scene has one.
-    pub cabinet: Option<&'a CabinetSpec>,
+    /// The cabinets and drawer units (their doors and drawers are numbered across all of them,
+    /// in this order).
+    pub cabinets: &'a [CabinetSpec],
+    /// A second surface (a kitchen counter), if the scene has one; like the table, with its own
+    /// segmentation id and place name.
+    pub counter: Option<&'a TableSpec>,
     /// A bin, if the scene has one.
     pub bin: Option<&'a BinSpec>,
     /// Start pose of the wrist camera.
@@ -223,6 +227,7 @@ pub struct SimWorld {
     parts: Vec<SimPart>,
     bin: Option<BinSpec>,
     table: Option<TableSpec>,
+    counter: Option<TableSpec>,
     gripper: GripperBodies,
     /// Fixed scenery drawn every frame: the table, the carcass.
     statics: Vec<(Mesh, Isometry3<f32>, Material, u16)>,
@@ -292,7 +297,7 @@ impl SimWorld {
             RigidBodyBuilder::fixed().translation(rapier3d::math::Vector::new(0.0, 0.0, -0.05)),
             ColliderBuilder::cuboid(5.0, 5.0, 0.05).friction(0.8),
         );
-        if let Some(t) = scene.table {
+        for (t, id) in scene.table.iter().map(|t| (t, TABLE_ID)).chain(scene.counter.iter().map(|t| (t, COUNTER_ID))) {
             let table_pose = t.world_from_top() * Isometry3::translation(0.0, 0.0, -t.half_extents_m.z);
             #[allow(clippy::cast_possible_truncation)]
             let th = t.half_extents_m.cast::<f32>();
@@ -300,9 +305,13 @@ impl SimWorld {
                 RigidBodyBuilder::fixed().pose(to_rapier_pose64(&table_pose)),
                 ColliderBuilder::cuboid(th.x, th.y, th.z).friction(t.friction).user_data(USER_TABLE),
             );
-            statics.push((Mesh::cuboid(th), table_pose.cast::<f32>(), t.material, TABLE_ID));
+            statics.push((Mesh::cuboid(th), table_pose.cast::<f32>(), t.material, id));
         }
-        let parts = scene.cabinet.map(|c| Self::build_cabinet(&mut physics, c, &mut statics)).unwrap_or_default();
+        let mut parts = Vec::new();
+        for c in scene.cabinets {
+            let first = parts.len();
+            parts.extend(Self::build_cabinet(&mut physics, c, &mut statics, first));
+        }
         if let Some(bin) = scene.bin {
             let body = physics.insert_body(RigidBodyBuilder::fixed());
             let mesh = add_fixed_boxes(&mut physics, body, &bin.boxes(), USER_BIN);
@@ -347,6 +356,7 @@ impl SimWorld {
             parts,
             bin: scene.bin.cloned(),
             table: scene.table.cloned(),
+            counter: scene.counter.cloned(),
             statics,
             touched_carcass: false,
             floor_mesh: Mesh::quad(6.0, 6.0),
@@ -447,10 +457,13 @@ impl SimWorld {
         self.time_s = 0.0;
     }
 
+    /// The carcass and the fronts of `cabinet`, whose first part is the world's part
+    /// `first_part` (collider user data number parts across cabinets).
     fn build_cabinet(
         physics: &mut PhysicsWorld,
         cabinet: &CabinetSpec,
         statics: &mut Vec<(Mesh, Isometry3<f32>, Material, u16)>,
+        first_part: usize,
     ) -> Vec<SimPart> {
         let wfc = cabinet.world_from_cabinet;
         let carcass = physics.insert_body(RigidBodyBuilder::fixed().pose(to_rapier_pose64(&wfc)));
@@ -458,7 +471,7 @@ impl SimWorld {
         statics.push((carcass_mesh, wfc.cast::<f32>(), cabinet.material, CARCASS_ID));
         let mut parts = Vec::with_capacity(cabinet.parts.len());
         for (i, spec) in cabinet.parts.iter().enumerate() {
-            let user = USER_PART_BASE + 2 * i as u128;
+            let user = USER_PART_BASE + 2 * (first_part + i) as u128;
             let (front_shapes, handle_shapes) = part_shapes(spec);
             let world_from_part_closed = wfc * spec.cabinet_from_part_closed;
             let start = wfc * spec.cabinet_from_part(spec.initial_fraction);
@@ -959,13 +972,14 @@ impl SimWorld {
             .zip(&self.objects)
             .map(|(o, sim)| {
                 let centre = Point3::from(o.world_from_object.translation.vector);
-                let on_table = self.table.as_ref().is_some_and(|t| {
+                let on = |t: &TableSpec| {
                     let resting = centre.z - t.top_height_m <= sim.half_extents_m.max() + 0.02;
                     t.holds(&centre, 0.0, 0.25) && (resting || !o.in_finger_contact)
-                });
+                };
                 ObjectTruth {
                     in_bin: self.object_in_bin(o.id),
-                    on_table,
+                    on_table: self.table.as_ref().is_some_and(on),
+                    on_counter: self.counter.as_ref().is_some_and(on),
                     name: o.name,
                     id: o.id,
                     world_from_object: o.world_from_object,
@@ -1058,7 +1072,12 @@ impl SimWorld {
 
     /// The bin's and the table's world bounding boxes.
     fn frame_places(&self) -> Vec<FramePlace> {
-        let table = self.table.iter().map(|t| {
+        let surfaces = self
+            .table
+            .iter()
+            .map(|t| (t, TABLE_ID, "table"))
+            .chain(self.counter.iter().map(|t| (t, COUNTER_ID, "counter")));
+        let table = surfaces.map(|(t, id, name)| {
             let top = t.world_from_top();
             let (mut lo, mut hi) =
                 (Point3::new(f64::MAX, f64::MAX, f64::MAX), Point3::new(f64::MIN, f64::MIN, f64::MIN));
@@ -1071,7 +1090,7 @@ impl SimWorld {
                     }
                 }
             }
-            FramePlace { id: TABLE_ID, name: "table".into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
+            FramePlace { id, name: name.into(), world_aabb_min_m: lo, world_aabb_max_m: hi }
         });
         self.bin
             .iter()
@@ -1171,7 +1190,8 @@ fn part_shapes(spec: &PartSpec) -> (Boxes, Boxes) {
         let d = spec.drawer_depth_m;
         let (w, hh) = (h.x - 0.03, h.z - 0.02);
         let y0 = h.y;
-        front.push((Isometry3::translation(0.0, y0 + d / 2.0, -hh + t), Vector3::new(w, d / 2.0, t)));
+        let floor_z = -h.z + crate::furniture::DRAWER_BOTTOM_M;
+        front.push((Isometry3::translation(0.0, y0 + d / 2.0, floor_z - t), Vector3::new(w, d / 2.0, t)));
         front.push((Isometry3::translation(-w + t, y0 + d / 2.0, 0.0), Vector3::new(t, d / 2.0, hh - 0.01)));
         front.push((Isometry3::translation(w - t, y0 + d / 2.0, 0.0), Vector3::new(t, d / 2.0, hh - 0.01)));
         front.push((Isometry3::translation(0.0, y0 + d - t, 0.0), Vector3::new(w, t, hh - 0.01)));

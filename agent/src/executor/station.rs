@@ -92,6 +92,15 @@ pub(super) const LEAN_IN_M: f64 = 0.2;
 pub(super) const LEAN_SHIFT_M: f64 = 0.32;
 /// How far along the front the side views look from, m.
 pub(super) const VIEW_SHIFT_M: f64 = 0.2;
+/// Into an open drawer the camera looks from above: this far out from the point looked at, m,
+pub(super) const DRAWER_VIEW_OUT_M: f64 = 0.3;
+/// and this far above it, m (between the drawer's front and back walls).
+pub(super) const DRAWER_VIEW_UP_M: f64 = 0.42;
+/// What an open drawer holds is looked for this far out from the closed front (a drawer opens
+/// by 0.2 to 0.4 m, and what stands in it stands in its middle), m,
+pub(super) const DRAWER_LOOK_OUT_M: f64 = 0.12;
+/// and this far above its opening's bottom, m.
+pub(super) const DRAWER_LOOK_UP_M: f64 = 0.06;
 /// Distance of the base from a cabinet's front for picking inside it, m: closer than where it
 /// looks and opens from (0.85 m, room for the door to swing), so that the arm reaches over what it
 /// picks with the wrist pitched down (10/10 coffee picks at 0.44 m, 4/10 at 0.5 m, 5/10 at 0.4 m).
@@ -249,8 +258,11 @@ impl Executor {
         look_at_world: &Point3<f64>,
         first_shift_m: f64,
         base_out_m: f64,
+        into_open_drawer: bool,
     ) -> Vec<Isometry3<f64>> {
         let (dist, up): (f64, f64) = match place.kind {
+            // Down between an open drawer's walls: from the front its contents hide behind it.
+            PlaceKind::Cabinet if into_open_drawer => (DRAWER_VIEW_OUT_M, DRAWER_VIEW_UP_M),
             PlaceKind::Cabinet => (0.55, 0.12),
             PlaceKind::Surface => (0.4, 0.32),
             PlaceKind::Container => (0.35, 0.35),
@@ -274,7 +286,7 @@ impl Executor {
         }
         // Into a cabinet, lean in from further to either side (the free side first): a door
         // open part way hides the compartment from the front.
-        if place.kind == PlaceKind::Cabinet {
+        if place.kind == PlaceKind::Cabinet && !into_open_drawer {
             let lean = look_at_world + place.towards_robot() * (dist - LEAN_IN_M).max(0.2) + Vector3::z() * up;
             let first = if first_shift_m == 0.0 { 1.0 } else { first_shift_m.signum() };
             for s in [LEAN_SHIFT_M * first, -LEAN_SHIFT_M * first] {
@@ -293,6 +305,22 @@ impl Executor {
             .map(|(_, p)| place.along_m(p))
             .find(|a| a.abs() > 0.02)
             .map(f64::signum)
+    }
+
+    /// Where in the world to look for what is stored at `place`: inside the drawer this executor
+    /// opened there and has not closed (out from the front and low in it), else the map's point.
+    pub(super) fn look_point(&self, place: &MapPlace) -> (Point3<f64>, bool) {
+        let drawer = self.closed_handles.iter().rev().find_map(|(name, handle)| {
+            self.map.part(name).filter(|p| p.place == place.name && !p.is_door()).map(|p| (p, handle))
+        });
+        match drawer {
+            Some((part, handle)) => {
+                let mut p = handle + place.towards_robot() * DRAWER_LOOK_OUT_M;
+                p.z = part.bottom_height_m + DRAWER_LOOK_UP_M;
+                (p, true)
+            }
+            None => (place.look_at_world(), false),
+        }
     }
 
     /// Where to look from first at a place, m along its front: at a cabinet whose door was
@@ -392,7 +420,7 @@ impl Executor {
         standoff_m: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         self.go_to(place)?;
-        let (obs, px) = self.look_for(place, &place.look_at_world(), target, gripper)?;
+        let (obs, px) = self.look_for(place, &self.look_point(place).0, target, gripper)?;
         // Stand where the arm works best for what was found, and look again from there.
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
         let (a, b) = work_span(place.along_m(&p));
@@ -456,7 +484,8 @@ impl Executor {
         let lowest_z = (self.holding.is_some() && place.kind == PlaceKind::Container)
             .then(|| self.world.proprioception().world_from_camera.translation.z);
         let free_side = self.open_door_free_side(place);
-        for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m) {
+        let into_drawer = self.look_point(place).1;
+        for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m, into_drawer) {
             // A view on the hinge side of a door left open is behind it, and the way there
             // sweeps the door shut.
             if let Some(side) = free_side

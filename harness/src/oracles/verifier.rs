@@ -23,19 +23,19 @@ pub fn check_holds(check: &Check, scene: &SceneTruth, places: &[MapPlace]) -> Op
         "open" => scene.open_fraction(&check.target).is_some_and(|f| f >= OPEN_SUCCESS_FRACTION),
         "close" => scene.open_fraction(&check.target).is_some_and(|f| f <= CLOSE_SUCCESS_FRACTION),
         "drop" => {
-            let kind = places.iter().find(|p| p.name == check.target).map(|p| p.kind);
-            check.object.as_deref().is_some_and(|o| object_at(scene, o, kind))
+            let place = places.iter().find(|p| p.name == check.target);
+            check.object.as_deref().is_some_and(|o| object_at(scene, o, place))
         }
         _ => return None,
     })
 }
 
-/// Whether `object` is at a place of `kind` now: in the bin (a container), or resting on the
-/// table (a surface); never in a cabinet or at an unknown place.
-pub fn object_at(scene: &SceneTruth, object: &str, kind: Option<PlaceKind>) -> bool {
-    scene.object(object).is_some_and(|o| match kind {
-        Some(PlaceKind::Container) => o.in_bin,
-        Some(PlaceKind::Surface) => o.on_table,
+/// Whether `object` is at `place` now: in the bin (a container), or resting on that surface
+/// (the table, the counter); never in a cabinet or at an unknown place.
+pub fn object_at(scene: &SceneTruth, object: &str, place: Option<&MapPlace>) -> bool {
+    scene.object(object).is_some_and(|o| match place.map(|p| (p.kind, p.name.as_str())) {
+        Some((PlaceKind::Container, _)) => o.in_bin,
+        Some((PlaceKind::Surface, name)) => o.on_surface(name),
         _ => false,
     })
 }
@@ -97,6 +97,7 @@ mod tests {
                 in_finger_contact: true,
                 in_bin,
                 on_table: false,
+                on_counter: false,
             }],
             parts: vec![PartTruth { name: "top drawer".into(), open_fraction }],
             world_from_base: None,

@@ -299,7 +299,7 @@ impl SceneFile {
             }
         }
         let places = self.place_names();
-        if let Some(dup) = places.iter().enumerate().find_map(|(i, p)| places[..i].contains(p).then_some(p)) {
+        if let Some(dup) = first_repeated(&places) {
             return Err(Error::InvalidConfig(format!("two places are called {dup:?}; name each cabinet differently")));
         }
         if let Some(s) = &self.start
@@ -343,6 +343,11 @@ impl SceneFile {
         }
         out
     }
+}
+
+/// The first item that appeared before it in `items` (a name given twice).
+fn first_repeated<T: PartialEq>(items: &[T]) -> Option<&T> {
+    items.iter().enumerate().find_map(|(i, item)| items[..i].contains(item).then_some(item))
 }
 
 /// Splits "yellow bag of coffee beans" into a colour index and a family.
@@ -561,7 +566,7 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
         cabinets.push(spec);
     }
     let part_names: Vec<&str> = cabinets.iter().flat_map(|c| c.parts.iter().map(|p| p.name.as_str())).collect();
-    if let Some(dup) = part_names.iter().enumerate().find_map(|(i, n)| part_names[..i].contains(n).then_some(n)) {
+    if let Some(dup) = first_repeated(&part_names) {
         return Err(Error::InvalidConfig(format!(
             "two doors or drawers are called {dup:?}; give the cabinets names of their own"
         )));

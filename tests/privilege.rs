@@ -1,16 +1,26 @@
 //! The robot knows only what a real one would: a verifier's word decides a drop, not the
-//! simulator's; the map and odometry errors are seeded and can be switched off.
+//! simulator's; its own fingers tell it that what it held slipped out; the map and odometry
+//! errors are seeded and can be switched off.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use capstan_agent::executor::{Components, Executor, ExecutorConfig, ReasonCode};
+use capstan_agent::mission_world::{MissionWorld, Proprioception};
 use capstan_harness::components::PolicyKind;
 use capstan_harness::mission::TrialWorld;
 use capstan_harness::mission_world::{MissionRobot, MissionSpec};
 use capstan_harness::oracles::{GroundTruthVerifier, OraclePointer, object_at};
+use capstan_robots::{
+    EndEffector, EndEffectorCommand, Gripper, Home, MobileBase, MobileManipulator, Observation, Observe, StartPose,
+    Stop,
+};
 use capstan_sim::mission::{MapError, SceneFile};
 use capstan_sim::stretch::Odometry;
 use capstan_skills::CancelToken;
 use capstan_verifier::{Check, Evidence, Judgement, Verdict, Verifier};
+use nalgebra::Isometry3;
 
 /// Says no to every drop, and the simulator's truth to everything else.
 struct NoToDrops(GroundTruthVerifier);
@@ -63,6 +73,119 @@ fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
     // Nothing the planner is told comes from the simulator.
     let told = serde_json::to_string(&r).unwrap();
     assert!(!told.contains("ground_truth") && !told.contains("simulator"), "{told}");
+}
+
+/// The robot of a mission world whose gripper, once `empty` is set, senses fingers closed on
+/// nothing: the held object slipped out, as far as the robot can tell.
+struct SlippingHand {
+    inner: Box<dyn MissionWorld>,
+    empty: Arc<AtomicBool>,
+    start: Isometry3<f64>,
+}
+
+impl SlippingHand {
+    fn aperture(&self, sensed: f64) -> f64 {
+        if self.empty.load(Ordering::SeqCst) { 0.0 } else { sensed }
+    }
+}
+
+impl Observe for SlippingHand {
+    fn observe(&mut self) -> capstan_robots::Result<Observation> {
+        let mut o = self.inner.robot().observe()?;
+        o.gripper_aperture = self.aperture(o.gripper_aperture);
+        Ok(o)
+    }
+}
+impl EndEffector for SlippingHand {
+    fn command_end_effector(&mut self, command: &EndEffectorCommand) -> capstan_robots::Result<()> {
+        self.inner.robot().command_end_effector(command)
+    }
+}
+impl Gripper for SlippingHand {
+    fn gripper_aperture(&mut self) -> capstan_robots::Result<f64> {
+        let sensed = self.inner.robot().gripper_aperture()?;
+        Ok(self.aperture(sensed))
+    }
+    fn command_gripper(&mut self, gripper: f64) -> capstan_robots::Result<()> {
+        self.inner.robot().command_gripper(gripper)
+    }
+}
+impl Home for SlippingHand {
+    fn home(&mut self) -> capstan_robots::Result<()> {
+        self.inner.robot().home()
+    }
+}
+impl Stop for SlippingHand {
+    fn stop(&mut self) -> capstan_robots::Result<()> {
+        self.inner.robot().stop()
+    }
+}
+impl StartPose for SlippingHand {
+    fn set_start_pose(&mut self, world_from_camera: &Isometry3<f64>) -> capstan_robots::Result<()> {
+        self.inner.robot().set_start_pose(world_from_camera)?;
+        self.start = self.inner.robot().start_pose();
+        Ok(())
+    }
+    fn start_pose(&self) -> Isometry3<f64> {
+        self.start
+    }
+}
+impl MobileBase for SlippingHand {
+    fn world_from_base(&mut self) -> capstan_robots::Result<Isometry3<f64>> {
+        self.inner.robot().world_from_base()
+    }
+    fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> capstan_robots::Result<()> {
+        self.inner.robot().step_base(forward_m, turn_rad)
+    }
+}
+impl MissionWorld for SlippingHand {
+    fn robot(&mut self) -> &mut dyn MobileManipulator {
+        self
+    }
+    fn proprioception(&mut self) -> Proprioception {
+        self.inner.proprioception()
+    }
+    fn reaches(&mut self, world_from_camera: &Isometry3<f64>) -> bool {
+        self.inner.reaches(world_from_camera)
+    }
+}
+
+#[test]
+fn a_hand_that_closed_on_nothing_is_empty_and_says_what_slipped() {
+    let spec = MissionSpec {
+        scene: SceneFile::builtin("kitchen").unwrap(),
+        seed: 0,
+        map_error: MapError::NONE,
+        odometry: Odometry::Exact,
+    };
+    let TrialWorld { mut world, truth, map } = TrialWorld::start(&spec, &MissionRobot::Sim).unwrap();
+    let empty = Arc::new(AtomicBool::new(false));
+    let start = world.robot().start_pose();
+    let hand = SlippingHand { inner: world, empty: empty.clone(), start };
+    let places = map.places.clone();
+    let policy_truth = truth.clone();
+    let components = Components {
+        pointer: Box::new(OraclePointer::new(truth.clone())),
+        verifier: Box::new(GroundTruthVerifier::new(truth.clone(), places)),
+        policies: Box::new(move |task| PolicyKind::Geometric.build(task, &policy_truth)),
+    };
+    let mut ex = Executor::new(Box::new(hand), map, components, ExecutorConfig::default(), 0, CancelToken::new());
+    let bag = "yellow bag of coffee beans";
+    for (tool, args) in
+        [("open", serde_json::json!({"target": "cabinet door"})), ("pick", serde_json::json!({"target": bag}))]
+    {
+        let r = ex.execute_raw(tool, &args);
+        assert!(r.success, "{r:?}");
+    }
+    // The fingers now sense nothing between them: the drop says so instead of carrying air
+    // to the table, and the hand counts as empty for the calls after it.
+    empty.store(true, Ordering::SeqCst);
+    let r = ex.execute_raw("drop", &serde_json::json!({"place": "table"}));
+    assert!(!r.success, "{r:?}");
+    assert_eq!(r.reason, Some(ReasonCode::WrongHandState));
+    assert!(r.message.contains("slipped out") && r.message.contains(bag), "{}", r.message);
+    let again = ex.execute_raw("drop", &serde_json::json!({"place": "table"}));
+    assert!(again.message.contains("nothing is held"), "{}", again.message);
 }
 
 #[test]

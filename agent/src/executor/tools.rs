@@ -233,8 +233,19 @@ impl Executor {
                 );
             }
         };
+        if self.hand_closed_on_nothing() {
+            self.holding = None;
+            return r
+                .failed(ReasonCode::WrongHandState, format!("the {object} is no longer in the hand: it slipped out"));
+        }
         let released = match self.carry_and_release(place.as_ref(), &mut r.attempts) {
             Ok(released) => released,
+            // A carry that failed because the object slipped out on the way says so, and the
+            // hand counts as empty: the next call need not be refused for holding it.
+            Err((code, message)) if self.hand_closed_on_nothing() => {
+                self.holding = None;
+                return r.failed(code, format!("{message}; the {object} slipped out of the hand on the way"));
+            }
             Err((code, message)) => return r.failed(code, message),
         };
         self.holding = None;
@@ -245,6 +256,12 @@ impl Executor {
         };
         self.object_places.push((object.clone(), p.name.clone()));
         self.judge_drop(r, &object, &p, released)
+    }
+
+    /// Whether the fingers, meant to hold something, have closed on nothing (the robot's own
+    /// sensing, no model): the aperture is below [`EMPTY_HAND_APERTURE`].
+    fn hand_closed_on_nothing(&mut self) -> bool {
+        self.holding.is_some() && self.observe().is_ok_and(|o| o.gripper_aperture < EMPTY_HAND_APERTURE)
     }
 
     /// The verifier's judgement of a drop, from the frames before and after the release, like

@@ -430,6 +430,9 @@ fn step(clause: &str, vocab: &SceneVocabulary, st: &mut State) -> Result<(), Pla
     }
 }
 
+/// Words for the whole room in "everything in the room", when they name no place of the map.
+const WHOLE_ROOM: [&str; 5] = ["room", "here", "house", "kitchen", "everywhere"];
+
 /// "All (the objects) on the counter" into `place`: every object the map has at that surface
 /// (every object it knows when the request names no surface), except those already at `place`.
 fn clear(
@@ -444,8 +447,14 @@ fn clear(
     let from = [" on top of ", " on ", " from ", " in ", " at "]
         .iter()
         .find_map(|prep| what.find(prep).map(|i| &what[i + prep.len()..]))
-        .map(|surface| find(surface, &vocab.places, vocab))
-        .transpose()?;
+        .map(|surface| match find(surface, &vocab.places, vocab) {
+            Ok(place) => Ok(Some(place)),
+            // "Everything in the room" is everything: no surface to keep to.
+            Err(_) if content_words(surface).iter().all(|w| WHOLE_ROOM.contains(&w.as_str())) => Ok(None),
+            Err(e) => Err(e),
+        })
+        .transpose()?
+        .flatten();
     let at = |o: &String, p: &String| vocab.object_places.iter().any(|(object, at)| object == o && at == p);
     let objects: Vec<&String> = vocab
         .objects
@@ -681,6 +690,7 @@ mod tests {
             names(&plan("clear the table into the bin", &counter).unwrap()),
             ["pick orange mug", "drop bin", "pick teal can", "drop bin", "done"]
         );
+        assert_eq!(names(&plan("put everything in the room into the bin", &counter).unwrap()).len(), 9);
         let e = plan("put everything on the garage in the bin", &counter).unwrap_err();
         assert!(matches!(e, PlanError::UnknownTarget { .. }), "{e:?}");
     }

@@ -12,12 +12,14 @@ use capstan_harness::components::PolicyKind;
 use capstan_harness::mission::TrialWorld;
 use capstan_harness::mission_world::{MissionRobot, MissionSpec};
 use capstan_harness::oracles::{GroundTruthVerifier, OraclePointer, object_at};
+use capstan_robots::map::Map;
 use capstan_robots::{
     EndEffector, EndEffectorCommand, Gripper, Home, MobileBase, MobileManipulator, Observation, Observe, StartPose,
     Stop,
 };
 use capstan_sim::mission::{MapError, SceneFile};
 use capstan_sim::stretch::Odometry;
+use capstan_sim::truth::TruthHandle;
 use capstan_skills::CancelToken;
 use capstan_verifier::{Check, Evidence, Judgement, Verdict, Verifier};
 use nalgebra::Isometry3;
@@ -38,24 +40,30 @@ impl Verifier for NoToDrops {
     }
 }
 
-#[test]
-fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
+/// The kitchen of seed 0 with an exact map and odometry.
+fn kitchen_seed_0() -> TrialWorld {
     let spec = MissionSpec {
         scene: SceneFile::builtin("kitchen").unwrap(),
         seed: 0,
         map_error: MapError::NONE,
         odometry: Odometry::Exact,
     };
-    let TrialWorld { world, truth, map } = TrialWorld::start(&spec, &MissionRobot::Sim).unwrap();
-    let places = map.places.clone();
-    let table = map.place("table").cloned();
+    TrialWorld::start(&spec, &MissionRobot::Sim).unwrap()
+}
+
+/// An executor on `world` with the oracle pointer, the geometric skills and `verifier`.
+fn executor(world: Box<dyn MissionWorld>, truth: &TruthHandle, map: Map, verifier: Box<dyn Verifier>) -> Executor {
     let policy_truth = truth.clone();
     let components = Components {
         pointer: Box::new(OraclePointer::new(truth.clone())),
-        verifier: Box::new(NoToDrops(GroundTruthVerifier::new(truth.clone(), places))),
+        verifier,
         policies: Box::new(move |task| PolicyKind::Geometric.build(task, &policy_truth)),
     };
-    let mut ex = Executor::new(world, map, components, ExecutorConfig::default(), 0, CancelToken::new());
+    Executor::new(world, map, components, ExecutorConfig::default(), 0, CancelToken::new())
+}
+
+/// Opens the cabinet and picks the bag (seed 0 does both), and returns the bag's name.
+fn take_the_bag_out(ex: &mut Executor) -> &'static str {
     let bag = "yellow bag of coffee beans";
     for (tool, args) in
         [("open", serde_json::json!({"target": "cabinet door"})), ("pick", serde_json::json!({"target": bag}))]
@@ -63,6 +71,16 @@ fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
         let r = ex.execute_raw(tool, &args);
         assert!(r.success, "{r:?}");
     }
+    bag
+}
+
+#[test]
+fn a_drop_that_landed_is_reported_failed_when_the_verifier_says_no() {
+    let TrialWorld { world, truth, map } = kitchen_seed_0();
+    let table = map.place("table").cloned();
+    let verifier = Box::new(NoToDrops(GroundTruthVerifier::new(truth.clone(), map.places.clone())));
+    let mut ex = executor(world, &truth, map, verifier);
+    let bag = take_the_bag_out(&mut ex);
     let r = ex.execute_raw("drop", &serde_json::json!({"place": "table"}));
     // The bag is on the table, by the simulator's account; the robot has only its verifier's.
     assert!(object_at(&truth.scene().unwrap(), bag, table.as_ref()), "seed 0's bag lands on the table");
@@ -152,31 +170,13 @@ impl MissionWorld for SlippingHand {
 
 #[test]
 fn a_hand_that_closed_on_nothing_is_empty_and_says_what_slipped() {
-    let spec = MissionSpec {
-        scene: SceneFile::builtin("kitchen").unwrap(),
-        seed: 0,
-        map_error: MapError::NONE,
-        odometry: Odometry::Exact,
-    };
-    let TrialWorld { mut world, truth, map } = TrialWorld::start(&spec, &MissionRobot::Sim).unwrap();
+    let TrialWorld { mut world, truth, map } = kitchen_seed_0();
     let empty = Arc::new(AtomicBool::new(false));
     let start = world.robot().start_pose();
     let hand = SlippingHand { inner: world, empty: empty.clone(), start };
-    let places = map.places.clone();
-    let policy_truth = truth.clone();
-    let components = Components {
-        pointer: Box::new(OraclePointer::new(truth.clone())),
-        verifier: Box::new(GroundTruthVerifier::new(truth.clone(), places)),
-        policies: Box::new(move |task| PolicyKind::Geometric.build(task, &policy_truth)),
-    };
-    let mut ex = Executor::new(Box::new(hand), map, components, ExecutorConfig::default(), 0, CancelToken::new());
-    let bag = "yellow bag of coffee beans";
-    for (tool, args) in
-        [("open", serde_json::json!({"target": "cabinet door"})), ("pick", serde_json::json!({"target": bag}))]
-    {
-        let r = ex.execute_raw(tool, &args);
-        assert!(r.success, "{r:?}");
-    }
+    let verifier = Box::new(GroundTruthVerifier::new(truth.clone(), map.places.clone()));
+    let mut ex = executor(Box::new(hand), &truth, map, verifier);
+    let bag = take_the_bag_out(&mut ex);
     // The fingers now sense nothing between them: the drop says so instead of carrying air
     // to the table, and the hand counts as empty for the calls after it.
     empty.store(true, Ordering::SeqCst);

@@ -7,7 +7,7 @@
 use std::f64::consts::PI;
 
 use capstan_robots::map::BaseFootprint;
-use capstan_robots::map::{MapPlace, PlaceKind};
+use capstan_robots::map::{MapPart, MapPlace, PlaceKind};
 use capstan_robots::{Pixel, look_at};
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
 use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
@@ -303,21 +303,28 @@ impl Executor {
     /// The free side (+1 or -1 along the front) of a door at `place` that this executor opened
     /// and has not closed again: the other side is behind the open door.
     pub(super) fn open_door_free_side(&self, place: &MapPlace) -> Option<f64> {
-        self.closed_handles
-            .iter()
-            .filter(|(name, _)| self.map.part(name).is_some_and(|p| p.place == place.name && p.is_door()))
-            .map(|(_, p)| place.along_m(p))
+        self.opened_at(place)
+            .filter(|(part, _)| part.is_door())
+            .map(|(_, handle)| place.along_m(handle))
             .find(|a| a.abs() > 0.02)
             .map(f64::signum)
+    }
+
+    /// The doors and drawers at `place` this executor opened and has not closed, first opened
+    /// first, each with where its handle was seen closed.
+    fn opened_at<'s>(
+        &'s self,
+        place: &'s MapPlace,
+    ) -> impl DoubleEndedIterator<Item = (&'s MapPart, &'s Point3<f64>)> + 's {
+        self.closed_handles.iter().filter_map(move |(name, handle)| {
+            self.map.part(name).filter(|part| part.place == place.name).map(|part| (part, handle))
+        })
     }
 
     /// Where in the world to look for what is stored at `place`: inside the drawer this executor
     /// opened there and has not closed (out from the front and low in it), else the map's point.
     pub(super) fn look_point(&self, place: &MapPlace) -> (Point3<f64>, bool) {
-        let drawer = self.closed_handles.iter().rev().find_map(|(name, handle)| {
-            self.map.part(name).filter(|p| p.place == place.name && !p.is_door()).map(|p| (p, handle))
-        });
-        match drawer {
+        match self.opened_at(place).rev().find(|(part, _)| !part.is_door()) {
             Some((part, handle)) => {
                 let mut p = handle + place.towards_robot() * DRAWER_LOOK_OUT_M;
                 p.z = part.bottom_height_m + DRAWER_LOOK_UP_M;

@@ -34,10 +34,12 @@ fn geometric_policies_handle_both_hinge_sides_and_drawers() {
         let (results, _) = run_eval(&doors, &CancelToken::new(), &|_, _| {}).unwrap();
         // Regression: a re-grasp at the fingertips once made the approach plan NaN.
         assert!(results.iter().all(|r| r.error.is_none()), "{:?}", results.iter().find(|r| r.error.is_some()));
-        // Pinned per side: (successes, episodes) of these seeded doors.
+        // Pinned per side: (successes, episodes) of these seeded doors. Close on the right went
+        // from 8 to 7 of 10 with the finer physics step (120 substeps; the held-out Close
+        // evaluation went from 96.4% to 97.8%).
         let pinned = match task {
             CapTask::Open => [(5, 6), (9, 10)],
-            _ => [(6, 6), (8, 10)],
+            _ => [(6, 6), (7, 10)],
         };
         for (side, want) in [HingeSide::Left, HingeSide::Right].into_iter().zip(pinned) {
             let on_side: Vec<_> = results.iter().filter(|r| r.hinge_side == Some(side)).collect();

@@ -26,17 +26,12 @@ fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
     assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
-    // Pinned (defaults: map error and odometry drift): Open cabinet and Pick bag are reached in
-    // seed 5, whose drop then fails: the failure comes back typed and the episode goes on to
-    // close the door.
+    // Pinned (defaults: map error and odometry drift): seed 5 reaches all four stages, the
+    // first with the first call. Its drop failed until the physics step was refined (the bag
+    // slipped out on the way); a failed drop is pinned in the clear-table test below.
     let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
-    assert_eq!(reached, [true, true, false, false], "{:#?}", r.episode.calls);
+    assert_eq!(reached, [true, true, true, true], "{:#?}", r.episode.calls);
     assert_eq!(r.stages[0].at_call, Some(0));
-    assert_eq!(r.episode.calls[2].reason, Some(ReasonCode::NotAchieved));
-    // Every failure comes back as a typed reason with words for the planner.
-    for c in r.episode.calls.iter().filter(|c| !c.success) {
-        assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
-    }
     // Every verdict carries the ground truth beside it.
     assert!(r.episode.calls.iter().flat_map(|c| c.scored()).all(|j| j.ground_truth.is_some()));
 }
@@ -74,12 +69,21 @@ fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
 
 #[test]
 fn the_clear_table_mission_tries_every_object() {
-    let r = trial("clear_table", 3);
+    let r = trial("clear_table", 2);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
     assert_eq!(picks, 5, "{:#?}", r.episode.calls);
-    // Pinned: four objects reach the bin in seed 3; the last drop misses.
+    // Pinned: four objects reach the bin in seed 2; one drop misses. The failure comes back
+    // typed and the episode goes on to the end.
     let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
     assert_eq!(reached, [true, true, true, true, false], "{:#?}", r.episode.calls);
+    let failed: Vec<_> = r.episode.calls.iter().filter(|c| !c.success).collect();
+    assert_eq!(failed.len(), 1, "{failed:#?}");
+    assert_eq!((failed[0].tool.as_str(), failed[0].reason), ("drop", Some(ReasonCode::NotAchieved)));
+    assert_eq!(r.episode.end, EpisodeEnd::Finished);
+    // Every failure comes back as a typed reason with words for the planner.
+    for c in r.episode.calls.iter().filter(|c| !c.success) {
+        assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
+    }
 }
 
 #[test]

@@ -21,7 +21,10 @@ use crate::util::{from_rapier_pose, from_rapier_vec, to_rapier_pose, to_rapier_p
 /// Physical parameters of the floating CAP gripper and of the stepping.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimParams {
-    /// Physics substeps per CAP action step (default 40).
+    /// Physics substeps per CAP action step (default 120: 2.2 ms). At 40 (6.7 ms) a held
+    /// object shook in the fingers and slipped out on a turn of the base: the contacts and the
+    /// finger motors were under-resolved. On set_table seeds 0-19 the drops that found their
+    /// object gone were 11, 5, 4 and 1 at 40, 80, 120 and 160 substeps.
     pub substeps_per_action: usize,
     /// Duration of one CAP action step, s (default 8/30: CAP's delta spans 8 frames at 30 fps).
     pub action_duration_s: f64,
@@ -44,7 +47,7 @@ pub struct SimParams {
 impl Default for SimParams {
     fn default() -> Self {
         Self {
-            substeps_per_action: 40,
+            substeps_per_action: 120,
             action_duration_s: 8.0 / 30.0,
             arm_max_force_n: 60.0,
             finger_max_force_n: 20.0,

@@ -56,6 +56,8 @@ const MAX_REGRASPS: usize = 2;
 const TURN_LEAD: f64 = 1.0;
 /// Close stops when the camera moved less than this share of the commanded push, twice.
 const STALL_SHARE: f64 = 0.3;
+/// Most sideways shift per pulling step that re-centres the fingers on the handle, m.
+const MAX_CENTRING_M: f64 = 0.01;
 /// Close gives up after pushing this far in all, m.
 const CLOSE_TRAVEL_M: f64 = 0.7;
 
@@ -141,8 +143,8 @@ impl FrontPolicy {
 
     /// One step of moving the handle: turn about the grasp point so that the camera looks square
     /// onto the front again, and move the grasp point along the front's normal by `along_normal_m`
-    /// (positive: out of the front).
-    fn move_with_front(&mut self, normal: &Vector3<f64>, along_normal_m: f64) -> CapAction {
+    /// (positive: out of the front) and along the camera's x by `sideways_m`.
+    fn move_with_front(&mut self, normal: &Vector3<f64>, along_normal_m: f64, sideways_m: f64) -> CapAction {
         let tcp = Vector3::from(TCP_CAMERA);
         let square = UnitQuaternion::rotation_between(&Vector3::z(), &-normal).unwrap_or_else(UnitQuaternion::identity);
         // A hinged front keeps turning during the step: lead it by as much again, so the pull
@@ -150,7 +152,7 @@ impl FrontPolicy {
         // Scale the rotation vector, not the quaternion: `powf` is NaN for no rotation at all,
         // which is exactly what a drawer gives.
         let turn = UnitQuaternion::from_scaled_axis(square.scaled_axis() * (1.0 + TURN_LEAD));
-        let goal_tcp = tcp + normal * along_normal_m;
+        let goal_tcp = tcp + normal * along_normal_m + Vector3::x() * sideways_m;
         let camera_from_goal = Isometry3::from_parts(Translation3::from(goal_tcp), turn)
             * Isometry3::from_parts(Translation3::from(-tcp), UnitQuaternion::identity());
         self.turned_rad += turn.angle();
@@ -232,7 +234,13 @@ impl FrontPolicy {
                     self.regrasp();
                     return CapAction::from_camera_delta(&Isometry3::identity(), 1.0);
                 }
-                self.move_with_front(&front.normal, MOVE_STEP_M)
+                // A straight pull leaves the handle's arc a little at every step, and the door
+                // pushes the handle sideways against one finger, harder than a finger holds
+                // (about 40 N against 20 N in the simulator) and pries the grip open. Follow
+                // the handle across the fingers' closing axis (camera x) as a compliant arm would.
+                let centring = perceive_handle(&frame.depth, &frame.intrinsics, &tcp, POINTED_SEARCH_PX, &is_self)
+                    .map_or(0.0, |h| (h.grip_center.x - tcp.x).clamp(-MAX_CENTRING_M, MAX_CENTRING_M));
+                self.move_with_front(&front.normal, MOVE_STEP_M, centring)
             }
             Direction::Close => {
                 // The anchor is not frozen while pushing: it is a world point seen from the
@@ -252,7 +260,7 @@ impl FrontPolicy {
                 }
                 // First bring the fingertips onto the front, then keep pushing along its normal.
                 let reach = if self.travelled_m == 0.0 { (front.height(&tcp) - TCP_TO_TIP_M).max(0.0) } else { 0.0 };
-                self.move_with_front(&front.normal, -(MOVE_STEP_M + reach))
+                self.move_with_front(&front.normal, -(MOVE_STEP_M + reach), 0.0)
             }
         };
         self.last_command = Some(action.camera_delta());
@@ -302,19 +310,23 @@ mod tests {
     fn moving_with_a_square_front_is_finite_and_straight() {
         // A drawer's front stays square to the camera: no turn at all.
         let mut p = FrontPolicy::new(Direction::Open);
-        let a = p.move_with_front(&Vector3::new(0.0, 0.0, -1.0), MOVE_STEP_M);
+        let a = p.move_with_front(&Vector3::new(0.0, 0.0, -1.0), MOVE_STEP_M, 0.0);
         assert!(a.0.iter().all(|x| x.is_finite()), "{a:?}");
         let d = a.camera_delta();
         assert!(d.rotation.angle() < 1e-12);
         // The grasp point moves out of the front, towards the camera.
         assert!((d.translation.vector - Vector3::new(0.0, 0.0, -MOVE_STEP_M)).norm() < 1e-12);
+        // Following a handle pressed against one finger shifts the grasp point across the
+        // fingers as well.
+        let d = p.move_with_front(&Vector3::new(0.0, 0.0, -1.0), MOVE_STEP_M, 0.004).camera_delta();
+        assert!((d.translation.vector - Vector3::new(0.004, 0.0, -MOVE_STEP_M)).norm() < 1e-12);
     }
 
     #[test]
     fn moving_with_a_turned_front_turns_the_wrist_about_the_grasp_point() {
         let mut p = FrontPolicy::new(Direction::Open);
         let n = Vector3::new(-0.1, 0.0, -1.0).normalize();
-        let a = p.move_with_front(&n, 0.0);
+        let a = p.move_with_front(&n, 0.0, 0.0);
         let d = a.camera_delta();
         let tcp = Point3::from(TCP_CAMERA);
         assert!((d * tcp - tcp).norm() < 1e-9, "the grasp point moved");

@@ -68,6 +68,18 @@ fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
 }
 
 #[test]
+fn an_open_drawer_is_closed_from_a_start_the_arm_reaches() {
+    // In seed 13 the drawer the mug came out of stands out so far that the usual start, 0.37 m
+    // in front of its handle, is nearer the base than the arm retracts: every start was out of
+    // reach and Close failed without moving. It now starts nearer the handle (or from a station
+    // farther out) and shuts the drawer in one attempt.
+    let r = trial("mug_drawer", 13);
+    assert!(r.success, "{:#?}", r.episode.calls);
+    let close = r.episode.calls.iter().find(|c| c.tool == "close").expect("a close call");
+    assert_eq!(close.attempts, 1, "{close:#?}");
+}
+
+#[test]
 fn the_clear_table_mission_tries_every_object() {
     let r = trial("clear_table", 2);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();

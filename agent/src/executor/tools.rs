@@ -15,6 +15,12 @@ use super::{AttemptSpec, Executor, ReasonCode, ToolResult, look_message};
 /// A tool's handler: runs one validated call to its end.
 pub(super) type Handler = fn(&mut Executor, &ToolCall) -> ToolResult;
 
+/// A handle standing out of its front by more than this belongs to an open drawer (or door)
+/// whose Close may need the base farther out, m.
+const DRAWER_OUT_RESTATION_M: f64 = 0.1;
+/// How far in front of a handle Open and Close start, m: the evaluations' distance first.
+const HANDLE_START_BACK_M: [f64; 4] = [0.37, 0.3, 0.25, 0.2];
+
 /// The registry: every tool the executor runs, by the name a planner calls it by.
 pub(super) const SKILLS: &[(&str, Handler)] = &[
     ("look", |ex, call| ex.look(call)),
@@ -205,7 +211,23 @@ impl Executor {
             self.closed_handles.push((target.to_string(), h));
         }
         // In front of the handle, looking at it, as in the Open and Close evaluations.
-        let start = look_at(&(h + place.towards_robot() * 0.37 + Vector3::z() * 0.05), &h);
+        let start_at = |back_m: f64| look_at(&(h + place.towards_robot() * back_m + Vector3::z() * 0.05), &h);
+        let mut start = start_at(HANDLE_START_BACK_M[0]);
+        // An open drawer's handle stands out of the front towards the base, and the start in
+        // front of it can be closer than the arm retracts: look from nearer the handle, or else
+        // stand back by as much as it stands out.
+        let out_m = place.out_m(&h);
+        if out_m > DRAWER_OUT_RESTATION_M && !self.reachable(&start) {
+            match HANDLE_START_BACK_M[1..].iter().map(|b| start_at(*b)).find(|s| self.reachable(s)) {
+                Some(nearer) => start = nearer,
+                None => {
+                    let station = place.work_station(place.along_m(&h), place.standoff_m + out_m);
+                    if let Err((code, msg)) = self.drive_to(&place, &station) {
+                        return r.failed(code, msg);
+                    }
+                }
+            }
+        }
         let spec = AttemptSpec {
             task,
             pointing_target: &handle,

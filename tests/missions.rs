@@ -91,11 +91,9 @@ fn the_clear_table_mission_tries_every_object() {
     let failed: Vec<_> = r.episode.calls.iter().filter(|c| !c.success).collect();
     assert_eq!(failed.len(), 1, "{failed:#?}");
     assert_eq!((failed[0].tool.as_str(), failed[0].reason), ("drop", Some(ReasonCode::NotAchieved)));
+    // With words for the planner.
+    assert!(!failed[0].message.is_empty(), "{:?}", failed[0]);
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
-    // Every failure comes back as a typed reason with words for the planner.
-    for c in r.episode.calls.iter().filter(|c| !c.success) {
-        assert!(c.reason.is_some() && !c.message.is_empty(), "{c:?}");
-    }
 }
 
 #[test]

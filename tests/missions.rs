@@ -97,6 +97,16 @@ fn the_clear_table_mission_tries_every_object() {
 }
 
 #[test]
+fn a_bowl_pinched_at_its_rim_is_still_held() {
+    // In clear_table seed 5 the orange bowl is held by its rim with the pads under 1.5 mm apart.
+    // Drop once took that for a hand that had closed on nothing, called the bowl slipped out
+    // and left it in the fingers; every object now reaches the bin.
+    let r = trial("clear_table", 5);
+    assert!(r.episode.calls.iter().all(|c| c.reason != Some(ReasonCode::WrongHandState)), "{:#?}", r.episode.calls);
+    assert!(r.success, "{:#?}", r.episode.calls);
+}
+
+#[test]
 fn a_mission_trial_is_repeatable_from_its_seed() {
     let a = without_timing(trial("coffee", 2));
     let b = without_timing(trial("coffee", 2));

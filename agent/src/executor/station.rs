@@ -91,9 +91,10 @@ pub(super) const LEAN_IN_M: f64 = 0.2;
 /// How far along the front the lean-in views look from, m.
 pub(super) const LEAN_SHIFT_M: f64 = 0.32;
 /// Below this aperture (0 closed, 1 open) a hand meant to hold something holds nothing: closing
-/// on nothing leaves the pads touching (0), and the thinnest thing a grasp holds, a bowl's 4 mm
-/// wall, leaves 0.04 (the gripper verifier's 0.05 for Pick would call that empty).
-pub(super) const EMPTY_HAND_APERTURE: f64 = 0.015;
+/// on nothing leaves the pads touching (0). A bowl held by its 4 mm wall leaves 0.04, and one
+/// pinched at its rim can leave under 0.015 (clear_table seed 5: a held bowl was called slipped
+/// out at 0.015; the gripper verifier's 0.05 for Pick would call both empty).
+pub(super) const EMPTY_HAND_APERTURE: f64 = 0.005;
 /// How far along the front the side views look from, m.
 pub(super) const VIEW_SHIFT_M: f64 = 0.2;
 /// Into an open drawer the camera looks from above: this far out from the point looked at, m,

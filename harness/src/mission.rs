@@ -311,15 +311,16 @@ impl StageContext<'_> {
 pub fn stage_holds(truth: &SceneTruth, context: &StageContext<'_>, check: &StageCheck) -> bool {
     let places = context.places;
     let first_of = |kind: PlaceKind| places.iter().find(|p| p.kind == kind);
+    let named = |name: &str| places.iter().find(|p| p.name == name);
     let in_bin = |o: &str| object_at(truth, o, first_of(PlaceKind::Container));
     match check {
         StageCheck::Open(p) => check_holds(&Check::new("open", p), truth, places) == Some(true),
         StageCheck::Closed(p) => check_holds(&Check::new("close", p), truth, places) == Some(true),
         StageCheck::Held(o) => object_held(truth, o),
-        StageCheck::OnTable(o) => object_at(truth, o, places.iter().find(|p| p.name == "table")),
+        StageCheck::OnTable(o) => object_at(truth, o, named("table")),
         StageCheck::InBin(o) => in_bin(o),
         StageCheck::InBinCount(n) => truth.objects.iter().filter(|s| s.in_bin).count() >= *n,
-        StageCheck::On([o, p]) => object_at(truth, o, places.iter().find(|place| place.name == *p)),
+        StageCheck::On([o, p]) => object_at(truth, o, named(p)),
         StageCheck::AllInBin(p) => context.objects_from(p).all(in_bin),
         StageCheck::Unmoved(p) => context.objects_from(p).all(|o| {
             let (Some(now), Some(then)) = (truth.object(o), context.start.object(o)) else { return false };

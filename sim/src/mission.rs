@@ -574,11 +574,15 @@ pub fn generate_mission_scene(file: &SceneFile, seed: u64) -> Result<MissionScen
     // The counter before the table: look-alikes on the table copy what stands on the counter.
     let counter = file.counter.as_ref().map(|t| generate_table(t, "counter", &mut rng, &mut stock)).transpose()?;
     let table = file.table.as_ref().map(|t| generate_table(t, "table", &mut rng, &mut stock)).transpose()?;
-    let bin = match (&file.bin, &table, &counter) {
-        (Some(b), Some(t), _) if b.beside == "table" => Some(generate_bin(b, t, &mut rng, &mut stock)?),
-        (Some(b), _, Some(t)) if b.beside == "counter" => Some(generate_bin(b, t, &mut rng, &mut stock)?),
-        _ => None,
-    };
+    let beside = file.bin.as_ref().and_then(|b| {
+        let surface = match b.beside.as_str() {
+            "table" => table.as_ref(),
+            "counter" => counter.as_ref(),
+            _ => None,
+        };
+        surface.map(|t| (b, t))
+    });
+    let bin = beside.map(|(b, t)| generate_bin(b, t, &mut rng, &mut stock)).transpose()?;
     let SceneStock { objects, object_places, places, .. } = stock;
     let start_place = file.start.clone().unwrap_or_else(|| places[0].name.clone());
     let lighting = crate::articulated::room_lighting(&mut rng);
@@ -1054,40 +1058,39 @@ mod tests {
 
     #[test]
     fn mistakes_in_a_scene_file_are_named() {
-        let e = SceneFile::from_toml("name = \"x\"\n[table]\nheight_m = \"tall\"\n").unwrap_err().to_string();
+        // The file is refused as it is read, or it reads and its scene cannot be made.
+        let refused = |toml: &str| SceneFile::from_toml(toml).unwrap_err().to_string();
+        let unmade =
+            |toml: &str| generate_mission_scene(&SceneFile::from_toml(toml).unwrap(), 0).unwrap_err().to_string();
+        let e = refused("name = \"x\"\n[table]\nheight_m = \"tall\"\n");
         assert!(e.contains("height_m"), "{e}");
-        let e = SceneFile::from_toml("name = \"x\"\n[table]\nobjects = [\"elephant\"]\n").unwrap_err().to_string();
+        let e = refused("name = \"x\"\n[table]\nobjects = [\"elephant\"]\n");
         assert!(e.contains("elephant") && e.contains("kinds"), "{e}");
-        let e = SceneFile::from_toml("name = \"x\"\n[bin]\n").unwrap_err().to_string();
+        let e = refused("name = \"x\"\n[bin]\n");
         assert!(e.contains("table"), "{e}");
-        let e = SceneFile::from_toml("name = \"x\"\nstart = \"garage\"\n[table]\n").unwrap_err().to_string();
+        let e = refused("name = \"x\"\nstart = \"garage\"\n[table]\n");
         assert!(e.contains("garage"), "{e}");
-        let crowded = format!("name = \"x\"\n[table]\nobjects = [{}]\n", vec!["\"random\""; 41].join(", "));
-        let e = SceneFile::from_toml(&crowded).unwrap_err().to_string();
+        let e = refused(&format!("name = \"x\"\n[table]\nobjects = [{}]\n", vec!["\"random\""; 41].join(", ")));
         assert!(e.contains("41 objects") && e.contains("40"), "{e}");
-        let stuffed = "name = \"x\"\n[cabinet]\nwidth_m = 0.5\ninside = [\"red mug\", \"blue can\", \"green box\", \"teal box\"]\n";
-        let e = generate_mission_scene(&SceneFile::from_toml(stuffed).unwrap(), 0).unwrap_err().to_string();
+        let e = unmade(
+            "name = \"x\"\n[cabinet]\nwidth_m = 0.5\ninside = [\"red mug\", \"blue can\", \"green box\", \"teal box\"]\n",
+        );
         assert!(e.contains("no room inside"), "{e}");
-        let tiny_bin = "name = \"x\"\n[table]\n[bin]\ninner_m = [0.01, 0.3]\n";
-        let e = generate_mission_scene(&SceneFile::from_toml(tiny_bin).unwrap(), 0).unwrap_err().to_string();
+        let e = unmade("name = \"x\"\n[table]\n[bin]\ninner_m = [0.01, 0.3]\n");
         assert!(e.contains("bin must be"), "{e}");
-        let twins = "name = \"x\"\n[cabinet]\n[[cabinets]]\nfront_center_m = [1.0, 0.0]\n";
-        let e = SceneFile::from_toml(twins).unwrap_err().to_string();
+        let e = refused("name = \"x\"\n[cabinet]\n[[cabinets]]\nfront_center_m = [1.0, 0.0]\n");
         assert!(e.contains("two places are called \"cabinet\""), "{e}");
-        let e = SceneFile::from_toml("name = \"x\"\n[[cabinets]]\nname = \"c\"\ndoor = false\ndrawers = 0\n")
-            .unwrap_err()
-            .to_string();
+        let e = refused("name = \"x\"\n[[cabinets]]\nname = \"c\"\ndoor = false\ndrawers = 0\n");
         assert!(e.contains("neither a door nor drawers"), "{e}");
-        let e = SceneFile::from_toml("name = \"x\"\n[table]\n[bin]\nbeside = \"counter\"\n").unwrap_err().to_string();
+        let e = refused("name = \"x\"\n[table]\n[bin]\nbeside = \"counter\"\n");
         assert!(e.contains("needs a counter"), "{e}");
-        let alone = "name = \"x\"\n[table]\nobjects = [\"similar\"]\n";
-        let e = generate_mission_scene(&SceneFile::from_toml(alone).unwrap(), 0).unwrap_err().to_string();
+        let e = unmade("name = \"x\"\n[table]\nobjects = [\"similar\"]\n");
         assert!(e.contains("copies one placed before it"), "{e}");
-        let units = "name = \"x\"\n[[cabinets]]\nname = \"a\"\ndoor = false\n[[cabinets]]\nname = \"b\"\ndoor = false\nfront_center_m = [1.0, 0.0]\n";
-        let e = generate_mission_scene(&SceneFile::from_toml(units).unwrap(), 0).unwrap_err().to_string();
+        let e = unmade(
+            "name = \"x\"\n[[cabinets]]\nname = \"a\"\ndoor = false\n[[cabinets]]\nname = \"b\"\ndoor = false\nfront_center_m = [1.0, 0.0]\n",
+        );
         assert!(e.contains("two doors or drawers are called \"drawer\""), "{e}");
-        let backwards = SceneFile::from_toml("name = \"x\"\n[table]\nsize_m = [[1.0, 0.5], 0.6]\n").unwrap();
-        let e = generate_mission_scene(&backwards, 0).unwrap_err().to_string();
+        let e = unmade("name = \"x\"\n[table]\nsize_m = [[1.0, 0.5], 0.6]\n");
         assert!(e.contains("size_m"), "{e}");
     }
 }

@@ -40,6 +40,11 @@ pub struct SimParams {
     pub finger_speed_m_per_s: f64,
     /// Friction of the finger pads (default 1.0).
     pub finger_friction: f32,
+    /// Stiffness of contacts between moving bodies, Hz (default 60; see [`SimWorld::new`]).
+    /// Stiffer, a mug held in the fingers stays there more often while the hand turns (the
+    /// `hold_while_turning` example measures it), and Open's evaluation succeeds less often:
+    /// the 60 Hz of issue 8 stays until both are weighed.
+    pub contact_natural_frequency_hz: f32,
     /// Camera intrinsics (default: iPhone field of view at 224 x 224).
     pub intrinsics: CameraIntrinsics,
 }
@@ -54,6 +59,7 @@ impl Default for SimParams {
             object_angular_damping_per_s: 2.0,
             finger_speed_m_per_s: 0.15,
             finger_friction: 1.0,
+            contact_natural_frequency_hz: 60.0,
             intrinsics: CameraIntrinsics::iphone_resized(224, 224),
         }
     }
@@ -82,8 +88,6 @@ use gripper_geometry as gg;
 const FINGER_STIFFNESS: f32 = 20_000.0;
 /// Finger motor damping, N s/m.
 const FINGER_DAMPING: f32 = 60.0;
-/// Stiffness of contacts between moving bodies, Hz (see [`SimWorld::new`]).
-const CONTACT_NATURAL_FREQUENCY_HZ: f32 = 60.0;
 /// Fraction of the fingers' asymmetry the linkage removes per substep.
 const FINGER_LINKAGE_GAIN: f64 = 0.3;
 
@@ -291,7 +295,7 @@ impl SimWorld {
         // 50 g object, which squeezes it out of the grasp; 60 Hz is what Rapier already uses
         // against fixed bodies, and keeps that sinking near a millimetre.
         physics.integration_parameters.contact_softness = rapier3d::dynamics::SpringCoefficients::new(
-            CONTACT_NATURAL_FREQUENCY_HZ,
+            params.contact_natural_frequency_hz,
             rapier3d::dynamics::SpringCoefficients::<f32>::contact_defaults().damping_ratio,
         );
         let mut statics = Vec::new();

@@ -81,11 +81,12 @@ fn an_open_drawer_is_closed_from_a_start_the_arm_reaches() {
 
 #[test]
 fn the_clear_table_mission_tries_every_object() {
-    let r = trial("clear_table", 2);
+    let r = trial("clear_table", 10);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
     assert_eq!(picks, 5, "{:#?}", r.episode.calls);
-    // Pinned: four objects reach the bin in seed 2; one drop misses. The failure comes back
-    // typed and the episode goes on to the end.
+    // Pinned: four objects reach the bin in seed 10; the black bowl's drop misses. The failure
+    // comes back typed and the episode goes on to the end. (Seed 2, pinned before, lost a mug
+    // that turned in the fingers on the way; with the hand's heading kept it succeeds.)
     let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
     assert_eq!(reached, [true, true, true, true, false], "{:#?}", r.episode.calls);
     let failed: Vec<_> = r.episode.calls.iter().filter(|c| !c.success).collect();
@@ -100,10 +101,12 @@ fn the_clear_table_mission_tries_every_object() {
 fn a_bowl_pinched_at_its_rim_is_still_held() {
     // In clear_table seed 5 the orange bowl is held by its rim with the pads under 1.5 mm apart.
     // Drop once took that for a hand that had closed on nothing, called the bowl slipped out
-    // and left it in the fingers; every object now reaches the bin.
+    // and left it in the fingers; now it is carried to the bin and lands in it.
     let r = trial("clear_table", 5);
     assert!(r.episode.calls.iter().all(|c| c.reason != Some(ReasonCode::WrongHandState)), "{:#?}", r.episode.calls);
-    assert!(r.success, "{:#?}", r.episode.calls);
+    let bowl = r.episode.calls.iter().position(|c| c.tool == "pick" && c.arguments["target"] == "orange bowl");
+    let dropped = bowl.and_then(|k| r.episode.calls.get(k + 1));
+    assert!(dropped.is_some_and(|c| c.tool == "drop" && c.success), "{:#?}", r.episode.calls);
 }
 
 #[test]

@@ -4,12 +4,89 @@
 use std::f64::consts::PI;
 
 use capstan_robots::map::{BaseFootprint, Obstacle2d};
-use capstan_robots::{MobileBase, Stop};
-use nalgebra::{Isometry3, Vector3};
+use capstan_robots::{EndEffector, EndEffectorCommand, MobileBase, Stop};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::Result;
+use crate::grasp::TCP_CAMERA;
 use crate::runner::CancelToken;
+
+/// A base that keeps the hand's heading in the world while it turns: after each base step that
+/// turns, the wrist turns the hand back by as much about the vertical through the grasp point,
+/// as far as the arm allows (where it does not, the hand turns with the base). An object held
+/// by friction alone creeps in fingers that turn about it and can swing out of them (the
+/// simulator's `hold_while_turning` example: 25 of 37 mugs kept through a 4.8 rad turn); carried
+/// along the same arc without turning, all 37 stay.
+pub struct KeepHandHeading<'a, R: ?Sized> {
+    robot: &'a mut R,
+    /// The camera's orientation in the world, as the base's turns and the wrist's leave it.
+    world_from_camera_rotation: UnitQuaternion<f64>,
+    /// The gripper command held while driving (0 closed, 1 open).
+    gripper: f64,
+    /// Base steps whose turn the wrist could not take back.
+    untaken_turns: usize,
+}
+
+impl<'a, R: MobileBase + EndEffector + ?Sized> KeepHandHeading<'a, R> {
+    /// Drives `robot`, whose camera is at `world_from_camera` now, holding the gripper at
+    /// `gripper`.
+    pub fn new(robot: &'a mut R, world_from_camera: &Isometry3<f64>, gripper: f64) -> Self {
+        Self { robot, world_from_camera_rotation: world_from_camera.rotation, gripper, untaken_turns: 0 }
+    }
+
+    /// How many of the base's turning steps the wrist could not take back.
+    pub fn untaken_turns(&self) -> usize {
+        self.untaken_turns
+    }
+}
+
+impl<R: MobileBase + EndEffector + ?Sized> MobileBase for KeepHandHeading<'_, R> {
+    fn world_from_base(&mut self) -> capstan_robots::Result<Isometry3<f64>> {
+        self.robot.world_from_base()
+    }
+
+    fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> capstan_robots::Result<()> {
+        self.robot.step_base(forward_m, turn_rad)?;
+        let turned = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad);
+        self.world_from_camera_rotation = turned * self.world_from_camera_rotation;
+        if turn_rad == 0.0 {
+            return Ok(());
+        }
+        // The turn back about the world's vertical, in the camera's frame, with the grasp point
+        // where it is. (The base's heading error drops out of it: a turn about the vertical
+        // commutes with every other.)
+        let c = self.world_from_camera_rotation;
+        let back = c.inverse() * turned.inverse() * c;
+        let tcp = Vector3::from(TCP_CAMERA);
+        let command = EndEffectorCommand {
+            camera_from_target_camera: Isometry3::from_parts(Translation3::from(tcp - back * tcp), back),
+            gripper: self.gripper,
+        };
+        match self.robot.command_end_effector(&command) {
+            Ok(()) => self.world_from_camera_rotation = turned.inverse() * c,
+            Err(capstan_robots::Error::Unreachable { .. }) => self.untaken_turns += 1,
+            Err(e) => return Err(e),
+        }
+        Ok(())
+    }
+}
+
+impl<R: ?Sized> std::fmt::Debug for KeepHandHeading<'_, R> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KeepHandHeading")
+            .field("world_from_camera_rotation", &self.world_from_camera_rotation)
+            .field("gripper", &self.gripper)
+            .field("untaken_turns", &self.untaken_turns)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<R: Stop + ?Sized> Stop for KeepHandHeading<'_, R> {
+    fn stop(&mut self) -> capstan_robots::Result<()> {
+        self.robot.stop()
+    }
+}
 
 /// Settings of [`run_move_base`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -201,6 +278,7 @@ pub fn run_move_base<R: MobileBase + Stop + ?Sized>(
 mod tests {
     use super::*;
     use capstan_robots::Result as RobotResult;
+    use nalgebra::Point3;
 
     /// A base that moves exactly as told.
     struct IdealBase(Isometry3<f64>);
@@ -219,6 +297,97 @@ mod tests {
         fn stop(&mut self) -> RobotResult<()> {
             Ok(())
         }
+    }
+
+    /// An ideal base with an arm whose wrist turns the hand at most `wrist_limit_rad` in all.
+    struct ArmOnBase {
+        base: IdealBase,
+        base_from_camera: Isometry3<f64>,
+        wrist_turned_rad: f64,
+        wrist_limit_rad: f64,
+    }
+
+    impl ArmOnBase {
+        fn world_from_camera(&self) -> Isometry3<f64> {
+            self.base.0 * self.base_from_camera
+        }
+    }
+
+    impl MobileBase for ArmOnBase {
+        fn world_from_base(&mut self) -> RobotResult<Isometry3<f64>> {
+            self.base.world_from_base()
+        }
+        fn step_base(&mut self, forward_m: f64, turn_rad: f64) -> RobotResult<()> {
+            self.base.step_base(forward_m, turn_rad)
+        }
+    }
+
+    impl Stop for ArmOnBase {
+        fn stop(&mut self) -> RobotResult<()> {
+            Ok(())
+        }
+    }
+
+    impl EndEffector for ArmOnBase {
+        fn command_end_effector(&mut self, command: &EndEffectorCommand) -> RobotResult<()> {
+            let next = self.base_from_camera * command.camera_from_target_camera;
+            let turn_rad = self.base_from_camera.rotation.angle_to(&next.rotation);
+            if self.wrist_turned_rad + turn_rad > self.wrist_limit_rad + 1e-9 {
+                return Err(capstan_robots::Error::Unreachable { position_error_m: 0.0, rotation_error_rad: turn_rad });
+            }
+            self.wrist_turned_rad += turn_rad;
+            self.base_from_camera = next;
+            Ok(())
+        }
+    }
+
+    /// Drives an arm on a base half a turn round on the spot with the hand kept; returns the
+    /// arm, how far the hand turned in the world, rad, and the turns the wrist could not take.
+    fn turn_keeping_the_hand(wrist_limit_rad: f64) -> (ArmOnBase, f64, usize) {
+        // The hand out to the base's right, pitched down 60 degrees.
+        let base_from_camera = Isometry3::new(Vector3::new(0.1, -0.5, 0.8), Vector3::x() * 2.1);
+        let mut arm = ArmOnBase {
+            base: IdealBase(Isometry3::new(Vector3::new(0.0, -2.0, 0.0), Vector3::zeros())),
+            base_from_camera,
+            wrist_turned_rad: 0.0,
+            wrist_limit_rad,
+        };
+        let start = arm.world_from_camera();
+        let goal = Isometry3::new(Vector3::new(0.0, -2.0, 0.0), Vector3::z() * 3.0);
+        let mut keeping = KeepHandHeading::new(&mut arm, &start, 0.0);
+        let r = run_move_base(
+            &mut keeping,
+            &goal,
+            &BaseFootprint::stretch3(),
+            &[],
+            &MoveBaseConfig::carrying(),
+            &CancelToken::new(),
+        )
+        .unwrap();
+        assert_eq!(r.outcome, MoveBaseOutcome::Reached, "{r:?}");
+        let untaken = keeping.untaken_turns();
+        let turned = start.rotation.angle_to(&arm.world_from_camera().rotation);
+        (arm, turned, untaken)
+    }
+
+    #[test]
+    fn carrying_the_wrist_takes_back_the_bases_turns_with_the_grasp_point_where_the_base_carries_it() {
+        let tcp = Point3::from(TCP_CAMERA);
+        let (arm, turned, untaken) = turn_keeping_the_hand(4.0);
+        assert_eq!(untaken, 0);
+        assert!(turned < 1e-6, "the hand turned {turned} rad in the world");
+        // The grasp point stays where it was on the base: the wrist turns the hand about it.
+        let before = Isometry3::new(Vector3::new(0.1, -0.5, 0.8), Vector3::x() * 2.1) * tcp;
+        assert!((arm.base_from_camera * tcp - before).norm() < 1e-9);
+        assert!((arm.wrist_turned_rad - 3.0).abs() < 1e-6, "{}", arm.wrist_turned_rad);
+    }
+
+    #[test]
+    fn past_the_wrists_limit_the_hand_turns_with_the_base() {
+        let (arm, turned, untaken) = turn_keeping_the_hand(1.0);
+        assert!(untaken > 0);
+        assert!(arm.wrist_turned_rad <= 1.0 + 1e-9);
+        assert!((turned - 2.0).abs() < 0.05, "the hand turned {turned} rad, the wrist took back 1 of 3");
     }
 
     fn table() -> Vec<Obstacle2d> {

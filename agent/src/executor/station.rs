@@ -10,7 +10,7 @@ use capstan_robots::map::BaseFootprint;
 use capstan_robots::map::{MapPart, MapPlace, PlaceKind};
 use capstan_robots::{Pixel, look_at};
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
-use capstan_skills::move_base::{MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
+use capstan_skills::move_base::{KeepHandHeading, MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
 use capstan_skills::runner::CapTask;
 use capstan_skills::{DropConfig, container_opening, release_point, run_drop};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -239,10 +239,17 @@ impl Executor {
     /// Drives the base to `goal` with MoveBase as it plans the way.
     fn run_base_directly(&mut self, goal: &Isometry3<f64>) -> std::result::Result<(), (ReasonCode, String)> {
         let obstacles = self.obstacles.obstacles();
-        let config = if self.holding.is_some() { MoveBaseConfig::carrying() } else { MoveBaseConfig::default() };
-        let report =
-            run_move_base(self.world.robot(), goal, &BaseFootprint::stretch3(), &obstacles, &config, &self.cancel)
-                .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+        let footprint = BaseFootprint::stretch3();
+        let report = if self.holding.is_some() {
+            // Carrying, the wrist takes back the base's turns: a held object turned about
+            // creeps out of the fingers.
+            let world_from_camera = self.world.proprioception().world_from_camera;
+            let mut keeping = KeepHandHeading::new(self.world.robot(), &world_from_camera, 0.0);
+            run_move_base(&mut keeping, goal, &footprint, &obstacles, &MoveBaseConfig::carrying(), &self.cancel)
+        } else {
+            run_move_base(self.world.robot(), goal, &footprint, &obstacles, &MoveBaseConfig::default(), &self.cancel)
+        }
+        .map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
         match report.outcome {
             MoveBaseOutcome::Reached => Ok(()),
             MoveBaseOutcome::Cancelled => Err((ReasonCode::Stopped, "stopped while driving".into())),

@@ -54,8 +54,8 @@ impl<R: MobileBase + EndEffector + ?Sized> MobileBase for KeepHandHeading<'_, R>
             return Ok(());
         }
         // The turn back about the world's vertical, in the camera's frame, with the grasp point
-        // where it is. (The base's heading error drops out of it: a turn about the vertical
-        // commutes with every other.)
+        // where it is. (The base's heading error drops out of it: turns about the vertical
+        // commute.)
         let c = self.world_from_camera_rotation;
         let back = c.inverse() * turned.inverse() * c;
         let tcp = Vector3::from(TCP_CAMERA);

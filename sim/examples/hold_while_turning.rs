@@ -13,11 +13,9 @@
 
 use std::f64::consts::FRAC_PI_2;
 
+use capstan_sim::world::gripper_geometry::TCP;
 use capstan_sim::{PickSceneConfig, SimParams, SimWorld, generate_pick_scene};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-
-/// The grasp point in the camera frame, m.
-const TCP_CAMERA: [f64; 3] = [0.0, 0.04, 0.175];
 
 /// The settings, from `--name value` pairs.
 struct Settings {
@@ -56,7 +54,7 @@ fn settings() -> Result<Settings, String> {
 
 /// The camera pose that puts the grasp point at `tcp` with the camera turned `rotation`.
 fn camera_for(tcp: &Point3<f64>, rotation: UnitQuaternion<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::from(tcp.coords - rotation * Vector3::from(TCP_CAMERA)), rotation)
+    Isometry3::from_parts(Translation3::from(tcp.coords - rotation * Vector3::from(TCP)), rotation)
 }
 
 /// Whether object `id` is between the fingers, and its pose in the camera frame.

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, RgbImage};
 use capstan_skills::{ContactPolicy, PolicyFrame, PolicyInput};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -98,6 +98,7 @@ fn frame(rng: &mut ChaCha8Rng, t: f64) -> Result<PolicyFrame> {
         intrinsics: CameraIntrinsics { width: side, height: side, fx: 200.0, fy: 200.0, cx: 128.0, cy: 128.0 },
         gripper_aperture: 1.0,
         anchor_cap: Point3::new(0.0, 0.4, 0.05),
+        up_camera: Vector3::new(0.0, -0.5, -0.75_f64.sqrt()),
         timestamp_s: t,
     })
 }

@@ -43,7 +43,7 @@ impl GeometricPickPolicy {
     fn perceive(&self, input: &PolicyInput<'_>, anchor: &Point3<f64>) -> Option<Plan> {
         let frame = input.current();
         let is_self = self_mask(&frame.intrinsics, frame.gripper_aperture);
-        perceive_object(&frame.depth, &frame.intrinsics, anchor, &self.params, &is_self)
+        perceive_object(&frame.depth, &frame.intrinsics, anchor, &frame.up_camera, &self.params, &is_self)
             .ok()
             .map(|o| Self::plan_from(&o))
     }

@@ -128,8 +128,15 @@ fn fit_plane_ransac(
         }
     }
     let (_, plane) = best?;
-    // Least-squares refinement over the inliers.
+    Some(refine_plane(points, &plane, inlier_m))
+}
+
+/// The least-squares plane through the inliers of `plane`, its normal on the same side.
+fn refine_plane(points: &[Point3<f64>], plane: &SupportPlane, inlier_m: f64) -> SupportPlane {
     let inliers: Vec<&Point3<f64>> = points.iter().filter(|p| plane.height(p).abs() < inlier_m).collect();
+    if inliers.len() < 3 {
+        return *plane;
+    }
     #[allow(clippy::cast_precision_loss)]
     let n_in = inliers.len() as f64;
     let mean = inliers.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords) / n_in;
@@ -145,8 +152,50 @@ fn fit_plane_ransac(
     if n.dot(&plane.normal) < 0.0 {
         n = -n;
     }
-    Some(SupportPlane { normal: n, offset: -n.dot(&mean) })
+    SupportPlane { normal: n, offset: -n.dot(&mean) }
 }
+
+/// The level surface with the most points on it among those `accept` takes: with which way is
+/// up known, a support is a height, so every hypothesis is a horizontal plane through one
+/// sampled point (a wall seen edge-on, the inside of a drawer's front or an object's side,
+/// never wins over the floor for having more points). The winner is refined by least squares
+/// unless that tilts it more than [`MAX_SUPPORT_TILT_RAD`] (the points were not one surface).
+fn fit_level_plane(
+    points: &[Point3<f64>],
+    inlier_m: f64,
+    up: &Vector3<f64>,
+    accept: &dyn Fn(&SupportPlane) -> bool,
+) -> Option<SupportPlane> {
+    if points.len() < 30 {
+        return None;
+    }
+    let up = up.try_normalize(1e-9)?;
+    let mut rng = XorShift(0x9e37_79b9_7f4a_7c15);
+    let mut best: Option<(usize, SupportPlane)> = None;
+    for _ in 0..96 {
+        let a = points[rng.below(points.len())];
+        let plane = SupportPlane { normal: up, offset: -up.dot(&a.coords) };
+        if !accept(&plane) {
+            continue;
+        }
+        let inliers = points.iter().filter(|p| plane.height(p).abs() < inlier_m).count();
+        if best.as_ref().is_none_or(|(k, _)| inliers > *k) {
+            best = Some((inliers, plane));
+        }
+    }
+    let (_, plane) = best?;
+    let refined = refine_plane(points, &plane, inlier_m);
+    let level = refined.normal.dot(&up).clamp(-1.0, 1.0).acos() <= MAX_SUPPORT_TILT_RAD;
+    Some(if level && accept(&refined) { refined } else { plane })
+}
+
+/// How far below its support an anchor pointed at an object's foot may lie, m: Pick's depth
+/// offset (0.03 m along the ray) and a centimetre.
+const ANCHOR_UNDER_SUPPORT_M: f64 = 0.04;
+
+/// Largest tilt of a support from level, rad: what the arm's kinematics can be off by plus a
+/// surface that is not quite flat.
+const MAX_SUPPORT_TILT_RAD: f64 = 0.1;
 
 /// The depth pixels in a window around an anchor, as camera-frame points.
 struct DepthView<'a> {
@@ -302,19 +351,24 @@ impl Footprint {
     }
 }
 
-/// Finds the object the anchor points at. `is_self` marks pixels that show the robot's own
-/// gripper at a given depth, which are ignored.
+/// Finds the object the anchor points at, standing on a level surface (`up_camera`: world up in
+/// the camera frame). `is_self` marks pixels that show the robot's own gripper at a given
+/// depth, which are ignored.
 pub fn perceive_object(
     depth: &DepthImage,
     k: &CameraIntrinsics,
     anchor_camera: &Point3<f64>,
+    up_camera: &Vector3<f64>,
     params: &PerceptionParams,
     is_self: &dyn Fn(u32, u32, f64) -> bool,
 ) -> Result<PerceivedObject> {
     let view = DepthView::new(depth, k, anchor_camera, params.window_px, is_self)?;
     let samples = view.samples(3, &|p| (p - anchor_camera).norm() < params.plane_radius_m);
-    // The support must lie below the anchor (which sits inside the object).
-    let plane = fit_plane_ransac(&samples, params.plane_inlier_m, &|pl| pl.height(anchor_camera) >= -0.01)
+    // The support lies below the anchor, which sits inside the object; an anchor pointed at the
+    // object's foot can lie further below it, by up to Pick's depth offset along the ray.
+    let below = |slack_m: f64| move |pl: &SupportPlane| pl.height(anchor_camera) >= -slack_m;
+    let plane = fit_level_plane(&samples, params.plane_inlier_m, up_camera, &below(0.01))
+        .or_else(|| fit_level_plane(&samples, params.plane_inlier_m, up_camera, &below(ANCHOR_UNDER_SUPPORT_M)))
         .ok_or_else(|| err("no support plane found"))?;
     let anchor_on_plane = plane.project(anchor_camera);
     let is_object = |p: &Point3<f64>| {
@@ -457,7 +511,8 @@ mod tests {
         let k = CameraIntrinsics::iphone_resized(224, 224);
         let depth = synthetic(&k, 0.5, (0.02, 0.05), 0.04);
         let anchor = Point3::new(0.0, 0.0, 0.48);
-        let obj = perceive_object(&depth, &k, &anchor, &PerceptionParams::default(), &|_, _, _| false).unwrap();
+        let obj = perceive_object(&depth, &k, &anchor, &-Vector3::z(), &PerceptionParams::default(), &|_, _, _| false)
+            .unwrap();
         assert!((obj.plane.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-3);
         assert!((obj.top_height_m - 0.04).abs() < 2e-3, "top {}", obj.top_height_m);
         // The box is long along camera y and narrow along x.
@@ -467,13 +522,95 @@ mod tests {
         assert!(obj.footprint_center.x.abs() < 0.004 && obj.footprint_center.y.abs() < 0.004);
     }
 
+    /// World boxes (min and max corners) a camera at `eye` looking at `target` sees: z-depth,
+    /// and the camera's pose.
+    fn render_boxes(
+        k: &CameraIntrinsics,
+        eye: Point3<f64>,
+        target: Point3<f64>,
+        boxes: &[([f64; 3], [f64; 3])],
+    ) -> (DepthImage, nalgebra::Isometry3<f64>) {
+        let z = (target - eye).normalize();
+        let x = z.cross(&Vector3::z()).normalize();
+        let y = z.cross(&x);
+        let rotation = nalgebra::Rotation3::from_basis_unchecked(&[x, y, z]);
+        let world_from_camera = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::from(eye.coords),
+            nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
+        );
+        let mut img = Image::filled(k.width, k.height, 0.0f32);
+        for v in 0..k.height {
+            for u in 0..k.width {
+                // Along a ray of unit camera z, the ray parameter is the z-depth.
+                let ray = world_from_camera.rotation * k.ray_z1(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5));
+                let hit = boxes
+                    .iter()
+                    .filter_map(|(lo, hi)| {
+                        let (mut t0, mut t1) = (0.0f64, f64::MAX);
+                        for i in 0..3 {
+                            let (a, b) = ((lo[i] - eye[i]) / ray[i], (hi[i] - eye[i]) / ray[i]);
+                            t0 = t0.max(a.min(b));
+                            t1 = t1.min(a.max(b));
+                        }
+                        (t0 <= t1).then_some(t0)
+                    })
+                    .fold(f64::MAX, f64::min);
+                #[allow(clippy::cast_possible_truncation)]
+                if hit < f64::MAX {
+                    img.get_mut(u, v).unwrap()[0] = hit as f32;
+                }
+            }
+        }
+        (DepthImage { depth_m: img, convention: DepthConvention::ZDepth }, world_from_camera)
+    }
+
+    #[test]
+    fn the_support_is_the_level_floor_of_a_drawer_not_its_walls() {
+        // A mug-sized box (8 x 8 x 10 cm) in a drawer whose back and sides stand a few
+        // centimetres from it: seen from in front and above, the back wall's face shows far
+        // more points than the floor, and a fit that does not know up takes it for the support.
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let boxes = [
+            ([-0.3, -0.3, -0.02], [0.3, 0.3, 0.0]),
+            ([-0.04, -0.04, 0.0], [0.04, 0.04, 0.1]),
+            ([-0.3, 0.06, 0.0], [0.3, 0.08, 0.14]),
+            ([-0.08, -0.3, 0.0], [-0.06, 0.08, 0.14]),
+            ([0.06, -0.3, 0.0], [0.08, 0.08, 0.14]),
+        ];
+        let (depth, world_from_camera) =
+            render_boxes(&k, Point3::new(0.0, -0.2, 0.4), Point3::new(0.0, 0.0, 0.05), &boxes);
+        let camera_from_world = world_from_camera.inverse();
+        let up = camera_from_world.rotation * Vector3::z();
+        let centre = camera_from_world * Point3::new(0.0, 0.0, 0.0);
+        // The anchor sits 3 cm behind the pointed surface along the ray, as Pick deprojects it:
+        // pointed at the top, and at the foot of the front face (below the floor then).
+        for pointed in [Point3::new(0.0, 0.0, 0.1), Point3::new(0.0, -0.04, 0.01)] {
+            let p = camera_from_world * pointed;
+            let anchor = p + p.coords.normalize() * 0.03;
+            let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &|_, _, _| false)
+                .unwrap_or_else(|e| panic!("pointed at {pointed:?}: {e}"));
+            assert!(obj.plane.normal.angle(&up) < 0.02, "pointed at {pointed:?}: normal {:?}", obj.plane.normal);
+            assert!(
+                obj.plane.height(&centre).abs() < 0.004,
+                "pointed at {pointed:?}: floor off by {}",
+                obj.plane.height(&centre)
+            );
+            assert!((obj.top_height_m - 0.1).abs() < 0.01, "pointed at {pointed:?}: top {}", obj.top_height_m);
+        }
+    }
+
     #[test]
     fn reports_missing_object_and_offscreen_anchor() {
         let k = CameraIntrinsics::iphone_resized(224, 224);
         let flat = synthetic(&k, 0.5, (0.0, 0.0), 0.0);
         let anchor = Point3::new(0.0, 0.0, 0.5);
-        assert!(perceive_object(&flat, &k, &anchor, &PerceptionParams::default(), &|_, _, _| false).is_err());
+        assert!(
+            perceive_object(&flat, &k, &anchor, &-Vector3::z(), &PerceptionParams::default(), &|_, _, _| false)
+                .is_err()
+        );
         let off = Point3::new(2.0, 0.0, 0.5);
-        assert!(perceive_object(&flat, &k, &off, &PerceptionParams::default(), &|_, _, _| false).is_err());
+        assert!(
+            perceive_object(&flat, &k, &off, &-Vector3::z(), &PerceptionParams::default(), &|_, _, _| false).is_err()
+        );
     }
 }

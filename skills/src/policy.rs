@@ -1,12 +1,12 @@
 //! The contract between the skill runner and a contact policy.
 
 use capstan_robots::{CameraIntrinsics, CapAction, DepthImage, RgbImage};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 use crate::Result;
 
-/// What an unprivileged policy sees at one step: the camera images, the gripper state and the
-/// anchor in CAP's policy frame. Nothing else.
+/// What an unprivileged policy sees at one step: the camera images, the gripper state, the
+/// anchor in CAP's policy frame and which way is up. Nothing else.
 #[derive(Debug, Clone)]
 pub struct PolicyFrame {
     /// Colour image.
@@ -19,6 +19,10 @@ pub struct PolicyFrame {
     pub gripper_aperture: f64,
     /// The contact anchor in CAP's policy frame (x left, y forward, z down), metres.
     pub anchor_cap: Point3<f64>,
+    /// World up (against gravity) in the camera frame, unit: what a real robot knows from its
+    /// joint encoders and base IMU. It comes from the robot's believed camera pose; odometry
+    /// drift turns that pose only about the vertical, so up is as right as the arm's kinematics.
+    pub up_camera: Vector3<f64>,
     /// Capture time, s.
     pub timestamp_s: f64,
 }

@@ -275,6 +275,7 @@ pub fn run_cap_skill(
             intrinsics: obs.intrinsics,
             gripper_aperture: obs.gripper_aperture,
             anchor_cap: capstan_robots::policy_frame::point_camera_to_cap(&anchor_camera),
+            up_camera: obs.world_from_camera.rotation.inverse() * Vector3::z(),
             timestamp_s: obs.timestamp_s,
         };
         if window.len() == window_len {

@@ -17,7 +17,8 @@ use crate::cli::{check_writable, write_json};
 #[derive(Debug, Args)]
 pub(crate) struct AnalyzeArgs {
     /// Recordings (.mcap), evaluation results (`eval --json` files or their .episodes.jsonl),
-    /// or folders holding them (searched recursively).
+    /// mission results (`mission --json` files, read when named), or folders holding
+    /// recordings and evaluation results (searched recursively).
     #[arg(required = true)]
     paths: Vec<PathBuf>,
     /// Write the report as a self-contained HTML page with its charts embedded.

@@ -49,7 +49,7 @@ impl Rate {
 pub struct FileRead {
     /// The file.
     pub path: PathBuf,
-    /// `recording` or `eval`.
+    /// `recording`, `eval` or `mission` (a `mission --json` result).
     pub kind: &'static str,
     /// Trials (recordings) or episodes (evaluations) found.
     pub episodes: usize,
@@ -238,8 +238,8 @@ pub fn collect_inputs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
 }
 
 /// Whether a file found in a folder is an input: a recording, an evaluation's episode lines,
-/// or evaluation JSON (other JSON, such as a mission's `--json` file, whose content the
-/// recording already holds, is left out).
+/// or evaluation JSON. A mission's `--json` result is read when named, not when found in a
+/// folder, where the run's recording (the same trials) often lies beside it.
 fn is_input(path: &Path) -> bool {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     name.ends_with(".mcap")
@@ -290,9 +290,13 @@ impl Analysis {
                 .map_err(|e| AgentError::InvalidConfig(format!("cannot read {}: {e}", path.display())))?;
             let v: Value = serde_json::from_str(&text)
                 .map_err(|e| AgentError::InvalidConfig(format!("{}: not JSON: {e}", path.display())))?;
+            if let (Some(mission), Some(trials)) = (v["mission"]["name"].as_str(), v["trials"].as_array()) {
+                let verifier = v["knowledge"]["verifier"].as_str().unwrap_or("unknown");
+                return Ok(self.add_mission_result(path, mission, verifier, trials));
+            }
             let (Some(task), Some(episodes)) = (v["task"].as_str(), v["episodes_detail"].as_array()) else {
                 return Err(AgentError::InvalidConfig(format!(
-                    "{}: not an evaluation result (no task and episodes_detail)",
+                    "{}: neither an evaluation result (task and episodes_detail) nor a mission's (mission and trials)",
                     path.display()
                 )));
             };
@@ -308,6 +312,69 @@ impl Analysis {
             }
         }
         FileRead { path: path.to_path_buf(), kind: "eval", episodes: episodes.len(), truncated: None, error: None }
+    }
+
+    /// Counts a `mission --json` result: each trial's stages and success (by the verifier its
+    /// settings name, for the false-positive curve), each call, and each verdict against the
+    /// ground truth written beside it. Calls have no timestamps there, so no simulated time.
+    fn add_mission_result(&mut self, path: &Path, mission: &str, verifier: &str, trials: &[Value]) -> FileRead {
+        for t in trials {
+            let stages: Vec<(String, bool)> = t["stages"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .map(|s| (s["name"].as_str().unwrap_or("?").to_string(), s["reached"].as_bool().unwrap_or(false)))
+                .collect();
+            let success = t["success"].as_bool().unwrap_or(false);
+            let after_false_positive = t["failed_from_false_positive"].as_bool().unwrap_or(false);
+            self.add_mission_trial(mission, verifier, success, after_false_positive, &stages);
+            for call in t["episode"]["calls"].as_array().into_iter().flatten() {
+                let tool = call["tool"].as_str().unwrap_or("?");
+                #[allow(clippy::cast_possible_truncation)]
+                let attempts = call["attempts"].as_u64().unwrap_or(0) as usize;
+                let reason = call["reason"].as_str().unwrap_or("unknown");
+                self.skills.entry(tool.to_string()).or_default().add_call(
+                    call["success"].as_bool().unwrap_or(false),
+                    attempts,
+                    reason,
+                );
+                let truths = call["verdict_truths"].as_array().cloned().unwrap_or_default();
+                for (i, j) in call["judgements"].as_array().into_iter().flatten().enumerate() {
+                    let mut judgement = j.clone();
+                    judgement["ground_truth"] = truths.get(i).cloned().unwrap_or(Value::Null);
+                    self.add_verdict(tool, &judgement);
+                }
+            }
+        }
+        FileRead { path: path.to_path_buf(), kind: "mission", episodes: trials.len(), truncated: None, error: None }
+    }
+
+    /// Counts one mission trial: overall, by verifier, and stage by stage.
+    fn add_mission_trial(
+        &mut self,
+        mission: &str,
+        verifier: &str,
+        success: bool,
+        failed_after_false_positive: bool,
+        stages: &[(String, bool)],
+    ) {
+        let stats = self.missions.entry(mission.to_string()).or_default();
+        stats.overall.add(success);
+        if !success && failed_after_false_positive {
+            stats.failed_after_false_positive += 1;
+        }
+        for (i, (name, reached)) in stages.iter().enumerate() {
+            if stats.stages.len() <= i {
+                stats.stages.push((name.clone(), Rate::default()));
+            }
+            stats.stages[i].1.add(*reached);
+        }
+        self.missions_by_verifier
+            .entry(mission.to_string())
+            .or_default()
+            .entry(verifier.to_string())
+            .or_default()
+            .add(success);
     }
 
     /// Counts one verdict of a skill, overall and for the skill.
@@ -364,24 +431,9 @@ impl Analysis {
                 }
                 Topic::Episode if m["event"] == "end" => {
                     trials += 1;
-                    let stats = self.missions.entry(mission.clone()).or_default();
                     let success = m["success"].as_bool().unwrap_or(false);
-                    stats.overall.add(success);
-                    self.missions_by_verifier
-                        .entry(mission.clone())
-                        .or_default()
-                        .entry(verifier.clone())
-                        .or_default()
-                        .add(success);
-                    if !success && m["failed_from_false_positive"].as_bool().unwrap_or(false) {
-                        stats.failed_after_false_positive += 1;
-                    }
-                    for (i, (name, reached)) in stages.iter().enumerate() {
-                        if stats.stages.len() <= i {
-                            stats.stages.push((name.clone(), Rate::default()));
-                        }
-                        stats.stages[i].1.add(*reached);
-                    }
+                    let after_false_positive = m["failed_from_false_positive"].as_bool().unwrap_or(false);
+                    self.add_mission_trial(&mission, &verifier, success, after_false_positive, &stages);
                 }
                 Topic::ToolCall => call_started_ns = Some(*time_ns),
                 Topic::ToolResult => {
@@ -440,6 +492,64 @@ mod tests {
         assert_eq!(noisy_verifier_rates("noisy (fp 0, fn 0.1)"), Some((0.0, 0.1)));
         assert_eq!(noisy_verifier_rates("ground truth"), None);
         assert_eq!(noisy_verifier_rates("noisy (fp x, fn 0.1)"), None);
+    }
+
+    /// A `mission --json` result as the command writes it, two trials of `mission` judged by
+    /// `verifier`: the first succeeds; the second fails its second stage after a false positive.
+    fn mission_result(mission: &str, verifier: &str) -> Value {
+        let call = |tool: &str, success: bool, verdicts: &[(&str, bool)]| {
+            serde_json::json!({
+                "tool": tool, "success": success, "attempts": verdicts.len(),
+                "reason": if success { Value::Null } else { "attempts_exhausted".into() },
+                "judgements": verdicts.iter().map(|(v, _)| serde_json::json!({"verdict": v})).collect::<Vec<_>>(),
+                "verdict_truths": verdicts.iter().map(|(_, t)| *t).collect::<Vec<_>>(),
+            })
+        };
+        let stages =
+            |second: bool| serde_json::json!([{"name": "Open", "reached": true}, {"name": "Pick", "reached": second}]);
+        serde_json::json!({
+            "knowledge": {"verifier": verifier},
+            "mission": {"name": mission},
+            "trials": [
+                {"seed": 0, "success": true, "failed_from_false_positive": false, "stages": stages(true),
+                 "episode": {"calls": [call("open", true, &[("fail", false), ("pass", true)]), call("pick", true, &[("pass", true)])]}},
+                {"seed": 1, "success": false, "failed_from_false_positive": true, "stages": stages(false),
+                 "episode": {"calls": [call("open", true, &[("pass", true)]), call("pick", false, &[("pass", false), ("fail", true)])]}},
+            ],
+        })
+    }
+
+    #[test]
+    fn a_mission_result_counts_its_trials_calls_and_verdicts_under_its_verifier() {
+        let dir = std::env::temp_dir().join(format!("capstan-analysis-mission-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut files = Vec::new();
+        for fp in ["0", "0.5"] {
+            let path = dir.join(format!("coffee-fp{fp}.json"));
+            let result = mission_result("coffee", &format!("noisy (fp {fp}, fn 0.1)"));
+            std::fs::write(&path, serde_json::to_string(&result).unwrap()).unwrap();
+            files.push(path);
+        }
+        let a = Analysis::of_files(&files, &mut |_| {}).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(a.files.iter().all(|f| f.kind == "mission" && f.episodes == 2 && f.error.is_none()));
+        let coffee = &a.missions["coffee"];
+        assert_eq!((coffee.overall.successes, coffee.overall.trials), (2, 4));
+        assert_eq!(coffee.failed_after_false_positive, 2);
+        let stage_rates: Vec<(&str, usize)> = coffee.stages.iter().map(|(n, r)| (n.as_str(), r.successes)).collect();
+        assert_eq!(stage_rates, vec![("Open", 4), ("Pick", 2)]);
+        assert_eq!(a.skills["pick"].failure_modes["attempts_exhausted"], 2);
+        assert_eq!(a.skills["open"].attempts[&2], 2);
+        // Verdicts against the truth written beside them: per file 3 true passes, 1 false pass,
+        // 1 false fail, 1 true fail.
+        assert_eq!(
+            (a.verifier.true_pass, a.verifier.false_pass, a.verifier.false_fail, a.verifier.true_fail),
+            (6, 2, 2, 2)
+        );
+        let curves = a.success_against_false_positives();
+        assert_eq!(curves.len(), 1);
+        let points: Vec<(f64, usize)> = curves[0].points.iter().map(|(fp, r)| (*fp, r.successes)).collect();
+        assert_eq!(points, vec![(0.0, 1), (0.5, 1)]);
     }
 
     #[test]

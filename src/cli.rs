@@ -775,7 +775,9 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
         "physics_us_per_substep": 1e6 * physics_s / physics_steps.max(1) as f64,
         "substeps_per_env_step": config.sim.substeps_per_action,
         "other_ms_per_env_step": 1e3 * (summary.wall_s - render_s - physics_s).max(0.0) / steps.max(1) as f64,
-        "speedup_vs_authors_mujoco_6_5_steps_per_s": summary.env_steps_per_s / 6.5,
+        // Simulated seconds per wall second: what compares with another simulator whose env
+        // step spans another length of time (CAP's MuJoCo step spans 1.2 s, ours 0.27 s).
+        "simulated_s_per_wall_s": summary.env_steps_per_s * config.sim.action_duration_s,
         "success_rate": summary.success_rate,
         "policy_step_ms": summary.policy_step_ms,
     });

@@ -102,33 +102,37 @@ fn fit_plane_ransac(
     inlier_m: f64,
     accept: &dyn Fn(&SupportPlane) -> bool,
 ) -> Option<SupportPlane> {
+    let plane = best_hypothesis(points, inlier_m, accept, &mut |rng| {
+        let (a, b, c) =
+            (points[rng.below(points.len())], points[rng.below(points.len())], points[rng.below(points.len())]);
+        let n = (b - a).cross(&(c - a)).try_normalize(1e-9)?;
+        let n = if n.dot(&(-a.coords)) < 0.0 { -n } else { n };
+        Some(SupportPlane { normal: n, offset: -n.dot(&a.coords) })
+    })?;
+    Some(refine_plane(points, &plane, inlier_m))
+}
+
+/// Of 96 hypotheses drawn by `hypothesis` (none when it finds the sample degenerate), the one
+/// `accept` takes with the most points within `inlier_m` of it; `None` below 30 points.
+fn best_hypothesis(
+    points: &[Point3<f64>],
+    inlier_m: f64,
+    accept: &dyn Fn(&SupportPlane) -> bool,
+    hypothesis: &mut dyn FnMut(&mut XorShift) -> Option<SupportPlane>,
+) -> Option<SupportPlane> {
     if points.len() < 30 {
         return None;
     }
     let mut rng = XorShift(0x9e37_79b9_7f4a_7c15);
     let mut best: Option<(usize, SupportPlane)> = None;
     for _ in 0..96 {
-        let (a, b, c) =
-            (points[rng.below(points.len())], points[rng.below(points.len())], points[rng.below(points.len())]);
-        let n = (b - a).cross(&(c - a));
-        if n.norm() < 1e-9 {
-            continue;
-        }
-        let mut n = n.normalize();
-        if n.dot(&(-a.coords)) < 0.0 {
-            n = -n;
-        }
-        let plane = SupportPlane { normal: n, offset: -n.dot(&a.coords) };
-        if !accept(&plane) {
-            continue;
-        }
+        let Some(plane) = hypothesis(&mut rng).filter(|p| accept(p)) else { continue };
         let inliers = points.iter().filter(|p| plane.height(p).abs() < inlier_m).count();
         if best.as_ref().is_none_or(|(k, _)| inliers > *k) {
             best = Some((inliers, plane));
         }
     }
-    let (_, plane) = best?;
-    Some(refine_plane(points, &plane, inlier_m))
+    best.map(|(_, plane)| plane)
 }
 
 /// The least-squares plane through the inliers of `plane`, its normal on the same side.
@@ -166,24 +170,11 @@ fn fit_level_plane(
     up: &Vector3<f64>,
     accept: &dyn Fn(&SupportPlane) -> bool,
 ) -> Option<SupportPlane> {
-    if points.len() < 30 {
-        return None;
-    }
     let up = up.try_normalize(1e-9)?;
-    let mut rng = XorShift(0x9e37_79b9_7f4a_7c15);
-    let mut best: Option<(usize, SupportPlane)> = None;
-    for _ in 0..96 {
+    let plane = best_hypothesis(points, inlier_m, accept, &mut |rng| {
         let a = points[rng.below(points.len())];
-        let plane = SupportPlane { normal: up, offset: -up.dot(&a.coords) };
-        if !accept(&plane) {
-            continue;
-        }
-        let inliers = points.iter().filter(|p| plane.height(p).abs() < inlier_m).count();
-        if best.as_ref().is_none_or(|(k, _)| inliers > *k) {
-            best = Some((inliers, plane));
-        }
-    }
-    let (_, plane) = best?;
+        Some(SupportPlane { normal: up, offset: -up.dot(&a.coords) })
+    })?;
     let refined = refine_plane(points, &plane, inlier_m);
     let level = refined.normal.dot(&up).clamp(-1.0, 1.0).acos() <= MAX_SUPPORT_TILT_RAD;
     Some(if level && accept(&refined) { refined } else { plane })

@@ -115,7 +115,12 @@ struct MapArgs {
 #[derive(Debug, Args)]
 struct PlanArgs {
     /// The request, in plain words ("put the red mug on the table").
-    request: String,
+    #[arg(required_unless_present = "corpus")]
+    request: Option<String>,
+    /// Instead of one request, check the planner against a request corpus (the shipped one is
+    /// agent/data/requests.toml): print each case it gets wrong and how many it gets right.
+    #[arg(long, conflicts_with_all = ["request", "scene", "json"])]
+    corpus: Option<PathBuf>,
     /// Which scene's names to plan against: a mission scene (kitchen, clear_table, drawer_kitchen, two_cabinets, counter_bin, or a scene
     /// file), or the evaluation scenes `table` (Pick) and `cabinet` (Open/Close).
     #[arg(long, default_value = "kitchen")]
@@ -619,9 +624,26 @@ fn map(args: &MapArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Checks the offline planner against a request corpus and prints what it got wrong.
+fn plan_corpus(path: &Path) -> Result<ExitCode> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let outcomes = capstan_agent::planner_corpus::Corpus::from_toml(&text)?.check();
+    for o in outcomes.iter().filter(|o| !o.right) {
+        println!("WRONG [{}] {:?}\n  expected: {}\n  got:      {}", o.scene, o.request, o.expected, o.got);
+    }
+    let right = outcomes.iter().filter(|o| o.right).count();
+    #[allow(clippy::cast_precision_loss)] // Counts far below 2^52.
+    let share = 100.0 * right as f64 / outcomes.len().max(1) as f64;
+    println!("{right} of {} requests planned right ({share:.1}%)", outcomes.len());
+    Ok(ExitCode::SUCCESS)
+}
+
 fn plan(args: &PlanArgs) -> Result<ExitCode> {
     use capstan_agent::planner::{SceneVocabulary, plan};
     use capstan_harness::eval::episode_seed;
+    let Some(request) = &args.request else {
+        return plan_corpus(args.corpus.as_deref().unwrap_or(Path::new("agent/data/requests.toml")));
+    };
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
@@ -634,6 +656,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 articulated: Vec::new(),
                 places: vec!["table".into()],
                 object_places: Vec::new(),
+                part_places: Vec::new(),
             }
         }
         "cabinet" => {
@@ -644,6 +667,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 articulated: scene.cabinet.parts.iter().map(|p| p.name.clone()).collect(),
                 places: Vec::new(),
                 object_places: Vec::new(),
+                part_places: Vec::new(),
             }
         }
         other => {
@@ -653,7 +677,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
             )
         }
     };
-    match plan(&args.request, &vocab) {
+    match plan(request, &vocab) {
         Ok(calls) => {
             for (i, c) in calls.iter().enumerate() {
                 let v = serde_json::to_value(c)?;

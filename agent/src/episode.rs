@@ -75,6 +75,8 @@ pub struct OfflinePlanner {
     next: usize,
     /// Set while the plan waits on a `look`: the request and what the map knows.
     pending: Option<(String, SceneVocabulary)>,
+    /// Why the plan made after a `look` could not be made.
+    refusal: Option<PlanError>,
 }
 
 impl OfflinePlanner {
@@ -82,11 +84,12 @@ impl OfflinePlanner {
     /// knows of when a target is unknown). An unknown name is looked for first.
     pub fn new(request: &str, vocabulary: &SceneVocabulary) -> Result<Self, PlanError> {
         match plan(request, vocabulary) {
-            Ok(calls) => Ok(Self { calls, next: 0, pending: None }),
+            Ok(calls) => Ok(Self { calls, next: 0, pending: None, refusal: None }),
             Err(PlanError::UnknownTarget { .. }) => Ok(Self {
                 calls: vec![ToolCall::Look(capstan_tools_schema::LookArgs {})],
                 next: 0,
                 pending: Some((request.to_string(), vocabulary.clone())),
+                refusal: None,
             }),
             Err(e) => Err(e),
         }
@@ -97,10 +100,16 @@ impl OfflinePlanner {
         &self.calls
     }
 
+    /// Why it finished without a plan, when the plan it waited on a `look` for could not be made.
+    pub fn refusal(&self) -> Option<&PlanError> {
+        self.refusal.as_ref()
+    }
+
     /// Makes the plan that waited on a `look`, with the names it reported as objects.
     fn plan_after_look(&mut self, look: &ToolResult) -> Option<PlannerStep> {
         let (request, mut vocabulary) = self.pending.take()?;
-        for name in crate::executor::seen_in(&look.message) {
+        for reported in crate::executor::seen_in(&look.message) {
+            let (name, _open) = capstan_vlm::describe::split_open_mark(reported);
             let known = vocabulary.objects.iter().chain(&vocabulary.articulated).chain(&vocabulary.places);
             if !known.into_iter().any(|k| k == name) {
                 vocabulary.objects.push(name.to_string());
@@ -111,7 +120,11 @@ impl OfflinePlanner {
                 self.calls.extend(calls);
                 None
             }
-            Err(e) => Some(PlannerStep::Finished { success: false, summary: e.to_string() }),
+            Err(e) => {
+                let summary = e.to_string();
+                self.refusal = Some(e);
+                Some(PlannerStep::Finished { success: false, summary })
+            }
         }
     }
 }
@@ -336,6 +349,7 @@ mod tests {
             articulated: vec!["cabinet door".into()],
             places: vec!["table".into(), "bin".into()],
             object_places: Vec::new(),
+            part_places: Vec::new(),
         }
     }
 

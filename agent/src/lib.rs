@@ -30,6 +30,7 @@ pub mod llm_planner;
 pub mod mission_world;
 pub mod obstacles;
 pub mod planner;
+pub mod planner_corpus;
 pub mod recording;
 mod stats;
 

@@ -22,6 +22,8 @@ pub struct SceneVocabulary {
     /// Where each object was when the map was made: (object, place), for "everything on the
     /// counter". Objects it does not list are at no known place.
     pub object_places: Vec<(String, String)>,
+    /// The place each door or drawer belongs to: (part, place), for "from the cabinet".
+    pub part_places: Vec<(String, String)>,
 }
 
 impl SceneVocabulary {
@@ -63,6 +65,12 @@ pub enum PlanError {
     NotUnderstood {
         /// The step.
         clause: String,
+    },
+    /// A step asks to hold several things at once.
+    #[error("{phrase:?}: I can hold one thing at a time; say where each should go")]
+    OneAtATime {
+        /// The things named.
+        phrase: String,
     },
     /// "Put it somewhere" with nothing held.
     #[error("{clause:?}: nothing is held at that point; say what to pick up first")]
@@ -513,6 +521,7 @@ mod tests {
             articulated: vec!["left cabinet door".into(), "right cabinet door".into(), "top drawer".into()],
             places: vec!["table".into(), "bin".into(), "kitchen counter".into()],
             object_places: Vec::new(),
+            part_places: Vec::new(),
         }
     }
 
@@ -641,6 +650,7 @@ mod tests {
             articulated: strings(&["bottom drawer", "middle drawer", "top drawer"]),
             places: strings(&["drawers", "counter"]),
             object_places: vec![("red mug".into(), "drawers".into()), ("blue can".into(), "counter".into())],
+            part_places: Vec::new(),
         };
         let got =
             names(&plan("put the mug from the top drawer on the counter and close the drawer", &drawers).unwrap());
@@ -652,6 +662,7 @@ mod tests {
             articulated: strings(&["left cabinet door", "right cabinet door"]),
             places: strings(&["left cabinet", "right cabinet", "table"]),
             object_places: Vec::new(),
+            part_places: Vec::new(),
         };
         let request = "bring the red mug from the left cabinet to the table, then bring the green bowl from the right cabinet to the table";
         // The left door is shut before the right one opens: an open door stands in the way.
@@ -680,6 +691,7 @@ mod tests {
                 ("blue can".into(), "counter".into()),
                 ("teal can".into(), "table".into()),
             ],
+            part_places: Vec::new(),
         };
         // Only what stands on the counter; the look-alikes on the table stay.
         assert_eq!(

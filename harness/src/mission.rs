@@ -285,6 +285,7 @@ pub fn vocabulary(map: &Map) -> SceneVocabulary {
         articulated: map.parts.iter().map(|p| p.name.clone()).collect(),
         places: map.places.iter().map(|p| p.name.clone()).collect(),
         object_places: map.inventory.iter().map(|s| (s.object.clone(), s.place.clone())).collect(),
+        part_places: map.parts.iter().map(|p| (p.name.clone(), p.place.clone())).collect(),
     }
 }
 

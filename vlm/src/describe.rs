@@ -8,7 +8,24 @@ use crate::{Result, VlmError, excerpt};
 pub const DESCRIBE_PROMPT: &str = "List the things you can see in this image that a robot could pick up, open, \
      close or put something on or into: objects by colour and kind (\"red mug\"), furniture (\"table\", \"bin\", \
      \"cabinet\"), doors and drawers. Answer with a JSON array of short lower-case names only, for example \
-     [\"red mug\", \"table\"]. Answer [] if you see none of them.";
+     [\"red mug\", \"table\"]. Write \" (open)\" after a door or drawer that stands open, as in \
+     \"cabinet door (open)\". Answer [] if you see none of them.";
+
+/// What follows the name of a door or drawer seen standing open ("cabinet door (open)").
+pub const OPEN_MARK: &str = " (open)";
+
+/// A door's or drawer's name as a description reports it when it stands open.
+pub fn mark_open(name: &str) -> String {
+    format!("{name}{OPEN_MARK}")
+}
+
+/// A reported name without its open mark, and whether it had one.
+pub fn split_open_mark(name: &str) -> (&str, bool) {
+    match name.trim().strip_suffix(OPEN_MARK.trim_start()) {
+        Some(bare) => (bare.trim_end(), true),
+        None => (name.trim(), false),
+    }
+}
 
 /// Most names accepted in one answer: more is an answer about something else.
 pub const MAX_NAMES: usize = 40;
@@ -67,6 +84,15 @@ mod tests {
         assert_eq!(parse_description("1. cabinet door, 2. table").unwrap(), ["cabinet door", "table"]);
         assert!(parse_description("[]").unwrap().is_empty());
         assert!(parse_description("nothing").unwrap() == ["nothing"]);
+    }
+
+    #[test]
+    fn an_open_door_is_read_with_its_mark_and_without_it() {
+        let names = parse_description("[\"Cabinet door (open)\", \"drawer\"]").unwrap();
+        assert_eq!(names, ["cabinet door (open)", "drawer"]);
+        assert_eq!(split_open_mark(&names[0]), ("cabinet door", true));
+        assert_eq!(split_open_mark(&names[1]), ("drawer", false));
+        assert_eq!(split_open_mark(&mark_open("top drawer")), ("top drawer", true));
     }
 
     #[test]

@@ -4,6 +4,7 @@
 
 use capstan_robots::{Observation, Pixel, SegmentationImage};
 use capstan_sim::truth::{FrameTruth, TruthHandle};
+use capstan_vlm::describe::mark_open;
 use capstan_vlm::{Pointer, Result, VlmError};
 
 /// Points at the centre of the named object's visible segmentation. When that centre falls off
@@ -50,8 +51,12 @@ pub(crate) fn id_of(frame: &FrameTruth, target: &str) -> Result<u16> {
         .ok_or_else(|| VlmError::UnknownObject { name: target.to_string(), known: frame.names().join(", ") })
 }
 
+/// A door or drawer open more than this share of its range is reported open: a gap a glance
+/// shows.
+const SEEN_OPEN_FRACTION: f64 = 0.1;
+
 /// What is in view: the names of the objects, doors, drawers and places whose segments show, in
-/// the order of their ids.
+/// the order of their ids; a door or drawer standing open is marked so.
 pub(crate) fn names_in_view(frame: &FrameTruth) -> Vec<String> {
     let ids: std::collections::BTreeSet<u16> = frame.segmentation.as_slice().iter().copied().collect();
     let mut seen = Vec::new();
@@ -60,7 +65,7 @@ pub(crate) fn names_in_view(frame: &FrameTruth) -> Vec<String> {
             seen.push(o.name.clone());
         }
         if let Some(a) = frame.articulations.iter().find(|a| a.id == id) {
-            seen.push(a.name.clone());
+            seen.push(if a.fraction > SEEN_OPEN_FRACTION { mark_open(&a.name) } else { a.name.clone() });
         }
         if let Some(pl) = frame.places.iter().find(|pl| pl.id == id) {
             seen.push(pl.name.clone());

@@ -24,14 +24,16 @@ fn without_timing(mut r: TrialReport) -> TrialReport {
 fn the_coffee_mission_plans_the_four_calls_and_opens_the_cabinet() {
     let r = trial("coffee", 5);
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
-    assert_eq!(tools, ["open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
+    // It looks first whether the cabinet door stands open; the look sees it shut, not open.
+    assert_eq!(tools, ["look", "open", "pick", "drop", "close"], "{:#?}", r.episode.calls);
+    assert_eq!(r.episode.calls[0].result.message, "I see: cabinet door, drawer");
     assert_eq!(r.episode.end, EpisodeEnd::Finished);
     // Pinned (defaults: map error and odometry drift): seed 5 reaches all four stages, the
     // first with the first call. Its drop failed until the physics step was refined (the bag
     // slipped out on the way); a failed drop is pinned in the clear-table test below.
     let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
     assert_eq!(reached, [true, true, true, true], "{:#?}", r.episode.calls);
-    assert_eq!(r.stages[0].at_call, Some(0));
+    assert_eq!(r.stages[0].at_call, Some(1));
     // Every verdict carries the ground truth beside it.
     assert!(r.episode.calls.iter().flat_map(|c| c.scored()).all(|j| j.ground_truth.is_some()));
 }
@@ -65,7 +67,7 @@ fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
     let r = trial("mug_drawer", 0);
     assert!(r.success, "{:#?}", r.episode.calls);
     let tools: Vec<&str> = r.episode.calls.iter().map(|c| c.tool.as_str()).collect();
-    assert_eq!(tools, ["open", "pick", "drop", "close"]);
+    assert_eq!(tools, ["look", "open", "pick", "drop", "close"]);
 }
 
 #[test]

@@ -14,7 +14,7 @@ use capstan_tools_schema::ToolCall;
 use serde::{Deserialize, Serialize};
 
 use crate::executor::{Executor, ReasonCode, ToolResult};
-use crate::planner::{PlanError, SceneVocabulary, plan};
+use crate::planner::{PlanError, SceneVocabulary, plan, plan_request};
 use crate::recording::Topic;
 
 /// One raw tool call, as a model would send it.
@@ -83,9 +83,10 @@ impl OfflinePlanner {
     /// Plans `request` against what the robot knows; [`PlanError`] says why not (naming what it
     /// knows of when a target is unknown). An unknown name is looked for first.
     pub fn new(request: &str, vocabulary: &SceneVocabulary) -> Result<Self, PlanError> {
-        match plan(request, vocabulary) {
-            Ok(calls) => Ok(Self { calls, next: 0, pending: None, refusal: None }),
-            Err(PlanError::UnknownTarget { .. }) => Ok(Self {
+        match plan_request(request, vocabulary) {
+            Ok(p) if !p.waits_on_look => Ok(Self { calls: p.calls, next: 0, pending: None, refusal: None }),
+            // The look the plan waits on, or one for a name the map does not list.
+            Ok(_) | Err(PlanError::UnknownTarget { .. }) => Ok(Self {
                 calls: vec![ToolCall::Look(capstan_tools_schema::LookArgs {})],
                 next: 0,
                 pending: Some((request.to_string(), vocabulary.clone())),
@@ -108,13 +109,18 @@ impl OfflinePlanner {
     /// Makes the plan that waited on a `look`, with the names it reported as objects.
     fn plan_after_look(&mut self, look: &ToolResult) -> Option<PlannerStep> {
         let (request, mut vocabulary) = self.pending.take()?;
+        let mut seen_open = Vec::new();
         for reported in crate::executor::seen_in(&look.message) {
-            let (name, _open) = capstan_vlm::describe::split_open_mark(reported);
+            let (name, open) = capstan_vlm::describe::split_open_mark(reported);
+            if open {
+                seen_open.push(name.to_string());
+            }
             let known = vocabulary.objects.iter().chain(&vocabulary.articulated).chain(&vocabulary.places);
             if !known.into_iter().any(|k| k == name) {
                 vocabulary.objects.push(name.to_string());
             }
         }
+        vocabulary.seen_open = Some(seen_open);
         match plan(&request, &vocabulary) {
             Ok(calls) => {
                 self.calls.extend(calls);
@@ -350,6 +356,7 @@ mod tests {
             places: vec!["table".into(), "bin".into()],
             object_places: Vec::new(),
             part_places: Vec::new(),
+            seen_open: None,
         }
     }
 

@@ -44,6 +44,7 @@ impl CorpusScene {
             places: self.places.clone(),
             object_places: self.stored.clone(),
             part_places: self.parts.clone(),
+            seen_open: None,
         }
     }
 }
@@ -229,6 +230,21 @@ mod tests {
     fn the_shipped_corpus_reads_and_has_at_least_150_requests() {
         let corpus = Corpus::from_toml(REQUESTS_TOML).unwrap();
         assert!(corpus.cases.len() >= 150, "{} cases", corpus.cases.len());
+        // The requests written after the parser, to measure it on phrasings it was not built on.
+        let unseen = Corpus::from_toml(include_str!("../data/requests_unseen.toml")).unwrap();
+        assert!(unseen.cases.len() >= 40, "{} cases", unseen.cases.len());
+    }
+
+    #[test]
+    fn the_offline_planner_plans_at_least_95_percent_of_the_corpus_right() {
+        let outcomes = Corpus::from_toml(REQUESTS_TOML).unwrap().check();
+        let wrong: Vec<&CaseOutcome> = outcomes.iter().filter(|o| !o.right).collect();
+        for o in &wrong {
+            println!("WRONG [{}] {:?}\n  expected: {}\n  got:      {}", o.scene, o.request, o.expected, o.got);
+        }
+        let right = outcomes.len() - wrong.len();
+        println!("{right} of {} right", outcomes.len());
+        assert!(right * 100 >= outcomes.len() * 95, "{right} of {} right", outcomes.len());
     }
 
     #[test]

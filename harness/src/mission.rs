@@ -286,6 +286,7 @@ pub fn vocabulary(map: &Map) -> SceneVocabulary {
         places: map.places.iter().map(|p| p.name.clone()).collect(),
         object_places: map.inventory.iter().map(|s| (s.object.clone(), s.place.clone())).collect(),
         part_places: map.parts.iter().map(|p| (p.name.clone(), p.place.clone())).collect(),
+        seen_open: None,
     }
 }
 

@@ -80,6 +80,9 @@ impl JsonClient {
             413 => ProviderErrorKind::ContextTooLong,
             400..=499 if mentions_context_length(&detail) => ProviderErrorKind::ContextTooLong,
             400..=499 => ProviderErrorKind::InvalidRequest,
+            // Some servers answer a request their schema rejects with a 500 (llama.cpp's Python
+            // server does): the same request fails the same way again.
+            _ if is_validation_error(&detail) => ProviderErrorKind::InvalidRequest,
             _ => ProviderErrorKind::Server { status },
         };
         Err(self.error(kind, message))
@@ -96,6 +99,12 @@ impl JsonClient {
         };
         self.error(kind, e.to_string())
     }
+}
+
+/// Whether an error message reports that the request failed the server's schema (pydantic's
+/// and FastAPI's words), rather than the server failing.
+fn is_validation_error(detail: &str) -> bool {
+    ["validation error", "Input should be", "Field required", "'loc':", "\"loc\":"].iter().any(|m| detail.contains(m))
 }
 
 /// The first 300 characters of a text.

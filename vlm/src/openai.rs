@@ -76,7 +76,10 @@ impl OpenAiProvider {
                 Role::System => messages.push(json!({"role": "system", "content": m.text()})),
                 Role::User => messages.push(json!({"role": "user", "content": parts(&m.content)})),
                 Role::Assistant => {
-                    let mut a = json!({"role": "assistant", "content": if m.text().is_empty() { Value::Null } else { m.text().into() }});
+                    // An empty string, not null: OpenAI takes either, but llama.cpp's Python
+                    // server rejects null (HTTP 500) and its chat templates read the field, so
+                    // leaving it out fails too.
+                    let mut a = json!({"role": "assistant", "content": m.text()});
                     if !m.tool_calls.is_empty() {
                         a["tool_calls"] = m
                             .tool_calls

@@ -521,15 +521,21 @@ impl ModelClient {
     /// `annotate` added.
     pub fn call(&mut self, request: &ChatRequest, annotate: &[(&str, Value)]) -> Result<ChatResponse> {
         let (exchanges, sleep, role) = (&mut self.exchanges, &mut self.sleep, self.role);
+        // When the attempt under way started: each attempt's record says how long it took.
+        let started = std::cell::Cell::new(std::time::Instant::now());
         call_with_retries(
             self.provider.as_mut(),
             request,
             &self.retry,
             &mut self.budget,
             &mut self.rng,
-            &mut |d| sleep(d),
+            &mut |d| {
+                sleep(d);
+                started.set(std::time::Instant::now());
+            },
             &mut |attempt, outcome| {
                 let mut record = exchange_record(role, attempt, request, outcome);
+                record["elapsed_s"] = started.get().elapsed().as_secs_f64().into();
                 for (k, v) in annotate {
                     record[*k] = v.clone();
                 }

@@ -22,6 +22,21 @@ pub enum Reply {
     Slow(Duration, String),
     /// Close the connection without answering.
     Drop,
+    /// Answer 200 with the body if the request passes the check, else HTTP 500 with the
+    /// check's complaint as a schema validation error, as llama.cpp's Python server does.
+    Strict(fn(&Value) -> Option<String>, String),
+}
+
+/// The check of a server that takes only strings as message contents (llama.cpp's Python
+/// server): the first message whose `content` is not a string, if any.
+pub fn content_must_be_a_string(request: &Value) -> Option<String> {
+    let messages = request["messages"].as_array()?;
+    messages.iter().enumerate().find_map(|(i, m)| {
+        let content = &m["content"];
+        (!content.is_string() && !content.is_array()).then(|| {
+            format!("1 validation error: {{'type': 'string_type', 'loc': ('body', 'messages', {i}, 'content'), 'msg': 'Input should be a valid string', 'input': {content}}}")
+        })
+    })
 }
 
 /// A one-request-per-connection HTTP server that plays `replies` in order and keeps the
@@ -59,8 +74,17 @@ fn answer(mut stream: std::net::TcpStream, reply: &Reply, log: &Mutex<Vec<(Strin
     if let Ok(mut requests) = log.lock() {
         requests.push((head, serde_json::from_slice(&body).unwrap_or(Value::Null)));
     }
+    let request = log.lock().ok().and_then(|r| r.last().map(|(_, body)| body.clone())).unwrap_or(Value::Null);
     let (status, headers, text) = match reply.clone() {
         Reply::Http(status, headers, text) => (status, headers, text),
+        Reply::Strict(check, text) => match check(&request) {
+            None => (200, Vec::new(), text),
+            Some(why) => (
+                500,
+                Vec::new(),
+                serde_json::json!({"error": {"message": why, "type": "internal_server_error"}}).to_string(),
+            ),
+        },
         Reply::Slow(wait, text) => {
             std::thread::sleep(wait);
             (200, Vec::new(), text)

@@ -11,7 +11,7 @@ use capstan_vlm::openai::OpenAiProvider;
 use capstan_vlm::provider::{
     ChatMessage, ChatProvider, ChatRequest, ProviderErrorKind, RetryPolicy, ToolCall, ToolDefinition,
 };
-use capstan_vlm::replay::{Reply, Server, call_recording_waits, serve};
+use capstan_vlm::replay::{Reply, Server, call_recording_waits, content_must_be_a_string, serve};
 use serde_json::json;
 
 fn ok_body() -> String {
@@ -145,4 +145,32 @@ fn a_retry_after_of_1e20_seconds_waits_the_cap_and_does_not_panic() {
     let (r, waits) = call_recording_waits(&mut p, &request(), &policy, &mut |_, _| {});
     assert!(r.is_ok(), "{r:?}");
     assert_eq!(waits, [policy.max_delay]);
+}
+
+#[test]
+fn a_server_that_rejects_null_contents_takes_the_tool_calls_turn_and_its_schema_errors_are_not_retried() {
+    // llama.cpp's Python server takes an assistant turn with tool calls only when its content
+    // is a string: what is sent must pass.
+    let server = serve(vec![Reply::Strict(content_must_be_a_string, ok_body())]).unwrap();
+    let mut p = provider(&server, Duration::from_secs(5));
+    let r = p.chat(&request()).unwrap();
+    assert_eq!(r.message.tool_calls[0].name, "pick");
+    assert_eq!(server.requests.lock().unwrap()[0].1["messages"][2]["content"], "");
+    // Its 500 for a request it rejects is our request's fault: retrying sends the same.
+    let with_null = |r: &serde_json::Value| {
+        let mut r = r.clone();
+        r["messages"][0]["content"] = serde_json::Value::Null;
+        content_must_be_a_string(&r)
+    };
+    let server = serve(vec![Reply::Strict(with_null, ok_body()), Reply::Http(200, Vec::new(), ok_body())]).unwrap();
+    let mut p = provider(&server, Duration::from_secs(5));
+    let (r, _) = call_recording_waits(&mut p, &request(), &RetryPolicy::default(), &mut |_, _| {});
+    match r {
+        Err(VlmError::Provider { kind, message, .. }) => {
+            assert_eq!(kind, ProviderErrorKind::InvalidRequest);
+            assert!(message.contains("HTTP 500") && message.contains("Input should be a valid string"), "{message}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(server.requests.lock().unwrap().len(), 1, "a schema error was retried");
 }

@@ -52,6 +52,11 @@ enum Command {
     Bench(BenchArgs),
     /// Show the plan the offline planner makes for a request, without moving anything.
     Plan(PlanArgs),
+    /// Serve the robot's skills to MCP clients (desktop assistants, agent frameworks): the
+    /// planner's tools with its schemas, each result with the camera image after it, the map
+    /// and this session's calls as resources, one motion at a time, cancellation that stops the
+    /// robot. Over stdio by default, or streamable HTTP with --http (a bearer token required).
+    Mcp(crate::mcp_cmd::McpArgs),
     /// Print the robot's map of a scene as the simulator writes it (TOML, or JSON with
     /// --json): places with fronts, heights and footprints, doors and drawers, what is stored
     /// where; each place's pose off by the map error. The format is docs/MAP.md's.
@@ -603,6 +608,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Map(args) => map(&args),
         Command::Run(args) => crate::mission_cmd::run(&args),
         Command::Mission(args) => crate::mission_cmd::mission(&args),
+        Command::Mcp(args) => crate::mcp_cmd::mcp(&args),
         Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
         Command::Label(args) => crate::label_cmd::label(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
@@ -639,7 +645,7 @@ fn plan_corpus(path: &Path) -> Result<ExitCode> {
 }
 
 fn plan(args: &PlanArgs) -> Result<ExitCode> {
-    use capstan_agent::planner::{SceneVocabulary, plan};
+    use capstan_agent::planner::{SceneVocabulary, plan_request};
     use capstan_harness::eval::episode_seed;
     let Some(request) = &args.request else {
         return plan_corpus(args.corpus.as_deref().unwrap_or(Path::new("agent/data/requests.toml")));
@@ -657,6 +663,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 places: vec!["table".into()],
                 object_places: Vec::new(),
                 part_places: Vec::new(),
+                seen_open: None,
             }
         }
         "cabinet" => {
@@ -668,6 +675,7 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
                 places: Vec::new(),
                 object_places: Vec::new(),
                 part_places: Vec::new(),
+                seen_open: None,
             }
         }
         other => {
@@ -677,14 +685,19 @@ fn plan(args: &PlanArgs) -> Result<ExitCode> {
             )
         }
     };
-    match plan(request, &vocab) {
-        Ok(calls) => {
-            for (i, c) in calls.iter().enumerate() {
+    match plan_request(request, &vocab) {
+        Ok(planned) => {
+            for (i, c) in planned.calls.iter().enumerate() {
                 let v = serde_json::to_value(c)?;
                 println!("{:>2}. {} {}", i + 1, c.name(), v["arguments"]);
             }
+            if planned.waits_on_look {
+                println!(
+                    "(the first look decides the rest: a door or drawer it shows open is not opened, and is left open)"
+                );
+            }
             if let Some(p) = &args.json {
-                write_json(p, &serde_json::to_value(&calls)?)?;
+                write_json(p, &serde_json::to_value(&planned.calls)?)?;
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -7,6 +7,7 @@ mod cli;
 mod demo;
 mod images;
 mod label_cmd;
+mod mcp_cmd;
 mod mission_cmd;
 mod model_args;
 mod policy_cmd;

@@ -26,7 +26,7 @@ use crate::cli::{
 pub(crate) struct TrialArgs {
     /// Seed of the first trial; trial k uses seed S + k (scene layout, objects, noise).
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(crate) seed: u64,
     #[command(flatten)]
     verifier: VerifierArgs,
     /// Attempts per skill call (the paper's retry budget is 10).
@@ -49,12 +49,12 @@ pub(crate) struct TrialArgs {
     /// (default: runs/). Camera images, depth, poses, anchors, commands, tool calls and results,
     /// verdicts with ground truth, stages and a summary; readable by any MCAP tool and Foxglove.
     #[arg(long, value_name = "FILE|DIR", default_value = "runs")]
-    record: PathBuf,
+    pub(crate) record: PathBuf,
     /// Do not record.
     #[arg(long)]
-    no_record: bool,
+    pub(crate) no_record: bool,
     #[command(flatten)]
-    live: LiveViewArgs,
+    pub(crate) live: LiveViewArgs,
     #[command(flatten)]
     planner: PlannerArgs,
     #[command(flatten)]
@@ -111,7 +111,7 @@ pub(crate) struct MissionArgs {
 
 impl TrialArgs {
     /// The executor's settings, every model in them checked (keys, options).
-    fn config(&self) -> Result<TrialConfig> {
+    pub(crate) fn config(&self) -> Result<TrialConfig> {
         let mut config = TrialConfig::default();
         config.executor.retry.max_attempts = self.attempts;
         config.map_error = self.map_error;

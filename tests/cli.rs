@@ -176,6 +176,28 @@ fn plan_shows_steps_or_refuses_naming_the_scene() {
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{out}");
     assert!(out.contains("1. pick") && out.contains("done"), "{out}");
+    // The plan that takes something from behind a door says the look decides.
+    let o = capstan(&["plan", "take the coffee out of the cupboard and set it down on the table"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("1. look") && out.contains("2. open") && out.contains("decides"), "{out}");
+}
+
+#[test]
+fn plan_corpus_checks_the_shipped_requests_and_names_what_it_gets_wrong() {
+    let o = capstan(&["plan", "--corpus", "agent/data/requests.toml"]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{out}{}", stderr(&o));
+    assert!(out.contains("of 196 requests planned right"), "{out}");
+    let dir = std::env::temp_dir().join(format!("capstan-cli-corpus-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let corpus = dir.join("c.toml");
+    let text =
+        "[scenes.s]\nplaces = [\"table\"]\n[[case]]\nscene = \"s\"\nrequest = \"go to the table\"\nplan = [\"look\"]\n";
+    std::fs::write(&corpus, text).unwrap();
+    let o = capstan(&["plan", "--corpus", &corpus.to_string_lossy()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("WRONG") && out.contains("move_base table") && out.contains("0 of 1"), "{out}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -197,7 +219,8 @@ fn run_carries_out_the_coffee_request_and_mission_prints_the_stage_table() {
     assert!(out.contains(&format!("recorded: {}", files[0].display())), "{out}");
     let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let calls = written["trials"][0]["episode"]["calls"].as_array().unwrap();
-    assert_eq!(calls[0]["tool"], "open");
+    // It looks first whether the door stands open, and it does not: it opens it.
+    assert_eq!((calls[0]["tool"].as_str(), calls[1]["tool"].as_str()), (Some("look"), Some("open")));
     assert!(json.with_extension("trials.jsonl").exists());
     let o = capstan(&["mission", "coffee", "--trials", "2", "--no-record"]);
     let out = String::from_utf8_lossy(&o.stdout);

@@ -226,6 +226,12 @@ impl CancelToken {
     pub fn is_cancelled(&self) -> bool {
         self.0.load(Ordering::SeqCst)
     }
+
+    /// Clears a request once the work it stopped has stopped, so that the next can run (a
+    /// server that stops one call and takes the next).
+    pub fn reset(&self) {
+        self.0.store(false, Ordering::SeqCst);
+    }
 }
 
 fn anchor_pixel(obs: &Observation, p: &Point3<f64>) -> Option<Pixel> {

@@ -424,6 +424,11 @@ impl Executor {
         self.cancel.is_cancelled()
     }
 
+    /// The camera's image now, as PNG (what a client sees after a call).
+    pub fn camera_png(&mut self) -> crate::Result<Vec<u8>> {
+        Ok(capstan_robots::rgb_png(&self.observe()?.rgb))
+    }
+
     /// Stops the robot where it is (the episode is ending).
     pub fn stop_robot(&mut self) {
         let _ = self.world.robot().stop();
@@ -489,6 +494,11 @@ impl Executor {
             };
             if let Some(e) = attempted.error {
                 last_error = e;
+            }
+            // A stopped attempt is not judged a success, whatever the scene shows.
+            if self.cancel.is_cancelled() {
+                r.judgements.push(attempted.judgement);
+                return r.failed(ReasonCode::Stopped, "stopped");
             }
             let verdict = attempted.judgement.verdict;
             r.judgements.push(attempted.judgement);

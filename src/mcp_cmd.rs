@@ -17,10 +17,10 @@ pub(crate) struct McpArgs {
     /// two_cabinets, counter_bin) or a scene file (TOML).
     #[arg(long, default_value = "kitchen")]
     scene: String,
-    /// Serve streamable HTTP at this address (endpoint /mcp) instead of stdio. Give a loopback
-    /// address unless the network between client and robot is trusted: every request must
-    /// carry the bearer token either way.
-    #[arg(long, value_name = "ADDR")]
+    /// Serve streamable HTTP (endpoint /mcp) instead of stdio, at ADDR or, given alone, at
+    /// 127.0.0.1:8765. Keep to a loopback address unless the network between client and robot
+    /// is trusted: every request must carry the bearer token either way.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     http: Option<std::net::SocketAddr>,
     /// Over HTTP: the environment variable holding the bearer token clients must send
     /// (`Authorization: Bearer TOKEN`). The server does not start without it.

@@ -7,7 +7,7 @@
 
 use anyhow::{Result, bail};
 use capstan_agent::episode::Planner;
-use capstan_agent::llm_planner::LlmPlanner;
+use capstan_agent::llm_planner::{LlmPlanner, PlannerPrompt, PlannerToolChoice};
 use capstan_agent::planner::SceneVocabulary;
 use capstan_harness::eval::{ModelChoice, PointerKind, VerifierKind};
 use capstan_harness::mission::PlannerFactory;
@@ -78,6 +78,33 @@ pub(crate) struct PlannerArgs {
     /// GEMINI_API_KEY). Keys are only ever read from the environment.
     #[arg(long, value_name = "VAR")]
     api_key_env: Option<String>,
+    /// The planner model's instructions: `standard`, or `examples` (the same with three worked
+    /// plans, for small models).
+    #[arg(long, value_enum, default_value = "standard")]
+    planner_prompt: PromptChoice,
+    /// How the planner model is asked to call tools: `auto` (it may answer in words), or
+    /// `required` (it must call one; a server that constrains answers to the tools' schemas then
+    /// only lets valid calls through).
+    #[arg(long, value_enum, default_value = "auto")]
+    planner_tool_choice: ToolChoiceArg,
+}
+
+/// `--planner-prompt`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum PromptChoice {
+    /// What the tools do and how to use names and `done`.
+    Standard,
+    /// The same with three worked plans.
+    Examples,
+}
+
+/// `--planner-tool-choice`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ToolChoiceArg {
+    /// The model may answer in words.
+    Auto,
+    /// The model must call a tool.
+    Required,
 }
 
 impl PlannerArgs {
@@ -109,10 +136,19 @@ impl PlannerArgs {
     /// Makes an LLM planner per trial from a fresh provider; `None` for the offline planner.
     pub(crate) fn factory<'a>(&self, limits: &'a ModelLimits) -> Result<Option<Box<PlannerFactory<'a>>>> {
         let Some(endpoint) = self.endpoint(limits)? else { return Ok(None) };
+        let prompt = match self.planner_prompt {
+            PromptChoice::Standard => PlannerPrompt::Standard,
+            PromptChoice::Examples => PlannerPrompt::Examples,
+        };
+        let choice = match self.planner_tool_choice {
+            ToolChoiceArg::Auto => PlannerToolChoice::Auto,
+            ToolChoiceArg::Required => PlannerToolChoice::Required,
+        };
         Ok(Some(Box::new(move |request: &str, vocabulary: &SceneVocabulary, seed: u64| {
             let provider = endpoint.connect()?;
             let budget = Budget::new(Some(limits.max_model_calls), None);
-            let planner = LlmPlanner::new(provider, request, vocabulary, RetryPolicy::default(), budget, seed);
+            let planner = LlmPlanner::new(provider, request, vocabulary, RetryPolicy::default(), budget, seed)
+                .with_prompt(prompt, choice);
             Ok(Box::new(planner) as Box<dyn Planner>)
         })))
     }

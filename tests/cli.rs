@@ -624,3 +624,14 @@ fn policy_convert_and_predict_give_the_reference_action() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn mcp_over_http_does_not_start_without_its_token() {
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["mcp", "--http", "--no-record", "--token-env", "CAPSTAN_TEST_NO_SUCH_TOKEN"])
+        .env_remove("CAPSTAN_TEST_NO_SUCH_TOKEN")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("CAPSTAN_TEST_NO_SUCH_TOKEN"), "{}", stderr(&o));
+}

@@ -29,6 +29,30 @@ whether it succeeded and why not. Call one tool at a time when a step depends on
 names of objects, doors, drawers and places exactly as given. When the task is done, or cannot be done, \
 call `done` with a short summary and whether it succeeded.";
 
+/// Worked examples for small models, added to the instructions with [`PlannerPrompt::Examples`]:
+/// the shape of a plan in calls, with names written as the map gives them.
+const EXAMPLES: &str = "\n\nExamples of plans, one tool call per step:\nTask: put the red mug in the bin. Calls: pick {\"target\": \"red mug\"}; drop {\"place\": \"bin\"}; done {\"summary\": \"the red mug is in the bin\", \"success\": true}.\nTask: get the coffee beans from the cabinet and put them on the table. Calls: open {\"target\": \"cabinet door\"}; pick {\"target\": \"yellow bag of coffee beans\"}; drop {\"place\": \"table\"}; close {\"target\": \"cabinet door\"}; done {\"summary\": \"the beans are on the table\", \"success\": true}.\nTask: close the drawer. Calls: close {\"target\": \"drawer\"}; done {\"summary\": \"the drawer is closed\", \"success\": true}.";
+
+/// Which instructions the model gets.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum PlannerPrompt {
+    /// What the tools do and how to use names and `done`.
+    #[default]
+    Standard,
+    /// The same with three worked plans (for small models).
+    Examples,
+}
+
+/// How the model is asked to call tools.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum PlannerToolChoice {
+    /// It may answer in words (an answer without calls ends the episode).
+    #[default]
+    Auto,
+    /// It must call a tool (servers that constrain the answer to the tools' schemas do).
+    Required,
+}
+
 /// The tools as the model sees them (JSON Schema in OpenAI's strict form).
 pub fn planner_tools() -> Vec<ToolDefinition> {
     capstan_tools_schema::tool_definitions()
@@ -58,6 +82,7 @@ pub struct LlmPlanner {
     issued: Vec<ToolCall>,
     /// Results already in the conversation.
     answered: usize,
+    tool_choice: ToolChoice,
 }
 
 impl std::fmt::Debug for LlmPlanner {
@@ -92,7 +117,20 @@ impl LlmPlanner {
             pending: VecDeque::new(),
             issued: Vec::new(),
             answered: 0,
+            tool_choice: ToolChoice::Auto,
         }
+    }
+
+    /// The instructions and the tool choice to ask with.
+    pub fn with_prompt(mut self, prompt: PlannerPrompt, tool_choice: PlannerToolChoice) -> Self {
+        if prompt == PlannerPrompt::Examples {
+            self.messages[0] = ChatMessage::system(&format!("{SYSTEM_PROMPT}{EXAMPLES}"));
+        }
+        self.tool_choice = match tool_choice {
+            PlannerToolChoice::Auto => ToolChoice::Auto,
+            PlannerToolChoice::Required => ToolChoice::Required,
+        };
+        self
     }
 
     /// Waits between retries with `sleep` instead of the thread sleeping (tests).
@@ -130,7 +168,7 @@ impl LlmPlanner {
     fn ask(&mut self) -> capstan_vlm::Result<ChatResponse> {
         let request = ChatRequest {
             tools: self.tools.clone(),
-            tool_choice: ToolChoice::Auto,
+            tool_choice: self.tool_choice.clone(),
             ..ChatRequest::new(self.messages.clone())
         };
         self.client.call(&request, &[])

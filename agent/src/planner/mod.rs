@@ -241,8 +241,8 @@ impl<'a> Reader<'a> {
     /// The kind of object a name names: the word before "of", else its last word.
     fn kind_of(&self, name: &str) -> String {
         let words: Vec<&str> = name.split_whitespace().collect();
-        let head = words.iter().position(|w| *w == "of").and_then(|i| i.checked_sub(1)).unwrap_or(words.len() - 1);
-        self.lex.normal(words[head])
+        let head = words.iter().position(|w| *w == "of").and_then(|i| i.checked_sub(1));
+        head.or(words.len().checked_sub(1)).and_then(|i| words.get(i)).map_or_else(String::new, |w| self.lex.normal(w))
     }
 
     /// The names among `names` whose words hold all of `want`.
@@ -1032,6 +1032,69 @@ mod tests {
                 _ => "other".into(),
             })
             .collect()
+    }
+
+    #[test]
+    fn any_string_of_words_is_planned_or_refused_without_panicking() {
+        use rand::{Rng, SeedableRng};
+        let words = [
+            "put",
+            "the",
+            "it",
+            "and",
+            ",",
+            "then",
+            "mug",
+            "red",
+            "in",
+            "on",
+            "from",
+            "bin",
+            "table",
+            "all",
+            "one",
+            "drawer",
+            "top",
+            "open",
+            "close",
+            "everything",
+            "except",
+            "there",
+            "too",
+            "closed",
+            "is",
+            "goes",
+            "set",
+            "a",
+            "something",
+            "drink",
+            "cabinet",
+            "door",
+            "turn",
+            "left",
+            "20",
+            "cm",
+            "forward",
+            "back",
+            "up",
+            ".",
+            "don't",
+            "else",
+            "of",
+            "me",
+            "with",
+            "'",
+            "'s",
+            "",
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut vocab = kitchen();
+        vocab.objects.push(String::new());
+        for _ in 0..3000 {
+            let n = rng.random_range(0..12);
+            let request: Vec<&str> = (0..n).map(|_| words[rng.random_range(0..words.len())]).collect();
+            let _ = plan(&request.join(" "), &vocab);
+        }
     }
 
     #[test]

@@ -1,8 +1,8 @@
 """Drives `capstan mcp` with the official Python MCP SDK (`mcp` on PyPI), over stdio and over
 streamable HTTP: it lists the tools, completes the coffee mission call by call with the camera
-image in every result, reads the map and the session's recording, cancels a running call and
-checks that the robot stopped, and (over HTTP) that a request without the bearer token is
-refused.
+image in every result, reads the map and the session's recording, sees a second call refused
+while one runs, cancels the running call and checks that the robot stopped, and (over HTTP) that
+a request without the bearer token is refused.
 
 Usage: python tests/mcp_client.py PATH/TO/capstan [stdio|http|both]
 Prints one summary line per transport; exits non-zero on the first failure.
@@ -69,11 +69,19 @@ async def exercise(session, label):
         assert base64.b64decode(shown[0].data)[:8] == PNG_SIGNATURE, f"{label}: {name} image is not a PNG"
         images += 1
 
-    # A call cancelled while it runs (picking the bag up again: driving, looking, grasping,
-    # many steps) stops the robot; the session goes on.
+    # While a call runs (picking the bag up again: driving, looking, grasping, many steps) a
+    # second one is refused, not queued; the first, cancelled, stops the robot; the session
+    # goes on.
     before = len((await read_json(session, "capstan://recording/last"))["calls"])
-    with anyio.move_on_after(0.15):
-        await session.call_tool("pick", {"target": "yellow bag of coffee beans"})
+    async with anyio.create_task_group() as tg:
+        tg.start_soon(session.call_tool, "pick", {"target": "yellow bag of coffee beans"})
+        # The recording resource is readable while a call runs, and names it.
+        with anyio.fail_after(60):
+            while (await read_json(session, "capstan://recording/last"))["running"] != "pick":
+                await anyio.sleep(0.01)
+        second = await session.call_tool("look", {})
+        tg.cancel_scope.cancel()
+    assert second.is_error and "one motion at a time" in text_of(second), f"{label}: {text_of(second)}"
     deadline = time.monotonic() + 120
     cancelled = None
     while time.monotonic() < deadline:
@@ -88,7 +96,8 @@ async def exercise(session, label):
     assert not after.is_error, f"{label}: look after the cancel: {text_of(after)}"
     print(
         f"{label}: {len(names)} tools listed; coffee mission completed in {len(COFFEE)} calls, "
-        f"{images} images received; a cancelled pick stopped the robot after {cancelled['steps']} steps "
+        f"{images} images received; a second call while Pick ran was refused; the cancelled Pick stopped "
+        f"the robot after {cancelled['steps']} steps "
         f"({cancelled['reason']}: {cancelled['message']})"
     )
 

@@ -33,8 +33,8 @@ use tokio::sync::oneshot;
 
 /// The robot's map, as JSON.
 pub const MAP_URI: &str = "capstan://map";
-/// This session's calls and their results, in order, as JSON (with the MCAP file they are
-/// recorded to, if any).
+/// This session's calls and their results, in order, and the call running, as JSON (with the
+/// MCAP file they are recorded to, if any). Readable while a call runs.
 pub const RECORDING_URI: &str = "capstan://recording/last";
 
 /// Makes the executor, on the robot's thread.
@@ -62,10 +62,6 @@ pub type Result<T, E = McpError> = std::result::Result<T, E>;
 enum Job {
     /// Run a call, answer with its result and the camera's image after it.
     Call { id: u64, name: String, arguments: Value, reply: oneshot::Sender<(ToolResult, Option<Vec<u8>>)> },
-    /// The map, as JSON.
-    Map(oneshot::Sender<Value>),
-    /// The calls so far, as JSON.
-    Recording(oneshot::Sender<Value>),
     /// Stop the robot, finish the recording and end the thread.
     Shutdown,
 }
@@ -105,6 +101,15 @@ struct Motion {
     next_id: std::sync::atomic::AtomicU64,
     /// The executor's token.
     cancel: CancelToken,
+    /// The tool of the call running, for the recording resource.
+    running_tool: std::sync::Mutex<Option<String>>,
+    /// The calls so far and their results: the resources are read while a call runs, so they
+    /// are kept here, not on the robot's thread.
+    log: std::sync::Mutex<Vec<Value>>,
+    /// The robot's map, as JSON (it does not change during a session).
+    map: std::sync::OnceLock<Value>,
+    /// The MCAP file the session is recorded to.
+    recording: Option<String>,
 }
 
 impl Motion {
@@ -117,19 +122,35 @@ impl Motion {
         }
     }
 
-    fn start(&self, id: u64) {
+    fn start(&self, id: u64, tool: &str) {
         if let Ok(mut running) = self.running.lock() {
             *running = id;
         }
+        if let Ok(mut t) = self.running_tool.lock() {
+            *t = Some(tool.to_string());
+        }
     }
 
-    /// The call ended: clear the token, and let the next call in.
-    fn finish(&self) {
+    /// The call ended with `entry` for the log: clear the token, and let the next call in.
+    fn finish(&self, entry: Value) {
+        if let Ok(mut log) = self.log.lock() {
+            log.push(entry);
+        }
+        if let Ok(mut t) = self.running_tool.lock() {
+            *t = None;
+        }
         if let Ok(mut running) = self.running.lock() {
             *running = 0;
             self.cancel.reset();
         }
         self.busy.store(false, Ordering::SeqCst);
+    }
+
+    /// The recording resource: the calls so far, the one running, the MCAP file.
+    fn recording_json(&self) -> Value {
+        let calls = self.log.lock().map(|l| Value::Array(l.clone())).unwrap_or(Value::Null);
+        let running = self.running_tool.lock().ok().and_then(|t| t.clone());
+        json!({"calls": calls, "running": running, "mcap": self.recording})
     }
 }
 
@@ -160,20 +181,19 @@ impl CapstanMcp {
     pub fn start(make: ExecutorFactory, cancel: CancelToken, recording: Option<String>) -> Result<(Self, RobotThread)> {
         let (jobs, inbox) = mpsc::channel::<Job>();
         let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
-        let motion = Arc::new(Motion { cancel, ..Motion::default() });
+        let motion = Arc::new(Motion { cancel, recording, ..Motion::default() });
         let robot_motion = motion.clone();
         let thread = std::thread::Builder::new().name("capstan-robot".into()).spawn(move || {
             let mut executor = match make() {
-                Ok(e) => {
-                    let _ = ready_tx.send(Ok(()));
-                    e
-                }
+                Ok(e) => e,
                 Err(e) => {
                     let _ = ready_tx.send(Err(e));
                     return None;
                 }
             };
-            robot_loop(&mut executor, &inbox, &robot_motion, recording.as_deref())
+            let _ = robot_motion.map.set(serde_json::to_value(executor.map()).unwrap_or(Value::Null));
+            let _ = ready_tx.send(Ok(()));
+            robot_loop(&mut executor, &inbox, &robot_motion)
         })?;
         match ready_rx.recv() {
             Ok(Ok(())) => {
@@ -188,15 +208,6 @@ impl CapstanMcp {
         let (tx, rx) = oneshot::channel();
         let sent = self.jobs.send(job(tx)).is_ok();
         (rx, sent)
-    }
-
-    async fn read_json(&self, job: impl FnOnce(oneshot::Sender<Value>) -> Job) -> Result<Value, ErrorData> {
-        let (rx, sent) = self.ask(job);
-        let gone = || ErrorData::internal_error("the robot's thread has stopped", None);
-        if !sent {
-            return Err(gone());
-        }
-        rx.await.map_err(|_| gone())
     }
 
     /// Serves one client over standard input and output until it leaves.
@@ -271,17 +282,12 @@ fn unauthorized() -> hyper::Response<BoxBody<Bytes, Infallible>> {
 
 /// The robot's thread: runs jobs until told to stop or every sender is gone; then stops the
 /// robot and finishes the recording, whose path it returns.
-fn robot_loop(
-    executor: &mut Executor,
-    inbox: &mpsc::Receiver<Job>,
-    motion: &Motion,
-    recording: Option<&str>,
-) -> Option<std::path::PathBuf> {
-    let mut log: Vec<Value> = Vec::new();
+fn robot_loop(executor: &mut Executor, inbox: &mpsc::Receiver<Job>, motion: &Motion) -> Option<std::path::PathBuf> {
+    let (mut calls, mut failed) = (0usize, 0usize);
     while let Ok(job) = inbox.recv() {
         match job {
             Job::Call { id, name, arguments, reply } => {
-                motion.start(id);
+                motion.start(id, &name);
                 let result = executor.execute_raw(&name, &arguments);
                 executor.record_result(&result);
                 let cancelled = motion.cancel.is_cancelled();
@@ -289,25 +295,20 @@ fn robot_loop(
                     executor.stop_robot();
                 }
                 let image = executor.camera_png().ok();
-                log.push(json!({
+                calls += 1;
+                failed += usize::from(!result.success);
+                motion.finish(json!({
                     "tool": result.tool, "arguments": result.arguments, "success": result.success,
                     "reason": result.reason, "message": result.message, "attempts": result.attempts,
                     "steps": result.steps, "cancelled": cancelled,
                 }));
-                motion.finish();
                 let _ = reply.send((result, image));
-            }
-            Job::Map(reply) => {
-                let _ = reply.send(serde_json::to_value(executor.map()).unwrap_or(Value::Null));
-            }
-            Job::Recording(reply) => {
-                let _ = reply.send(json!({"calls": log, "mcap": recording}));
             }
             Job::Shutdown => break,
         }
     }
     executor.stop_robot();
-    let summary = json!({"calls": log.len(), "failed": log.iter().filter(|c| c["success"] != true).count()});
+    let summary = json!({"calls": calls, "failed": failed});
     executor.take_recorder().and_then(|r| r.finish(&summary).ok().flatten())
 }
 
@@ -398,8 +399,8 @@ impl ServerHandler for CapstanMcp {
         _context: RequestContext<RoleServer>,
     ) -> Result<ReadResourceResponse, ErrorData> {
         let value = match request.uri.as_str() {
-            MAP_URI => self.read_json(Job::Map).await?,
-            RECORDING_URI => self.read_json(Job::Recording).await?,
+            MAP_URI => self.motion.map.get().cloned().unwrap_or(Value::Null),
+            RECORDING_URI => self.motion.recording_json(),
             other => return Err(ErrorData::resource_not_found(format!("no resource {other:?}"), None)),
         };
         let text = serde_json::to_string_pretty(&value).unwrap_or_default();

@@ -628,6 +628,12 @@ impl<'a> Reader<'a> {
     /// A step without a verb: where something is, where it belongs, a state, or the step
     /// before again.
     fn verbless(&mut self, c: &Clause) -> Result<(), PlanError> {
+        // "Is the drawer open?", "are the cans on the table?": a question about the scene,
+        // answered by looking.
+        if c.object.first().is_some_and(|w| self.lex.is(&self.lex.statement, w)) {
+            self.intents.push(Intent::Look);
+            return Ok(());
+        }
         let first_content = c.object.iter().find(|w| !self.lex.is(&self.lex.determiners, w));
         if let Some(w) = first_content
             && !self.knows_word(w)
@@ -679,6 +685,11 @@ impl<'a> Reader<'a> {
             Some((last, rest)) => (rest.to_vec(), Some(*last)),
             None => (Vec::new(), None),
         };
+        // "Bring it to me", "bring it here": to the user, so held; "put it here": down.
+        let to_the_user = dest_phrase.is_some_and(|w| w.is_empty() || w.iter().all(|w| w == "here"));
+        if to_the_user {
+            dest_phrase = None;
+        }
         // "Throw everything on the table away": what goes in the bin is named by where it is.
         if verb == VerbClass::Discard
             && let Some(words) = dest_phrase
@@ -706,7 +717,7 @@ impl<'a> Reader<'a> {
                 let (place, part) = self.bin()?;
                 Dest::Place { place, part }
             }
-            (None, _) if c.down => Dest::Here,
+            (None, _) if c.down || (to_the_user && verb == VerbClass::Put) => Dest::Here,
             (None, _) => match &repeated {
                 Some(d) => d.clone(),
                 None if verb == VerbClass::Put => Dest::Here,
@@ -1095,6 +1106,19 @@ mod tests {
             let request: Vec<&str> = (0..n).map(|_| words[rng.random_range(0..words.len())]).collect();
             let _ = plan(&request.join(" "), &vocab);
         }
+    }
+
+    #[test]
+    fn questions_are_looks_and_the_user_is_no_place() {
+        let k = kitchen();
+        assert_eq!(names(&plan("is the top drawer open?", &k).unwrap()), ["look", "done"]);
+        assert_eq!(names(&plan("what's on the table?", &k).unwrap()), ["look", "done"]);
+        assert_eq!(names(&plan("bring the red mug to me", &k).unwrap()), ["pick red mug", "done"]);
+        assert_eq!(names(&plan("bring the red mug here", &k).unwrap()), ["pick red mug", "done"]);
+        assert_eq!(
+            names(&plan("pick up the red mug and put it here", &k).unwrap()),
+            ["pick red mug", "drop here", "done"]
+        );
     }
 
     #[test]

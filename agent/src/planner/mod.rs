@@ -135,6 +135,9 @@ pub fn plan_request(request: &str, vocab: &SceneVocabulary) -> Result<Plan, Plan
         });
     }
     let summary = format!("planned from the request: {}", request.trim());
+    if let Some(phrase) = reader.held_together {
+        return Err(PlanError::OneAtATime { phrase });
+    }
     Ok(compile(&reader.intents, vocab, summary))
 }
 
@@ -200,6 +203,8 @@ struct Reader<'a> {
     frame: Option<Frame>,
     /// What the user said is where.
     facts: Vec<(String, Location)>,
+    /// Several things taken at once with no place named yet: the words that named them.
+    held_together: Option<String>,
 }
 
 impl<'a> Reader<'a> {
@@ -213,6 +218,7 @@ impl<'a> Reader<'a> {
             last_place: None,
             frame: None,
             facts: Vec::new(),
+            held_together: None,
         }
     }
 
@@ -759,15 +765,20 @@ impl<'a> Reader<'a> {
         } else {
             self.objects(&c.object, &at, &except, dest_place.as_deref())?
         };
+        // Several things to hold at once wait for a step that says where they go ("get the
+        // bowl and the mug and put them on the table"); none that does is refused at the end.
         if objects.len() > 1 && dest == Dest::Hold {
-            return Err(PlanError::OneAtATime { phrase: c.object.join(" ") });
+            self.held_together = Some(c.object.join(" "));
+        } else if dest != Dest::Hold {
+            self.held_together = None;
         }
+        let taken = self.trailing_holds();
         for object in objects {
-            // The object held since the step before is set down, not picked again.
-            if held.as_deref() == Some(object.as_str())
-                && let Some(Intent::Transfer { dest: last_dest @ Dest::Hold, .. }) = self.intents.last_mut()
+            // What was taken in the steps just before is set down, not picked again.
+            if let Some(i) = taken.iter().copied().find(|&i| self.transfer_of(i) == Some(object.as_str()))
+                && let Some(Intent::Transfer { dest: held_dest, .. }) = self.intents.get_mut(i)
             {
-                *last_dest = dest.clone();
+                *held_dest = dest.clone();
                 continue;
             }
             let source_part = match &source {
@@ -789,8 +800,19 @@ impl<'a> Reader<'a> {
 
     /// What the hand holds after the steps so far: the object of a transfer that keeps it.
     fn held(&self) -> Option<String> {
-        match self.intents.last() {
-            Some(Intent::Transfer { object, dest: Dest::Hold, .. }) => Some(object.clone()),
+        self.trailing_holds().last().and_then(|&i| self.transfer_of(i)).map(str::to_string)
+    }
+
+    /// The indices of the transfers at the end of the plan that keep what they pick.
+    fn trailing_holds(&self) -> Vec<usize> {
+        let n =
+            self.intents.iter().rev().take_while(|i| matches!(i, Intent::Transfer { dest: Dest::Hold, .. })).count();
+        (self.intents.len() - n..self.intents.len()).collect()
+    }
+
+    fn transfer_of(&self, i: usize) -> Option<&str> {
+        match self.intents.get(i) {
+            Some(Intent::Transfer { object, .. }) => Some(object),
             _ => None,
         }
     }
@@ -1106,6 +1128,19 @@ mod tests {
             let request: Vec<&str> = (0..n).map(|_| words[rng.random_range(0..words.len())]).collect();
             let _ = plan(&request.join(" "), &vocab);
         }
+    }
+
+    #[test]
+    fn things_taken_together_go_where_the_next_step_says() {
+        let k = kitchen();
+        let got = names(&plan("get the red mug and the blue box and put them in the bin", &k).unwrap());
+        assert_eq!(got, ["pick red mug", "drop bin", "pick blue box", "drop bin", "done"]);
+        // With nowhere to go, two things at once are refused, naming them.
+        let e = plan("grab the red mug and the blue box, then go to the table", &k).unwrap_err();
+        assert!(matches!(&e, PlanError::OneAtATime { phrase } if phrase.contains("blue box")), "{e:?}");
+        // "When you're done" is "afterwards".
+        let got = names(&plan("put the red mug in the bin and close the top drawer when you're done", &k).unwrap());
+        assert_eq!(got, ["pick red mug", "drop bin", "close top drawer", "done"]);
     }
 
     #[test]

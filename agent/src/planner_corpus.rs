@@ -233,6 +233,8 @@ mod tests {
         // The requests written after the parser, to measure it on phrasings it was not built on.
         let unseen = Corpus::from_toml(include_str!("../data/requests_unseen.toml")).unwrap();
         assert!(unseen.cases.len() >= 40, "{} cases", unseen.cases.len());
+        let unseen_2 = Corpus::from_toml(include_str!("../data/requests_unseen_2.toml")).unwrap();
+        assert!(unseen_2.cases.len() >= 30, "{} cases", unseen_2.cases.len());
     }
 
     #[test]

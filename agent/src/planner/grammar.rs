@@ -136,14 +136,10 @@ pub(super) fn normalise(lex: &Lexicon, words: &[String]) -> Vec<String> {
     out
 }
 
-/// Whether the words hold a phrase saying where something goes.
-fn has_destination(lex: &Lexicon, words: &[String]) -> bool {
-    words.iter().any(|w| lex.is(&lex.destination, w))
-}
-
 /// Whether a step starts at these words: a verb, or words that cannot belong to the step
 /// before ("and the bowl too", "and the drawer closed", "and the box on the table" after a step
-/// that named its own place).
+/// that named its own place, "and the bowl from the right cabinet" after one that named where its
+/// object comes from).
 fn starts_step(lex: &Lexicon, before: &[String], after: &[String]) -> bool {
     let Some(first) = after.iter().find(|w| *w != ",") else { return false };
     if lex.verb_class(first).is_some() && !lex.is(&lex.determiners, first) {
@@ -151,7 +147,9 @@ fn starts_step(lex: &Lexicon, before: &[String], after: &[String]) -> bool {
     }
     let ends_in_ellipsis = after.last().is_some_and(|w| lex.is(&lex.ellipsis, w));
     let sets_a_state = after.iter().any(|w| lex.is(&lex.closed, w) || lex.is(&lex.opened, w));
-    ends_in_ellipsis || sets_a_state || (has_destination(lex, before) && has_destination(lex, after))
+    let both = |list: &[String]| [before, after].iter().all(|side| side.iter().any(|w| lex.is(list, w)));
+    // "... from the left cabinet and the bowl from the right cabinet": each names its own place.
+    ends_in_ellipsis || sets_a_state || both(&lex.destination) || both(&lex.source)
 }
 
 /// Splits a sentence into steps: at "then", "afterwards" and the like, and at "and" or a comma

@@ -52,6 +52,7 @@ pub(super) struct Lexicon {
     pub all: Vec<String>,
     pub any: Vec<String>,
     pub pronouns: Vec<String>,
+    pub plural_pronouns: Vec<String>,
     pub there: Vec<String>,
     pub generic: Vec<String>,
     pub closed: Vec<String>,

@@ -258,7 +258,8 @@ impl<'a> Reader<'a> {
 
     fn is_pronoun(&self, words: &[String]) -> bool {
         let content: Vec<&String> = words.iter().filter(|w| *w != ",").collect();
-        content.len() == 1 && self.lex.is(&self.lex.pronouns, content[0])
+        content.len() == 1
+            && (self.lex.is(&self.lex.pronouns, content[0]) || self.lex.is(&self.lex.plural_pronouns, content[0]))
     }
 
     /// Whether a word means anything to the planner: a word of a name, or of the lexicon's
@@ -469,10 +470,15 @@ impl<'a> Reader<'a> {
         let mut out: Vec<String> = Vec::new();
         for conjunct in conjuncts(words) {
             if self.is_pronoun(&conjunct) {
-                if self.last_objects.is_empty() {
+                // "Them", "both": everything taken and still held, when more than one thing is.
+                let held: Vec<String> =
+                    self.trailing_holds().iter().filter_map(|&i| self.transfer_of(i)).map(str::to_string).collect();
+                let plural = conjunct.iter().any(|w| self.lex.is(&self.lex.plural_pronouns, w));
+                let named = if plural && held.len() > 1 { held } else { self.last_objects.clone() };
+                if named.is_empty() {
                     return Err(self.unknown(&conjunct));
                 }
-                out.extend(self.last_objects.clone());
+                out.extend(named);
                 continue;
             }
             out.extend(self.conjunct_objects(&conjunct, at, except, dest)?);
@@ -767,11 +773,6 @@ impl<'a> Reader<'a> {
         };
         // Several things to hold at once wait for a step that says where they go ("get the
         // bowl and the mug and put them on the table"); none that does is refused at the end.
-        if objects.len() > 1 && dest == Dest::Hold {
-            self.held_together = Some(c.object.join(" "));
-        } else if dest != Dest::Hold {
-            self.held_together = None;
-        }
         let taken = self.trailing_holds();
         for object in objects {
             // What was taken in the steps just before is set down, not picked again.
@@ -794,6 +795,9 @@ impl<'a> Reader<'a> {
         if let Dest::Place { part: Some(p), .. } = &dest {
             self.last_part = Some(p.clone());
         }
+        // Several things held at once wait for a step that says where they go ("get the bowl
+        // and the mug and put them on the table"); none that does is refused at the end.
+        self.held_together = (self.trailing_holds().len() > 1).then(|| c.object.join(" "));
         self.frame = Some(Frame { verb, dest });
         Ok(())
     }

@@ -83,6 +83,18 @@ fn an_open_drawer_is_closed_from_a_start_the_arm_reaches() {
 }
 
 #[test]
+fn a_door_swung_wider_than_its_arc_says_is_found_from_further_back_and_closed() {
+    // In set_table seed 5 the left door swings to its stop (1.9 rad) and the arc drawn from the
+    // map and the handle's drifted closed sighting puts the handle a decimetre short: every view
+    // at 0.35 m had its camera beside the handle or was out of reach, and Close failed unseen
+    // without an attempt. The views from 0.7 m find it.
+    let r = trial("set_table", 5);
+    let close = r.episode.calls.iter().find(|c| c.tool == "close").expect("a close call");
+    assert_eq!(close.arguments["target"], "left cabinet door", "{close:#?}");
+    assert!(close.success, "{close:#?}");
+}
+
+#[test]
 fn the_clear_table_mission_tries_every_object() {
     let r = trial("clear_table", 1);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();

@@ -84,6 +84,11 @@ pub(super) const CLOSE_VIEW_STATIONS: usize = 3;
 pub(super) const OPEN_DOOR_STANDOFF_M: f64 = 0.9;
 /// How far from an open door's outer face the camera looks for its handle, m.
 pub(super) const OPEN_DOOR_VIEW_M: f64 = 0.35;
+/// How far back the camera looks from when no view at [`OPEN_DOOR_VIEW_M`] showed the handle,
+/// m: the arc drawn from the map and the handle's closed sighting can be off by a decimetre
+/// after the base's odometry drifted between Open and Close, and a door swung wider than the
+/// arc says then puts its handle beside a close view's camera or behind it.
+pub(super) const OPEN_DOOR_WIDE_VIEW_M: f64 = 0.7;
 /// Views further than this to the hinge side of an open door are left out, m.
 pub(super) const HINGE_SIDE_VIEW_M: f64 = 0.05;
 /// How much closer the lean-in views into a cabinet are than its other views, m.
@@ -642,20 +647,28 @@ impl Executor {
     }
 
     /// Looks for an open door's handle on its arc: from where the base stands, then from each
-    /// view station along the front. `None` when no view shows it.
+    /// view station along the front, first from close by and then from further back. `None`
+    /// when no view shows it.
     fn find_on_arc(
         &mut self,
         arc: &DoorArc<'_>,
         handle: &str,
         last_error: &mut String,
     ) -> std::result::Result<Option<Point3<f64>>, (ReasonCode, String)> {
-        let mut stations: Vec<Option<Isometry3<f64>>> = vec![None];
-        for pass in 0..CLOSE_VIEW_STATIONS {
-            #[allow(clippy::cast_precision_loss)]
-            let along = arc.hinge + arc.side * (-0.25 + 0.35 * pass as f64);
-            stations.push(Some(arc.place.work_station(along, OPEN_DOOR_STANDOFF_M)));
-        }
-        for station in stations {
+        // Where it is now, then stations along the front; for the views from further back, the
+        // stations stand back as much further.
+        let stations = |view_m: f64| {
+            let standoff_m = OPEN_DOOR_STANDOFF_M + view_m - OPEN_DOOR_VIEW_M;
+            std::iter::once(None).chain((0..CLOSE_VIEW_STATIONS).map(move |pass| {
+                #[allow(clippy::cast_precision_loss)]
+                let along = arc.hinge + arc.side * (-0.25 + 0.35 * pass as f64);
+                Some(arc.place.work_station(along, standoff_m))
+            }))
+        };
+        let views = [OPEN_DOOR_VIEW_M, OPEN_DOOR_WIDE_VIEW_M]
+            .into_iter()
+            .flat_map(|view_m| stations(view_m).map(move |station| (view_m, station)));
+        for (view_m, station) in views {
             if let Some(s) = station {
                 self.drive_to(arc.place, &s)?;
             } else if self.at_place.as_deref() != Some(arc.place.name.as_str()) {
@@ -663,7 +676,7 @@ impl Executor {
             }
             for angle in [1.57f64, 1.9, 1.25, 0.95, 0.6, 0.3, 0.1] {
                 let candidate = arc.handle_at(angle);
-                let eye = candidate + arc.outward(angle) * OPEN_DOOR_VIEW_M + Vector3::z() * 0.05;
+                let eye = candidate + arc.outward(angle) * view_m + Vector3::z() * 0.05;
                 if self.world.robot().set_start_pose(&look_at(&eye, &candidate)).is_err() {
                     continue;
                 }

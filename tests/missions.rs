@@ -84,14 +84,20 @@ fn an_open_drawer_is_closed_from_a_start_the_arm_reaches() {
 
 #[test]
 fn a_door_swung_wider_than_its_arc_says_is_found_from_further_back_and_closed() {
-    // In set_table seed 5 the left door swings to its stop (1.9 rad) and the arc drawn from the
-    // map and the handle's drifted closed sighting puts the handle a decimetre short: every view
-    // at 0.35 m had its camera beside the handle or was out of reach, and Close failed unseen
-    // without an attempt. The views from 0.7 m find it.
-    let r = trial("set_table", 5);
-    let close = r.episode.calls.iter().find(|c| c.tool == "close").expect("a close call");
-    assert_eq!(close.arguments["target"], "left cabinet door", "{close:#?}");
-    assert!(close.success, "{close:#?}");
+    // The arc an open door's handle is looked for on is drawn from the map and the handle's
+    // closed sighting, and the base's odometry drifts between Open and Close. In set_table seed 5
+    // the left door swings to its stop (1.9 rad) a decimetre beyond the arc: every view at
+    // 0.35 m had its camera beside the handle or was out of reach. In seed 8 the right door's arc
+    // came out 0.25 m too wide and the handle, seen from 0.7 m, was taken for a point off it.
+    // Both Closes failed unseen, without an attempt.
+    for seed in [5, 8] {
+        let r = trial("set_table", seed);
+        let closes: Vec<_> = r.episode.calls.iter().filter(|c| c.tool == "close").collect();
+        assert_eq!(closes.len(), 2, "seed {seed}: {:#?}", r.episode.calls);
+        for close in closes {
+            assert!(close.success, "seed {seed}: {close:#?}");
+        }
+    }
 }
 
 #[test]

@@ -76,6 +76,10 @@ pub(super) const CLOSE_START_UP_M: [f64; 2] = [0.05, 0.15];
 /// Farthest a sighting of an open door's handle may be from its arc, m (the map's error and
 /// the handle's standoff from the face included).
 pub(super) const ARC_TOLERANCE_M: f64 = 0.12;
+/// Farthest a sighting from the views further back may be from the arc, m, at the height the
+/// handle was seen closed: drift between Open and Close can draw the arc's radius a quarter of a
+/// metre off.
+pub(super) const WIDE_ARC_TOLERANCE_M: f64 = 0.3;
 /// Standoff changes for a Close's station when no start is within reach, m.
 pub(super) const CLOSE_STANDOFF_SHIFTS_M: [f64; 3] = [0.0, 0.1, -0.08];
 /// View stations along the front from which an open door's handle is looked for.
@@ -688,6 +692,15 @@ impl Executor {
                         // A point off the arc is not the handle (depth through an edge-on
                         // handle to what is behind it): look on.
                         Some(h) if arc.off_arc_m(&h) < ARC_TOLERANCE_M => return Ok(Some(h)),
+                        // Seen from further back, where the close views failed, it is more
+                        // likely the arc that is off: a sighting at the handle's height is taken.
+                        Some(h)
+                            if view_m > OPEN_DOOR_VIEW_M
+                                && arc.off_arc_m(&h) < WIDE_ARC_TOLERANCE_M
+                                && (h.z - arc.closed.z).abs() < ARC_TOLERANCE_M =>
+                        {
+                            return Ok(Some(h));
+                        }
                         Some(h) => {
                             *last_error = format!("the handle was seen {:.2} m off its arc", arc.off_arc_m(&h));
                         }

@@ -192,31 +192,26 @@ fn the_examples_prompt_and_a_required_tool_choice_reach_the_model() {
     use capstan_vlm::provider::ToolChoice;
     let (executor, _) = trial_executor(&SceneFile::builtin("kitchen").unwrap(), 0, &TrialConfig::default()).unwrap();
     let requests = Arc::new(Mutex::new(Vec::new()));
+    let planner_for = |model: ScriptedModel| {
+        LlmPlanner::new(
+            Box::new(model),
+            COFFEE,
+            &vocabulary(executor.map()),
+            RetryPolicy::default(),
+            Budget::default(),
+            0,
+        )
+    };
     let model =
         ScriptedModel { turns: vec![Turn::Calls(vec![("look", "{}")])], requests: requests.clone(), next_id: 0 };
-    let mut planner = LlmPlanner::new(
-        Box::new(model),
-        COFFEE,
-        &vocabulary(executor.map()),
-        RetryPolicy::default(),
-        Budget::default(),
-        0,
-    )
-    .with_prompt(PlannerPrompt::Examples, PlannerToolChoice::Required);
+    let mut planner = planner_for(model).with_prompt(PlannerPrompt::Examples, PlannerToolChoice::Required);
     let _ = planner.next_step(&[]);
     let sent = requests.lock().unwrap()[0].clone();
     assert_eq!(sent.tool_choice, ToolChoice::Required);
     assert!(sent.messages[0].text().contains("Examples of plans"), "{}", sent.messages[0].text());
     // The standard prompt has no examples.
     let model = ScriptedModel { turns: Vec::new(), requests: requests.clone(), next_id: 0 };
-    let mut planner = LlmPlanner::new(
-        Box::new(model),
-        COFFEE,
-        &vocabulary(executor.map()),
-        RetryPolicy::default(),
-        Budget::default(),
-        0,
-    );
+    let mut planner = planner_for(model);
     let _ = planner.next_step(&[]);
     let sent = requests.lock().unwrap()[1].clone();
     assert_eq!(sent.tool_choice, ToolChoice::Auto);

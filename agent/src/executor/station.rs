@@ -673,6 +673,7 @@ impl Executor {
             .into_iter()
             .flat_map(|view_m| stations(view_m).map(move |station| (view_m, station)));
         for (view_m, station) in views {
+            let arc_tolerance_m = if view_m > OPEN_DOOR_VIEW_M { WIDE_ARC_TOLERANCE_M } else { ARC_TOLERANCE_M };
             if let Some(s) = station {
                 self.drive_to(arc.place, &s)?;
             } else if self.at_place.as_deref() != Some(arc.place.name.as_str()) {
@@ -690,14 +691,11 @@ impl Executor {
                 match self.point(&obs, handle) {
                     Ok(px) => match Self::point_world(&obs, px) {
                         // A point off the arc is not the handle (depth through an edge-on
-                        // handle to what is behind it): look on.
-                        Some(h) if arc.off_arc_m(&h) < ARC_TOLERANCE_M => return Ok(Some(h)),
-                        // Seen from further back, where the close views failed, it is more
-                        // likely the arc that is off: a sighting at the handle's height is taken.
+                        // handle to what is behind it): look on. Seen from further back, where
+                        // the close views failed, it is more likely the arc that is off, so a
+                        // sighting at the handle's height may be further from it.
                         Some(h)
-                            if view_m > OPEN_DOOR_VIEW_M
-                                && arc.off_arc_m(&h) < WIDE_ARC_TOLERANCE_M
-                                && (h.z - arc.closed.z).abs() < ARC_TOLERANCE_M =>
+                            if arc.off_arc_m(&h) < arc_tolerance_m && (h.z - arc.closed.z).abs() < ARC_TOLERANCE_M =>
                         {
                             return Ok(Some(h));
                         }

@@ -38,6 +38,9 @@ pub struct Checkpoint {
     tensors: BTreeMap<String, Tensor>,
     /// Sizes not in the shapes.
     pub meta: CheckpointMeta,
+    /// How the model was made, where the file says (`capstan train` writes its task, size,
+    /// seed, steps, demonstrations and the dataset's seeds); empty for released checkpoints.
+    pub provenance: BTreeMap<String, String>,
 }
 
 fn read_error(path: &Path, reason: impl std::fmt::Display) -> LearnedError {
@@ -49,7 +52,7 @@ impl Checkpoint {
     pub fn from_tensors(tensors: impl IntoIterator<Item = (String, Tensor)>, meta: CheckpointMeta) -> Result<Self> {
         let tensors =
             tensors.into_iter().map(|(k, t)| Ok((k, t.to_dtype(DType::F32)?))).collect::<Result<BTreeMap<_, _>>>()?;
-        Ok(Self { tensors, meta })
+        Ok(Self { tensors, meta, provenance: BTreeMap::new() })
     }
 
     /// Reads a `.safetensors` file (capstan's or any flat one with the same names), or else a
@@ -104,13 +107,28 @@ impl Checkpoint {
             },
             None => CheckpointMeta::default(),
         };
+        let provenance: BTreeMap<String, String> = header
+            .metadata()
+            .iter()
+            .flatten()
+            .filter(|(k, _)| !matches!(k.as_str(), "format" | "gpt_heads" | "image_size"))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu).map_err(|e| read_error(path, e))?;
-        Self::from_tensors(tensors, meta)
+        let mut checkpoint = Self::from_tensors(tensors, meta)?;
+        checkpoint.provenance = provenance;
+        Ok(checkpoint)
     }
 
     /// Writes the flat map as safetensors, with the meta sizes as metadata.
     pub fn save_safetensors(&self, path: &Path) -> Result<()> {
-        let mut meta = HashMap::new();
+        self.save_safetensors_with(path, &[])
+    }
+
+    /// [`Checkpoint::save_safetensors`] with more metadata (how a trained model was made), written
+    /// beside the target and renamed, so that a crash never leaves half a checkpoint.
+    pub fn save_safetensors_with(&self, path: &Path, extra: &[(String, String)]) -> Result<()> {
+        let mut meta: HashMap<String, String> = extra.iter().cloned().collect();
         meta.insert("format".to_owned(), "capstan-cap-policy".to_owned());
         if let Some(h) = self.meta.gpt_heads {
             meta.insert("gpt_heads".to_owned(), h.to_string());
@@ -118,8 +136,11 @@ impl Checkpoint {
         if let Some(s) = self.meta.image_size {
             meta.insert("image_size".to_owned(), s.to_string());
         }
-        safetensors::serialize_to_file(self.tensors.iter(), Some(meta), path)
-            .map_err(|e| LearnedError::Io { path: path.display().to_string(), source: std::io::Error::other(e) })
+        let io = |e: std::io::Error| LearnedError::Io { path: path.display().to_string(), source: e };
+        let tmp = path.with_extension("safetensors.partial");
+        safetensors::serialize_to_file(self.tensors.iter(), Some(meta), &tmp)
+            .map_err(|e| io(std::io::Error::other(e)))?;
+        std::fs::rename(&tmp, path).map_err(io)
     }
 
     /// The tensor under a full name.

@@ -28,6 +28,7 @@ mod model;
 mod policy;
 mod preprocess;
 mod random;
+pub mod train;
 mod window_file;
 
 pub use checkpoint::{Checkpoint, CheckpointMeta, HEAD_DICT, MODEL_DICT};
@@ -40,6 +41,6 @@ pub use error::{LearnedError, Result};
 pub use head::{Head, HeadOutput};
 pub use model::{ACTION_DIM, CapModel, Prediction, pad_window};
 pub use policy::{CacheStats, CapPolicy};
-pub use preprocess::{IMAGENET_MEAN, IMAGENET_STD, PreparedImage, prepare};
+pub use preprocess::{Crop, IMAGENET_MEAN, IMAGENET_STD, Jitter, PreparedImage, prepare, prepare_region};
 pub use random::random_checkpoint;
 pub use window_file::{read_rgb_png, read_window_file};

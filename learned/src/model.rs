@@ -27,6 +27,7 @@ pub struct Prediction {
 #[derive(Debug)]
 pub struct CapModel {
     config: ModelConfig,
+    provenance: std::collections::BTreeMap<String, String>,
     encoder: Box<dyn ImageEncoder>,
     head: Head,
 }
@@ -48,12 +49,17 @@ impl CapModel {
         }
         let encoder = build_encoder(ckpt, &config.encoder, engine)?;
         let head = Head::load(ckpt, &config.head)?;
-        Ok(Self { config, encoder, head })
+        Ok(Self { config, provenance: ckpt.provenance.clone(), encoder, head })
     }
 
     /// The sizes.
     pub fn config(&self) -> &ModelConfig {
         &self.config
+    }
+
+    /// How the checkpoint says it was made (empty for released checkpoints).
+    pub fn provenance(&self) -> &std::collections::BTreeMap<String, String> {
+        &self.provenance
     }
 
     /// The head.

@@ -120,6 +120,16 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
             let _ = writeln!(s, "  fp {fp:<5}  {}", rate(r));
         }
     }
+    for p in &a.learning {
+        let _ = writeln!(
+            s,
+            "\nlearning curve {}: {} demonstrations, {} steps: {}",
+            p.task,
+            p.demos,
+            p.steps,
+            rate(&p.success)
+        );
+    }
     for (task, e) in &a.evals {
         let _ = writeln!(s, "\neval {task}: {}", rate(&e.success));
         let by: Vec<String> =
@@ -213,6 +223,20 @@ fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
         let bars: Vec<(String, f64, String)> =
             k.attempts.iter().map(|(n, c)| (format!("{n} attempt(s)"), *c as f64 / total, c.to_string())).collect();
         out.push((format!("attempts-{tool}"), bar_chart(&format!("{tool}: attempts per call"), &bars)));
+    }
+    let mut tasks: Vec<&str> = a.learning.iter().map(|p| p.task.as_str()).collect();
+    tasks.dedup();
+    for task in tasks {
+        let bars: Vec<(String, f64, String)> = a
+            .learning
+            .iter()
+            .filter(|p| p.task == task)
+            .map(|p| bar(&format!("{} demos, {} steps", p.demos, p.steps), &p.success))
+            .collect();
+        out.push((
+            format!("learning-{task}"),
+            bar_chart(&format!("{task}: success against demonstrations and training steps"), &bars),
+        ));
     }
     for (task, e) in &a.evals {
         let bars: Vec<(String, f64, String)> =

@@ -146,6 +146,22 @@ pub struct Analysis {
     /// Whole-mission success by mission, then by the verifier the recording names
     /// ("ground truth", "noisy (fp 0.25, fn 0.1)", ...).
     pub missions_by_verifier: BTreeMap<String, BTreeMap<String, Rate>>,
+    /// Evaluations of trained checkpoints: success by task, then by the number of training
+    /// demonstrations and policy steps the checkpoint records (the learning curve).
+    pub learning: Vec<LearningPoint>,
+}
+
+/// One evaluated trained checkpoint on the learning curve.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LearningPoint {
+    /// The skill.
+    pub task: String,
+    /// Demonstrations it was trained on.
+    pub demos: usize,
+    /// Its policy (phase 2) steps.
+    pub steps: usize,
+    /// Single-try success in the evaluation.
+    pub success: Rate,
 }
 
 /// The false-positive and false-negative rates of a noisy verifier's label
@@ -300,6 +316,29 @@ impl Analysis {
                     path.display()
                 )));
             };
+            let training = &v["policy_training"];
+            let count = |k: &str| training[k].as_str().and_then(|n| n.parse::<usize>().ok());
+            if let (Some(demos), Some(steps)) = (count("train_demos"), count("steps")) {
+                // Two evaluations of one checkpoint (or of one recipe) pool their episodes.
+                let at = match self
+                    .learning
+                    .iter()
+                    .position(|p| (p.task.as_str(), p.demos, p.steps) == (task, demos, steps))
+                {
+                    Some(i) => i,
+                    None => {
+                        self.learning.push(LearningPoint {
+                            task: task.to_string(),
+                            demos,
+                            steps,
+                            success: Rate::default(),
+                        });
+                        self.learning.len() - 1
+                    }
+                };
+                episodes.iter().for_each(|e| self.learning[at].success.add(e["outcome"] == "success"));
+                self.learning.sort_by(|a, b| (&a.task, a.steps, a.demos).cmp(&(&b.task, b.steps, b.demos)));
+            }
             Ok(self.add_eval_episodes(path, task, episodes))
         }
     }
@@ -550,6 +589,38 @@ mod tests {
         assert_eq!(curves.len(), 1);
         let points: Vec<(f64, usize)> = curves[0].points.iter().map(|(fp, r)| (*fp, r.successes)).collect();
         assert_eq!(points, vec![(0.0, 1), (0.5, 1)]);
+    }
+
+    #[test]
+    fn evaluations_of_trained_checkpoints_make_the_learning_curve() {
+        let dir = std::env::temp_dir().join(format!("capstan-analysis-learning-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let eval = |demos: &str, steps: &str, outcomes: &[&str]| {
+            let detail: Vec<Value> =
+                outcomes.iter().map(|o| serde_json::json!({"outcome": o, "distractors": 1, "attempts": 1})).collect();
+            serde_json::json!({"task": "pick", "policy": "cap:m", "episodes_detail": detail,
+                               "policy_training": {"train_demos": demos, "steps": steps, "seed": "0"}})
+        };
+        let runs = [
+            ("300", "2000", vec!["success", "success", "missed"]),
+            ("100", "2000", vec!["success", "missed"]),
+            ("100", "2000", vec!["success"]),
+        ];
+        let mut files = vec![];
+        for (i, (demos, steps, outcomes)) in runs.iter().enumerate() {
+            let path = dir.join(format!("pick-{i}.json"));
+            std::fs::write(&path, eval(demos, steps, outcomes).to_string()).unwrap();
+            files.push(path);
+        }
+        // An evaluation of a geometric policy is not on the curve.
+        let plain = dir.join("plain.json");
+        std::fs::write(&plain, serde_json::json!({"task": "pick", "episodes_detail": []}).to_string()).unwrap();
+        files.push(plain);
+        let a = Analysis::of_files(&files, &mut |_| {}).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        let points: Vec<(usize, usize, usize, usize)> =
+            a.learning.iter().map(|p| (p.demos, p.steps, p.success.successes, p.success.trials)).collect();
+        assert_eq!(points, vec![(100, 2000, 2, 3), (300, 2000, 2, 3)]);
     }
 
     #[test]

@@ -88,6 +88,14 @@ impl PolicyKind {
             _ => None,
         }
     }
+
+    /// How a learned policy's checkpoint for `task` was trained, where it says.
+    pub fn training_record(&self, task: CapTask) -> Option<std::collections::BTreeMap<String, String>> {
+        match self {
+            PolicyKind::Learned(l) => l.model(task).map(|m| m.provenance().clone()).filter(|p| !p.is_empty()),
+            _ => None,
+        }
+    }
 }
 
 /// Learned CAPs for Pick, Open and Close: one checkpoint for all tasks (an evaluation of one

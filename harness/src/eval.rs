@@ -536,6 +536,10 @@ pub struct EvalSummary {
     /// A learned policy's per-step latency, wall clock on this machine (none for the others).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub policy_step_ms: Option<StepLatency>,
+    /// How a trained checkpoint was made (demonstrations, steps, seeds), from its metadata; the
+    /// learning curve of `capstan analyze` is drawn from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub policy_training: Option<std::collections::BTreeMap<String, String>>,
     /// Episodes finished.
     pub episodes: usize,
     /// Episodes asked for.
@@ -638,6 +642,7 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         task: config.task.name().into(),
         policy: config.policy.name(),
         policy_step_ms: config.policy.step_latency(),
+        policy_training: config.policy.training_record(config.task),
         episodes: n,
         episodes_requested: config.episodes,
         seed: config.seed,

@@ -44,6 +44,12 @@ enum Command {
     /// propagated back with the camera poses, static-frame filter, mirroring) into a dataset;
     /// reports the label error where the simulator's true contact was recorded.
     Label(crate::label_cmd::LabelArgs),
+    /// Record expert demonstrations of a skill in randomised scenes (on seeds clear of every
+    /// evaluation seed) and label them into a training dataset, in one step.
+    Demos(crate::train_cmd::DemosArgs),
+    /// Train a contact-anchored policy (VQ-BeT: the residual VQ-VAE on actions, then the encoder,
+    /// GPT and heads) from a labelled dataset; the model loads with --policy cap:OUT.
+    Train(crate::train_cmd::TrainArgs),
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
     Eval(EvalArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
@@ -165,7 +171,7 @@ enum SchemaFormat {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum TaskArg {
+pub(crate) enum TaskArg {
     /// Grasp the named object and lift it more than 3 cm within the horizon.
     Pick,
     /// Open a door or drawer to at least half its range.
@@ -185,7 +191,7 @@ impl From<TaskArg> for CapTask {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum KindArg {
+pub(crate) enum KindArg {
     /// Doors and drawers.
     Any,
     /// Only doors (hinged left or right).
@@ -206,12 +212,12 @@ impl From<KindArg> for PartFilter {
 
 /// A distractor range such as `0-4` or `2`; the task checks the maximum.
 #[derive(Debug, Clone, Copy)]
-struct Range {
-    min: usize,
-    max: usize,
+pub(crate) struct Range {
+    pub(crate) min: usize,
+    pub(crate) max: usize,
 }
 
-fn parse_range(s: &str) -> Result<Range, String> {
+pub(crate) fn parse_range(s: &str) -> Result<Range, String> {
     let parse = |x: &str| x.trim().parse::<usize>().map_err(|_| format!("{x:?} is not a whole number"));
     let (min, max) = match s.split_once('-') {
         Some((a, b)) => (parse(a)?, parse(b)?),
@@ -352,12 +358,7 @@ struct BenchArgs {
 fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalConfig> {
     let task: CapTask = scene.task.into();
     let defaults = EvalConfig::new(task);
-    let range = scene.distractors.unwrap_or(Range { min: defaults.distractors_min, max: defaults.distractors_max });
-    let most =
-        if task == CapTask::Pick { PickSceneConfig::MAX_DISTRACTORS } else { ArticulatedSceneConfig::MAX_DISTRACTORS };
-    if range.max > most {
-        bail!("at most {most} distractors fit in a {} scene, {} asked", task.name(), range.max);
-    }
+    let range = distractor_range(task, scene.distractors)?;
     if task == CapTask::Pick && (scene.kind != KindArg::Any || scene.already_done > 0.0) {
         bail!("--kind and --already-done apply to open and close, not to pick");
     }
@@ -377,6 +378,18 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         robot: scene.robot.eval_robot()?,
         ..defaults
     })
+}
+
+/// The distractor range asked for, or the task's default; more than fit in its scene is an error.
+pub(crate) fn distractor_range(task: CapTask, asked: Option<Range>) -> Result<Range> {
+    let defaults = EvalConfig::new(task);
+    let range = asked.unwrap_or(Range { min: defaults.distractors_min, max: defaults.distractors_max });
+    let most =
+        if task == CapTask::Pick { PickSceneConfig::MAX_DISTRACTORS } else { ArticulatedSceneConfig::MAX_DISTRACTORS };
+    if range.max > most {
+        bail!("at most {most} distractors fit in a {} scene, {} asked", task.name(), range.max);
+    }
+    Ok(range)
 }
 
 /// Checks that a file can be written before any work is done, so a typo does not cost a run.
@@ -611,6 +624,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Mcp(args) => crate::mcp_cmd::mcp(&args),
         Command::Analyze(args) => crate::analyze_cmd::analyze(&args),
         Command::Label(args) => crate::label_cmd::label(&args),
+        Command::Demos(args) => crate::train_cmd::demos(&args),
+        Command::Train(args) => crate::train_cmd::train(&args),
         Command::Robots { command } => crate::robots_cmd::run(&command),
         Command::Providers { command } => crate::providers_cmd::run(&command),
         Command::RobotServer(args) => crate::bridge_cmd::robot_server(&args),

@@ -13,6 +13,7 @@ mod model_args;
 mod policy_cmd;
 mod providers_cmd;
 mod robots_cmd;
+mod train_cmd;
 
 use std::process::ExitCode;
 

@@ -17,6 +17,10 @@ Commands:
   full OUT_DIR         a full-size (ResNet-50, width 512) random checkpoint, a window and its expected
                        outputs, for tools/full_parity.sh
   bench                time the authors' shapes on this machine's threads, print JSON
+  predict WEIGHTS WINDOW [--json OUT]
+                       a checkpoint capstan wrote (`capstan train`, `policy convert`: safetensors with
+                       the released names, sizes read from the shapes and the metadata) on a window
+                       file of `capstan policy predict`; prints the codes and the action
 """
 
 import argparse
@@ -58,7 +62,24 @@ class Encoder(nn.Module):
                 stem_width=spec["stem_width"],
                 num_classes=0,
             )
+            if self.model.conv1.out_channels != spec["stem_width"]:
+                self._narrow_plain_stem(spec["stem_width"])
         self.image_size = spec["image_size"]
+
+    def _narrow_plain_stem(self, width):
+        """timm 1.0's plain 7x7 stem is always 64 wide (`stem_width` sizes only the deep stems); a
+        narrower one is put in here, with the first block's input convolution and shortcut to match."""
+        m = self.model
+        m.conv1 = nn.Conv2d(3, width, 7, stride=2, padding=3, bias=False)
+        m.bn1 = nn.BatchNorm2d(width)
+        first = m.layer1[0]
+        out = first.conv3.out_channels if hasattr(first, "conv3") else first.conv2.out_channels
+        c = first.conv1
+        first.conv1 = nn.Conv2d(width, c.out_channels, c.kernel_size, stride=c.stride, padding=c.padding, bias=False)
+        if width != out:
+            first.downsample = nn.Sequential(nn.Conv2d(width, out, 1, stride=1, bias=False), nn.BatchNorm2d(out))
+        else:
+            first.downsample = None
 
     def preprocess(self, images):
         """uint8 HxWx3 arrays -> normalised NCHW at image_size (squashed, bilinear, no antialias)."""
@@ -461,11 +482,69 @@ def cmd_bench(reps):
                           encoder_1_frame=enc1, head=hd)))
 
 
+def spec_from_state(state, meta):
+    """The sizes of a flat checkpoint (`model.…`, `loss_fn.…`), as capstan reads them."""
+    enc = {k[len("model.model."):]: v for k, v in state.items() if k.startswith("model.model.")}
+    stages = sorted({int(k.split(".")[0][5:]) for k in enc if k.startswith("layer")})
+    layers = [len({k.split(".")[1] for k in enc if k.startswith(f"layer{i}.")}) for i in stages]
+    channels = [enc[f"layer{i}.0.conv1.weight"].shape[0] for i in stages]
+    block = "bottleneck" if "layer1.0.conv3.weight" in enc else "basic"
+    encoder = dict(name="small", block=block, layers=layers, channels=channels,
+                   stem_width=enc["conv1.weight"].shape[0], image_size=int(meta.get("image_size", 224)))
+    h = {k[len("loss_fn."):]: v for k, v in state.items() if k.startswith("loss_fn.")}
+    gpt = "_vqbet._gpt_model."
+    embed = h["_vqbet._vqvae_model.vq_layer.layers.0._codebook.embed"]
+
+    def hidden(name):
+        outs = [h[f"{name}.{3 * i}.weight"].shape[0] for i in range(10) if f"{name}.{3 * i}.weight" in h]
+        return outs[:-1]
+
+    vq = "_vqbet._map_to_cbet_preds"
+    head = dict(
+        gpt_input=h[gpt + "transformer.wte.weight"].shape[1], width=h[gpt + "transformer.wte.weight"].shape[0],
+        layers=len({k.split(".")[4] for k in h if k.startswith(gpt + "transformer.h.")}),
+        heads=int(meta.get("gpt_heads", 8)), block=h[gpt + "transformer.wpe.weight"].shape[0],
+        gpt_output=h[gpt + "lm_head.weight"].shape[0], codebook=embed.shape[1],
+        groups=len({k for k in h if k.startswith("_vqbet._vqvae_model.vq_layer.layers.") and k.endswith(".embed")}),
+        latent=embed.shape[2], action_dim=h["_vqbet._vqvae_model.decoder.fc.weight"].shape[0],
+        vqvae_hidden=h["_vqbet._vqvae_model.decoder.fc.weight"].shape[1],
+        bin1_hidden=hidden(vq + "_bin1"), bin2_hidden=hidden(vq + "_bin2"), offset_hidden=hidden(vq + "_offset"),
+    )
+    return dict(encoder=encoder, head=head), enc, h
+
+
+def cmd_predict(weights, window_path, out):
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    state = load_file(weights)
+    with safe_open(weights, framework="pt") as f:
+        meta = f.metadata() or {}
+    spec, enc_state, head_state = spec_from_state(state, meta)
+    encoder = Encoder(spec["encoder"]).eval()
+    head = Head(encoder.model.num_features, spec["head"]).eval()
+    encoder.model.load_state_dict(enc_state, strict=True)
+    head.load_state_dict(head_state, strict=True)
+    window = json.load(open(window_path))
+    base = os.path.dirname(os.path.abspath(window_path))
+    frames = [np.array(Image.open(os.path.join(base, f["image"])).convert("RGB")) for f in window["frames"]]
+    anchors = [f["anchor_cap"] for f in window["frames"]]
+    result = run_window(encoder, head, frames, anchors)
+    report = dict(codes=result["codes"], action=tensor_list(result["action"]), code_margins=result["margins"])
+    print(json.dumps(report))
+    if out:
+        json.dump(report, open(out, "w"))
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("fixtures").add_argument("out_dir")
     sub.add_parser("full").add_argument("out_dir")
+    pr = sub.add_parser("predict")
+    pr.add_argument("weights")
+    pr.add_argument("window")
+    pr.add_argument("--json")
     b = sub.add_parser("bench")
     b.add_argument("--reps", type=int, default=20)
     args = p.parse_args()
@@ -473,6 +552,8 @@ def main():
         cmd_fixtures(args.out_dir)
     elif args.cmd == "full":
         cmd_full(args.out_dir)
+    elif args.cmd == "predict":
+        cmd_predict(args.weights, args.window, args.json)
     else:
         cmd_bench(args.reps)
 

@@ -111,7 +111,9 @@ pub(crate) enum PolicyCommand {
         /// The safetensors file to write.
         output: PathBuf,
     },
-    /// Print a checkpoint's sizes (encoder stages, GPT, codebook, heads) as JSON.
+    /// Print a checkpoint's sizes (encoder stages, GPT, codebook, heads) as JSON, then, for a
+    /// model from `capstan train`, how it was made (task, size, seed, steps, demonstrations, the
+    /// dataset's seeds).
     Inspect {
         /// The checkpoint.
         path: PathBuf,
@@ -240,6 +242,10 @@ pub(crate) fn policy(command: &PolicyCommand) -> Result<ExitCode> {
             let ckpt = Checkpoint::load(path).with_context(|| format!("cannot read {}", path.display()))?;
             let config = ModelConfig::from_checkpoint(&ckpt)?;
             println!("{}", serde_json::to_string_pretty(&config)?);
+            // A model from `capstan train` says how it was made.
+            for (key, value) in &ckpt.provenance {
+                println!("{key}: {value}");
+            }
         }
         PolicyCommand::Predict(a) => predict(a)?,
         PolicyCommand::Bench(a) => bench(a)?,

@@ -120,15 +120,14 @@ fn text_report(a: &Analysis, seconds: f64) -> String {
             let _ = writeln!(s, "  fp {fp:<5}  {}", rate(r));
         }
     }
+    let mut task = "";
     for p in &a.learning {
-        let _ = writeln!(
-            s,
-            "\nlearning curve {}: {} demonstrations, {} steps: {}",
-            p.task,
-            p.demos,
-            p.steps,
-            rate(&p.success)
-        );
+        if p.task != task {
+            task = &p.task;
+            let _ =
+                writeln!(s, "\nlearning curve {task}: single-try success by training demonstrations and policy steps");
+        }
+        let _ = writeln!(s, "  {:5} demonstrations, {}: {}", p.demos, steps_label(p), rate(&p.success));
     }
     for (task, e) in &a.evals {
         let _ = writeln!(s, "\neval {task}: {}", rate(&e.success));
@@ -200,6 +199,15 @@ fn bar_chart(title: &str, bars: &[(String, f64, String)]) -> BarChart {
     }
 }
 
+/// "4000 steps", or "2000 of 4000 steps" for a checkpoint saved on the way.
+fn steps_label(p: &capstan_agent::analysis::LearningPoint) -> String {
+    if p.planned_steps > p.steps {
+        format!("{} of {} steps", p.steps, p.planned_steps)
+    } else {
+        format!("{} steps", p.steps)
+    }
+}
+
 /// The charts, by file name: stage success per mission, attempts per skill, success against
 /// distractors per evaluated task, and the verifier's confusion matrix.
 fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
@@ -231,7 +239,7 @@ fn charts(a: &Analysis) -> Vec<(String, BarChart)> {
             .learning
             .iter()
             .filter(|p| p.task == task)
-            .map(|p| bar(&format!("{} demos, {} steps", p.demos, p.steps), &p.success))
+            .map(|p| bar(&format!("{} demos, {}", p.demos, steps_label(p)), &p.success))
             .collect();
         out.push((
             format!("learning-{task}"),

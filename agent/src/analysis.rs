@@ -160,6 +160,9 @@ pub struct LearningPoint {
     pub demos: usize,
     /// Its policy (phase 2) steps.
     pub steps: usize,
+    /// The steps its run's schedule was planned for (more than `steps` for a checkpoint saved
+    /// on the way, whose learning rate had not decayed yet).
+    pub planned_steps: usize,
     /// Single-try success in the evaluation.
     pub success: Rate,
 }
@@ -319,25 +322,31 @@ impl Analysis {
             let training = &v["policy_training"];
             let count = |k: &str| training[k].as_str().and_then(|n| n.parse::<usize>().ok());
             if let (Some(demos), Some(steps)) = (count("train_demos"), count("steps")) {
+                let planned_steps = count("planned_steps").unwrap_or(steps);
+                let key = (task, demos, steps, planned_steps);
                 // Two evaluations of one checkpoint (or of one recipe) pool their episodes.
                 let at = match self
                     .learning
                     .iter()
-                    .position(|p| (p.task.as_str(), p.demos, p.steps) == (task, demos, steps))
+                    .position(|p| (p.task.as_str(), p.demos, p.steps, p.planned_steps) == key)
                 {
                     Some(i) => i,
                     None => {
+                        let success = Rate::default();
                         self.learning.push(LearningPoint {
                             task: task.to_string(),
                             demos,
                             steps,
-                            success: Rate::default(),
+                            planned_steps,
+                            success,
                         });
                         self.learning.len() - 1
                     }
                 };
                 episodes.iter().for_each(|e| self.learning[at].success.add(e["outcome"] == "success"));
-                self.learning.sort_by(|a, b| (&a.task, a.steps, a.demos).cmp(&(&b.task, b.steps, b.demos)));
+                self.learning.sort_by(|a, b| {
+                    (&a.task, a.planned_steps, a.steps, a.demos).cmp(&(&b.task, b.planned_steps, b.steps, b.demos))
+                });
             }
             Ok(self.add_eval_episodes(path, task, episodes))
         }
@@ -621,6 +630,7 @@ mod tests {
         let points: Vec<(usize, usize, usize, usize)> =
             a.learning.iter().map(|p| (p.demos, p.steps, p.success.successes, p.success.trials)).collect();
         assert_eq!(points, vec![(100, 2000, 2, 3), (300, 2000, 2, 3)]);
+        assert!(a.learning.iter().all(|p| p.planned_steps == p.steps), "no plan recorded: the run's own steps");
     }
 
     #[test]

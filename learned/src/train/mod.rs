@@ -691,6 +691,8 @@ impl Trainer {
             ("model_size".into(), format!("{:?}", self.options.size).to_lowercase()),
             ("seed".into(), self.options.seed.to_string()),
             ("steps".into(), self.progress.1.to_string()),
+            // A checkpoint saved on the way is at `steps` of a schedule planned for this many.
+            ("planned_steps".into(), self.options.steps.to_string()),
             ("vq_steps".into(), self.progress.0.to_string()),
             ("train_demos".into(), self.split_sizes().0.to_string()),
             ("dataset".into(), self.dataset_info().to_string()),

@@ -191,7 +191,8 @@ pub(crate) struct TrainArgs {
     /// No random crop or colour jitter.
     #[arg(long)]
     no_augment: bool,
-    /// Continue the run saved in OUT (same options; --steps may grow).
+    /// Continue the run saved in OUT (the same options; --steps, --checkpoint-every and
+    /// --eval-every may change).
     #[arg(long)]
     resume: bool,
 }

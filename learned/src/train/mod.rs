@@ -385,7 +385,7 @@ impl Trainer {
         std::fs::create_dir_all(out).map_err(|e| io(out, e))?;
         let mut interrupted = false;
         if self.progress.0 < self.options.vq_steps {
-            interrupted = self.run_vq(out, cancelled, events)?;
+            interrupted = self.run_vq(cancelled, events)?;
         }
         if !interrupted {
             self.freeze_codes()?;
@@ -427,18 +427,12 @@ impl Trainer {
         Ok(summary)
     }
 
-    fn run_vq(
-        &mut self,
-        out: &Path,
-        cancelled: &dyn Fn() -> bool,
-        events: &mut dyn FnMut(&TrainEvent),
-    ) -> Result<bool> {
+    fn run_vq(&mut self, cancelled: &dyn Fn() -> bool, events: &mut dyn FnMut(&TrainEvent)) -> Result<bool> {
         let total = self.options.vq_steps;
         events(&TrainEvent::Phase { phase: 1, steps: total });
         let actions = self.train_actions();
         let vars = self.phase_vars(1);
         let mut adam = AdamW::new(&vars, self.options.adamw, decays)?;
-        adam.steps = self.progress.0;
         let warmup = ((total as f64 * self.options.warmup_fraction) as usize).max(1);
         while self.progress.0 < total {
             if cancelled() {
@@ -455,7 +449,6 @@ impl Trainer {
             self.progress.0 += 1;
             events(&TrainEvent::VqStep { step: self.progress.0, reconstruction: losses.reconstruction });
         }
-        let _ = out;
         Ok(false)
     }
 
@@ -724,7 +717,7 @@ impl Trainer {
     }
 
     /// Continues from `state.safetensors` in `out`: the weights, codebooks, optimiser and steps.
-    /// The options must match the saved run's but for the step counts.
+    /// The options must match the saved run's but for the policy steps and the intervals.
     pub fn resume(&mut self, out: &Path) -> Result<()> {
         let path = out.join("state.safetensors");
         let bytes = std::fs::read(&path).map_err(|e| io(&path, e))?;
@@ -735,7 +728,7 @@ impl Trainer {
         if let Some(saved) = meta.get("options").and_then(|o| serde_json::from_str::<Value>(o).ok()) {
             let mut mine = serde_json::to_value(&self.options).unwrap_or(Value::Null);
             let mut theirs = saved;
-            for k in ["steps", "vq_steps", "checkpoint_every", "eval_every"] {
+            for k in ["steps", "checkpoint_every", "eval_every"] {
                 mine[k] = Value::Null;
                 theirs[k] = Value::Null;
             }
@@ -749,12 +742,15 @@ impl Trainer {
             .map_err(|e| LearnedError::Read { path: path.display().to_string(), reason: e.to_string() })?
             .into_iter()
             .collect();
+        // Phase 1 (a minute or two) keeps no optimiser state: a run stopped in it starts again
+        // from its seed, which is what an uninterrupted run does.
+        if count("vq_steps_done") < self.options.vq_steps {
+            return Ok(());
+        }
         self.store.load(&tensors)?;
         self.progress = (count("vq_steps_done"), count("steps_done"));
         self.vq_reconstruction = meta.get("vq_reconstruction").and_then(|v| v.parse().ok()).unwrap_or(f32::NAN);
-        if self.progress.0 > 0 {
-            self.vq.load_codebooks(&tensors)?;
-        }
+        self.vq.load_codebooks(&tensors)?;
         if tensors.keys().any(|k| k.starts_with("adam.")) {
             let vars = self.phase_vars(2);
             let mut adam = AdamW::new(&vars, self.options.adamw, decays)?;

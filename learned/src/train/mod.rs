@@ -32,7 +32,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 pub use dataset::{Dataset, Demo, Frame, WindowRef, window_frames, windows_of};
-pub use net::{TrainEncoder, TrainHead, argmax_rows, max_pool_3x3_s2, one_hot};
+pub use net::{TrainEncoder, TrainHead, argmax_rows, one_hot};
 pub use optim::{AdamW, AdamWConfig, scheduled_lr};
 pub use params::ParamStore;
 pub use vq::VqVae;

@@ -270,7 +270,7 @@ impl TrainEncoder {
 /// timm's stem pooling (3x3, stride 2, padding 1) as maxima of strided views, which candle can
 /// differentiate (its own max-pool backward needs the kernel equal to the stride). The input
 /// follows a ReLU, so zero padding is the same as -inf padding.
-pub fn max_pool_3x3_s2(x: &Tensor) -> Result<Tensor> {
+fn max_pool_3x3_s2(x: &Tensor) -> Result<Tensor> {
     // Along `dim` (of size n): out[o] = max(p[2o], p[2o + 1], p[2o + 2]) over the padded p.
     let pool = |x: &Tensor, dim: usize| -> Result<Tensor> {
         let n = x.dim(dim)?;

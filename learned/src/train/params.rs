@@ -89,35 +89,28 @@ impl ParamStore {
     /// store holds must be given, with its shape.
     pub fn load(&mut self, tensors: &BTreeMap<String, Tensor>) -> Result<()> {
         for (name, var) in &self.vars {
-            let t = tensors.get(name).ok_or_else(|| crate::LearnedError::MissingKey {
-                key: name.clone(),
-                expected: var.dims().to_vec(),
-                unexpected: None,
-            })?;
-            if t.dims() != var.dims() {
-                return Err(crate::LearnedError::ShapeMismatch {
-                    key: name.clone(),
-                    expected: var.dims().to_vec(),
-                    actual: t.dims().to_vec(),
-                });
-            }
-            var.set(t)?;
+            var.set(saved(tensors, name, var.dims())?)?;
         }
         for (name, buffer) in &mut self.buffers {
-            let t = tensors.get(name).ok_or_else(|| crate::LearnedError::MissingKey {
-                key: name.clone(),
-                expected: buffer.dims().to_vec(),
-                unexpected: None,
-            })?;
-            if t.dims() != buffer.dims() {
-                return Err(crate::LearnedError::ShapeMismatch {
-                    key: name.clone(),
-                    expected: buffer.dims().to_vec(),
-                    actual: t.dims().to_vec(),
-                });
-            }
-            *buffer = t.clone();
+            *buffer = saved(tensors, name, buffer.dims())?.clone();
         }
         Ok(())
     }
+}
+
+/// The saved tensor of a name, which must have the shape `dims`.
+fn saved<'a>(tensors: &'a BTreeMap<String, Tensor>, name: &str, dims: &[usize]) -> Result<&'a Tensor> {
+    let t = tensors.get(name).ok_or_else(|| crate::LearnedError::MissingKey {
+        key: name.to_owned(),
+        expected: dims.to_vec(),
+        unexpected: None,
+    })?;
+    if t.dims() != dims {
+        return Err(crate::LearnedError::ShapeMismatch {
+            key: name.to_owned(),
+            expected: dims.to_vec(),
+            actual: t.dims().to_vec(),
+        });
+    }
+    Ok(t)
 }

@@ -104,16 +104,18 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
     };
     let mut writer = DatasetWriter::create(&args.out, label, true)?;
     writer.add_recording(&recording, &mut |_, _| {})?;
-    let report = writer.finish()?;
     // The seeds go into the dataset, and from there into every model trained on it.
-    let info_path = args.out.join("dataset.json");
-    let mut info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info_path)?)?;
-    info["seeds"] = serde_json::json!({"base": args.seed, "episodes": summary.episodes,
+    writer.describe(
+        "seeds",
+        serde_json::json!({"base": args.seed, "episodes": summary.episodes,
         "rule": "episode i of base b uses capstan_harness::eval::episode_seed(b, i), as `capstan eval --seed b` does",
-        "distractors": [range.min, range.max], "kind": format!("{:?}", args.kind).to_lowercase()});
-    info["sources"] =
-        serde_json::json!([format!("capstan demos {} --seed {} --episodes {}", task.name(), args.seed, args.episodes)]);
-    crate::cli::write_json(&info_path, &info)?;
+        "distractors": [range.min, range.max], "kind": format!("{:?}", args.kind).to_lowercase()}),
+    );
+    writer.describe(
+        "sources",
+        serde_json::json!([format!("capstan demos {} --seed {} --episodes {}", task.name(), args.seed, args.episodes)]),
+    );
+    let report = writer.finish()?;
     if !args.keep_recording {
         std::fs::remove_file(&recording).with_context(|| format!("cannot remove {}", recording.display()))?;
     }

@@ -385,6 +385,8 @@ pub struct DatasetWriter {
     episodes: BufWriter<File>,
     report: LabelReport,
     sources: Vec<String>,
+    /// Fields the caller adds to `dataset.json`, over the writer's own.
+    described: BTreeMap<String, Value>,
 }
 
 impl DatasetWriter {
@@ -400,7 +402,14 @@ impl DatasetWriter {
         }
         fs::create_dir_all(out).map_err(io)?;
         let episodes = BufWriter::new(File::create(out.join("episodes.jsonl")).map_err(io)?);
-        Ok(Self { out: out.to_path_buf(), config, episodes, report: LabelReport::default(), sources: Vec::new() })
+        Ok(Self {
+            out: out.to_path_buf(),
+            config,
+            episodes,
+            report: LabelReport::default(),
+            sources: Vec::new(),
+            described: BTreeMap::new(),
+        })
     }
 
     /// Reads one recording and labels every demonstration in it; `on_demo` is told of each
@@ -602,6 +611,12 @@ impl DatasetWriter {
         Ok(())
     }
 
+    /// Sets a field of `dataset.json` (how the demonstrations were made: their seeds, the
+    /// command), written by [`DatasetWriter::finish`] over the writer's own.
+    pub fn describe(&mut self, key: &str, value: Value) {
+        self.described.insert(key.to_owned(), value);
+    }
+
     /// Writes `dataset.json` (configuration, sources, totals) and returns the report.
     pub fn finish(mut self) -> Result<LabelReport> {
         let io = |e: std::io::Error| HarnessError::Recording(format!("{}: {e}", self.out.display()));
@@ -617,6 +632,9 @@ impl DatasetWriter {
         dataset["config"] = json!({"fingertips_camera_m": json_point(&c.fingertips_camera_m), "static_filter": filter,
                                    "mirror": c.mirror, "successful_only": c.successful_only,
                                    "closing_per_frame": c.closing_per_frame});
+        for (key, value) in &self.described {
+            dataset[key] = value.clone();
+        }
         let text = serde_json::to_string_pretty(&dataset).unwrap_or_default();
         fs::write(self.out.join("dataset.json"), text).map_err(io)?;
         Ok(self.report)

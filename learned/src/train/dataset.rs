@@ -171,11 +171,16 @@ impl Dataset {
 
     /// Number of distinct demonstrations (a mirrored copy counts with its original).
     pub fn sources(&self) -> usize {
-        let mut s: Vec<&str> = self.demos.iter().map(|d| d.source.as_str()).collect();
-        s.sort_unstable();
-        s.dedup();
-        s.len()
+        distinct_sources(&self.demos).len()
     }
+}
+
+/// The demonstrations' sources, sorted, each once (a mirrored copy shares its original's).
+pub fn distinct_sources<'a>(demos: impl IntoIterator<Item = &'a Demo>) -> Vec<&'a str> {
+    let mut s: Vec<&str> = demos.into_iter().map(|d| d.source.as_str()).collect();
+    s.sort_unstable();
+    s.dedup();
+    s
 }
 
 /// One training sample: a window ending at `frame` of demonstration `demo`.

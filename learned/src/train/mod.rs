@@ -31,7 +31,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use serde_json::{Value, json};
 
-pub use dataset::{Dataset, Demo, Frame, WindowRef, window_frames, windows_of};
+pub use dataset::{Dataset, Demo, Frame, WindowRef, distinct_sources, window_frames, windows_of};
 pub use net::{TrainEncoder, TrainHead, argmax_rows, one_hot};
 pub use optim::{AdamW, AdamWConfig, scheduled_lr};
 pub use params::ParamStore;
@@ -307,9 +307,7 @@ impl Trainer {
         let head = TrainHead::new(&mut store, &config.head)?;
         let vq = VqVae::new(&mut store, &config.head)?;
         // The split: whole demonstrations (with their mirrored copies), shuffled by the seed.
-        let mut sources: Vec<String> = dataset.demos.iter().map(|d| d.source.clone()).collect();
-        sources.sort_unstable();
-        sources.dedup();
+        let mut sources: Vec<String> = distinct_sources(&dataset.demos).into_iter().map(str::to_owned).collect();
         sources.shuffle(&mut ChaCha8Rng::seed_from_u64(options.seed ^ 0x5151));
         let n_val = if sources.len() < 2 {
             0
@@ -356,12 +354,7 @@ impl Trainer {
 
     /// Training and validation demonstrations (originals).
     pub fn split_sizes(&self) -> (usize, usize) {
-        let count = |ids: &[usize]| {
-            let mut s: Vec<&str> = ids.iter().map(|&i| self.dataset.demos[i].source.as_str()).collect();
-            s.sort_unstable();
-            s.dedup();
-            s.len()
-        };
+        let count = |ids: &[usize]| distinct_sources(ids.iter().map(|&i| &self.dataset.demos[i])).len();
         (count(&self.train_demos), count(&self.val_demos))
     }
 

@@ -11,27 +11,41 @@ use crate::Result;
 /// not depend on the number of threads.
 const ROWS_PER_CHUNK: usize = 1024;
 
+/// Two per-channel sums of `term(a, b, channel)` over the `[rows, c]` values of `a` and `b`, taken
+/// in fixed chunks of rows and combined in order.
+fn channel_sums(
+    a: &[f32],
+    b: &[f32],
+    c: usize,
+    term: impl Fn(f32, f32, usize) -> (f64, f64) + Sync,
+) -> (Vec<f64>, Vec<f64>) {
+    let partial: Vec<(Vec<f64>, Vec<f64>)> = a
+        .par_chunks(ROWS_PER_CHUNK * c)
+        .zip(b.par_chunks(ROWS_PER_CHUNK * c))
+        .map(|(ac, bc)| {
+            let (mut s1, mut s2) = (vec![0f64; c], vec![0f64; c]);
+            for (ar, br) in ac.chunks_exact(c).zip(bc.chunks_exact(c)) {
+                for k in 0..c {
+                    let (t1, t2) = term(ar[k], br[k], k);
+                    s1[k] += t1;
+                    s2[k] += t2;
+                }
+            }
+            (s1, s2)
+        })
+        .collect();
+    let (mut s1, mut s2) = (vec![0f64; c], vec![0f64; c]);
+    for (p1, p2) in partial {
+        s1.iter_mut().zip(p1).for_each(|(x, y)| *x += y);
+        s2.iter_mut().zip(p2).for_each(|(x, y)| *x += y);
+    }
+    (s1, s2)
+}
+
 /// Per-channel mean and biased variance of `[rows, c]` values.
 pub fn channel_stats(x: &[f32], c: usize) -> (Vec<f32>, Vec<f32>) {
     let rows = x.len() / c;
-    let partial: Vec<(Vec<f64>, Vec<f64>)> = x
-        .par_chunks(ROWS_PER_CHUNK * c)
-        .map(|chunk| {
-            let (mut s, mut sq) = (vec![0f64; c], vec![0f64; c]);
-            for row in chunk.chunks_exact(c) {
-                for (k, v) in row.iter().enumerate() {
-                    s[k] += f64::from(*v);
-                    sq[k] += f64::from(*v) * f64::from(*v);
-                }
-            }
-            (s, sq)
-        })
-        .collect();
-    let (mut s, mut sq) = (vec![0f64; c], vec![0f64; c]);
-    for (ps, psq) in partial {
-        s.iter_mut().zip(ps).for_each(|(a, b)| *a += b);
-        sq.iter_mut().zip(psq).for_each(|(a, b)| *a += b);
-    }
+    let (s, sq) = channel_sums(x, x, c, |v, _, _| (f64::from(v), f64::from(v) * f64::from(v)));
     let n = rows.max(1) as f64;
     let mean: Vec<f64> = s.iter().map(|v| v / n).collect();
     let var: Vec<f32> = sq.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0) as f32).collect();
@@ -98,26 +112,8 @@ impl CustomOp3 for BatchNormOp {
         let gv: Vec<f32> = grad.flatten_all()?.to_vec1()?;
         let gamma_v: Vec<f32> = gamma.to_vec1()?;
         let xhat = |v: f32, k: usize| (v - self.mean[k]) * self.inv_std[k];
-        // d beta = sum dy, d gamma = sum dy * xhat, per channel (fixed chunks, then in order).
-        let partial: Vec<(Vec<f64>, Vec<f64>)> = xv
-            .par_chunks(ROWS_PER_CHUNK * c)
-            .zip(gv.par_chunks(ROWS_PER_CHUNK * c))
-            .map(|(xc, gc)| {
-                let (mut db, mut dg) = (vec![0f64; c], vec![0f64; c]);
-                for (xr, gr) in xc.chunks_exact(c).zip(gc.chunks_exact(c)) {
-                    for k in 0..c {
-                        db[k] += f64::from(gr[k]);
-                        dg[k] += f64::from(gr[k] * xhat(xr[k], k));
-                    }
-                }
-                (db, dg)
-            })
-            .collect();
-        let (mut db, mut dg) = (vec![0f64; c], vec![0f64; c]);
-        for (pb, pg) in partial {
-            db.iter_mut().zip(pb).for_each(|(a, b)| *a += b);
-            dg.iter_mut().zip(pg).for_each(|(a, b)| *a += b);
-        }
+        // d beta = sum dy, d gamma = sum dy * xhat, per channel.
+        let (db, dg) = channel_sums(&xv, &gv, c, |x, g, k| (f64::from(g), f64::from(g * xhat(x, k))));
         let n = (xv.len() / c).max(1) as f64;
         let (mean_db, mean_dg): (Vec<f32>, Vec<f32>) =
             db.iter().zip(&dg).map(|(b, g)| ((b / n) as f32, (g / n) as f32)).unzip();

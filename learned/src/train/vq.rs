@@ -31,6 +31,16 @@ struct Codebook {
     cluster_size: Vec<f32>,
 }
 
+impl Codebook {
+    /// Code `c` set to `value`, as if it had been assigned that one vector.
+    fn seed(&mut self, c: usize, value: &[f32]) {
+        let d = value.len();
+        self.embed[c * d..(c + 1) * d].copy_from_slice(value);
+        self.embed_avg[c * d..(c + 1) * d].copy_from_slice(value);
+        self.cluster_size[c] = 1.0;
+    }
+}
+
 /// The residual VQ-VAE: its MLPs live in the parameter store, its codebooks here (they are not
 /// trained by gradient).
 #[derive(Debug)]
@@ -87,21 +97,27 @@ impl VqVae {
 
     /// The codes of latents `[N, D]`, residual layer by layer, and the quantised residual inputs.
     fn quantise(&self, latents: &[f32]) -> (Vec<Vec<usize>>, Vec<Vec<f32>>) {
-        let d = self.latent;
-        let n = latents.len() / d;
         let mut residual = latents.to_vec();
         let mut codes = Vec::new();
         let mut inputs = Vec::new();
         for g in 0..self.codebooks.len() {
             inputs.push(residual.clone());
-            let layer: Vec<usize> = (0..n).map(|r| self.nearest(g, &residual[r * d..(r + 1) * d])).collect();
-            for (r, &c) in layer.iter().enumerate() {
-                let e = &self.codebooks[g].embed[c * d..(c + 1) * d];
-                residual[r * d..(r + 1) * d].iter_mut().zip(e).for_each(|(x, y)| *x -= y);
-            }
-            codes.push(layer);
+            codes.push(self.quantise_layer(g, &mut residual));
         }
         (codes, inputs)
+    }
+
+    /// The nearest code of layer `g` for each row of `residual`, which is left less that code.
+    fn quantise_layer(&self, g: usize, residual: &mut [f32]) -> Vec<usize> {
+        let d = self.latent;
+        residual
+            .chunks_exact_mut(d)
+            .map(|row| {
+                let c = self.nearest(g, row);
+                row.iter_mut().zip(&self.codebooks[g].embed[c * d..(c + 1) * d]).for_each(|(x, y)| *x -= y);
+                c
+            })
+            .collect()
     }
 
     fn codebook_tensor(&self, g: usize) -> Result<Tensor> {
@@ -147,17 +163,9 @@ impl VqVae {
         for g in 0..self.codebooks.len() {
             for c in 0..self.codes {
                 let r = rng.random_range(0..n);
-                let v = residual[r * d..(r + 1) * d].to_vec();
-                let book = &mut self.codebooks[g];
-                book.embed[c * d..(c + 1) * d].copy_from_slice(&v);
-                book.embed_avg[c * d..(c + 1) * d].copy_from_slice(&v);
-                book.cluster_size[c] = 1.0;
+                self.codebooks[g].seed(c, &residual[r * d..(r + 1) * d]);
             }
-            for r in 0..n {
-                let c = self.nearest(g, &residual[r * d..(r + 1) * d]);
-                let e = self.codebooks[g].embed[c * d..(c + 1) * d].to_vec();
-                residual[r * d..(r + 1) * d].iter_mut().zip(&e).for_each(|(x, y)| *x -= y);
-            }
+            self.quantise_layer(g, &mut residual);
         }
         self.initialised = true;
     }
@@ -184,9 +192,7 @@ impl VqVae {
             for c in 0..self.codes {
                 if book.cluster_size[c] < DEAD_CODE_COUNT {
                     let r = rng.random_range(0..n);
-                    book.embed[c * d..(c + 1) * d].copy_from_slice(&x[r * d..(r + 1) * d]);
-                    book.embed_avg[c * d..(c + 1) * d].copy_from_slice(&x[r * d..(r + 1) * d]);
-                    book.cluster_size[c] = 1.0;
+                    book.seed(c, &x[r * d..(r + 1) * d]);
                     reseeded += 1;
                     continue;
                 }

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
-use capstan_harness::eval::{EvalConfig, EvalSummary, TaskOutcome, run_eval};
+use capstan_harness::eval::{EvalConfig, EvalSummary, ObjectFilter, TaskOutcome, run_eval};
 use capstan_sim::PickSceneConfig;
 use capstan_sim::articulated::ArticulatedSceneConfig;
 use capstan_sim::furniture::PartFilter;
@@ -310,10 +310,44 @@ struct SceneArgs {
     robot: crate::bridge_cmd::RobotArgs,
 }
 
+/// Pick scenes kept or skipped by their objects' families and textures: train without some
+/// objects (`demos --without-family`), evaluate on them (`eval --target-family`).
+#[derive(Debug, Args, Default)]
+pub(crate) struct ObjectFilterArgs {
+    /// Pick: only scenes whose target is of these families (box, cylinder, sphere, capsule,
+    /// bottle, mug, bowl, irregular; comma-separated or repeated).
+    #[arg(long, value_delimiter = ',', value_name = "FAMILY")]
+    target_family: Vec<String>,
+    /// Pick: only scenes whose target has these textures (solid, stripes, noise, checker).
+    #[arg(long, value_delimiter = ',', value_name = "TEXTURE")]
+    target_texture: Vec<String>,
+    /// Pick: skip scenes in which any object, target or distractor, is of these families.
+    #[arg(long, value_delimiter = ',', value_name = "FAMILY")]
+    without_family: Vec<String>,
+    /// Pick: skip scenes in which any object has these textures.
+    #[arg(long, value_delimiter = ',', value_name = "TEXTURE")]
+    without_texture: Vec<String>,
+}
+
+impl ObjectFilterArgs {
+    /// The filter asked for (empty when no option is given).
+    pub(crate) fn filter(&self) -> Result<ObjectFilter> {
+        use capstan_harness::object_filter::{parse_families, parse_textures};
+        Ok(ObjectFilter {
+            target_families: parse_families(&self.target_family)?,
+            target_textures: parse_textures(&self.target_texture)?,
+            without_families: parse_families(&self.without_family)?,
+            without_textures: parse_textures(&self.without_texture)?,
+        })
+    }
+}
+
 #[derive(Debug, Args)]
 struct EvalArgs {
     #[command(flatten)]
     scene: SceneArgs,
+    #[command(flatten)]
+    objects: ObjectFilterArgs,
     /// Number of episodes (at most 1,000,000).
     #[arg(long, default_value = "100", value_parser = parse_episodes)]
     episodes: usize,
@@ -543,6 +577,14 @@ fn print_summary(s: &EvalSummary) {
         if s.interrupted { " (interrupted)" } else { "" }
     );
     println!("{}", s.knowledge.line());
+    if let Some(o) = &s.objects {
+        println!(
+            "objects: {} (the first {} passing scenes of {} scanned)",
+            o["description"].as_str().unwrap_or("filtered"),
+            s.episodes_requested,
+            o["scenes_scanned"]
+        );
+    }
     if let Some(l) = &s.policy_step_ms {
         println!(
             "policy step: p50 {:.1} ms, p99 {:.1} ms over {} steps (wall clock, this machine)",
@@ -752,7 +794,7 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
-    let config = eval_config(&args.scene, args.episodes, args.jobs)?;
+    let config = EvalConfig { objects: args.objects.filter()?, ..eval_config(&args.scene, args.episodes, args.jobs)? };
     config.validate()?;
     let cancel = cancel_on_ctrl_c();
     let bar = progress(args.episodes, config.task.name());

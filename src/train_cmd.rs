@@ -13,12 +13,16 @@ use capstan_skills::CapTask;
 use clap::{Args, ValueEnum};
 
 use crate::cli::{
-    KindArg, LiveViewArgs, Range, TaskArg, cancel_on_ctrl_c, finish_recording, progress_bar, start_recording,
+    KindArg, LiveViewArgs, ObjectFilterArgs, Range, TaskArg, cancel_on_ctrl_c, finish_recording, progress_bar,
+    start_recording,
 };
 
 /// The first demonstration seed: every evaluation this project reports uses seeds from 1000 and
 /// tunes on 0-99, so demonstrations from here on never share a scene with an evaluation.
 pub(crate) const DEMO_SEED_START: u64 = 100_000;
+
+/// Without a terminal (a log file), the steps between two progress lines.
+const LOG_EVERY_STEPS: usize = 100;
 
 /// `capstan demos`.
 #[derive(Debug, Args)]
@@ -42,6 +46,10 @@ pub(crate) struct DemosArgs {
     /// Open and close: doors, drawers or both.
     #[arg(long, value_enum, default_value_t = KindArg::Any)]
     kind: KindArg,
+    /// Pick: objects held out of (or the only targets of) the demonstrations; the dataset and
+    /// every model trained on it record the filter.
+    #[command(flatten)]
+    objects: ObjectFilterArgs,
     /// Open and close: do not add the mirrored copy of each demonstration.
     #[arg(long)]
     no_mirror: bool,
@@ -78,11 +86,13 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
         part_filter: args.kind.into(),
         policy: PolicyKind::Expert,
         jobs: args.jobs,
+        objects: args.objects.filter()?,
         ..EvalConfig::new(task)
     };
     config.validate()?;
     let recording = args.out.join("recording.mcap");
     let details = [("task", task.name().to_string()), ("seed", args.seed.to_string())];
+    let objects = (!config.objects.is_empty()).then(|| config.objects.describe_text());
     let recorder =
         start_recording(Some(&recording), &format!("demos-{}", task.name()), &details, &LiveViewArgs::default())?
             .map(std::sync::Mutex::new);
@@ -105,16 +115,19 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
     let mut writer = DatasetWriter::create(&args.out, label, true)?;
     writer.add_recording(&recording, &mut |_, _| {})?;
     // The seeds go into the dataset, and from there into every model trained on it.
-    writer.describe(
-        "seeds",
-        serde_json::json!({"base": args.seed, "episodes": summary.episodes,
+    let mut seeds = serde_json::json!({"base": args.seed, "episodes": summary.episodes,
         "rule": "episode i of base b uses capstan_harness::eval::episode_seed(b, i), as `capstan eval --seed b` does",
-        "distractors": [range.min, range.max], "kind": format!("{:?}", args.kind).to_lowercase()}),
-    );
-    writer.describe(
-        "sources",
-        serde_json::json!([format!("capstan demos {} --seed {} --episodes {}", task.name(), args.seed, args.episodes)]),
-    );
+        "distractors": [range.min, range.max], "kind": format!("{:?}", args.kind).to_lowercase()});
+    if let Some(o) = &summary.objects {
+        // The kept indices are the first that pass the filter, as in `eval` with the same options.
+        seeds["objects"] = o.clone();
+    }
+    writer.describe("seeds", seeds);
+    let mut source = format!("capstan demos {} --seed {} --episodes {}", task.name(), args.seed, args.episodes);
+    if let Some(o) = &objects {
+        source.push_str(&format!(" (objects: {o})"));
+    }
+    writer.describe("sources", serde_json::json!([source]));
     let report = writer.finish()?;
     if !args.keep_recording {
         std::fs::remove_file(&recording).with_context(|| format!("cannot remove {}", recording.display()))?;
@@ -141,7 +154,7 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
 /// The model sizes of `capstan train`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum SizeArg {
-    /// ResNet-18-like basic blocks, one per stage (16-128 channels) at 96 px; a 4-layer GPT of
+    /// ResNet-18-like basic blocks, one per stage (16-128 channels) at 64 px; a 4-layer GPT of
     /// width 128. Trains on a 2-core CPU.
     Small,
     /// The released sizes: ResNet-50 at 224 px and the task's released GPT (a GPU's work).
@@ -270,15 +283,22 @@ pub(crate) fn train(args: &TrainArgs) -> Result<ExitCode> {
         TrainEvent::VqStep { step, reconstruction } => {
             bar.set_position(*step as u64);
             bar.set_message(format!("recon {reconstruction:.4}"));
+            if bar.is_hidden() && step % LOG_EVERY_STEPS == 0 {
+                println!("vq-vae step {step}: reconstruction L1 {reconstruction:.4}");
+            }
         }
         TrainEvent::Step { step, losses } => {
             bar.set_position(*step as u64);
-            bar.set_message(format!(
+            let line = format!(
                 "loss {:.3} code1 {:.3} offset {:.4} action {:.4}",
                 losses.total, losses.code1, losses.offset, losses.action_l1
-            ));
+            );
+            if bar.is_hidden() && step % LOG_EVERY_STEPS == 0 {
+                println!("policy step {step}: {line}");
+            }
+            bar.set_message(line);
         }
-        TrainEvent::Validation { step, losses } => bar.println(format!(
+        TrainEvent::Validation { step, losses } => say(format!(
             "step {step}: validation loss {:.3}, first code {:.0}% right, action L1 {:.4}, gripper L1 {:.3}",
             losses.total,
             100.0 * losses.code1_accuracy,

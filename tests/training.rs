@@ -80,3 +80,47 @@ fn demonstrations_train_a_model_that_eval_runs() {
     assert!(!o.status.success() && text(&o).contains("episodes.jsonl"), "{}", text(&o));
     let _ = std::fs::remove_dir_all(&root);
 }
+
+#[test]
+fn held_out_objects_stay_out_of_the_demonstrations_and_are_the_only_targets_of_an_eval() {
+    let root = std::env::temp_dir().join(format!("capstan-held-out-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (data, eval) = (root.join("data"), root.join("eval.json"));
+    let s = |p: &Path| p.to_str().unwrap().to_owned();
+
+    let o = capstan(&[
+        "demos",
+        "pick",
+        "--episodes",
+        "3",
+        "--out",
+        &s(&data),
+        "--without-family",
+        "mug",
+        "--without-texture",
+        "checker",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let objects = &read_json(&data.join("dataset.json"))["seeds"]["objects"];
+    assert_eq!(objects["description"], "without mug, checker", "the dataset records what it left out: {objects}");
+    assert!(objects["scenes_scanned"].as_u64().unwrap() >= 3);
+
+    let o =
+        capstan(&["eval", "pick", "--episodes", "3", "--seed", "1000", "--target-family", "mug", "--json", &s(&eval)]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("objects: target mug"), "{}", text(&o));
+    let summary = read_json(&eval);
+    let episodes = summary["episodes_detail"].as_array().unwrap();
+    assert_eq!(episodes.len(), 3);
+    for e in episodes {
+        assert!(e["target"].as_str().unwrap().ends_with(" mug"), "only mugs are targets: {e}");
+    }
+    let indices: Vec<u64> = episodes.iter().map(|e| e["index"].as_u64().unwrap()).collect();
+    assert!(indices.windows(2).all(|w| w[0] < w[1]), "the first passing indices, in order: {indices:?}");
+
+    let o = capstan(&["eval", "pick", "--episodes", "1", "--target-family", "teapot"]);
+    assert!(!o.status.success() && text(&o).contains("bottle"), "an unknown family lists the known ones: {}", text(&o));
+    let o = capstan(&["eval", "open", "--episodes", "1", "--target-family", "mug"]);
+    assert!(!o.status.success() && text(&o).contains("Pick scenes only"), "{}", text(&o));
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -24,6 +24,7 @@ pub use crate::components::{
 #[cfg(feature = "zenoh")]
 use crate::episode_world::RemoteWorld;
 use crate::episode_world::{EpisodeFacts, EpisodeScene, EpisodeSpec, EpisodeWorld, LocalWorld};
+pub use crate::object_filter::{ObjectFilter, Selection};
 use crate::oracles::check_holds;
 use crate::scoring::{ContactMarker, ScoredJudgement};
 use crate::{HarnessError, Result};
@@ -142,6 +143,8 @@ pub struct EvalConfig {
     pub pointer: PointerKind,
     /// Where the episodes run (default: the simulator in this process).
     pub robot: EvalRobot,
+    /// Pick: which scenes run, by their objects' families and textures (default: every scene).
+    pub objects: ObjectFilter,
 }
 
 impl EvalConfig {
@@ -164,6 +167,7 @@ impl EvalConfig {
             verifier: VerifierKind::GroundTruth,
             pointer: PointerKind::Oracle,
             robot: EvalRobot::Sim,
+            objects: ObjectFilter::default(),
         }
     }
 
@@ -190,6 +194,12 @@ impl EvalConfig {
         }
     }
 
+    /// The episode indices this evaluation runs: `0..episodes`, or the first `episodes` whose
+    /// scenes pass the object filter.
+    pub fn select_episodes(&self) -> Result<Selection> {
+        self.objects.select(self.episodes, &self.episode_spec(0).pick_scene(), |i| episode_seed(self.seed, i))
+    }
+
     /// Checks the configuration before anything runs.
     pub fn validate(&self) -> Result<()> {
         if !(1..=MAX_EPISODES).contains(&self.episodes) {
@@ -213,6 +223,10 @@ impl EvalConfig {
         if matches!(self.robot, EvalRobot::Remote(_)) && self.jobs > 1 {
             return Err(HarnessError::InvalidConfig("a remote robot runs one episode at a time: use --jobs 1".into()));
         }
+        if self.task != CapTask::Pick && !self.objects.is_empty() {
+            return Err(HarnessError::InvalidConfig("object families and textures filter Pick scenes only".into()));
+        }
+        self.objects.validate()?;
         match self.task {
             CapTask::Pick => self.episode_spec(0).pick_scene().validate()?,
             CapTask::Open => self.episode_spec(0).articulated_scene(ArticulatedTask::Open).validate()?,
@@ -592,6 +606,9 @@ pub struct EvalSummary {
     /// episodes before it are all here.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stopped_by: Option<String>,
+    /// Pick: the object filter the scenes passed, and how many episode indices it scanned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objects: Option<Value>,
 }
 
 /// Summarises finished episodes.
@@ -668,6 +685,7 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         interrupted,
         knowledge: config.knowledge(),
         stopped_by: None,
+        objects: None,
     }
 }
 
@@ -813,11 +831,13 @@ pub fn run_eval_recorded(
 ) -> Result<(Vec<EpisodeResult>, EvalSummary)> {
     config.validate()?;
     let start = Instant::now();
+    let selection = config.select_episodes()?;
+    let indices = &selection.indices;
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
     // A robot link gone ends the run for every worker: no episode after it could run.
     let link_lost = std::sync::atomic::AtomicBool::new(false);
-    let slots: Mutex<Vec<Option<Result<EpisodeResult>>>> = Mutex::new((0..config.episodes).map(|_| None).collect());
+    let slots: Mutex<Vec<Option<Result<EpisodeResult>>>> = Mutex::new(indices.iter().map(|_| None).collect());
     std::thread::scope(|s| {
         for _ in 0..config.jobs.min(config.episodes) {
             s.spawn(|| {
@@ -825,10 +845,8 @@ pub fn run_eval_recorded(
                     if cancel.is_cancelled() || link_lost.load(Ordering::SeqCst) {
                         break;
                     }
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= config.episodes {
-                        break;
-                    }
+                    let k = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(&i) = indices.get(k) else { break };
                     let r = run_recorded_episode(i, config, cancel, recorder);
                     // A cancelled episode is incomplete: leave it out rather than count it.
                     if cancel.is_cancelled() {
@@ -838,7 +856,7 @@ pub fn run_eval_recorded(
                         link_lost.store(true, Ordering::SeqCst);
                     }
                     on_done(finished.fetch_add(1, Ordering::SeqCst) + 1, r.as_ref().ok());
-                    slots.lock().expect("no worker panics while holding the lock")[i] = Some(r);
+                    slots.lock().expect("no worker panics while holding the lock")[k] = Some(r);
                 }
             });
         }
@@ -859,5 +877,10 @@ pub fn run_eval_recorded(
     let interrupted = results.len() < config.episodes;
     let mut summary = summarise(config, &results, start.elapsed(), interrupted);
     summary.stopped_by = stopped_by;
+    if !config.objects.is_empty() {
+        let mut objects = config.objects.describe();
+        objects["scenes_scanned"] = selection.scanned.into();
+        summary.objects = Some(objects);
+    }
     Ok((results, summary))
 }

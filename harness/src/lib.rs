@@ -9,6 +9,7 @@
 //!   verifier, the experts), each given a truth handle.
 //! - [`components`]: the pointer, verifier and policy of a run, by name.
 //! - [`scoring`]: the truth beside every verdict and call, for reports and recordings.
+//! - [`object_filter`]: Pick scenes kept or skipped by their objects' families and textures.
 //! - [`labelling`]: hindsight contact labels of recorded demonstrations, compared with the
 //!   simulator's true contacts.
 
@@ -18,6 +19,7 @@ pub mod eval;
 pub mod labelling;
 pub mod mission;
 pub mod mission_world;
+pub mod object_filter;
 pub mod oracles;
 pub mod scoring;
 

@@ -60,6 +60,27 @@ impl ObjectFamily {
             ObjectFamily::Bag => "bag",
         }
     }
+
+    /// The family's name in filters and reports ("box", "cylinder", "mug", ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectFamily::Box => "box",
+            ObjectFamily::Cylinder => "cylinder",
+            ObjectFamily::Sphere => "sphere",
+            ObjectFamily::Capsule => "capsule",
+            ObjectFamily::Bottle => "bottle",
+            ObjectFamily::Mug => "mug",
+            ObjectFamily::Bowl => "bowl",
+            ObjectFamily::Irregular => "irregular",
+            ObjectFamily::Bag => "bag",
+        }
+    }
+
+    /// The family of a [`name`](Self::name) or [`noun`](Self::noun), case-insensitively.
+    pub fn from_name(name: &str) -> Option<ObjectFamily> {
+        let name = name.trim().to_ascii_lowercase();
+        ObjectFamily::ALL.iter().chain(&[ObjectFamily::Bag]).copied().find(|f| f.name() == name || f.noun() == name)
+    }
 }
 
 /// Named colours objects are drawn in.

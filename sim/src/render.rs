@@ -38,6 +38,22 @@ pub enum Pattern {
     },
 }
 
+impl Pattern {
+    /// The name of every kind of pattern, in the order of [`kind`](Self::kind)'s variants.
+    pub const KINDS: [&'static str; 5] = ["solid", "checker", "stripes", "noise", "wood"];
+
+    /// The pattern's kind, without its sizes: one of [`KINDS`](Self::KINDS).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Pattern::Solid => Self::KINDS[0],
+            Pattern::Checker { .. } => Self::KINDS[1],
+            Pattern::Stripes { .. } => Self::KINDS[2],
+            Pattern::Noise { .. } => Self::KINDS[3],
+            Pattern::Wood { .. } => Self::KINDS[4],
+        }
+    }
+}
+
 /// How a surface looks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Material {

@@ -61,7 +61,7 @@ pub enum ModelSize {
     /// The released sizes: ResNet-50 at 224 px, the GPT of the task's released model.
     Paper,
     /// For a 2-core CPU: a basic-block ResNet with one block per stage (16-128 channels) at
-    /// 96 px, a 4-layer GPT of width 128, latent 128.
+    /// 64 px, a 4-layer GPT of width 128, latent 128.
     Small,
 }
 

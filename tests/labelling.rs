@@ -122,3 +122,30 @@ fn close_demonstrations_use_the_contact_marker_and_mirror() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn two_recordings_with_one_file_name_label_into_one_dataset_side_by_side() {
+    // Every `capstan demos --keep-recording` leaves a `recording.mcap`: labelling two of them into
+    // one dataset must keep both sets of demonstrations.
+    let dir = std::env::temp_dir().join(format!("capstan-label-two-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let first = record_expert_demos(&dir.join("a"), CapTask::Pick, 3);
+    let second = record_expert_demos(&dir.join("b"), CapTask::Pick, 3);
+    assert_eq!(first.file_name(), second.file_name());
+    let out = dir.join("dataset");
+    let mut writer = DatasetWriter::create(&out, LabelConfig::default(), false).unwrap();
+    writer.add_recording(&first, &mut |_, _| {}).unwrap();
+    writer.add_recording(&second, &mut |_, _| {}).unwrap();
+    let report = writer.finish().unwrap();
+    let labelled = report.tasks["pick"].labelled;
+    assert!(labelled >= 4, "{:?}", report.tasks["pick"]);
+    let names: Vec<String> =
+        lines(&out.join("episodes.jsonl")).iter().map(|e| e["name"].as_str().unwrap().to_owned()).collect();
+    assert_eq!(names.len(), labelled);
+    let distinct: std::collections::BTreeSet<&String> = names.iter().collect();
+    assert_eq!(distinct.len(), names.len(), "a name is used twice: {names:?}");
+    for name in &names {
+        assert!(out.join(name).join("frames.jsonl").is_file(), "{name} has no frames");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

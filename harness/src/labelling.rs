@@ -387,6 +387,9 @@ pub struct DatasetWriter {
     sources: Vec<String>,
     /// Fields the caller adds to `dataset.json`, over the writer's own.
     described: BTreeMap<String, Value>,
+    /// The name stems given to recordings so far: two recordings with the same file name (every
+    /// `capstan demos` keeps `recording.mcap`) must not write their demonstrations over each other.
+    stems: std::collections::BTreeSet<String>,
 }
 
 impl DatasetWriter {
@@ -409,6 +412,7 @@ impl DatasetWriter {
             report: LabelReport::default(),
             sources: Vec::new(),
             described: BTreeMap::new(),
+            stems: std::collections::BTreeSet::new(),
         })
     }
 
@@ -416,7 +420,12 @@ impl DatasetWriter {
     /// (task, whether it was labelled).
     pub fn add_recording(&mut self, path: &Path, on_demo: &mut dyn FnMut(&str, bool)) -> Result<()> {
         self.sources.push(path.display().to_string());
-        let stem = path.file_stem().map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+        let file_stem = path.file_stem().map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+        let stem = (1..)
+            .map(|k| if k == 1 { file_stem.clone() } else { format!("{file_stem}-{k}") })
+            .find(|s| !self.stems.contains(s))
+            .expect("an unused stem exists");
+        self.stems.insert(stem.clone());
         let wanted = |t: Topic| {
             matches!(
                 t,

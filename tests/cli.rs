@@ -635,3 +635,17 @@ fn mcp_over_http_does_not_start_without_its_token() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("CAPSTAN_TEST_NO_SUCH_TOKEN"), "{}", stderr(&o));
 }
+
+#[test]
+fn a_reader_that_went_away_ends_the_command_quietly() {
+    // `capstan plan ... | head`: the read end is closed before anything is written.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_capstan"))
+        .args(["plan", "put everything on the table", "--scene", "table", "--seed", "3"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(141), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+}

@@ -138,8 +138,12 @@ impl Checkpoint {
         }
         let io = |e: std::io::Error| LearnedError::Io { path: path.display().to_string(), source: e };
         let tmp = path.with_extension("safetensors.partial");
+        // The safetensors crate creates its file readable by its owner only; a model is meant to
+        // be shared, so it gets the permissions any new file here gets (the umask's).
+        let permissions = std::fs::File::create(&tmp).and_then(|f| f.metadata()).map_err(io)?.permissions();
         safetensors::serialize_to_file(self.tensors.iter(), Some(meta), &tmp)
             .map_err(|e| io(std::io::Error::other(e)))?;
+        std::fs::set_permissions(&tmp, permissions).map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)
     }
 

@@ -99,6 +99,15 @@ fn a_released_layout_pt_converts_to_safetensors_and_back_to_the_same_actions() {
         let out = dir.join(format!("{name}.safetensors"));
         pt.save_safetensors(&out).expect("save");
         let st = Checkpoint::load(&out).expect("load safetensors");
+        #[cfg(unix)]
+        {
+            // A converted model can be shared: it gets the permissions any new file here gets.
+            use std::os::unix::fs::PermissionsExt;
+            let plain = dir.join(format!("{name}.plain"));
+            std::fs::write(&plain, b"").expect("plain file");
+            let mode = |p: &std::path::Path| std::fs::metadata(p).expect("metadata").permissions().mode() & 0o777;
+            assert_eq!(mode(&out), mode(&plain), "{name}: permissions");
+        }
         // The sizes the shapes cannot say travel in the safetensors metadata.
         assert_eq!(st.meta, pt.meta, "{name}: metadata");
         assert_eq!(st.layout(), pt.layout(), "{name}: layout");

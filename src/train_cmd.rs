@@ -92,7 +92,6 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
     config.validate()?;
     let recording = args.out.join("recording.mcap");
     let details = [("task", task.name().to_string()), ("seed", args.seed.to_string())];
-    let objects = (!config.objects.is_empty()).then(|| config.objects.describe_text());
     let recorder =
         start_recording(Some(&recording), &format!("demos-{}", task.name()), &details, &LiveViewArgs::default())?
             .map(std::sync::Mutex::new);
@@ -124,8 +123,8 @@ pub(crate) fn demos(args: &DemosArgs) -> Result<ExitCode> {
     }
     writer.describe("seeds", seeds);
     let mut source = format!("capstan demos {} --seed {} --episodes {}", task.name(), args.seed, args.episodes);
-    if let Some(o) = &objects {
-        source.push_str(&format!(" (objects: {o})"));
+    if !config.objects.is_empty() {
+        source.push_str(&format!(" (objects: {})", config.objects.describe_text()));
     }
     writer.describe("sources", serde_json::json!([source]));
     let report = writer.finish()?;

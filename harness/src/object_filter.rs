@@ -5,15 +5,12 @@
 //! of a base seed is the same scene with or without it, and a kept episode's seed is still
 //! `episode_seed(base, i)`.
 
-use capstan_sim::objects::ObjectFamily;
+use capstan_sim::objects::{OBJECT_PATTERN_KINDS, ObjectFamily};
 use capstan_sim::render::Pattern;
 use capstan_sim::{PickScene, PickSceneConfig, generate_pick_scene};
 use serde_json::{Value, json};
 
 use crate::{HarnessError, Result};
-
-/// The textures objects are drawn with (the pattern kinds of the object library).
-pub const OBJECT_TEXTURES: [&str; 4] = ["solid", "stripes", "noise", "checker"];
 
 /// Most episode indices scanned per episode wanted before a filter is declared too narrow.
 const MAX_SCANNED_PER_EPISODE: usize = 200;
@@ -50,10 +47,10 @@ pub fn parse_textures(names: &[String]) -> Result<Vec<&'static str>> {
         .iter()
         .map(|n| {
             let n = n.trim().to_ascii_lowercase();
-            OBJECT_TEXTURES.iter().copied().find(|t| *t == n).ok_or_else(|| {
+            OBJECT_PATTERN_KINDS.iter().copied().find(|t| *t == n).ok_or_else(|| {
                 HarnessError::InvalidConfig(format!(
                     "no object texture {n:?}; the textures are {}",
-                    OBJECT_TEXTURES.join(", ")
+                    OBJECT_PATTERN_KINDS.join(", ")
                 ))
             })
         })

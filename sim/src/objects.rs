@@ -83,6 +83,11 @@ impl ObjectFamily {
     }
 }
 
+/// The kinds of pattern objects are drawn with ([`Pattern::kind`]), in the order [`sample_object`]
+/// picks them.
+pub const OBJECT_PATTERN_KINDS: [&str; 4] =
+    [Pattern::KINDS[0], Pattern::KINDS[2], Pattern::KINDS[3], Pattern::KINDS[1]];
+
 /// Named colours objects are drawn in.
 pub const COLORS: [(&str, [f32; 3]); 12] = [
     ("red", [0.80, 0.08, 0.07]),
@@ -334,6 +339,15 @@ pub fn collider_shape(model: &ObjectModel) -> SharedShape {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn objects_are_drawn_with_exactly_the_listed_pattern_kinds() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let drawn: std::collections::BTreeSet<&str> =
+            (0..200).map(|i| sample_object(ObjectFamily::Box, i, &mut rng).material.pattern.kind()).collect();
+        let listed: std::collections::BTreeSet<&str> = OBJECT_PATTERN_KINDS.into_iter().collect();
+        assert_eq!(drawn, listed);
+    }
 
     #[test]
     fn every_family_fits_the_gripper_and_has_a_horizontal_grasp_axis() {

@@ -16,6 +16,7 @@ pub mod mesh;
 pub mod mission;
 pub mod objects;
 pub mod pick;
+pub mod reference_views;
 pub mod render;
 mod robot;
 pub mod scene;

@@ -71,39 +71,67 @@ impl Material {
         Self { base, accent: base, pattern: Pattern::Solid }
     }
 
-    fn albedo(&self, p: &Point3<f32>) -> [f32; 3] {
-        let t = match self.pattern {
-            Pattern::Solid => return self.base,
+    /// The albedo of up to [`LANES`] surface points at once (`p` per axis, in the object's
+    /// frame). Each lane does exactly the arithmetic of one point, in loops without branches
+    /// that the compiler turns into SIMD instructions.
+    fn albedo_lanes(&self, p: &[Lanes; 3]) -> [Lanes; 3] {
+        let mut t: Lanes = [0.0; LANES];
+        match self.pattern {
+            Pattern::Solid => return self.base.map(|c| [c; LANES]),
             Pattern::Checker { cell_m } => {
                 let inv = 1.0 / cell_m;
-                let c = floor_i32(p.x * inv) + floor_i32(p.y * inv) + floor_i32(p.z * inv);
-                if c & 1 == 1 { 1.0 } else { 0.0 }
+                for l in 0..LANES {
+                    let c = floor_i32(p[0][l] * inv) + floor_i32(p[1][l] * inv) + floor_i32(p[2][l] * inv);
+                    t[l] = if c & 1 == 1 { 1.0 } else { 0.0 };
+                }
             }
             Pattern::Stripes { period_m, axis } => {
-                let x = p[axis.min(2)] / period_m;
-                #[allow(clippy::cast_precision_loss)]
-                let frac = x - floor_i32(x) as f32;
-                if frac < 0.5 { 1.0 } else { 0.0 }
+                let x = &p[axis.min(2)];
+                for l in 0..LANES {
+                    let x = x[l] / period_m;
+                    #[allow(clippy::cast_precision_loss)]
+                    let frac = x - floor_i32(x) as f32;
+                    t[l] = if frac < 0.5 { 1.0 } else { 0.0 };
+                }
             }
-            Pattern::Noise { scale_m } => value_noise(p.coords / scale_m),
+            Pattern::Noise { scale_m } => {
+                for l in 0..LANES {
+                    t[l] = value_noise(Vector3::new(p[0][l], p[1][l], p[2][l]) / scale_m);
+                }
+            }
             Pattern::Wood { period_m } => {
-                let n = value_noise(p.coords / (period_m * 3.0));
-                let x = (p.x + 0.6 * period_m * n) / period_m;
-                // A triangle wave: the look of rings without a sine per pixel.
-                #[allow(clippy::cast_precision_loss)]
-                let f = x - floor_i32(x) as f32;
-                1.0 - 2.0 * (f - 0.5).abs()
+                let scale = period_m * 3.0;
+                for l in 0..LANES {
+                    let n = value_noise(Vector3::new(p[0][l], p[1][l], p[2][l]) / scale);
+                    let x = (p[0][l] + 0.6 * period_m * n) / period_m;
+                    // A triangle wave: the look of rings without a sine per pixel.
+                    #[allow(clippy::cast_precision_loss)]
+                    let f = x - floor_i32(x) as f32;
+                    t[l] = 1.0 - 2.0 * (f - 0.5).abs();
+                }
             }
-        };
-        let mix = |a: f32, b: f32| a + (b - a) * t;
-        [mix(self.base[0], self.accent[0]), mix(self.base[1], self.accent[1]), mix(self.base[2], self.accent[2])]
+        }
+        let mut out = [[0.0; LANES]; 3];
+        for (c, channel) in out.iter_mut().enumerate() {
+            let (a, b) = (self.base[c], self.accent[c]);
+            for l in 0..LANES {
+                channel[l] = a + (b - a) * t[l];
+            }
+        }
+        out
     }
 }
+
+/// How many pixels are shaded together.
+const LANES: usize = 8;
+
+/// One value per pixel shaded together.
+type Lanes = [f32; LANES];
 
 /// Rounds to the nearest integer (ties to even) for `|x| < 2^22` by the float-bias trick: adding
 /// 1.5 * 2^23 puts the integer in the low mantissa bits. Rust's saturating `as i32` costs several
 /// instructions on baseline x86-64 and ran several times per pixel.
-#[inline]
+#[inline(always)]
 #[allow(clippy::cast_possible_wrap)]
 fn round_i32(x: f32) -> i32 {
     const BIAS: f32 = 12_582_912.0;
@@ -112,12 +140,13 @@ fn round_i32(x: f32) -> i32 {
 
 /// `floor` for texture coordinates (`|x| < 2^22`); exact except that values within an ulp of an
 /// integer may land on either side, which no texture can show.
-#[inline]
+#[inline(always)]
 fn floor_i32(x: f32) -> i32 {
     round_i32(x - 0.5)
 }
 
 #[allow(clippy::cast_sign_loss)]
+#[inline(always)]
 fn hash2(x: i32, y: i32) -> f32 {
     let mut h = (x as u32).wrapping_mul(0x8da6_b343) ^ (y as u32).wrapping_mul(0xd816_3841);
     h ^= h >> 13;
@@ -130,6 +159,7 @@ fn hash2(x: i32, y: i32) -> f32 {
 
 /// Bilinear value noise in `[0, 1]` over a plane slanted through the three axes, so that every
 /// face of an object gets variation at half the cost of 3D noise (it runs per pixel).
+#[inline(always)]
 fn value_noise(p: Vector3<f32>) -> f32 {
     let (u, v) = (p.x + 0.62 * p.z, p.y - 0.47 * p.z);
     let (x, y) = (floor_i32(u), floor_i32(v));
@@ -205,13 +235,25 @@ impl ClipVertex {
     }
 }
 
-/// Reusable rasteriser state.
+/// Reusable rasteriser state, so that a render allocates only the images it returns.
 #[derive(Debug, Default)]
 pub struct Renderer {
-    zbuffer: Vec<f32>,
-    rgb: Vec<u8>,
-    seg: Vec<u16>,
     cam_vertices: Vec<Point3<f32>>,
+    gbuffer: Vec<[f32; 4]>,
+    surface: Vec<u16>,
+}
+
+/// The buffers one render draws into, row-major. Shading is deferred: the depth test stores the
+/// nearest surface's point and light per pixel, and each visible pixel is shaded once at the
+/// end, [`LANES`] neighbours of one surface together.
+struct Target<'a> {
+    /// Z-depth, m; infinite where nothing was hit yet.
+    zbuffer: Vec<f32>,
+    seg: Vec<u16>,
+    /// Which item's surface a pixel shows: its index plus one, 0 for none.
+    surface: &'a mut [u16],
+    /// The visible point in its object's frame and its diffuse light, divided through by z.
+    gbuffer: &'a mut [[f32; 4]],
 }
 
 const NEAR_M: f32 = 0.01;
@@ -223,6 +265,9 @@ impl Renderer {
     }
 
     /// Renders the items from a camera at `world_from_camera` (optical frame).
+    ///
+    /// # Panics
+    /// With more than 65,535 items (their index is kept in 16 bits per pixel).
     pub fn render(
         &mut self,
         intrinsics: &CameraIntrinsics,
@@ -232,196 +277,235 @@ impl Renderer {
     ) -> Frame {
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let n = w * h;
-        self.zbuffer.clear();
-        self.zbuffer.resize(n, f32::INFINITY);
-        self.rgb.clear();
-        let bg = to_srgb8(lighting.background);
-        for _ in 0..n {
-            self.rgb.extend_from_slice(&bg);
-        }
-        self.seg.clear();
-        self.seg.resize(n, 0);
+        self.surface.clear();
+        self.surface.resize(n, 0);
+        self.gbuffer.resize(n, [0.0; 4]);
+        let mut target = Target {
+            zbuffer: vec![f32::INFINITY; n],
+            seg: vec![0; n],
+            surface: &mut self.surface,
+            gbuffer: &mut self.gbuffer,
+        };
         let camera_from_world = world_from_camera.inverse();
-        for item in items {
-            self.draw(intrinsics, &camera_from_world, item, lighting);
+        for (i, item) in items.iter().enumerate() {
+            let surface_id = u16::try_from(i + 1).expect("fewer than 65,536 items to draw");
+            draw(&mut self.cam_vertices, &mut target, intrinsics, &camera_from_world, item, lighting, surface_id);
+        }
+        let mut rgb = to_srgb8(lighting.background).repeat(n);
+        shade_visible(&mut rgb, target.surface, target.gbuffer, items);
+        // The z-buffer becomes the depth image in place: 0 where nothing was hit.
+        let mut depth = target.zbuffer;
+        for z in &mut depth {
+            if !z.is_finite() {
+                *z = 0.0;
+            }
         }
         #[allow(clippy::cast_possible_truncation)]
         let (wu, hu) = (w as u32, h as u32);
-        let depth: Vec<f32> = self.zbuffer.iter().map(|z| if z.is_finite() { *z } else { 0.0 }).collect();
         Frame {
-            rgb: Image::from_vec(wu, hu, self.rgb.clone()).expect("buffer sized to the image"),
+            rgb: Image::from_vec(wu, hu, rgb).expect("buffer sized to the image"),
             depth: DepthImage {
                 depth_m: Image::from_vec(wu, hu, depth).expect("buffer sized to the image"),
                 convention: DepthConvention::ZDepth,
             },
-            segmentation: Image::from_vec(wu, hu, self.seg.clone()).expect("buffer sized to the image"),
+            segmentation: Image::from_vec(wu, hu, target.seg).expect("buffer sized to the image"),
         }
     }
+}
 
-    fn draw(
-        &mut self,
-        k: &CameraIntrinsics,
-        camera_from_world: &Isometry3<f32>,
-        item: &RenderItem<'_>,
-        lighting: &Lighting,
-    ) {
-        let camera_from_mesh = camera_from_world * item.world_from_mesh;
-        let mesh_from_world = item.world_from_mesh.inverse();
-        let light_local = mesh_from_world.rotation * lighting.towards_light_world;
-        self.cam_vertices.clear();
-        self.cam_vertices.extend(item.mesh.positions.iter().map(|p| camera_from_mesh * p));
-        let shade = Shade { material: item.material, light_local, ambient: lighting.ambient, gamma: &GAMMA };
-        for tri in &item.mesh.triangles {
-            let v = tri.map(|i| ClipVertex {
-                cam: self.cam_vertices[i as usize],
-                local: item.mesh.positions[i as usize],
-                light: shade.vertex_light(&item.mesh.normals[i as usize]),
-            });
-            if v.iter().all(|x| x.cam.z < NEAR_M) {
-                continue;
-            }
-            // Every mesh is wound with its visible side outward (open meshes such as a mug's
-            // inside have their own inward-facing triangles), so back faces can be culled.
-            let face = (v[1].cam - v[0].cam).cross(&(v[2].cam - v[0].cam));
-            if face.dot(&v[0].cam.coords) >= 0.0 {
-                continue;
-            }
-            if v.iter().all(|x| x.cam.z >= NEAR_M) {
-                self.raster(k, &v, &shade, item.segmentation_id);
-                continue;
-            }
-            // Clip against the near plane (Sutherland-Hodgman with one plane), then fan.
-            let mut poly: [Option<ClipVertex>; 4] = [None; 4];
-            let mut count = 0;
-            for i in 0..3 {
-                let (a, b) = (v[i], v[(i + 1) % 3]);
-                let (ina, inb) = (a.cam.z >= NEAR_M, b.cam.z >= NEAR_M);
-                if ina {
-                    poly[count] = Some(a);
-                    count += 1;
-                }
-                if ina != inb {
-                    let t = (NEAR_M - a.cam.z) / (b.cam.z - a.cam.z);
-                    poly[count] = Some(a.lerp(&b, t));
-                    count += 1;
-                }
-            }
-            let p: Vec<ClipVertex> = poly.iter().take(count).flatten().copied().collect();
-            for i in 1..p.len().saturating_sub(1) {
-                self.raster(k, &[p[0], p[i], p[i + 1]], &shade, item.segmentation_id);
-            }
-        }
-    }
+/// Ambient plus Lambert light for a unit vertex normal, `towards_light` in the mesh frame.
+fn vertex_light(normal: &Vector3<f32>, towards_light: &Vector3<f32>, ambient: f32) -> f32 {
+    ambient + (1.0 - ambient) * normal.dot(towards_light).max(0.0)
+}
 
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
-    fn raster(&mut self, k: &CameraIntrinsics, v: &[ClipVertex; 3], shade: &Shade<'_>, seg_id: u16) {
-        let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
-        let sx = v.map(|x| fx * x.cam.x / x.cam.z + cx);
-        let sy = v.map(|x| fy * x.cam.y / x.cam.z + cy);
-        let area = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0]);
-        if area.abs() < 1e-9 {
-            return;
-        }
-        let (w, h) = (k.width as usize, k.height as usize);
-        let minx = sx.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
-        let maxx = (sx.iter().copied().fold(f32::MIN, f32::max).ceil().min(w as f32)) as usize;
-        let miny = sy.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
-        let maxy = (sy.iter().copied().fold(f32::MIN, f32::max).ceil().min(h as f32)) as usize;
-        if minx >= maxx || miny >= maxy {
-            return;
-        }
-        let inv_area = 1.0 / area;
-        let iz = v.map(|x| 1.0 / x.cam.z);
-        // Per vertex: 1/z, then local position and light divided by z (perspective-correct).
-        let attr: [[f32; 5]; 3] = std::array::from_fn(|k| {
-            let (q, l) = (v[k].local, v[k].light);
-            [iz[k], q.x * iz[k], q.y * iz[k], q.z * iz[k], l * iz[k]]
+fn draw(
+    cam_vertices: &mut Vec<Point3<f32>>,
+    target: &mut Target<'_>,
+    k: &CameraIntrinsics,
+    camera_from_world: &Isometry3<f32>,
+    item: &RenderItem<'_>,
+    lighting: &Lighting,
+    surface_id: u16,
+) {
+    let camera_from_mesh = camera_from_world * item.world_from_mesh;
+    let mesh_from_world = item.world_from_mesh.inverse();
+    let light_local = mesh_from_world.rotation * lighting.towards_light_world;
+    cam_vertices.clear();
+    cam_vertices.extend(item.mesh.positions.iter().map(|p| camera_from_mesh * p));
+    let seg_id = item.segmentation_id;
+    for tri in &item.mesh.triangles {
+        let v = tri.map(|i| ClipVertex {
+            cam: cam_vertices[i as usize],
+            local: item.mesh.positions[i as usize],
+            light: vertex_light(&item.mesh.normals[i as usize], &light_local, lighting.ambient),
         });
-        // Barycentrics are affine in the pixel position: step them instead of recomputing.
-        let (db0_dx, db0_dy) = ((sy[1] - sy[2]) * inv_area, (sx[2] - sx[1]) * inv_area);
-        let (db1_dx, db1_dy) = ((sy[2] - sy[0]) * inv_area, (sx[0] - sx[2]) * inv_area);
-        let x0 = minx as f32 + 0.5;
-        let y0 = miny as f32 + 0.5;
-        let b0_origin = ((sx[1] - x0) * (sy[2] - y0) - (sx[2] - x0) * (sy[1] - y0)) * inv_area;
-        let b1_origin = ((sx[2] - x0) * (sy[0] - y0) - (sx[0] - x0) * (sy[2] - y0)) * inv_area;
-        let db2_dx = -(db0_dx + db1_dx);
-        let span = (maxx - minx) as f32;
-        for (row, py) in (miny..maxy).enumerate() {
-            let r = row as f32;
-            let row_b0 = b0_origin + r * db0_dy;
-            let row_b1 = b1_origin + r * db1_dy;
-            // The covered pixels of a row form one interval: intersect the three half-lines
-            // where each barycentric is non-negative, widened by a pixel; the exact test below
-            // decides the borders. This skips the empty part of huge (clipped) triangles.
-            let (mut lo, mut hi) = (0.0f32, span);
-            for (b, db) in [(row_b0, db0_dx), (row_b1, db1_dx), (1.0 - row_b0 - row_b1, db2_dx)] {
-                if db > 1e-12 {
-                    lo = lo.max(-b / db - 1.0);
-                } else if db < -1e-12 {
-                    hi = hi.min(-b / db + 1.0);
-                } else if b < 0.0 {
-                    hi = -1.0;
-                }
+        if v.iter().all(|x| x.cam.z < NEAR_M) {
+            continue;
+        }
+        // Every mesh is wound with its visible side outward (open meshes such as a mug's
+        // inside have their own inward-facing triangles), so back faces can be culled.
+        let face = (v[1].cam - v[0].cam).cross(&(v[2].cam - v[0].cam));
+        if face.dot(&v[0].cam.coords) >= 0.0 {
+            continue;
+        }
+        if v.iter().all(|x| x.cam.z >= NEAR_M) {
+            raster(target, k, &v, seg_id, surface_id);
+            continue;
+        }
+        // Clip against the near plane (Sutherland-Hodgman with one plane), then fan.
+        let mut poly = [v[0]; 4];
+        let mut count = 0;
+        for i in 0..3 {
+            let (a, b) = (v[i], v[(i + 1) % 3]);
+            let (ina, inb) = (a.cam.z >= NEAR_M, b.cam.z >= NEAR_M);
+            if ina {
+                poly[count] = a;
+                count += 1;
             }
-            if hi < lo {
-                continue;
+            if ina != inb {
+                let t = (NEAR_M - a.cam.z) / (b.cam.z - a.cam.z);
+                poly[count] = a.lerp(&b, t);
+                count += 1;
             }
-            let k_lo = lo.max(0.0) as usize;
-            let k_hi = (hi.min(span) as usize + 1).min(maxx - minx);
-            let mut b0 = row_b0 + k_lo as f32 * db0_dx;
-            let mut b1 = row_b1 + k_lo as f32 * db1_dx;
-            // 1/z and attribute/z are affine in screen space too: step them along the row.
-            let at = |b0: f32, b1: f32| -> [f32; 5] {
-                let b2 = 1.0 - b0 - b1;
-                std::array::from_fn(|j| b0 * attr[0][j] + b1 * attr[1][j] + b2 * attr[2][j])
-            };
-            let mut a = at(b0, b1);
-            let a_next = at(b0 + db0_dx, b1 + db1_dx);
-            let da: [f32; 5] = std::array::from_fn(|j| a_next[j] - a[j]);
-            let (start, end) = (py * w + minx + k_lo, py * w + minx + k_hi);
-            let zrow = &mut self.zbuffer[start..end];
-            let srow = &mut self.seg[start..end];
-            let crow = &mut self.rgb[3 * start..3 * end];
-            for ((zp, sp), cp) in zrow.iter_mut().zip(srow.iter_mut()).zip(crow.chunks_exact_mut(3)) {
-                let (c0, c1) = (b0, b1);
-                let cur = a;
-                b0 += db0_dx;
-                b1 += db1_dx;
-                for j in 0..5 {
-                    a[j] += da[j];
-                }
-                if c0 < 0.0 || c1 < 0.0 || 1.0 - c0 - c1 < 0.0 {
-                    continue;
-                }
-                let z = 1.0 / cur[0];
-                if z >= *zp {
-                    continue;
-                }
-                *zp = z;
-                *sp = seg_id;
-                let local = Point3::new(cur[1] * z, cur[2] * z, cur[3] * z);
-                cp.copy_from_slice(&shade.color(&local, cur[4] * z));
-            }
+        }
+        for i in 1..count.saturating_sub(1) {
+            raster(target, k, &[poly[0], poly[i], poly[i + 1]], seg_id, surface_id);
         }
     }
 }
 
-struct Shade<'a> {
-    material: &'a Material,
-    gamma: &'static GammaTable,
-    light_local: Vector3<f32>,
-    ambient: f32,
+#[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
+fn raster(target: &mut Target<'_>, k: &CameraIntrinsics, v: &[ClipVertex; 3], seg_id: u16, surface_id: u16) {
+    let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
+    let sx = v.map(|x| fx * x.cam.x / x.cam.z + cx);
+    let sy = v.map(|x| fy * x.cam.y / x.cam.z + cy);
+    let area = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0]);
+    if area.abs() < 1e-9 {
+        return;
+    }
+    let (w, h) = (k.width as usize, k.height as usize);
+    let minx = sx.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
+    let maxx = (sx.iter().copied().fold(f32::MIN, f32::max).ceil().min(w as f32)) as usize;
+    let miny = sy.iter().copied().fold(f32::MAX, f32::min).floor().max(0.0) as usize;
+    let maxy = (sy.iter().copied().fold(f32::MIN, f32::max).ceil().min(h as f32)) as usize;
+    if minx >= maxx || miny >= maxy {
+        return;
+    }
+    let inv_area = 1.0 / area;
+    let iz = v.map(|x| 1.0 / x.cam.z);
+    // Per vertex: 1/z, then local position and light divided by z (perspective-correct).
+    let attr: [[f32; 5]; 3] = std::array::from_fn(|k| {
+        let (q, l) = (v[k].local, v[k].light);
+        [iz[k], q.x * iz[k], q.y * iz[k], q.z * iz[k], l * iz[k]]
+    });
+    // Barycentrics are affine in the pixel position: step them instead of recomputing.
+    let (db0_dx, db0_dy) = ((sy[1] - sy[2]) * inv_area, (sx[2] - sx[1]) * inv_area);
+    let (db1_dx, db1_dy) = ((sy[2] - sy[0]) * inv_area, (sx[0] - sx[2]) * inv_area);
+    let x0 = minx as f32 + 0.5;
+    let y0 = miny as f32 + 0.5;
+    let b0_origin = ((sx[1] - x0) * (sy[2] - y0) - (sx[2] - x0) * (sy[1] - y0)) * inv_area;
+    let b1_origin = ((sx[2] - x0) * (sy[0] - y0) - (sx[0] - x0) * (sy[2] - y0)) * inv_area;
+    let db2_dx = -(db0_dx + db1_dx);
+    let span = (maxx - minx) as f32;
+    for (row, py) in (miny..maxy).enumerate() {
+        let r = row as f32;
+        let row_b0 = b0_origin + r * db0_dy;
+        let row_b1 = b1_origin + r * db1_dy;
+        // The covered pixels of a row form one interval: intersect the three half-lines
+        // where each barycentric is non-negative, widened by a pixel; the exact test below
+        // decides the borders. This skips the empty part of huge (clipped) triangles.
+        let (mut lo, mut hi) = (0.0f32, span);
+        for (b, db) in [(row_b0, db0_dx), (row_b1, db1_dx), (1.0 - row_b0 - row_b1, db2_dx)] {
+            if db > 1e-12 {
+                lo = lo.max(-b / db - 1.0);
+            } else if db < -1e-12 {
+                hi = hi.min(-b / db + 1.0);
+            } else if b < 0.0 {
+                hi = -1.0;
+            }
+        }
+        if hi < lo {
+            continue;
+        }
+        let k_lo = lo.max(0.0) as usize;
+        let k_hi = (hi.min(span) as usize + 1).min(maxx - minx);
+        let mut b0 = row_b0 + k_lo as f32 * db0_dx;
+        let mut b1 = row_b1 + k_lo as f32 * db1_dx;
+        // 1/z and attribute/z are affine in screen space too: step them along the row.
+        let at = |b0: f32, b1: f32| -> [f32; 5] {
+            let b2 = 1.0 - b0 - b1;
+            std::array::from_fn(|j| b0 * attr[0][j] + b1 * attr[1][j] + b2 * attr[2][j])
+        };
+        let mut a = at(b0, b1);
+        let a_next = at(b0 + db0_dx, b1 + db1_dx);
+        let da: [f32; 5] = std::array::from_fn(|j| a_next[j] - a[j]);
+        let (start, end) = (py * w + minx + k_lo, py * w + minx + k_hi);
+        let zrow = &mut target.zbuffer[start..end];
+        let srow = &mut target.seg[start..end];
+        let surface_row = &mut target.surface[start..end];
+        let gbuffer_row = &mut target.gbuffer[start..end];
+        for (((zp, sp), surface), g) in
+            zrow.iter_mut().zip(srow.iter_mut()).zip(surface_row.iter_mut()).zip(gbuffer_row.iter_mut())
+        {
+            let (c0, c1) = (b0, b1);
+            let cur = a;
+            b0 += db0_dx;
+            b1 += db1_dx;
+            for j in 0..5 {
+                a[j] += da[j];
+            }
+            if c0 < 0.0 || c1 < 0.0 || 1.0 - c0 - c1 < 0.0 {
+                continue;
+            }
+            let z = 1.0 / cur[0];
+            if z >= *zp {
+                continue;
+            }
+            *zp = z;
+            *sp = seg_id;
+            *surface = surface_id;
+            *g = [cur[1] * z, cur[2] * z, cur[3] * z, cur[4] * z];
+        }
+    }
 }
 
-impl Shade<'_> {
-    /// Ambient plus Lambert light for a unit vertex normal.
-    fn vertex_light(&self, normal: &Vector3<f32>) -> f32 {
-        self.ambient + (1.0 - self.ambient) * normal.dot(&self.light_local).max(0.0)
+/// Shades every pixel that shows a surface, in runs of up to [`LANES`] neighbouring pixels of
+/// one surface (so of one material).
+fn shade_visible(rgb: &mut [u8], surface: &[u16], gbuffer: &[[f32; 4]], items: &[RenderItem<'_>]) {
+    let gamma: &GammaTable = &GAMMA;
+    let n = surface.len();
+    let mut i = 0;
+    while i < n {
+        let s = surface[i];
+        if s == 0 {
+            i += 1;
+            continue;
+        }
+        let mut j = i + 1;
+        while j < n && j - i < LANES && surface[j] == s {
+            j += 1;
+        }
+        shade_run(items[usize::from(s) - 1].material, gamma, &gbuffer[i..j], &mut rgb[3 * i..3 * j]);
+        i = j;
     }
+}
 
-    fn color(&self, local: &Point3<f32>, light: f32) -> [u8; 3] {
-        let a = self.material.albedo(local);
-        self.gamma.encode([a[0] * light, a[1] * light, a[2] * light])
+/// Shades up to [`LANES`] pixels of one material: `g` their G-buffer entries, `rgb` their colour.
+fn shade_run(material: &Material, gamma: &GammaTable, g: &[[f32; 4]], rgb: &mut [u8]) {
+    let mut p = [[0.0; LANES]; 3];
+    let mut light = [0.0; LANES];
+    for (l, e) in g.iter().enumerate() {
+        (p[0][l], p[1][l], p[2][l], light[l]) = (e[0], e[1], e[2], e[3]);
+    }
+    let albedo = material.albedo_lanes(&p);
+    let mut index = [[0usize; LANES]; 3];
+    for (channel, albedo) in index.iter_mut().zip(&albedo) {
+        for l in 0..LANES {
+            channel[l] = GammaTable::index(albedo[l] * light[l]);
+        }
+    }
+    for (l, px) in rgb.chunks_exact_mut(3).enumerate() {
+        px.copy_from_slice(&index.map(|c| gamma.0[c[l]]));
     }
 }
 
@@ -453,12 +537,11 @@ impl Default for GammaTable {
 }
 
 impl GammaTable {
+    /// The table entry of a linear value.
     #[inline]
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, clippy::cast_precision_loss)]
-    fn encode(&self, c: [f32; 3]) -> [u8; 3] {
-        #[allow(clippy::cast_sign_loss)]
-        let i = |x: f32| round_i32(x.clamp(0.0, 1.0) * GAMMA_STEPS as f32) as usize;
-        [self.0[i(c[0])], self.0[i(c[1])], self.0[i(c[2])]]
+    #[allow(clippy::cast_sign_loss, clippy::cast_precision_loss)]
+    fn index(x: f32) -> usize {
+        round_i32(x.clamp(0.0, 1.0) * GAMMA_STEPS as f32) as usize
     }
 }
 

@@ -25,7 +25,14 @@ fn views() -> Vec<(String, Frame)> {
     views.into_iter().map(|(name, mut world)| (name, world.render())).collect()
 }
 
-fn write_png(path: &std::path::Path, width: u32, height: u32, color: png::ColorType, depth: png::BitDepth, data: &[u8]) {
+fn write_png(
+    path: &std::path::Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    data: &[u8],
+) {
     let file = std::fs::File::create(path).expect("create golden file");
     let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
     encoder.set_color(color);
@@ -60,7 +67,14 @@ fn bless(name: &str, frame: &Frame) {
     let dir = golden_dir();
     std::fs::create_dir_all(&dir).expect("golden folder");
     let (w, h) = (frame.rgb.width(), frame.rgb.height());
-    write_png(&dir.join(format!("{name}.rgb.png")), w, h, png::ColorType::Rgb, png::BitDepth::Eight, frame.rgb.as_slice());
+    write_png(
+        &dir.join(format!("{name}.rgb.png")),
+        w,
+        h,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        frame.rgb.as_slice(),
+    );
     let depth = to_u16_be(depth_steps(frame).into_iter());
     write_png(&dir.join(format!("{name}.depth.png")), w, h, png::ColorType::Grayscale, png::BitDepth::Sixteen, &depth);
     let seg = to_u16_be(frame.segmentation.as_slice().iter().copied());

@@ -381,12 +381,20 @@ struct DemoArgs {
 struct BenchArgs {
     #[command(flatten)]
     scene: SceneArgs,
-    /// Number of episodes.
+    /// Number of episodes (with --curves: per point of a curve).
     #[arg(long, default_value = "50", value_parser = parse_positive)]
     episodes: usize,
     /// Also write the figures as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Pick only: measure the cost curves instead, env steps/s against the distractors (0, 4, 8),
+    /// the image size (224, 448 px), the embodiment (floating, fr3, stretch) and the workers (1,
+    /// 2), and the memory of one environment of each embodiment.
+    #[arg(long)]
+    curves: bool,
+    /// With --curves: draw them as a bar chart, FILE.svg or FILE.png.
+    #[arg(long, requires = "curves", value_name = "FILE")]
+    chart: Option<PathBuf>,
 }
 
 fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalConfig> {
@@ -842,11 +850,14 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
 }
 
 fn bench(args: &BenchArgs) -> Result<ExitCode> {
-    if let Some(p) = &args.json {
+    for p in args.json.iter().chain(&args.chart) {
         check_writable(p)?;
     }
     let config = eval_config(&args.scene, args.episodes, 1)?;
     config.validate()?;
+    if args.curves {
+        return crate::bench_cmd::cost_curves(&config, args.json.as_deref(), args.chart.as_deref());
+    }
     let cancel = cancel_on_ctrl_c();
     let bar = progress(args.episodes, "bench");
     let (results, summary) = run_eval(&config, &cancel, &|done, _| bar.set_position(done as u64))?;

@@ -1,6 +1,7 @@
 //! The capstan command line.
 
 mod analyze_cmd;
+mod bench_cmd;
 mod bridge_cmd;
 mod chart;
 mod cli;

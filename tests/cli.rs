@@ -68,6 +68,10 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
             "missions need a mobile manipulator",
         ),
         (&["run", "open the cabinet door", "--no-record", "--robot", "pr2"], "--robot takes sim or zenoh:ENDPOINT"),
+        (&["bench", "open", "--curves", "--episodes", "1"], "measured on pick"),
+        (&["bench", "pick", "--curves", "--episodes", "1", "--robot", "fr3"], "leave --robot out"),
+        (&["bench", "pick", "--curves", "--episodes", "1", "--chart", "/tmp/curves.txt"], ".svg or a .png"),
+        (&["bench", "pick", "--chart", "/tmp/curves.svg"], "--curves"),
     ];
     for (args, needle) in cases {
         let o = capstan(args);
@@ -648,4 +652,56 @@ fn a_reader_that_went_away_ends_the_command_quietly() {
         .unwrap();
     assert_eq!(o.status.code(), Some(141), "{}", stderr(&o));
     assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+}
+
+#[test]
+fn bench_curves_measure_every_setting_and_the_memory_of_each_embodiment() {
+    let dir = std::env::temp_dir().join(format!("capstan-curves-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (json, chart) = (dir.join("curves.json"), dir.join("curves.svg"));
+    let o = capstan(&[
+        "bench",
+        "pick",
+        "--curves",
+        "--episodes",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+        "--chart",
+        chart.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let settings: Vec<String> = v["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| format!("{} {}", p["curve"].as_str().unwrap(), p["setting"].as_str().unwrap()))
+        .collect();
+    let expected = [
+        "distractors 0",
+        "distractors 4",
+        "distractors 8",
+        "image_px 224",
+        "image_px 448",
+        "embodiment floating",
+        "embodiment fr3",
+        "embodiment stretch",
+        "workers 1",
+        "workers 2",
+    ];
+    assert_eq!(settings, expected);
+    for p in v["points"].as_array().unwrap() {
+        assert!(p["env_steps_per_s"].as_f64().unwrap() > 0.0, "{p}");
+        assert!(p["env_steps"].as_u64().unwrap() > 0, "{p}");
+    }
+    // A world holds its physics, meshes and the renderer's buffers: more than nothing, and far
+    // less than a GPU simulator's environment.
+    for m in v["memory"].as_array().unwrap() {
+        let mb = m["resident_mb_per_env"].as_f64().unwrap();
+        assert!(mb > 0.1 && mb < 50.0, "{m}");
+    }
+    let svg = std::fs::read_to_string(&chart).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("embodiment stretch") && svg.contains("workers 2"));
+    std::fs::remove_dir_all(&dir).unwrap();
 }

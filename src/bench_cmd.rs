@@ -265,6 +265,14 @@ fn machine() -> String {
     format!("{model}, {cores} cores")
 }
 
+/// Refuses a chart file that is neither `.svg` nor `.png`, before anything is measured.
+pub(crate) fn check_chart_path(path: &Path) -> Result<()> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("svg" | "png") => Ok(()),
+        _ => bail!("--chart takes a .svg or a .png file, not {}", path.display()),
+    }
+}
+
 fn write_chart(path: &Path, points: &[CostPoint], machine: &str) -> Result<()> {
     let most = points.iter().map(|p| p.env_steps_per_s).fold(1e-9, f64::max);
     let chart = BarChart {
@@ -278,10 +286,7 @@ fn write_chart(path: &Path, points: &[CostPoint], machine: &str) -> Result<()> {
             })
             .collect(),
     };
-    let bytes = match path.extension().and_then(|e| e.to_str()) {
-        Some("svg") => chart.svg().into_bytes(),
-        Some("png") => chart.png(),
-        _ => bail!("--chart takes a .svg or a .png file, not {}", path.display()),
-    };
+    check_chart_path(path)?;
+    let bytes = if path.extension().is_some_and(|e| e == "svg") { chart.svg().into_bytes() } else { chart.png() };
     std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))
 }

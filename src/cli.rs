@@ -850,6 +850,9 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
 }
 
 fn bench(args: &BenchArgs) -> Result<ExitCode> {
+    if let Some(p) = &args.chart {
+        crate::bench_cmd::check_chart_path(p)?;
+    }
     for p in args.json.iter().chain(&args.chart) {
         check_writable(p)?;
     }

@@ -70,8 +70,8 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
         (&["run", "open the cabinet door", "--no-record", "--robot", "pr2"], "--robot takes sim or zenoh:ENDPOINT"),
         (&["bench", "open", "--curves", "--episodes", "1"], "measured on pick"),
         (&["bench", "pick", "--curves", "--episodes", "1", "--robot", "fr3"], "leave --robot out"),
-        (&["bench", "pick", "--curves", "--episodes", "1", "--chart", "/tmp/curves.txt"], ".svg or a .png"),
-        (&["bench", "pick", "--chart", "/tmp/curves.svg"], "--curves"),
+        (&["bench", "pick", "--curves", "--episodes", "1", "--chart", "/proc/no/such/curves.txt"], ".svg or a .png"),
+        (&["bench", "pick", "--chart", "/proc/no/such/curves.svg"], "--curves"),
     ];
     for (args, needle) in cases {
         let o = capstan(args);

@@ -205,9 +205,34 @@ pub fn depth_png_mm(depth: &DepthImage) -> Vec<u8> {
 }
 
 /// A depth in metres as 16-bit millimetres, 0 for no measurement (what the recordings hold).
+/// Rounded half away from zero as `f32::round` does, without its library call (it ran for every
+/// pixel of every recorded frame).
 pub fn depth_to_mm(z_m: f32) -> u16 {
+    if !(z_m > 0.0 && z_m.is_finite()) {
+        return 0;
+    }
+    let mm = (z_m * 1000.0).min(65535.0);
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    if z_m > 0.0 && z_m.is_finite() { (z_m * 1000.0).round().min(65535.0) as u16 } else { 0 }
+    let whole = mm as u32;
+    // Exact: below 2^23 both the whole part and the difference are representable.
+    #[allow(clippy::cast_precision_loss)]
+    let up = mm - whole as f32 >= 0.5;
+    #[allow(clippy::cast_possible_truncation)]
+    let rounded = (whole + u32::from(up)) as u16;
+    rounded
+}
+
+/// A `foxglove.CompressedImage` message holding PNG bytes, written out directly: the same bytes
+/// as the message built as a JSON value (keys in order), without a copy of the base64 text and
+/// a scan of it for characters to escape (base64 has none).
+fn compressed_image_json(png: &[u8], time_s: f64) -> String {
+    let mut out = String::with_capacity(png.len() * 4 / 3 + 128);
+    out.push_str("{\"data\":\"");
+    base64::Engine::encode_string(&base64::engine::general_purpose::STANDARD, png, &mut out);
+    out.push_str("\",\"format\":\"png\",\"frame_id\":\"camera\",\"timestamp\":");
+    out.push_str(&stamp(time_s).to_string());
+    out.push('}');
+    out
 }
 
 /// Depth in millimetres as big-endian 16-bit samples (PNG's order), into `out`.
@@ -291,6 +316,15 @@ impl Sink {
 
     /// Writes a message to the MCAP file only.
     fn write_file(&mut self, topic: Topic, log_time: u64, publish_time: u64, message: &Value) {
+        if self.writer.is_none() {
+            return;
+        }
+        let data = serde_json::to_vec(message).unwrap_or_default();
+        self.write_file_bytes(topic, log_time, publish_time, &data);
+    }
+
+    /// Writes a message already encoded as JSON to the MCAP file only.
+    fn write_file_bytes(&mut self, topic: Topic, log_time: u64, publish_time: u64, data: &[u8]) {
         let Some(writer) = self.writer.as_mut() else { return };
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[&topic],
@@ -298,8 +332,7 @@ impl Sink {
             log_time,
             publish_time,
         };
-        let data = serde_json::to_vec(message).unwrap_or_default();
-        match writer.write_to_known_channel(&header, &data) {
+        match writer.write_to_known_channel(&header, data) {
             Ok(()) => self.sequence = self.sequence.wrapping_add(1),
             Err(e) => self.fail(&e.to_string()),
         }
@@ -314,15 +347,14 @@ impl Sink {
                 }
                 if self.writer.is_some() {
                     depth_mm_be(&depth_m, &mut self.depth_mm);
-                    let b64 =
-                        |bytes: Vec<u8>| base64::Engine::encode(&base64::engine::general_purpose::STANDARD, bytes);
-                    let image = |data: String| json!({"timestamp": stamp(time_s), "frame_id": "camera", "format": "png", "data": data});
                     let rgb_png = png_bytes(width, height, png::ColorType::Rgb, png::BitDepth::Eight, &rgb);
                     let depth_png =
                         png_bytes(width, height, png::ColorType::Grayscale, png::BitDepth::Sixteen, &self.depth_mm);
                     // The taps were shown the frame itself.
-                    self.write_file(Topic::Image, log_time, publish_time, &image(b64(rgb_png)));
-                    self.write_file(Topic::Depth, log_time, publish_time, &image(b64(depth_png)));
+                    let image = compressed_image_json(&rgb_png, time_s);
+                    self.write_file_bytes(Topic::Image, log_time, publish_time, image.as_bytes());
+                    let depth = compressed_image_json(&depth_png, time_s);
+                    self.write_file_bytes(Topic::Depth, log_time, publish_time, depth.as_bytes());
                 }
                 // Reusing frame buffers keeps the run from paying for fresh pages every step.
                 let _ = self.spare.try_send((rgb, depth_m));
@@ -799,5 +831,34 @@ mod tests {
         // 2026-12-14 is day 20_801.
         assert_eq!(civil_from_days(20_801), (2026, 12, 14));
         assert_eq!(civil_from_days(11_016), (2000, 2, 29));
+    }
+
+    #[test]
+    fn depth_in_millimetres_rounds_as_f32_round_does() {
+        let reference = |z: f32| -> u16 {
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+            if z > 0.0 && z.is_finite() { (z * 1000.0).round().min(65535.0) as u16 } else { 0 }
+        };
+        let mut z = 1e-5f32;
+        while z < 70.0 {
+            assert_eq!(depth_to_mm(z), reference(z), "{z}");
+            // Halves of a millimetre and their neighbours, then a coarse sweep.
+            let half = (z * 1000.0).floor() / 1000.0 + 0.0005;
+            for h in [f32::from_bits(half.to_bits() - 1), half, f32::from_bits(half.to_bits() + 1)] {
+                assert_eq!(depth_to_mm(h), reference(h), "{h}");
+            }
+            z *= 1.000_7;
+        }
+        for z in [0.0, -1.0, f32::NAN, f32::INFINITY, 65.5349, 65.5355, 1e9] {
+            assert_eq!(depth_to_mm(z), reference(z), "{z}");
+        }
+    }
+
+    #[test]
+    fn an_image_message_is_the_json_value_it_stands_for() {
+        let png = png_bytes(3, 2, png::ColorType::Rgb, png::BitDepth::Eight, &[7; 18]);
+        let b64 = base64::Engine::encode(&base64::engine::general_purpose::STANDARD, &png);
+        let value = json!({"timestamp": stamp(12.25), "frame_id": "camera", "format": "png", "data": b64});
+        assert_eq!(compressed_image_json(&png, 12.25).into_bytes(), serde_json::to_vec(&value).unwrap());
     }
 }

@@ -300,6 +300,10 @@ struct SceneArgs {
     /// again and retries (1 = EgoGym's single try; the paper allows 10).
     #[arg(long, default_value = "1", value_parser = parse_positive)]
     attempts: usize,
+    /// Physics substeps per CAP step (default 120, a 2.2 ms physics step). Fewer run faster and
+    /// resolve contacts worse: at 40 a held object slipped in the missions (see SimParams).
+    #[arg(long, value_parser = parse_positive)]
+    substeps: Option<usize>,
     #[command(flatten)]
     verifier: VerifierArgs,
     #[command(flatten)]
@@ -418,6 +422,10 @@ fn eval_config(scene: &SceneArgs, episodes: usize, jobs: usize) -> Result<EvalCo
         verifier: scene.verifier.kind(&scene.limits)?,
         pointer: scene.pointer.kind(&scene.limits)?,
         robot: scene.robot.eval_robot()?,
+        sim: capstan_sim::SimParams {
+            substeps_per_action: scene.substeps.unwrap_or(defaults.sim.substeps_per_action),
+            ..defaults.sim.clone()
+        },
         ..defaults
     })
 }

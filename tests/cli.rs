@@ -705,3 +705,21 @@ fn bench_curves_measure_every_setting_and_the_memory_of_each_embodiment() {
     assert!(svg.starts_with("<svg") && svg.contains("embodiment stretch") && svg.contains("workers 2"));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn substeps_reach_the_simulator() {
+    let dir = std::env::temp_dir().join(format!("capstan-substeps-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("bench.json");
+    for (asked, expected) in [(Some("60"), 60), (None, 120)] {
+        let mut args = vec!["bench", "pick", "--episodes", "1", "--json", json.to_str().unwrap()];
+        args.extend(asked.iter().flat_map(|n| ["--substeps", n]));
+        let o = capstan(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        assert_eq!(v["substeps_per_env_step"], expected, "{asked:?}");
+    }
+    let o = capstan(&["bench", "pick", "--episodes", "1", "--substeps", "0"]);
+    assert!(!o.status.success() && stderr(&o).contains("at least 1"), "{}", stderr(&o));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -52,6 +52,10 @@ enum Command {
     Train(crate::train_cmd::TrainArgs),
     /// Evaluate a skill over many seeded simulated episodes (EgoGym protocol).
     Eval(EvalArgs),
+    /// Join the --json results of an evaluation's shards (`eval --shard K/N`) into the result
+    /// one run of all its episodes gives, whatever their order; a missing shard, a shard given
+    /// twice or an episode counted twice is an error.
+    Merge(crate::shard_cmd::MergeArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
     Demo(DemoArgs),
     /// Measure simulator and evaluation speed on one worker and print the figures.
@@ -358,9 +362,20 @@ struct EvalArgs {
     /// Worker threads; results are identical for any value (at most 256).
     #[arg(long, default_value = "1", value_parser = parse_jobs)]
     jobs: usize,
-    /// Write the JSON summary (with every episode) to this file.
+    /// Write the JSON summary (with every episode) to this file; the episodes also go to
+    /// FILE.episodes.jsonl as they finish.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Run one shard of the evaluation: the episodes whose index is K modulo N, each with the
+    /// seed its index fixes. K may be `env`, read from SLURM_ARRAY_TASK_ID or
+    /// JOB_COMPLETION_INDEX (a Slurm array, a Kubernetes Indexed Job). `capstan merge` joins
+    /// the shards' --json files into the result of one run.
+    #[arg(long, value_name = "K/N")]
+    shard: Option<String>,
+    /// Continue an interrupted run: the episodes already in the --json file's .episodes.jsonl
+    /// are kept, not run again, and the rest are appended to it.
+    #[arg(long, requires = "json")]
+    resume: bool,
     /// Record every episode (camera images, depth, poses, anchors, commands, verdicts with
     /// ground truth, results) as MCAP into FILE (ending in .mcap) or a timestamped file in DIR.
     #[arg(long, value_name = "FILE|DIR")]
@@ -668,6 +683,7 @@ fn print_summary(s: &EvalSummary) {
 pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Eval(args) => eval(&args),
+        Command::Merge(args) => crate::shard_cmd::merge_command(&args),
         Command::Demo(args) => {
             let config = eval_config(&args.scene, args.episode + 1, 1)?;
             crate::demo::demo(&config, args.episode, &args.out)
@@ -810,16 +826,29 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
     if let Some(p) = &args.json {
         check_writable(p)?;
     }
-    let config = EvalConfig { objects: args.objects.filter()?, ..eval_config(&args.scene, args.episodes, args.jobs)? };
+    let shard = args.shard.as_deref().map(capstan_harness::shard::Shard::from_env).transpose()?.unwrap_or_default();
+    let mut config =
+        EvalConfig { objects: args.objects.filter()?, shard, ..eval_config(&args.scene, args.episodes, args.jobs)? };
     config.validate()?;
+    let resumed = match (&args.json, args.resume) {
+        (Some(p), true) => crate::shard_cmd::resumed_episodes(&crate::shard_cmd::stream_path(p), &config)?,
+        _ => Vec::new(),
+    };
+    if !resumed.is_empty() {
+        println!("resuming: {} episodes already done", resumed.len());
+    }
+    config.skip = resumed.iter().map(|e| e.index).collect();
+    let planned = config.shard_episodes(&config.select_episodes()?).len();
     let cancel = cancel_on_ctrl_c();
-    let bar = progress(args.episodes, config.task.name());
+    let bar = progress(planned - resumed.len(), config.task.name());
     // Episodes are appended to FILE.episodes.jsonl as they finish, so a crash loses none of them.
     let stream = match &args.json {
-        Some(p) => Some(std::sync::Mutex::new(
-            File::create(p.with_extension("episodes.jsonl"))
-                .with_context(|| format!("cannot write next to {}", p.display()))?,
-        )),
+        Some(p) => {
+            let path = crate::shard_cmd::stream_path(p);
+            let file =
+                if args.resume { File::options().create(true).append(true).open(&path) } else { File::create(&path) };
+            Some(std::sync::Mutex::new(file.with_context(|| format!("cannot write {}", path.display()))?))
+        }
         None => None,
     };
     let on_done = |done: usize, episode: Option<&capstan_harness::eval::EpisodeResult>| {
@@ -838,8 +867,22 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         &args.live,
     )?
     .map(std::sync::Mutex::new);
-    let (results, summary) = capstan_harness::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
+    let (mut results, mut summary) =
+        capstan_harness::eval::run_eval_recorded(&config, &cancel, &on_done, recorder.as_ref())?;
     bar.finish_and_clear();
+    if !resumed.is_empty() {
+        results.extend(resumed);
+        results.sort_by_key(|e| e.index);
+        let run = summary;
+        summary = capstan_harness::eval::summarise(
+            &config,
+            &results,
+            Duration::from_secs_f64(run.wall_s),
+            run.interrupted || results.len() < planned,
+        );
+        summary.stopped_by = run.stopped_by;
+        summary.objects = run.objects;
+    }
     print_summary(&summary);
     if let Some(r) = recorder {
         let r = r.into_inner().map_err(|_| anyhow::anyhow!("the recording was poisoned"))?;

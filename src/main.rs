@@ -14,6 +14,7 @@ mod model_args;
 mod policy_cmd;
 mod providers_cmd;
 mod robots_cmd;
+mod shard_cmd;
 mod train_cmd;
 
 use std::process::ExitCode;

@@ -15,7 +15,7 @@ use capstan_sim::truth::TruthHandle;
 use capstan_sim::{PickOutcome, SimParams, classify_pick};
 use capstan_skills::{CancelToken, CapSkillConfig, CapTask, SkillStatus, StepEvent};
 use capstan_verifier::{BetweenAttempts, Check, Evidence, RetryPolicy, Verdict};
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Serialize, Serializer};
 use serde_json::Value;
 
 pub use crate::components::{
@@ -145,6 +145,10 @@ pub struct EvalConfig {
     pub robot: EvalRobot,
     /// Pick: which scenes run, by their objects' families and textures (default: every scene).
     pub objects: ObjectFilter,
+    /// The part of the evaluation this run does (default: all of it).
+    pub shard: crate::shard::Shard,
+    /// Episodes not to run, by index: those a resumed run already has.
+    pub skip: std::collections::BTreeSet<usize>,
 }
 
 impl EvalConfig {
@@ -168,6 +172,8 @@ impl EvalConfig {
             pointer: PointerKind::Oracle,
             robot: EvalRobot::Sim,
             objects: ObjectFilter::default(),
+            shard: crate::shard::Shard::default(),
+            skip: std::collections::BTreeSet::new(),
         }
     }
 
@@ -198,6 +204,11 @@ impl EvalConfig {
     /// scenes pass the object filter.
     pub fn select_episodes(&self) -> Result<Selection> {
         self.objects.select(self.episodes, &self.episode_spec(0).pick_scene(), |i| episode_seed(self.seed, i))
+    }
+
+    /// The episodes of `selection` that are this run's shard's, in index order.
+    pub fn shard_episodes(&self, selection: &Selection) -> Vec<usize> {
+        selection.indices.iter().copied().filter(|&i| self.shard.contains(i)).collect()
     }
 
     /// Checks the configuration before anything runs.
@@ -299,8 +310,32 @@ impl Serialize for TaskOutcome {
     }
 }
 
+impl TaskOutcome {
+    /// The outcome of `task` with this label.
+    pub fn from_label(task: CapTask, label: &str) -> Option<Self> {
+        match task {
+            CapTask::Pick => PickOutcome::ALL.iter().copied().find(|o| o.label() == label).map(TaskOutcome::Pick),
+            CapTask::Open => OpenOutcome::ALL.iter().copied().find(|o| o.label() == label).map(TaskOutcome::Open),
+            CapTask::Close => CloseOutcome::ALL.iter().copied().find(|o| o.label() == label).map(TaskOutcome::Close),
+        }
+    }
+}
+
+/// A label read on its own names an outcome of the first task that has it ("success" is
+/// Pick's); a reader that knows the task re-reads it with [`TaskOutcome::from_label`], as
+/// [`crate::shard::episode_from_json`] does.
+impl<'de> Deserialize<'de> for TaskOutcome {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let label = String::deserialize(d)?;
+        [CapTask::Pick, CapTask::Open, CapTask::Close]
+            .into_iter()
+            .find_map(|task| TaskOutcome::from_label(task, &label))
+            .ok_or_else(|| serde::de::Error::custom(format!("{label:?} is not an outcome of pick, open or close")))
+    }
+}
+
 /// The result of one episode.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeResult {
     /// Episode index in the run.
     pub index: usize,
@@ -602,6 +637,9 @@ pub struct EvalSummary {
     pub interrupted: bool,
     /// What the figures were obtained with (the floating gripper has no map and no base).
     pub knowledge: Knowledge,
+    /// The shard of a split evaluation this is (`capstan merge` joins the shards).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<crate::shard::Shard>,
     /// The error that stopped the run early, if one did (its robot server went away): the
     /// episodes before it are all here.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -613,8 +651,81 @@ pub struct EvalSummary {
 
 /// Summarises finished episodes.
 pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration, interrupted: bool) -> EvalSummary {
+    let t = tally(config.task, results);
+    let wall_s = wall.as_secs_f64().max(1e-9);
+    let n = results.len();
+    let steps: usize = results.iter().map(|r| r.steps).sum();
+    #[allow(clippy::cast_precision_loss)]
+    EvalSummary {
+        task: config.task.name().into(),
+        policy: config.policy.name(),
+        policy_step_ms: config.policy.step_latency(),
+        policy_training: config.policy.training_record(config.task),
+        episodes: n,
+        episodes_requested: config.episodes,
+        seed: config.seed,
+        distractors: format!("{}-{}", config.distractors_min, config.distractors_max),
+        horizon_steps: config.horizon_steps,
+        success_rate: t.success_rate,
+        ci95: t.ci95,
+        failure_modes: t.failure_modes,
+        already_done: t.already_done,
+        by_distractors: t.by_distractors,
+        by_kind: t.by_kind,
+        errors: t.errors,
+        mean_steps: t.mean_steps,
+        max_attempts: config.retry.max_attempts,
+        mean_attempts: t.mean_attempts,
+        verifier_false_positives: t.verifier_false_positives,
+        verifier_false_negatives: t.verifier_false_negatives,
+        failures_from_false_positives: t.failures_from_false_positives,
+        episodes_per_s: n as f64 / wall_s,
+        env_steps_per_s: steps as f64 / wall_s,
+        jobs: config.jobs,
+        wall_s,
+        interrupted,
+        knowledge: config.knowledge(),
+        shard: (!config.shard.is_whole()).then_some(config.shard),
+        stopped_by: None,
+        objects: None,
+    }
+}
+
+/// What a summary counts from the episodes alone (the rest comes from the configuration and
+/// the clock): the part [`crate::shard::merge`] computes again over the shards' episodes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Tally {
+    /// See [`EvalSummary::success_rate`].
+    pub success_rate: f64,
+    /// See [`EvalSummary::ci95`].
+    pub ci95: [f64; 2],
+    /// See [`EvalSummary::failure_modes`].
+    pub failure_modes: BTreeMap<String, usize>,
+    /// See [`EvalSummary::already_done`].
+    pub already_done: usize,
+    /// See [`EvalSummary::by_distractors`].
+    pub by_distractors: BTreeMap<usize, Bucket>,
+    /// See [`EvalSummary::by_kind`].
+    pub by_kind: BTreeMap<String, Bucket>,
+    /// See [`EvalSummary::errors`].
+    pub errors: usize,
+    /// See [`EvalSummary::mean_steps`].
+    pub mean_steps: f64,
+    /// See [`EvalSummary::mean_attempts`].
+    pub mean_attempts: f64,
+    /// See [`EvalSummary::verifier_false_positives`].
+    pub verifier_false_positives: usize,
+    /// See [`EvalSummary::verifier_false_negatives`].
+    pub verifier_false_negatives: usize,
+    /// See [`EvalSummary::failures_from_false_positives`].
+    pub failures_from_false_positives: usize,
+}
+
+/// Counts the episodes of a `task` evaluation: outcomes, success by group, the verifier's
+/// mistakes.
+pub fn tally(task: CapTask, results: &[EpisodeResult]) -> Tally {
     let mut failure_modes: BTreeMap<String, usize> =
-        TaskOutcome::labels(config.task).into_iter().map(|l| (l.to_string(), 0)).collect();
+        TaskOutcome::labels(task).into_iter().map(|l| (l.to_string(), 0)).collect();
     let mut by_distractors: BTreeMap<usize, Bucket> = BTreeMap::new();
     let mut by_kind: BTreeMap<String, Bucket> = BTreeMap::new();
     let mut already_done = 0;
@@ -652,19 +763,9 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         })
         .count();
     let (lo, hi) = wilson_interval(successes, needed);
-    let wall_s = wall.as_secs_f64().max(1e-9);
     let n = results.len();
     #[allow(clippy::cast_precision_loss)]
-    EvalSummary {
-        task: config.task.name().into(),
-        policy: config.policy.name(),
-        policy_step_ms: config.policy.step_latency(),
-        policy_training: config.policy.training_record(config.task),
-        episodes: n,
-        episodes_requested: config.episodes,
-        seed: config.seed,
-        distractors: format!("{}-{}", config.distractors_min, config.distractors_max),
-        horizon_steps: config.horizon_steps,
+    Tally {
         success_rate: if needed == 0 { 0.0 } else { successes as f64 / needed as f64 },
         ci95: [lo, hi],
         failure_modes,
@@ -673,19 +774,10 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         by_kind,
         errors: results.iter().filter(|r| r.error.is_some()).count(),
         mean_steps: if n == 0 { 0.0 } else { steps as f64 / n as f64 },
-        max_attempts: config.retry.max_attempts,
         mean_attempts: if n == 0 { 0.0 } else { attempts as f64 / n as f64 },
         verifier_false_positives: wrong(false),
         verifier_false_negatives: wrong(true),
         failures_from_false_positives,
-        episodes_per_s: n as f64 / wall_s,
-        env_steps_per_s: steps as f64 / wall_s,
-        jobs: config.jobs,
-        wall_s,
-        interrupted,
-        knowledge: config.knowledge(),
-        stopped_by: None,
-        objects: None,
     }
 }
 
@@ -832,7 +924,9 @@ pub fn run_eval_recorded(
     config.validate()?;
     let start = Instant::now();
     let selection = config.select_episodes()?;
-    let indices = &selection.indices;
+    let indices: Vec<usize> =
+        config.shard_episodes(&selection).into_iter().filter(|i| !config.skip.contains(i)).collect();
+    let indices = &indices;
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
     // A robot link gone ends the run for every worker: no episode after it could run.
@@ -874,7 +968,7 @@ pub fn run_eval_recorded(
             Err(e) => return Err(e),
         }
     }
-    let interrupted = results.len() < config.episodes;
+    let interrupted = results.len() < indices.len();
     let mut summary = summarise(config, &results, start.elapsed(), interrupted);
     summary.stopped_by = stopped_by;
     if !config.objects.is_empty() {

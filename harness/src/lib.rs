@@ -22,6 +22,7 @@ pub mod mission_world;
 pub mod object_filter;
 pub mod oracles;
 pub mod scoring;
+pub mod shard;
 
 /// Errors of the simulator harness.
 #[derive(Debug, thiserror::Error)]

@@ -56,6 +56,9 @@ enum Command {
     /// one run of all its episodes gives, whatever their order; a missing shard, a shard given
     /// twice or an episode counted twice is an error.
     Merge(crate::shard_cmd::MergeArgs),
+    /// Write an evaluation split into shards as a Slurm array job or a Kubernetes Indexed Job:
+    /// each task runs `eval --shard env/N --resume` and writes its shard's result for `merge`.
+    Jobs(crate::jobs_cmd::JobsArgs),
     /// Run one simulated episode and write what the robot saw as PNG frames.
     Demo(DemoArgs),
     /// Measure simulator and evaluation speed on one worker and print the figures.
@@ -684,6 +687,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Eval(args) => eval(&args),
         Command::Merge(args) => crate::shard_cmd::merge_command(&args),
+        Command::Jobs(args) => crate::jobs_cmd::jobs_command(&args),
         Command::Demo(args) => {
             let config = eval_config(&args.scene, args.episode + 1, 1)?;
             crate::demo::demo(&config, args.episode, &args.out)

@@ -7,6 +7,7 @@ mod chart;
 mod cli;
 mod demo;
 mod images;
+mod jobs_cmd;
 mod label_cmd;
 mod mcp_cmd;
 mod mission_cmd;

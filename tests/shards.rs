@@ -130,3 +130,72 @@ fn a_run_cut_off_mid_line_resumes_to_the_same_result() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("not of this evaluation"));
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn the_slurm_array_and_the_kubernetes_indexed_job_run_the_shards_of_one_evaluation() {
+    let d = dir("jobs");
+    let eval = ["pick", "--episodes", "8", "--seed", "1000"];
+    let o = capstan(
+        &[&["jobs", "slurm", "--shards", "4", "--jobs", "1", "--out-dir", d.to_str().unwrap(), "--"][..], &eval]
+            .concat(),
+        &[],
+    );
+    ok(&o);
+    let script = String::from_utf8(o.stdout).unwrap();
+    assert!(script.contains("#SBATCH --array=0-3\n") && script.contains("#SBATCH --cpus-per-task=1\n"), "{script}");
+    // Play the array here: each task is the script with its SLURM_ARRAY_TASK_ID, capstan on PATH.
+    let script_path = d.join("eval.sbatch");
+    std::fs::write(&script_path, &script).unwrap();
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_capstan")).parent().unwrap().to_path_buf();
+    let path = format!("{}:{}", bin_dir.display(), std::env::var("PATH").unwrap_or_default());
+    for task in ["3", "1", "0", "2"] {
+        let o = Command::new("bash")
+            .arg(&script_path)
+            .env("SLURM_ARRAY_TASK_ID", task)
+            .env("PATH", &path)
+            .output()
+            .unwrap();
+        ok(&o);
+    }
+    let shards: Vec<String> = (0..4).map(|k| d.join(format!("shard-{k}.json")).to_str().unwrap().to_string()).collect();
+    let merged = d.join("merged.json");
+    let mut args: Vec<&str> = vec!["merge"];
+    args.extend(shards.iter().map(String::as_str));
+    args.extend(["--json", merged.to_str().unwrap()]);
+    ok(&capstan(&args, &[]));
+    let whole = d.join("whole.json");
+    ok(&capstan(&[&["eval"][..], &eval, &["--json", whole.to_str().unwrap()]].concat(), &[]));
+    assert_eq!(without_timing(read(&merged)), without_timing(read(&whole)));
+
+    let o =
+        capstan(&[&["jobs", "kubernetes", "--shards", "4", "--image", "lab/capstan:1", "--"][..], &eval].concat(), &[]);
+    ok(&o);
+    let job: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(job["kind"], "Job");
+    let spec = &job["spec"];
+    assert_eq!(
+        (spec["completionMode"].as_str(), spec["completions"].as_u64(), spec["parallelism"].as_u64()),
+        (Some("Indexed"), Some(4), Some(4))
+    );
+    let pod = &spec["template"]["spec"];
+    assert_eq!(pod["restartPolicy"], "Never");
+    let container = &pod["containers"][0];
+    assert_eq!(container["image"], "lab/capstan:1");
+    let command: Vec<&str> = container["command"].as_array().unwrap().iter().map(|w| w.as_str().unwrap()).collect();
+    assert_eq!(command.last(), Some(&"/results/shard-$(JOB_COMPLETION_INDEX).json"));
+    assert_eq!(container["volumeMounts"][0]["mountPath"], "/results");
+    // The pod's command, as the kubelet expands it, runs one shard.
+    let index = "2";
+    let out = d.join(format!("k8s-shard-{index}.json"));
+    let mut expanded: Vec<String> = command[1..].iter().map(|w| w.to_string()).collect();
+    *expanded.last_mut().unwrap() = out.to_str().unwrap().to_string();
+    let refs: Vec<&str> = expanded.iter().map(String::as_str).collect();
+    ok(&capstan(&refs, &[("JOB_COMPLETION_INDEX", index)]));
+    let shard2 = read(&out);
+    assert_eq!(shard2["shard"], "2/4");
+    assert_eq!(
+        without_timing(shard2)["episodes_detail"],
+        without_timing(read(Path::new(&shards[2])))["episodes_detail"]
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -1,8 +1,9 @@
 //! A software rasteriser for RGB, z-depth and segmentation from the wrist camera.
 //!
 //! Perspective-correct, z-buffered, two-sided Lambert shading with procedural textures evaluated
-//! in each object's own frame (so a texture moves with its object). It runs every control step, so
-//! it allocates nothing per frame once its buffers exist.
+//! in each object's own frame (so a texture moves with its object). Shading is deferred until the
+//! depth test is done, so that each visible pixel is shaded once, eight at a time. It runs every
+//! control step: once its buffers exist it allocates only the three images it hands over.
 
 use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image, RgbImage, SegmentationImage};
 use nalgebra::{Isometry3, Point3, Vector3};

@@ -627,12 +627,12 @@ fn print_summary(s: &EvalSummary) {
     }
     println!(
         "success rate {:.1}%  (95% CI {:.1}% .. {:.1}%)",
-        100.0 * s.success_rate,
-        100.0 * s.ci95[0],
-        100.0 * s.ci95[1]
+        100.0 * s.tally.success_rate,
+        100.0 * s.tally.ci95[0],
+        100.0 * s.tally.ci95[1]
     );
-    if s.already_done > 0 {
-        println!("already done at the start (left out of the rate): {}", s.already_done);
+    if s.tally.already_done > 0 {
+        println!("already done at the start (left out of the rate): {}", s.tally.already_done);
     }
     println!("{:<24} {:>7} {:>7}", "outcome", "count", "share");
     let task = match s.task.as_str() {
@@ -641,18 +641,19 @@ fn print_summary(s: &EvalSummary) {
         _ => CapTask::Pick,
     };
     for label in TaskOutcome::labels(task) {
-        let n = s.failure_modes.get(label).copied().unwrap_or(0);
+        let n = s.tally.failure_modes.get(label).copied().unwrap_or(0);
         #[allow(clippy::cast_precision_loss)]
         let share = if s.episodes == 0 { 0.0 } else { 100.0 * n as f64 / s.episodes as f64 };
         println!("{label:<24} {n:>7} {share:>6.1}%");
     }
-    if s.by_distractors.len() > 1 {
+    if s.tally.by_distractors.len() > 1 {
         let row: Vec<String> =
-            s.by_distractors.iter().map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes)).collect();
+            s.tally.by_distractors.iter().map(|(k, b)| format!("{k}: {}/{}", b.successes, b.episodes)).collect();
         println!("by distractors  {}", row.join("  "));
     }
-    if !s.by_kind.is_empty() {
+    if !s.tally.by_kind.is_empty() {
         let row: Vec<String> = s
+            .tally
             .by_kind
             .iter()
             .map(|(k, b)| {
@@ -663,22 +664,22 @@ fn print_summary(s: &EvalSummary) {
             .collect();
         println!("by kind  {}", row.join("  "));
     }
-    if s.max_attempts > 1 || s.verifier_false_positives + s.verifier_false_negatives > 0 {
+    if s.max_attempts > 1 || s.tally.verifier_false_positives + s.tally.verifier_false_negatives > 0 {
         println!(
             "attempts: up to {}, mean {:.2}  |  verifier: {} false positives, {} false negatives; {} failed episodes ended on a false positive",
             s.max_attempts,
-            s.mean_attempts,
-            s.verifier_false_positives,
-            s.verifier_false_negatives,
-            s.failures_from_false_positives
+            s.tally.mean_attempts,
+            s.tally.verifier_false_positives,
+            s.tally.verifier_false_negatives,
+            s.tally.failures_from_false_positives
         );
     }
-    if s.errors > 0 {
-        println!("episodes ended by an error: {}", s.errors);
+    if s.tally.errors > 0 {
+        println!("episodes ended by an error: {}", s.tally.errors);
     }
     println!(
         "mean steps {:.1}  |  {:.2} episodes/s, {:.0} env steps/s on {} worker(s), {:.1} s wall",
-        s.mean_steps, s.episodes_per_s, s.env_steps_per_s, s.jobs, s.wall_s
+        s.tally.mean_steps, s.episodes_per_s, s.env_steps_per_s, s.jobs, s.wall_s
     );
 }
 
@@ -941,7 +942,7 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
         // Simulated seconds per wall second: what compares with another simulator whose env
         // step spans another length of time (CAP's MuJoCo step spans 1.2 s, ours 0.27 s).
         "simulated_s_per_wall_s": summary.env_steps_per_s * config.sim.action_duration_s,
-        "success_rate": summary.success_rate,
+        "success_rate": summary.tally.success_rate,
         "policy_step_ms": summary.policy_step_ms,
     });
     println!("{}", serde_json::to_string_pretty(&figures)?);

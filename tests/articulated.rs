@@ -19,9 +19,9 @@ fn experts_open_and_close_doors_and_drawers() {
         // Pinned: the experts do all 12 of these seeded episodes.
         assert_eq!(results.iter().filter(|r| r.success()).count(), 12, "{task:?} expert: {results:?}");
         assert!(
-            summary.by_kind.contains_key("door") && summary.by_kind.contains_key("drawer"),
+            summary.tally.by_kind.contains_key("door") && summary.tally.by_kind.contains_key("drawer"),
             "{:?}",
-            summary.by_kind
+            summary.tally.by_kind
         );
     }
 }
@@ -60,10 +60,10 @@ fn an_already_done_task_is_reported_as_such_not_as_a_failure() {
         cfg.already_done_probability = 1.0;
         let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
         assert!(results.iter().all(|r| r.outcome.label() == label), "{results:?}");
-        assert_eq!(summary.already_done, 4);
-        assert_eq!(summary.failure_modes[label], 4);
+        assert_eq!(summary.tally.already_done, 4);
+        assert_eq!(summary.tally.failure_modes[label], 4);
         // Nothing needed doing, so nothing failed.
-        assert!(summary.by_kind.values().all(|b| b.episodes == 0));
+        assert!(summary.tally.by_kind.values().all(|b| b.episodes == 0));
     }
 }
 

@@ -53,8 +53,8 @@ fn results_do_not_depend_on_the_number_of_workers() {
         v.iter().map(|r| (r.index, r.seed, r.outcome, r.max_lift_m.map(f64::to_bits), r.steps)).collect::<Vec<_>>()
     };
     assert_eq!(strip(&one), strip(&two));
-    assert_eq!(s1.failure_modes, s2.failure_modes);
-    assert_eq!(s1.success_rate, s2.success_rate);
+    assert_eq!(s1.tally.failure_modes, s2.tally.failure_modes);
+    assert_eq!(s1.tally.success_rate, s2.tally.success_rate);
 }
 
 #[test]

@@ -25,8 +25,13 @@ fn noisy_pointer(attempts: usize) -> capstan_harness::eval::EvalConfig {
 fn retries_recover_from_bad_contact_points() {
     let (_, one) = run_eval(&noisy_pointer(1), &CancelToken::new(), &|_, _| {}).unwrap();
     let (results, five) = run_eval(&noisy_pointer(5), &CancelToken::new(), &|_, _| {}).unwrap();
-    assert!(five.success_rate > one.success_rate, "retries {:.2} vs single {:.2}", five.success_rate, one.success_rate);
-    assert!(five.mean_attempts > 1.0);
+    assert!(
+        five.tally.success_rate > one.tally.success_rate,
+        "retries {:.2} vs single {:.2}",
+        five.tally.success_rate,
+        one.tally.success_rate
+    );
+    assert!(five.tally.mean_attempts > 1.0);
     for r in &results {
         assert_eq!(r.judgements.len(), r.attempts);
         // The ground-truth verifier stops at the first pass and only there.
@@ -42,7 +47,7 @@ fn a_verifier_that_always_says_yes_stops_retries_and_is_blamed() {
     let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(results.iter().all(|r| r.attempts == 1));
     let failed = results.iter().filter(|r| !r.success()).count();
-    assert_eq!(summary.failures_from_false_positives, failed);
+    assert_eq!(summary.tally.failures_from_false_positives, failed);
     assert!(failed > 0, "the sample should contain failures to blame");
 }
 
@@ -53,5 +58,5 @@ fn a_verifier_that_always_says_no_uses_every_attempt() {
     cfg.verifier = VerifierKind::Noisy { false_positive_rate: 0.0, false_negative_rate: 1.0 };
     let (results, summary) = run_eval(&cfg, &CancelToken::new(), &|_, _| {}).unwrap();
     assert!(results.iter().all(|r| r.attempts == 3), "{results:?}");
-    assert_eq!(summary.failures_from_false_positives, 0);
+    assert_eq!(summary.tally.failures_from_false_positives, 0);
 }

@@ -599,32 +599,12 @@ pub struct EvalSummary {
     pub distractors: String,
     /// Horizon, steps.
     pub horizon_steps: usize,
-    /// Successes over the episodes that needed the skill (already-done ones excluded).
-    pub success_rate: f64,
-    /// Wilson 95% interval of the success rate.
-    pub ci95: [f64; 2],
-    /// Count per outcome (success included), every outcome of the task listed.
-    pub failure_modes: BTreeMap<String, usize>,
-    /// Episodes where the task was already done at the start.
-    pub already_done: usize,
-    /// Success by number of distractors.
-    pub by_distractors: BTreeMap<usize, Bucket>,
-    /// Open/Close: success for doors and for drawers.
-    pub by_kind: BTreeMap<String, Bucket>,
-    /// Episodes that ended with an error.
-    pub errors: usize,
-    /// Mean CAP steps per episode.
-    pub mean_steps: f64,
     /// Attempts allowed per episode.
     pub max_attempts: usize,
-    /// Mean attempts per episode.
-    pub mean_attempts: f64,
-    /// Verdicts that called a failed attempt a success.
-    pub verifier_false_positives: usize,
-    /// Verdicts that called a successful attempt a failure.
-    pub verifier_false_negatives: usize,
-    /// Failed episodes that stopped because the verifier wrongly said the task was done.
-    pub failures_from_false_positives: usize,
+    /// What the episodes count up to: the success rate and its interval, outcomes, groups, the
+    /// verifier's mistakes (flattened into the summary's JSON).
+    #[serde(flatten)]
+    pub tally: Tally,
     /// Episodes per wall-clock second.
     pub episodes_per_s: f64,
     /// CAP environment steps per wall-clock second.
@@ -651,7 +631,6 @@ pub struct EvalSummary {
 
 /// Summarises finished episodes.
 pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration, interrupted: bool) -> EvalSummary {
-    let t = tally(config.task, results);
     let wall_s = wall.as_secs_f64().max(1e-9);
     let n = results.len();
     let steps: usize = results.iter().map(|r| r.steps).sum();
@@ -666,19 +645,8 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
         seed: config.seed,
         distractors: format!("{}-{}", config.distractors_min, config.distractors_max),
         horizon_steps: config.horizon_steps,
-        success_rate: t.success_rate,
-        ci95: t.ci95,
-        failure_modes: t.failure_modes,
-        already_done: t.already_done,
-        by_distractors: t.by_distractors,
-        by_kind: t.by_kind,
-        errors: t.errors,
-        mean_steps: t.mean_steps,
         max_attempts: config.retry.max_attempts,
-        mean_attempts: t.mean_attempts,
-        verifier_false_positives: t.verifier_false_positives,
-        verifier_false_negatives: t.verifier_false_negatives,
-        failures_from_false_positives: t.failures_from_false_positives,
+        tally: tally(config.task, results),
         episodes_per_s: n as f64 / wall_s,
         env_steps_per_s: steps as f64 / wall_s,
         jobs: config.jobs,
@@ -695,29 +663,29 @@ pub fn summarise(config: &EvalConfig, results: &[EpisodeResult], wall: Duration,
 /// the clock): the part [`crate::shard::merge`] computes again over the shards' episodes.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Tally {
-    /// See [`EvalSummary::success_rate`].
+    /// Successes over the episodes that needed the skill (already-done ones excluded).
     pub success_rate: f64,
-    /// See [`EvalSummary::ci95`].
+    /// Wilson 95% interval of the success rate.
     pub ci95: [f64; 2],
-    /// See [`EvalSummary::failure_modes`].
+    /// Count per outcome (success included), every outcome of the task listed.
     pub failure_modes: BTreeMap<String, usize>,
-    /// See [`EvalSummary::already_done`].
+    /// Episodes where the task was already done at the start.
     pub already_done: usize,
-    /// See [`EvalSummary::by_distractors`].
+    /// Success by number of distractors.
     pub by_distractors: BTreeMap<usize, Bucket>,
-    /// See [`EvalSummary::by_kind`].
+    /// Open/Close: success for doors and for drawers.
     pub by_kind: BTreeMap<String, Bucket>,
-    /// See [`EvalSummary::errors`].
+    /// Episodes that ended with an error.
     pub errors: usize,
-    /// See [`EvalSummary::mean_steps`].
+    /// Mean CAP steps per episode.
     pub mean_steps: f64,
-    /// See [`EvalSummary::mean_attempts`].
+    /// Mean attempts per episode.
     pub mean_attempts: f64,
-    /// See [`EvalSummary::verifier_false_positives`].
+    /// Verdicts that called a failed attempt a success.
     pub verifier_false_positives: usize,
-    /// See [`EvalSummary::verifier_false_negatives`].
+    /// Verdicts that called a successful attempt a failure.
     pub verifier_false_negatives: usize,
-    /// See [`EvalSummary::failures_from_false_positives`].
+    /// Failed episodes that stopped because the verifier wrongly said the task was done.
     pub failures_from_false_positives: usize,
 }
 

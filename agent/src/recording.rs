@@ -208,9 +208,9 @@ pub fn depth_png_mm(depth: &DepthImage) -> Vec<u8> {
 /// Rounded half away from zero as `f32::round` does, without its library call (it ran for every
 /// pixel of every recorded frame).
 pub fn depth_to_mm(z_m: f32) -> u16 {
-    if !(z_m > 0.0 && z_m.is_finite()) {
-        return 0;
-    }
+    // Without branches, so that a frame's loop over it vectorises: an invalid depth goes
+    // through the arithmetic (NaN and infinity convert to 0 and 65535) and is then dropped.
+    let valid = z_m > 0.0 && z_m.is_finite();
     let mm = (z_m * 1000.0).min(65535.0);
     #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
     let whole = mm as u32;
@@ -219,7 +219,7 @@ pub fn depth_to_mm(z_m: f32) -> u16 {
     let up = mm - whole as f32 >= 0.5;
     #[allow(clippy::cast_possible_truncation)]
     let rounded = (whole + u32::from(up)) as u16;
-    rounded
+    if valid { rounded } else { 0 }
 }
 
 /// A `foxglove.CompressedImage` message holding PNG bytes, written out directly: the same bytes
@@ -237,10 +237,11 @@ fn compressed_image_json(png: &[u8], time_s: f64) -> String {
 
 /// Depth in millimetres as big-endian 16-bit samples (PNG's order), into `out`.
 fn depth_mm_be(depth_m: &[f32], out: &mut Vec<u8>) {
+    // Sized first and written in place: a push per pixel kept the loop from being vectorised.
     out.clear();
-    out.reserve(depth_m.len() * 2);
-    for &z in depth_m {
-        out.extend_from_slice(&depth_to_mm(z).to_be_bytes());
+    out.resize(depth_m.len() * 2, 0);
+    for (o, &z) in out.chunks_exact_mut(2).zip(depth_m) {
+        o.copy_from_slice(&depth_to_mm(z).to_be_bytes());
     }
 }
 

@@ -12,6 +12,17 @@ use clap::Args;
 
 /// `capstan mcp`.
 #[derive(Debug, Args)]
+// The client plans and the session's calls are its resources: the mission's planner options
+// and --json do not apply here, so they are hidden from --help and refused if given.
+#[command(
+    mut_arg("planner", |a| a.hide(true)),
+    mut_arg("model", |a| a.hide(true)),
+    mut_arg("base_url", |a| a.hide(true)),
+    mut_arg("api_key_env", |a| a.hide(true)),
+    mut_arg("planner_prompt", |a| a.hide(true)),
+    mut_arg("planner_tool_choice", |a| a.hide(true)),
+    mut_arg("json", |a| a.hide(true))
+)]
 pub(crate) struct McpArgs {
     /// Scene of the simulated robot: a built-in one (kitchen, clear_table, drawer_kitchen,
     /// two_cabinets, counter_bin) or a scene file (TOML).
@@ -32,6 +43,12 @@ pub(crate) struct McpArgs {
 
 /// Starts the robot and serves until the client leaves (stdio) or Ctrl-C (HTTP).
 pub(crate) fn mcp(args: &McpArgs) -> Result<ExitCode> {
+    if let Some(flag) = args.trial.planner_option_given() {
+        bail!(
+            "{flag} does not apply to `capstan mcp`: the MCP client plans, and the session's calls are its \
+             resources and in the recording"
+        );
+    }
     // Everything but the protocol goes to stderr: over stdio, stdout is the protocol's.
     let token = match args.http {
         Some(_) => Some(std::env::var(&args.token_env).ok().filter(|t| !t.trim().is_empty()).with_context(|| {

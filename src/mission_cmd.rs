@@ -110,6 +110,12 @@ pub(crate) struct MissionArgs {
 }
 
 impl TrialArgs {
+    /// The first option given that only a mission's own planner uses (the planner options and
+    /// --json), by its flag: an MCP session is planned by its client.
+    pub(crate) fn planner_option_given(&self) -> Option<&'static str> {
+        self.planner.first_given().or(self.json.as_ref().map(|_| "--json"))
+    }
+
     /// The executor's settings, every model in them checked (keys, options).
     pub(crate) fn config(&self) -> Result<TrialConfig> {
         let mut config = TrialConfig::default();

@@ -108,6 +108,20 @@ enum ToolChoiceArg {
 }
 
 impl PlannerArgs {
+    /// The first planner option given a value other than its default, by its flag.
+    pub(crate) fn first_given(&self) -> Option<&'static str> {
+        [
+            ("--planner", self.planner != PlannerChoice::Offline),
+            ("--model", self.model.is_some()),
+            ("--base-url", self.base_url.is_some()),
+            ("--api-key-env", self.api_key_env.is_some()),
+            ("--planner-prompt", self.planner_prompt != PromptChoice::Standard),
+            ("--planner-tool-choice", self.planner_tool_choice != ToolChoiceArg::Auto),
+        ]
+        .into_iter()
+        .find_map(|(flag, given)| given.then_some(flag))
+    }
+
     /// The planner's name for reports.
     pub(crate) fn label(&self) -> String {
         match (self.planner, &self.model) {

@@ -19,6 +19,12 @@ fn help_explains_the_commands() {
     for word in ["eval", "demo", "bench"] {
         assert!(text.contains(word), "help lacks {word}: {text}");
     }
+    // Options an MCP session does not use are not offered in its help.
+    let mcp = String::from_utf8_lossy(&capstan(&["mcp", "--help"]).stdout).into_owned();
+    assert!(mcp.contains("--http") && mcp.contains("--verifier"), "{mcp}");
+    for hidden in ["--planner ", "--base-url", "--json"] {
+        assert!(!mcp.contains(hidden), "mcp --help offers {hidden}");
+    }
     let o = capstan(&["eval", "pick", "--help"]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("--distractors") && text.contains("--jobs") && text.contains("--json"));
@@ -68,6 +74,9 @@ fn bad_input_gets_a_clear_error_not_a_panic() {
             "missions need a mobile manipulator",
         ),
         (&["run", "open the cabinet door", "--no-record", "--robot", "pr2"], "--robot takes sim or zenoh:ENDPOINT"),
+        // An MCP session is planned by its client: the mission planner's options are refused.
+        (&["mcp", "--planner", "openai"], "--planner does not apply to `capstan mcp`"),
+        (&["mcp", "--json", "/tmp/never.json"], "--json does not apply to `capstan mcp`"),
         (&["bench", "open", "--curves", "--episodes", "1"], "measured on pick"),
         (&["bench", "pick", "--curves", "--episodes", "1", "--robot", "fr3"], "leave --robot out"),
         (&["bench", "pick", "--curves", "--episodes", "1", "--chart", "/proc/no/such/curves.txt"], ".svg or a .png"),

@@ -376,7 +376,8 @@ struct EvalArgs {
     #[arg(long, value_name = "K/N")]
     shard: Option<String>,
     /// Continue an interrupted run: the episodes already in the --json file's .episodes.jsonl
-    /// are kept, not run again, and the rest are appended to it.
+    /// are kept, not run again, and the rest are appended to it (a --record of the resumed run
+    /// holds only the episodes run now).
     #[arg(long, requires = "json")]
     resume: bool,
     /// Record every episode (camera images, depth, poses, anchors, commands, verdicts with

@@ -441,6 +441,9 @@ fn raster(target: &mut Target<'_>, k: &CameraIntrinsics, v: &[ClipVertex; 3], se
         let a_next = at(b0 + db0_dx, b1 + db1_dx);
         let da: [f32; 5] = std::array::from_fn(|j| a_next[j] - a[j]);
         let (start, end) = (py * w + minx + k_lo, py * w + minx + k_hi);
+        if row_hidden(&target.zbuffer[start..end], a[0], da[0]) {
+            continue;
+        }
         let zrow = &mut target.zbuffer[start..end];
         let srow = &mut target.seg[start..end];
         let surface_row = &mut target.surface[start..end];
@@ -468,6 +471,24 @@ fn raster(target: &mut Target<'_>, k: &CameraIntrinsics, v: &[ClipVertex; 3], se
             *g = [cur[1] * z, cur[2] * z, cur[3] * z, cur[4] * z];
         }
     }
+}
+
+/// Whether everything already drawn in a row's span is nearer than the triangle anywhere on it,
+/// so that the depth test would reject every pixel: 1/z is affine along the row, so the
+/// triangle is nearest at one end of the span, `inverse_z` being 1/z at its first pixel and
+/// `d_inverse_z` its step. The margin of 0.1% covers the rounding of the stepped 1/z many
+/// times over; skipping such a row writes nothing the test would have written. Short spans are
+/// not worth the look.
+fn row_hidden(zrow: &[f32], inverse_z: f32, d_inverse_z: f32) -> bool {
+    const SHORTEST_PX: usize = 16;
+    if zrow.len() < SHORTEST_PX {
+        return false;
+    }
+    #[allow(clippy::cast_precision_loss)]
+    let at_end = inverse_z + (zrow.len() - 1) as f32 * d_inverse_z;
+    let nearest_m = 1.0 / inverse_z.max(at_end);
+    let farthest_drawn_m = zrow.iter().fold(0.0f32, |m, &z| if z > m { z } else { m });
+    farthest_drawn_m < nearest_m * (1.0 - 1e-3)
 }
 
 /// Shades every pixel that shows a surface, in runs of up to [`LANES`] neighbouring pixels of

@@ -147,5 +147,17 @@ fn two_recordings_with_one_file_name_label_into_one_dataset_side_by_side() {
     for name in &names {
         assert!(out.join(name).join("frames.jsonl").is_file(), "{name} has no frames");
     }
+    // Each demonstration carries its episode's seed, and dataset.json lists them: the scenes
+    // an evaluation must not use. Both recordings ran seed 0's first three episodes.
+    let seeds: std::collections::BTreeSet<u64> = lines(&out.join("episodes.jsonl"))
+        .iter()
+        .map(|e| e["seed"].as_u64().expect("a seed per demonstration"))
+        .collect();
+    let possible: std::collections::BTreeSet<u64> = (0..3).map(|i| capstan_harness::eval::episode_seed(0, i)).collect();
+    assert!(seeds.is_subset(&possible) && !seeds.is_empty(), "{seeds:?}");
+    let dataset: Value = serde_json::from_str(&std::fs::read_to_string(out.join("dataset.json")).unwrap()).unwrap();
+    let listed: std::collections::BTreeSet<u64> =
+        dataset["seeds"]["episodes"].as_array().unwrap().iter().map(|s| s.as_u64().unwrap()).collect();
+    assert_eq!(listed, seeds);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -196,6 +196,8 @@ struct RecordedDemo {
     frames: Vec<RecordedFrame>,
     /// The frame at which the recording marks contact.
     marker_frame: Option<usize>,
+    /// The episode's seed, from its end message (eval and demos recordings have it).
+    seed: Option<u64>,
 }
 
 /// What happened to the demonstrations of one task.
@@ -390,6 +392,9 @@ pub struct DatasetWriter {
     /// The name stems given to recordings so far: two recordings with the same file name (every
     /// `capstan demos` keeps `recording.mcap`) must not write their demonstrations over each other.
     stems: std::collections::BTreeSet<String>,
+    /// The episode seeds of the labelled demonstrations, for `dataset.json` when the caller does
+    /// not describe the seeds itself (`capstan label` over recordings of any origin).
+    episode_seeds: std::collections::BTreeSet<u64>,
 }
 
 impl DatasetWriter {
@@ -413,6 +418,7 @@ impl DatasetWriter {
             sources: Vec::new(),
             described: BTreeMap::new(),
             stems: std::collections::BTreeSet::new(),
+            episode_seeds: std::collections::BTreeSet::new(),
         })
     }
 
@@ -450,7 +456,8 @@ impl DatasetWriter {
             match topic {
                 Topic::Episode if m["event"] == "start" => demo = Some(RecordedDemo::default()),
                 Topic::Episode if m["event"] == "end" => {
-                    let Some(d) = demo.take() else { return Ok(()) };
+                    let Some(mut d) = demo.take() else { return Ok(()) };
+                    d.seed = m["seed"].as_u64();
                     match m["eval_task"].as_str().and_then(task_named) {
                         Some(task) => {
                             let index = m["index"].as_u64().unwrap_or(0);
@@ -498,7 +505,7 @@ impl DatasetWriter {
     }
 
     /// Labels one demonstration and writes it (and its mirrored copy); returns whether it was labelled.
-    fn label(&mut self, demo: &RecordedDemo, task: CapTask, name: &str, success: bool) -> Result<bool> {
+    fn label(&mut self, recorded: &RecordedDemo, task: CapTask, name: &str, success: bool) -> Result<bool> {
         let stats = self.report.tasks.entry(task.name().to_string()).or_default();
         stats.demos += 1;
         let skip = |stats: &mut TaskLabels, why: &str| {
@@ -508,7 +515,7 @@ impl DatasetWriter {
         if self.config.successful_only && !success {
             return skip(stats, "did not succeed");
         }
-        let demo = match complete(demo) {
+        let demo = match complete(recorded) {
             Ok(d) => d,
             Err(why) => return skip(stats, why),
         };
@@ -560,7 +567,11 @@ impl DatasetWriter {
                 }
             }
         }
-        let labels = Labelled { demo: &demo, contact, anchors: &anchors, kept: &kept, truth: &errors };
+        let labels =
+            Labelled { demo: &demo, seed: recorded.seed, contact, anchors: &anchors, kept: &kept, truth: &errors };
+        if let Some(seed) = recorded.seed {
+            self.episode_seeds.insert(seed);
+        }
         self.write_demo(&labels, task, name, false)?;
         if self.config.mirror && task != CapTask::Pick {
             self.write_demo(&labels, task, &format!("{name}-mirrored"), true)?;
@@ -613,7 +624,7 @@ impl DatasetWriter {
             writeln!(frames, "{line}").map_err(io)?;
         }
         frames.flush().map_err(io)?;
-        let line = json!({"name": name, "task": task.name(), "frames": l.kept.len(), "source_frames": d.frames.len(),
+        let line = json!({"name": name, "task": task.name(), "seed": l.seed, "frames": l.kept.len(), "source_frames": d.frames.len(),
                           "contact_frame": l.kept.iter().position(|&t| t == l.contact), "mirrored": mirrored});
         writeln!(self.episodes, "{line}")
             .map_err(|e| HarnessError::Recording(format!("{}: {e}", self.out.display())))?;
@@ -641,6 +652,14 @@ impl DatasetWriter {
         dataset["config"] = json!({"fingertips_camera_m": json_point(&c.fingertips_camera_m), "static_filter": filter,
                                    "mirror": c.mirror, "successful_only": c.successful_only,
                                    "closing_per_frame": c.closing_per_frame});
+        if !self.episode_seeds.is_empty() {
+            // Which scenes the demonstrations come from, so that an evaluation can be checked
+            // to use none of them; `capstan demos` describes its seeds by their rule instead.
+            dataset["seeds"] = json!({
+                "episodes": self.episode_seeds,
+                "rule": "the seed of every labelled demonstration's episode, from its recording (also on its line of episodes.jsonl)",
+            });
+        }
         for (key, value) in &self.described {
             dataset[key] = value.clone();
         }
@@ -653,6 +672,8 @@ impl DatasetWriter {
 /// A demonstration with its labels, ready to write.
 struct Labelled<'a> {
     demo: &'a Complete<'a>,
+    /// The episode's seed, when its recording says it.
+    seed: Option<u64>,
     contact: usize,
     anchors: &'a [Point3<f64>],
     kept: &'a [usize],
@@ -660,7 +681,8 @@ struct Labelled<'a> {
     truth: &'a [Option<(Point3<f64>, f64)>],
 }
 
-fn task_named(name: &str) -> Option<CapTask> {
+/// The task of a name ("pick", "open", "close").
+pub(crate) fn task_named(name: &str) -> Option<CapTask> {
     [CapTask::Pick, CapTask::Open, CapTask::Close].into_iter().find(|t| t.name() == name)
 }
 

@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::eval::{EpisodeResult, TaskOutcome, episode_seed};
+use crate::labelling::task_named;
 use crate::{HarnessError, Result};
 
 /// The environment variables a shard's index is read from, in order: a Slurm array task's and a
@@ -117,12 +118,6 @@ pub fn episode_from_json(value: Value, task: capstan_skills::CapTask, seed: u64)
         )));
     }
     Ok(episode)
-}
-
-/// The task of a name ("pick", "open", "close").
-fn task_named(name: &str) -> Option<capstan_skills::CapTask> {
-    use capstan_skills::CapTask;
-    [CapTask::Pick, CapTask::Open, CapTask::Close].into_iter().find(|t| t.name() == name)
 }
 
 /// The fields of a summary that say which evaluation it is: shards of one evaluation agree on

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use capstan_harness::episode_world::{ArmChoice, EpisodeSpec, EpisodeWorld, LocalWorld};
-use capstan_harness::eval::{EvalConfig, EvalRobot, run_eval};
+use capstan_harness::eval::{EpisodeResult, EvalConfig, EvalRobot, run_eval};
 use capstan_robots::{CameraIntrinsics, EndEffector, EndEffectorCommand, Observe};
 use capstan_sim::SimParams;
 use capstan_sim::furniture::PartFilter;
@@ -52,6 +52,41 @@ struct MemoryPoint {
     resident_mb_per_env: f64,
 }
 
+/// Where the wall time of some episodes went, summed from their results.
+pub(crate) struct StepCosts {
+    /// Env steps.
+    pub(crate) env_steps: usize,
+    /// Rendering, s.
+    pub(crate) render_s: f64,
+    /// Physics, s.
+    pub(crate) physics_s: f64,
+    /// Rendering per frame, ms.
+    pub(crate) render_ms_per_frame: f64,
+    /// Physics per env step, ms.
+    pub(crate) physics_ms_per_env_step: f64,
+    /// Physics per physics substep, µs.
+    pub(crate) physics_us_per_substep: f64,
+}
+
+impl StepCosts {
+    pub(crate) fn of(results: &[EpisodeResult]) -> Self {
+        let frames: u64 = results.iter().map(|r| r.frames).sum();
+        let physics_steps: u64 = results.iter().map(|r| r.physics_steps).sum();
+        let env_steps: usize = results.iter().map(|r| r.steps).sum();
+        let render_s: f64 = results.iter().map(|r| r.render_s).sum();
+        let physics_s: f64 = results.iter().map(|r| r.physics_s).sum();
+        #[allow(clippy::cast_precision_loss)]
+        Self {
+            env_steps,
+            render_s,
+            physics_s,
+            render_ms_per_frame: 1e3 * render_s / frames.max(1) as f64,
+            physics_ms_per_env_step: 1e3 * physics_s / env_steps.max(1) as f64,
+            physics_us_per_substep: 1e6 * physics_s / physics_steps.max(1) as f64,
+        }
+    }
+}
+
 /// What one eval run of `config` costs.
 fn eval_point(curve: &'static str, setting: String, config: &EvalConfig, cancel: &CancelToken) -> Result<CostPoint> {
     config.validate()?;
@@ -59,18 +94,14 @@ fn eval_point(curve: &'static str, setting: String, config: &EvalConfig, cancel:
     if summary.interrupted {
         bail!("interrupted");
     }
-    let frames: u64 = results.iter().map(|r| r.frames).sum();
-    let steps: usize = results.iter().map(|r| r.steps).sum();
-    let render_s: f64 = results.iter().map(|r| r.render_s).sum();
-    let physics_s: f64 = results.iter().map(|r| r.physics_s).sum();
-    #[allow(clippy::cast_precision_loss)]
+    let costs = StepCosts::of(&results);
     Ok(CostPoint {
         curve,
         setting,
         env_steps_per_s: summary.env_steps_per_s,
-        render_ms_per_frame: 1e3 * render_s / frames.max(1) as f64,
-        physics_ms_per_env_step: 1e3 * physics_s / steps.max(1) as f64,
-        env_steps: steps,
+        render_ms_per_frame: costs.render_ms_per_frame,
+        physics_ms_per_env_step: costs.physics_ms_per_env_step,
+        env_steps: costs.env_steps,
     })
 }
 

@@ -836,17 +836,18 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
     let mut config =
         EvalConfig { objects: args.objects.filter()?, shard, ..eval_config(&args.scene, args.episodes, args.jobs)? };
     config.validate()?;
+    // This run's episodes, whether or not a resumed run already has some.
+    let ours = config.shard_episodes(&config.select_episodes()?);
     let resumed = match (&args.json, args.resume) {
-        (Some(p), true) => crate::shard_cmd::resumed_episodes(&crate::shard_cmd::stream_path(p), &config)?,
+        (Some(p), true) => crate::shard_cmd::resumed_episodes(&crate::shard_cmd::stream_path(p), &config, &ours)?,
         _ => Vec::new(),
     };
     if !resumed.is_empty() {
         println!("resuming: {} episodes already done", resumed.len());
     }
     config.skip = resumed.iter().map(|e| e.index).collect();
-    let planned = config.shard_episodes(&config.select_episodes()?).len();
     let cancel = cancel_on_ctrl_c();
-    let bar = progress(planned - resumed.len(), config.task.name());
+    let bar = progress(ours.len() - resumed.len(), config.task.name());
     // Episodes are appended to FILE.episodes.jsonl as they finish, so a crash loses none of them.
     let stream = match &args.json {
         Some(p) => {
@@ -880,12 +881,10 @@ fn eval(args: &EvalArgs) -> Result<ExitCode> {
         results.extend(resumed);
         results.sort_by_key(|e| e.index);
         let run = summary;
-        summary = capstan_harness::eval::summarise(
-            &config,
-            &results,
-            Duration::from_secs_f64(run.wall_s),
-            run.interrupted || results.len() < planned,
-        );
+        // The resumed episodes are distinct episodes of `ours`, so the run is whole exactly when
+        // it ran all the rest.
+        summary =
+            capstan_harness::eval::summarise(&config, &results, Duration::from_secs_f64(run.wall_s), run.interrupted);
         summary.stopped_by = run.stopped_by;
         summary.objects = run.objects;
     }
@@ -922,24 +921,20 @@ fn bench(args: &BenchArgs) -> Result<ExitCode> {
     let bar = progress(args.episodes, "bench");
     let (results, summary) = run_eval(&config, &cancel, &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
-    let frames: u64 = results.iter().map(|r| r.frames).sum();
-    let physics_steps: u64 = results.iter().map(|r| r.physics_steps).sum();
-    let render_s: f64 = results.iter().map(|r| r.render_s).sum();
-    let physics_s: f64 = results.iter().map(|r| r.physics_s).sum();
-    let steps: usize = results.iter().map(|r| r.steps).sum();
+    let c = crate::bench_cmd::StepCosts::of(&results);
     #[allow(clippy::cast_precision_loss)]
     let figures = serde_json::json!({
         "task": summary.task,
         "episodes": summary.episodes,
         "policy": summary.policy,
-        "env_steps": steps,
+        "env_steps": c.env_steps,
         "episodes_per_s": summary.episodes_per_s,
         "env_steps_per_s": summary.env_steps_per_s,
-        "render_ms_per_frame": 1e3 * render_s / frames.max(1) as f64,
-        "physics_ms_per_env_step": 1e3 * physics_s / steps.max(1) as f64,
-        "physics_us_per_substep": 1e6 * physics_s / physics_steps.max(1) as f64,
+        "render_ms_per_frame": c.render_ms_per_frame,
+        "physics_ms_per_env_step": c.physics_ms_per_env_step,
+        "physics_us_per_substep": c.physics_us_per_substep,
         "substeps_per_env_step": config.sim.substeps_per_action,
-        "other_ms_per_env_step": 1e3 * (summary.wall_s - render_s - physics_s).max(0.0) / steps.max(1) as f64,
+        "other_ms_per_env_step": 1e3 * (summary.wall_s - c.render_s - c.physics_s).max(0.0) / c.env_steps.max(1) as f64,
         // Simulated seconds per wall second: what compares with another simulator whose env
         // step spans another length of time (CAP's MuJoCo step spans 1.2 s, ours 0.27 s).
         "simulated_s_per_wall_s": summary.env_steps_per_s * config.sim.action_duration_s,

@@ -59,9 +59,10 @@ pub(crate) fn stream_path(json: &Path) -> PathBuf {
 }
 
 /// The episodes an interrupted run of `config` left in its stream at `path`, checked to be this
-/// run's (task, seeds, shard, scene selection). A last line cut short by the crash is dropped
-/// and the file cut back to the whole lines before it, so that appending goes on cleanly.
-pub(crate) fn resumed_episodes(path: &Path, config: &EvalConfig) -> Result<Vec<EpisodeResult>> {
+/// run's: of its task and seeds, and among `ours`, the episode indices its shard and scene
+/// selection give (ascending). A last line cut short by the crash is dropped and the file cut
+/// back to the whole lines before it, so that appending goes on cleanly.
+pub(crate) fn resumed_episodes(path: &Path, config: &EvalConfig, ours: &[usize]) -> Result<Vec<EpisodeResult>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -70,8 +71,8 @@ pub(crate) fn resumed_episodes(path: &Path, config: &EvalConfig) -> Result<Vec<E
         }
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
     };
-    let ours = config.shard_episodes(&config.select_episodes()?);
     let mut episodes: Vec<EpisodeResult> = Vec::new();
+    let mut seen = std::collections::BTreeSet::new();
     let mut whole_bytes = 0;
     let lines: Vec<&str> = text.split_inclusive('\n').collect();
     for (n, line) in lines.iter().enumerate() {
@@ -96,7 +97,7 @@ pub(crate) fn resumed_episodes(path: &Path, config: &EvalConfig) -> Result<Vec<E
                 e.index
             );
         }
-        if episodes.iter().any(|x| x.index == e.index) {
+        if !seen.insert(e.index) {
             bail!("{} line {}: episode {} comes twice", path.display(), n + 1, e.index);
         }
         episodes.push(e);

@@ -5,7 +5,7 @@
 //! A shard is what a Slurm array task or a Kubernetes Indexed Job runs: its index can come from
 //! `SLURM_ARRAY_TASK_ID` or `JOB_COMPLETION_INDEX` ([`Shard::from_env`]).
 
-use std::collections::BTreeMap;
+use std::collections::BTreeSet;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -139,6 +139,8 @@ const IDENTITY_FIELDS: [&str; 9] = [
 pub struct ShardResult {
     /// Which shard it is.
     pub shard: Shard,
+    /// The evaluation's task.
+    pub task: capstan_skills::CapTask,
     /// Its summary as written.
     pub summary: Value,
     /// Its episodes.
@@ -165,7 +167,7 @@ impl ShardResult {
         if let Some(map) = summary.as_object_mut() {
             map.remove("episodes_detail");
         }
-        Ok(Self { shard, summary, episodes })
+        Ok(Self { shard, task, summary, episodes })
     }
 }
 
@@ -176,7 +178,7 @@ impl ShardResult {
 pub fn merge(shards: Vec<ShardResult>) -> Result<(Value, Vec<EpisodeResult>)> {
     let first = shards.first().ok_or_else(|| HarnessError::InvalidConfig("no shard results to merge".into()))?;
     let count = first.shard.count;
-    let mut seen: BTreeMap<usize, &ShardResult> = BTreeMap::new();
+    let mut seen = BTreeSet::new();
     for s in &shards {
         if s.shard.count != count {
             return Err(HarnessError::InvalidConfig(format!(
@@ -192,11 +194,11 @@ pub fn merge(shards: Vec<ShardResult>) -> Result<(Value, Vec<EpisodeResult>)> {
                 )));
             }
         }
-        if seen.insert(s.shard.index, s).is_some() {
+        if !seen.insert(s.shard.index) {
             return Err(HarnessError::InvalidConfig(format!("shard {} is given twice", s.shard)));
         }
     }
-    if let Some(missing) = (0..count).find(|k| !seen.contains_key(k)) {
+    if let Some(missing) = (0..count).find(|k| !seen.contains(k)) {
         return Err(HarnessError::InvalidConfig(format!("shard {missing}/{count} is missing")));
     }
     let mut episodes: Vec<EpisodeResult> = shards.iter().flat_map(|s| s.episodes.iter().cloned()).collect();
@@ -204,13 +206,10 @@ pub fn merge(shards: Vec<ShardResult>) -> Result<(Value, Vec<EpisodeResult>)> {
     if let Some(w) = episodes.windows(2).find(|w| w[0].index == w[1].index) {
         return Err(HarnessError::InvalidConfig(format!("episode {} comes twice", w[0].index)));
     }
-    let task_name = first.summary["task"].as_str().unwrap_or_default();
-    let task =
-        task_named(task_name).ok_or_else(|| HarnessError::InvalidConfig(format!("unknown task {task_name:?}")))?;
     let wall_s: f64 = shards.iter().map(|s| s.summary["wall_s"].as_f64().unwrap_or(0.0)).sum();
     let interrupted = shards.iter().any(|s| s.summary["interrupted"].as_bool().unwrap_or(true));
     let mut summary = first.summary.clone();
-    let tally = serde_json::to_value(crate::eval::tally(task, &episodes))
+    let tally = serde_json::to_value(crate::eval::tally(first.task, &episodes))
         .map_err(|e| HarnessError::InvalidConfig(format!("the merged summary: {e}")))?;
     if let (Some(out), Some(fields)) = (summary.as_object_mut(), tally.as_object()) {
         out.extend(fields.clone());

@@ -50,9 +50,12 @@ fn the_coffee_mission_succeeds_end_to_end_on_a_seed_where_it_did() {
 #[test]
 fn the_cabinet_door_closes_in_one_attempt() {
     // The door left open by Open is closed in one pass of the Close skill, from a base station
-    // chosen for the handle's whole way back (seeds 1 and 3 with the defaults; seed 0, pinned
-    // before, now takes two since the Pick before it perceives a level support).
-    for seed in [1, 3] {
+    // chosen for the handle's whole way back (seeds 1 and 3 with the defaults). In seeds 0 and
+    // 24 the views at fixed opening angles put the arm where the open door stood and swung it
+    // wide before the first push, which then fell short (2 and 3 attempts); the executor now
+    // looks first where its hand let go of the handle, and goes to the Close's start over the
+    // door row.
+    for seed in [0, 1, 3, 24] {
         let r = trial("coffee", seed);
         let close = r.episode.calls.iter().find(|c| c.tool == "close").expect("a close call");
         assert!(close.success, "seed {seed}: {close:#?}");

@@ -232,6 +232,11 @@ pub struct Executor {
     holding: Option<String>,
     /// Where each door's handle was seen before it was opened, m along its place's front.
     closed_handles: Vec<(String, Point3<f64>)>,
+    /// Where the hand let go of each open door's handle, by its own proprioception (the grasp
+    /// point when the last Open or Close attempt on it ended): the first place to look for it.
+    released_handles: Vec<(String, Point3<f64>)>,
+    /// Where the grasp point was when the last attempt that let go of a handle ended.
+    last_release: Option<Point3<f64>>,
     /// What the base keeps clear of.
     obstacles: ObstacleMemory,
     cancel: CancelToken,
@@ -295,6 +300,8 @@ impl Executor {
             policies,
             holding: None,
             closed_handles: Vec::new(),
+            released_handles: Vec::new(),
+            last_release: None,
             cancel,
             seed,
             recorder: None,
@@ -576,6 +583,8 @@ impl Executor {
         }
         // Let go of a handle before judging: what counts is what stays done.
         if let Some(place) = spec.back_off_from {
+            let world_from_camera = self.world.proprioception().world_from_camera;
+            self.last_release = Some(world_from_camera * Point3::from(capstan_skills::grasp::TCP_CAMERA));
             self.back_off(place);
         }
         let after = self.observe().map_err(robot_error)?;

@@ -80,6 +80,9 @@ pub(super) const ARC_TOLERANCE_M: f64 = 0.12;
 /// handle was seen closed: drift between Open and Close can draw the arc's radius a quarter of a
 /// metre off.
 pub(super) const WIDE_ARC_TOLERANCE_M: f64 = 0.3;
+/// Opening angles at which an open door's handle is looked for when the hand's last hold on it
+/// is not known, rad, in order of preference.
+pub(super) const ARC_SEARCH_ANGLES_RAD: [f64; 7] = [1.57, 1.9, 1.25, 0.95, 0.6, 0.3, 0.1];
 /// Standoff changes for a Close's station when no start is within reach, m.
 pub(super) const CLOSE_STANDOFF_SHIFTS_M: [f64; 3] = [0.0, 0.1, -0.08];
 /// View stations along the front from which an open door's handle is looked for.
@@ -574,13 +577,14 @@ impl Executor {
         handle: &str,
         target: &str,
         closed: &Point3<f64>,
+        mut released: Option<Point3<f64>>,
     ) -> ToolResult {
         let arc = DoorArc::new(place, closed);
         let max_attempts = self.config.retry.max_attempts;
         let mut last_error = String::from("no view of the door's arc was within reach");
         let mut next_attempt = 1;
         while next_attempt <= max_attempts {
-            let h = match self.find_on_arc(&arc, handle, &mut last_error) {
+            let h = match self.find_on_arc(&arc, handle, released.as_ref(), &mut last_error) {
                 Ok(Some(h)) => h,
                 Ok(None) => break,
                 Err((code, msg)) => return r.failed(code, msg),
@@ -597,10 +601,16 @@ impl Executor {
                 back_off_from: Some(place),
                 stop_when_unseen: false,
             };
+            // To the start over the door row: the arm's own way there from the last view can
+            // cut through the open door and swing it wider.
+            self.transit(place, &start, 1.0);
+            self.last_release = None;
             r = self.attempts(r, &spec, next_attempt..=next_attempt);
             if r.success || r.reason == Some(ReasonCode::Stopped) {
                 return r;
             }
+            // The push that fell short let go of the handle where the door now stands.
+            released = self.last_release.or(released);
             next_attempt = r.attempts.max(next_attempt) + 1;
         }
         if r.attempts == 0 {
@@ -651,14 +661,17 @@ impl Executor {
     }
 
     /// Looks for an open door's handle on its arc: from where the base stands, then from each
-    /// view station along the front, first from close by and then from further back. `None`
-    /// when no view shows it.
+    /// view station along the front, first from close by and then from further back; at each,
+    /// first where the hand let go of it (`released`), then at the opening angles nearest that.
+    /// `None` when no view shows it.
     fn find_on_arc(
         &mut self,
         arc: &DoorArc<'_>,
         handle: &str,
+        released: Option<&Point3<f64>>,
         last_error: &mut String,
     ) -> std::result::Result<Option<Point3<f64>>, (ReasonCode, String)> {
+        let angles = arc.search_angles(released);
         // Where it is now, then stations along the front; for the views from further back, the
         // stations stand back as much further.
         let stations = |view_m: f64| {
@@ -679,7 +692,7 @@ impl Executor {
             } else if self.at_place.as_deref() != Some(arc.place.name.as_str()) {
                 continue;
             }
-            for angle in [1.57f64, 1.9, 1.25, 0.95, 0.6, 0.3, 0.1] {
+            for &angle in &angles {
                 let candidate = arc.handle_at(angle);
                 let eye = candidate + arc.outward(angle) * view_m + Vector3::z() * 0.05;
                 if self.world.robot().set_start_pose(&look_at(&eye, &candidate)).is_err() {
@@ -855,6 +868,27 @@ impl<'a> DoorArc<'a> {
         radial.max((p.z - self.closed.z).abs())
     }
 
+    /// The opening angles to look for the handle at, in order: where the hand let go of it, if
+    /// known, then [`ARC_SEARCH_ANGLES_RAD`] nearest that first. A view at a wrong angle can put
+    /// the arm where the door stands and swing it; the hand's own last position makes the first
+    /// view the right one.
+    fn search_angles(&self, released: Option<&Point3<f64>>) -> Vec<f64> {
+        let mut angles = ARC_SEARCH_ANGLES_RAD.to_vec();
+        if let Some(p) = released {
+            let widest = ARC_SEARCH_ANGLES_RAD.iter().copied().fold(0.0, f64::max);
+            let at = self.angle_of(p).clamp(0.0, widest);
+            angles.sort_by(|a, b| (a - at).abs().total_cmp(&(b - at).abs()));
+            angles.insert(0, at);
+        }
+        angles
+    }
+
+    /// The opening angle at which the handle would be at `p`, rad (from its place along and out
+    /// from the front).
+    fn angle_of(&self, p: &Point3<f64>) -> f64 {
+        self.place.out_m(p).atan2(self.side * (self.place.along_m(p) - self.hinge))
+    }
+
     /// The door's outer face normal with the door turned `angle` rad open.
     fn outward(&self, angle: f64) -> Vector3<f64> {
         self.place.towards_robot() * angle.cos() - self.place.along() * (self.side * angle.sin())
@@ -864,8 +898,7 @@ impl<'a> DoorArc<'a> {
     /// there, looking at it, as in the Close evaluation; `back_m` out from the face and `up_m`
     /// above the handle, turned `towards_robot_rad` from the face's normal towards the robot.
     fn start_for(&self, h: &Point3<f64>, towards_robot_rad: f64, back_m: f64, up_m: f64) -> Isometry3<f64> {
-        let angle = self.place.out_m(h).atan2(self.side * (self.place.along_m(h) - self.hinge));
-        let turned = (angle - towards_robot_rad).max(0.0);
+        let turned = (self.angle_of(h) - towards_robot_rad).max(0.0);
         look_at(&(h + self.outward(turned) * back_m + Vector3::z() * up_m), h)
     }
 }
@@ -933,5 +966,23 @@ mod tests {
             let turned = Point3::from(arc.start_for(&h, 0.3, 0.37, 0.05).translation.vector);
             assert!(place.out_m(&turned) > place.out_m(&eye) - 1e-9);
         }
+    }
+
+    #[test]
+    fn the_handle_is_looked_for_first_where_the_hand_let_go_of_it() {
+        let place = cabinet();
+        let arc = arc(&place);
+        // Not known: the fixed order, widest views early.
+        assert_eq!(arc.search_angles(None), ARC_SEARCH_ANGLES_RAD.to_vec());
+        // Let go with the door 1.1 rad open (a little off the arc, as odometry leaves it): that
+        // angle first, then the fixed angles nearest it; none left out.
+        let released = arc.handle_at(1.1) + place.towards_robot() * 0.02;
+        let angles = arc.search_angles(Some(&released));
+        assert!((angles[0] - 1.1).abs() < 0.05, "{angles:?}");
+        assert_eq!(&angles[1..3], &[1.25, 0.95]);
+        assert_eq!(angles.len(), ARC_SEARCH_ANGLES_RAD.len() + 1);
+        // A release point beyond the widest angle is looked at from the widest one.
+        let beyond = arc.handle_at(2.4);
+        assert!((arc.search_angles(Some(&beyond))[0] - 1.9).abs() < 1e-12);
     }
 }

@@ -187,10 +187,12 @@ impl Executor {
             && part.is_door()
             && let Some(closed) = closed_handle
         {
-            let r = self.close_open_door(r, &place, &handle, target, &closed);
+            let released = self.released_handles.iter().find(|(n, _)| *n == target).map(|(_, p)| *p);
+            let r = self.close_open_door(r, &place, &handle, target, &closed, released);
             if r.success {
                 // Closed again: no longer in the way of views and arm motions.
                 self.closed_handles.retain(|(n, _)| n != target);
+                self.released_handles.retain(|(n, _)| n != target);
             }
             return r;
         }
@@ -236,7 +238,15 @@ impl Executor {
             back_off_from: Some(&place),
             stop_when_unseen: false,
         };
-        self.attempts(r, &spec, 1..=self.config.retry.max_attempts)
+        self.last_release = None;
+        let r = self.attempts(r, &spec, 1..=self.config.retry.max_attempts);
+        if task == CapTask::Open && part.is_door() && r.success {
+            self.released_handles.retain(|(n, _)| n != target);
+            if let Some(released) = self.last_release {
+                self.released_handles.push((target.to_string(), released));
+            }
+        }
+        r
     }
 
     pub(super) fn drop_at(&mut self, call: &ToolCall, place_name: Option<&str>) -> ToolResult {

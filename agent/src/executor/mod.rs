@@ -233,7 +233,8 @@ pub struct Executor {
     /// Where each door's handle was seen before it was opened, m along its place's front.
     closed_handles: Vec<(String, Point3<f64>)>,
     /// Where the hand let go of each open door's handle, by its own proprioception (the grasp
-    /// point when the last Open or Close attempt on it ended): the first place to look for it.
+    /// point when the Open that opened it ended): the first place a Close looks for it. Within a
+    /// Close call, a push that falls short replaces it with where that push let go.
     released_handles: Vec<(String, Point3<f64>)>,
     /// Where the grasp point was when the last attempt that let go of a handle ended.
     last_release: Option<Point3<f64>>,

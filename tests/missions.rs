@@ -64,6 +64,17 @@ fn the_cabinet_door_closes_in_one_attempt() {
 }
 
 #[test]
+fn a_bag_held_by_one_end_is_centred_over_the_table_before_it_is_let_go() {
+    // Coffee seed 15: the bag hung 11 cm beside the fingers, towards the table's edge, and tipped
+    // off it when let go. The hand now moves until depth shows the bag centred over the release
+    // point, and the bag stays on the table.
+    let r = trial("coffee", 15);
+    let drop = r.episode.calls.iter().find(|c| c.tool == "drop").expect("a drop call");
+    assert!(drop.success, "{drop:#?}");
+    assert!(r.success, "{:#?}", r.episode.calls);
+}
+
+#[test]
 fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
     // Seed 0 of the harder drawer mission does its four stages: the mug is seen from above
     // in the open drawer, picked between its walls, set on the counter, and the drawer shut.
@@ -90,10 +101,11 @@ fn a_door_swung_wider_than_its_arc_says_is_found_from_further_back_and_closed() 
     // The arc an open door's handle is looked for on is drawn from the map and the handle's
     // closed sighting, and the base's odometry drifts between Open and Close. In set_table seed 5
     // the left door swings to its stop (1.9 rad) a decimetre beyond the arc: every view at
-    // 0.35 m had its camera beside the handle or was out of reach. In seed 8 the right door's arc
-    // came out 0.25 m too wide and the handle, seen from 0.7 m, was taken for a point off it.
-    // Both Closes failed unseen, without an attempt.
-    for seed in [5, 8] {
+    // 0.35 m had its camera beside the handle or was out of reach; it failed unseen, without an
+    // attempt. In seed 19 the handle shows only from 0.7 m, 0.15 m off its arc, which the close
+    // views' tolerance would take for a point behind it. (Seed 8, pinned here before, takes
+    // another way since the Drop centres what it holds: its handle is now seen 0.38 m off.)
+    for seed in [5, 19] {
         let r = trial("set_table", seed);
         let closes: Vec<_> = r.episode.calls.iter().filter(|c| c.tool == "close").collect();
         assert_eq!(closes.len(), 2, "seed {seed}: {:#?}", r.episode.calls);

@@ -16,8 +16,9 @@ const TRAVEL_CLEARANCE_M: f64 = 0.05;
 /// Largest carrying motion per step, m.
 const CARRY_STEP_M: f64 = 0.035;
 
-/// Settings of [`run_drop`].
+/// Settings of [`run_drop`]; fields left out of a serialized one take their defaults.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct DropConfig {
     /// Release height of the grasp point above the highest surface near the place, m (default 0.12).
     pub release_above_m: f64,
@@ -31,6 +32,11 @@ pub struct DropConfig {
     /// the arm allows (default false): released from a hand pitched less, an object can come to
     /// rest on the lower finger.
     pub point_down_before_release: bool,
+    /// Over the release point, move the hand sideways until what it holds, as depth sees it, is
+    /// centred over the point (default false). An object held off-centre (a bag taken by one end
+    /// hangs a decimetre beside the fingers) otherwise lands that far from where it was meant to,
+    /// which near a table's edge tips it off.
+    pub centre_held_over_place: bool,
 }
 
 impl Default for DropConfig {
@@ -41,6 +47,7 @@ impl Default for DropConfig {
             open_steps: 2,
             retract_m: 0.1,
             point_down_before_release: false,
+            centre_held_over_place: false,
         }
     }
 }
@@ -155,6 +162,65 @@ fn camera_for_tcp(tcp_world: &Point3<f64>, rotation: nalgebra::UnitQuaternion<f6
 
 /// Largest turn per step when pointing the hand down, rad.
 const POINT_DOWN_STEP_RAD: f64 = 0.08;
+/// What is held shows at least this far above the surface it is released over, m (the surface
+/// itself, seen past the object, does not count).
+const HELD_ABOVE_SURFACE_M: f64 = 0.02;
+/// Fewest depth points (at a 2 px stride) that make a sighting of what is held.
+const MIN_HELD_POINTS: usize = 20;
+/// A held object whose seen centre is this close to the release point is centred, m.
+const CENTRED_M: f64 = 0.015;
+/// Farthest the hand moves sideways to centre what it holds, m in all.
+const MAX_CENTRING_SHIFT_M: f64 = 0.15;
+
+/// Where what the hand holds is, as depth sees it from the wrist: the centre of the points
+/// within [`HELD_RANGE_M`] of the camera, off the fingers, and above `surface_z_m`. `None` when
+/// too little of it shows.
+fn held_centre_seen(observation: &Observation, surface_z_m: f64) -> Option<Point3<f64>> {
+    let k = &observation.intrinsics;
+    let is_self = crate::approach::self_mask(k, observation.gripper_aperture);
+    let (mut sum, mut count) = (Vector3::zeros(), 0usize);
+    for p in observation.depth_points(2) {
+        if p.depth_m >= HELD_RANGE_M || p.world_m.z < surface_z_m + HELD_ABOVE_SURFACE_M {
+            continue;
+        }
+        let Ok(px) = k.project(&p.camera_m) else { continue };
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        if is_self(px.u as u32, px.v as u32, p.depth_m) {
+            continue;
+        }
+        sum += p.world_m.coords;
+        count += 1;
+    }
+    #[allow(clippy::cast_precision_loss)]
+    (count >= MIN_HELD_POINTS).then(|| Point3::from(sum / count as f64))
+}
+
+/// Moves the hand sideways, at carrying speed and at the height it is at, until what it holds
+/// is centred over `place` as depth sees it ([`held_centre_seen`]), or it has moved
+/// [`MAX_CENTRING_SHIFT_M`]; stops where the arm goes no further or nothing held shows. Returns
+/// the steps taken.
+fn centre_held_over(robot: &mut dyn Robot, place: &Point3<f64>, cancel: &CancelToken) -> Result<usize> {
+    let (mut steps, mut shifted_m) = (0, 0.0);
+    while shifted_m < MAX_CENTRING_SHIFT_M && !cancel.is_cancelled() {
+        let observation = robot.observe()?;
+        let Some(held) = held_centre_seen(&observation, place.z) else { break };
+        let off = Vector3::new(place.x - held.x, place.y - held.y, 0.0);
+        if off.norm() < CENTRED_M {
+            break;
+        }
+        let step = off * (CARRY_STEP_M.min(MAX_CENTRING_SHIFT_M - shifted_m) / off.norm()).min(1.0);
+        let wfc = observation.world_from_camera;
+        let goal = camera_for_tcp(&(wfc * Point3::from(TCP_CAMERA) + step), wfc.rotation);
+        match robot.command_end_effector(&tcp_clamped_action(&(wfc.inverse() * goal), 0.0).to_command()) {
+            Ok(()) => {}
+            Err(capstan_robots::Error::Unreachable { .. }) => break,
+            Err(e) => return Err(e.into()),
+        }
+        shifted_m += step.norm();
+        steps += 1;
+    }
+    Ok(steps)
+}
 
 /// Carries the held object so that the grasp point is `release_above_m` over `place_world` (or
 /// releases where it is, if `None`), opens and moves back up.
@@ -239,6 +305,12 @@ pub fn run_drop(
     if reached && config.point_down_before_release {
         point_down(robot, cancel)?;
     }
+    if reached
+        && config.centre_held_over_place
+        && let Some(place) = place_world
+    {
+        steps += centre_held_over(robot, &place, cancel)?;
+    }
     let released_at = robot.observe()?.world_from_camera * Point3::from(TCP_CAMERA);
     for _ in 0..config.open_steps {
         robot.command_end_effector(&EndEffectorCommand::hold(1.0))?;
@@ -270,4 +342,50 @@ pub fn run_drop(
         reached_release_pose: reached,
         released_at_m: [released_at.x, released_at.y, released_at.z],
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use capstan_robots::{CameraIntrinsics, DepthConvention, DepthImage, Image};
+    use nalgebra::UnitQuaternion;
+
+    use super::*;
+
+    /// The wrist camera 0.45 m straight above a surface at z = 0; what is held shows as a
+    /// 30 px square at 0.2 m around pixel (`held_u`, 112), or not at all.
+    fn looking_down(held_u: Option<u32>) -> Observation {
+        let (w, h) = (224u32, 224u32);
+        let depth: Vec<f32> = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .map(|(u, v)| match held_u {
+                Some(c) if u.abs_diff(c) < 15 && v.abs_diff(112) < 15 => 0.2,
+                _ => 0.45,
+            })
+            .collect();
+        let rgb = Image::from_vec(w, h, vec![0; (w * h * 3) as usize]).unwrap();
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        Observation::new(
+            rgb,
+            DepthImage { depth_m: Image::from_vec(w, h, depth).unwrap(), convention: DepthConvention::ZDepth },
+            CameraIntrinsics::iphone_resized(w, h),
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.45), down),
+            0.0,
+            0.0,
+        )
+    }
+
+    #[test]
+    fn what_the_hand_holds_is_seen_where_it_hangs_and_the_surface_is_left_out() {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        // 50 px right of the centre at 0.2 m: 0.2 * 50 / fx to the camera's right, which looking
+        // straight down is world +x; the top of what is held is 0.25 m above the surface.
+        let held = held_centre_seen(&looking_down(Some(162)), 0.0).unwrap();
+        let expected_x = 0.2 * (162.0 + 0.5 - k.cx) / k.fx;
+        assert!((held.x - expected_x).abs() < 0.005, "{held}");
+        assert!(held.y.abs() < 0.005 && (held.z - 0.25).abs() < 0.005, "{held}");
+        // Nothing held: only the surface shows, and that is not a sighting.
+        assert_eq!(held_centre_seen(&looking_down(None), 0.0), None);
+        // Seen over a surface as high as what is held, it is the surface.
+        assert_eq!(held_centre_seen(&looking_down(Some(162)), 0.24), None);
+    }
 }

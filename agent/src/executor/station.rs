@@ -32,8 +32,9 @@ pub(super) const CONTAINER_SEARCH_M: f64 = 0.25;
 /// How far from a container's centre the grasp point may let go when it cannot get lower, m
 /// (openings are at least 0.24 m across).
 pub(super) const OVER_OPENING_M: f64 = 0.06;
-/// Shallowest a release point on a surface lies behind its front edge, m.
-pub(super) const MIN_RELEASE_DEPTH_M: f64 = 0.12;
+/// Shallowest a release point on a surface lies behind its front edge, m: a tall object (the
+/// coffee bag) let go 12 cm in can topple over the edge (coffee seed 44).
+pub(super) const MIN_RELEASE_DEPTH_M: f64 = 0.18;
 /// Deepest a release point on a surface lies behind its front edge, m.
 pub(super) const MAX_RELEASE_DEPTH_M: f64 = 0.22;
 /// How many times a Pick looks for its object again after an attempt lost sight of it.
@@ -782,7 +783,9 @@ impl Executor {
         attempts: &mut usize,
     ) -> std::result::Result<Option<Released>, (ReasonCode, String)> {
         let into = place.is_some_and(|p| p.kind == PlaceKind::Container);
-        let config = DropConfig { point_down_before_release: true, ..DropConfig::default() };
+        let on_surface = place.is_some_and(|p| p.kind == PlaceKind::Surface);
+        let config =
+            DropConfig { point_down_before_release: true, centre_held_over_place: on_surface, ..DropConfig::default() };
         let mut released = None;
         for (k, shift_m) in DROP_STANDOFF_SHIFTS_M.iter().enumerate() {
             *attempts = k + 1;

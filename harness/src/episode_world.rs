@@ -214,8 +214,8 @@ impl LocalWorld {
                 (s, robot)
             }
             CapTask::Open | CapTask::Close => {
-                let task = if spec.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
-                let (scene, robot) = articulated_task(spec.seed, &spec.articulated_scene(task), params)?;
+                let (scene, robot) =
+                    articulated_task(spec.seed, &spec.articulated_scene(articulated_of(spec.task)), params)?;
                 let part = scene.target();
                 let s = EpisodeScene {
                     pointing_target: part.handle_name(),
@@ -239,15 +239,20 @@ impl LocalWorld {
         let world = self.sim().world();
         Ok(match self.task {
             CapTask::Pick => pick_reward(world, self.scene.target_id),
-            CapTask::Open | CapTask::Close => {
-                let task = if self.task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close };
-                let facts = articulated_facts(world, &self.scene.target).ok_or_else(|| {
-                    HarnessError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target))
-                })?;
-                articulated_reward(task, &facts)
-            }
+            CapTask::Open | CapTask::Close => articulated_reward(articulated_of(self.task), &self.part_facts()?),
         })
     }
+
+    /// The target door's or drawer's facts now.
+    fn part_facts(&self) -> Result<ArticulatedFacts> {
+        articulated_facts(self.sim().world(), &self.scene.target)
+            .ok_or_else(|| HarnessError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target)))
+    }
+}
+
+/// The simulator's articulated task for an Open or Close (Pick has none; it is taken as Close).
+fn articulated_of(task: CapTask) -> ArticulatedTask {
+    if task == CapTask::Open { ArticulatedTask::Open } else { ArticulatedTask::Close }
 }
 
 impl EpisodeWorld for LocalWorld {
@@ -274,11 +279,7 @@ impl EpisodeWorld for LocalWorld {
         let world = self.sim().world();
         Ok(match self.task {
             CapTask::Pick => EpisodeFacts::Pick(pick_facts(world, self.scene.target_id)),
-            CapTask::Open | CapTask::Close => {
-                EpisodeFacts::Articulated(articulated_facts(world, &self.scene.target).ok_or_else(|| {
-                    HarnessError::InvalidConfig(format!("the scene lost its target {:?}", self.scene.target))
-                })?)
-            }
+            CapTask::Open | CapTask::Close => EpisodeFacts::Articulated(self.part_facts()?),
         })
     }
 

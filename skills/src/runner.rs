@@ -263,10 +263,13 @@ pub fn run_cap_skill(
             let frames = run.window();
             policy.act(&PolicyInput::new(&frames, run.step()))?
         };
-        if !action.0.iter().all(|x| x.is_finite()) {
-            return Err(SkillError::NonFiniteAction { policy: policy.name().to_string(), step: run.step() });
-        }
-        run.apply(robot, &action, cancel, observer)?;
+        // The run refuses a non-finite action itself; the error names the policy that made it.
+        run.apply(robot, &action, cancel, observer).map_err(|e| match e {
+            SkillError::NonFiniteAction { step, .. } => {
+                SkillError::NonFiniteAction { policy: policy.name().to_string(), step }
+            }
+            e => e,
+        })?;
     }
 }
 

@@ -236,7 +236,8 @@ pub struct Executor {
     /// point when the Open that opened it ended): the first place a Close looks for it. Within a
     /// Close call, a push that falls short replaces it with where that push let go.
     released_handles: Vec<(String, Point3<f64>)>,
-    /// Where the grasp point was when the last attempt that let go of a handle ended.
+    /// Where the grasp point was when the last attempt that let go of a handle ended, within
+    /// the last call of [`Self::attempts`].
     last_release: Option<Point3<f64>>,
     /// What the base keeps clear of.
     obstacles: ObstacleMemory,
@@ -483,6 +484,8 @@ impl Executor {
             outward_world: place.towards_robot().into(),
         });
         let mut policy = (self.policies)(spec.task);
+        // Where these attempts let go of a handle, if one does; none yet.
+        self.last_release = None;
         let mut last_error = String::new();
         let mut started = false;
         let last_attempt = *attempt_range.end();

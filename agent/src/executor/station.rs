@@ -605,7 +605,6 @@ impl Executor {
             // To the start over the door row: the arm's own way there from the last view can
             // cut through the open door and swing it wider.
             self.transit(place, &start, 1.0);
-            self.last_release = None;
             r = self.attempts(r, &spec, next_attempt..=next_attempt);
             if r.success || r.reason == Some(ReasonCode::Stopped) {
                 return r;

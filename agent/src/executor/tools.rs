@@ -238,7 +238,6 @@ impl Executor {
             back_off_from: Some(&place),
             stop_when_unseen: false,
         };
-        self.last_release = None;
         let r = self.attempts(r, &spec, 1..=self.config.retry.max_attempts);
         if task == CapTask::Open && part.is_door() && r.success {
             self.released_handles.retain(|(n, _)| n != target);

@@ -79,6 +79,9 @@ pub struct PlannedApproach {
     sequence: GraspSequence,
     last_command: Option<Isometry3<f64>>,
     last_anchor_camera: Option<Point3<f64>>,
+    /// How near the grasp the pre-grasp may move when the arm cannot reach it, m (`None`: it
+    /// stays where it was planned).
+    nearest_pregrasp_m: Option<f64>,
 }
 
 impl PlannedApproach {
@@ -92,6 +95,17 @@ impl PlannedApproach {
     #[must_use]
     pub fn with_frozen_anchor(mut self) -> Self {
         self.frozen_anchor = true;
+        self
+    }
+
+    /// An approach whose pre-grasp moves towards the grasp, in steps of [`PREGRASP_GIVE_STEP_M`]
+    /// and to no nearer than `nearest_m`, each time a commanded motion towards it left the
+    /// camera where it was (a joint at its limit: a tall object's pre-grasp above the lift's
+    /// reach). Otherwise the hand waits there until the step budget runs out and closes short
+    /// of the grasp, beside the object.
+    #[must_use]
+    pub fn with_pregrasp_give(mut self, nearest_m: f64) -> Self {
+        self.nearest_pregrasp_m = Some(nearest_m);
         self
     }
 
@@ -131,6 +145,14 @@ impl PlannedApproach {
         if self.plan.is_none() {
             self.plan = Some(perceive().unwrap_or_else(|| Plan::at_point(anchor)));
         }
+        let held_still = self.sequence.phase() == GraspPhase::Approach && self.last_arm_held_still(anchor);
+        if let (Some(plan), Some(nearest_m), true) = (&mut self.plan, self.nearest_pregrasp_m, held_still) {
+            let to_pre = plan.camera_from_pre.translation.vector - plan.camera_from_grasp.translation.vector;
+            let give = (to_pre.norm() - nearest_m).clamp(0.0, PREGRASP_GIVE_STEP_M);
+            if let Some(dir) = to_pre.try_normalize(1e-9) {
+                plan.camera_from_pre.translation.vector -= dir * give;
+            }
+        }
         // At the pre-grasp pose the target is seen square on: look again, once.
         if let Some(plan) = &self.plan
             && !self.refined
@@ -148,7 +170,24 @@ impl PlannedApproach {
         self.last_anchor_camera = Some(*anchor);
         (action, phase)
     }
+
+    /// Whether the last command asked for motion and the tracked anchor shows none happened.
+    fn last_arm_held_still(&self, anchor: &Point3<f64>) -> bool {
+        match (self.last_command, self.last_anchor_camera) {
+            (Some(cmd), Some(last)) if !self.frozen_anchor => {
+                cmd.translation.vector.norm() > HELD_STILL_COMMAND_M && (anchor - last).norm() < HELD_STILL_M
+            }
+            _ => false,
+        }
+    }
 }
+
+/// How far the pre-grasp moves towards the grasp per motion the arm could not make, m.
+pub const PREGRASP_GIVE_STEP_M: f64 = 0.01;
+/// A command moving the camera at least this far asked for motion, m.
+const HELD_STILL_COMMAND_M: f64 = 0.005;
+/// The anchor moving less than this in the camera frame means the camera stayed, m.
+const HELD_STILL_M: f64 = 0.001;
 
 #[cfg(test)]
 mod tests {
@@ -161,6 +200,36 @@ mod tests {
             assert!(pose.translation.vector.iter().all(|x| x.is_finite()));
         }
         assert!((plan.camera_from_pre.translation.vector - Vector3::new(0.0, 0.0, -0.06)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_pregrasp_the_arm_cannot_reach_comes_down_towards_the_grasp_and_no_further() {
+        // Looking straight down: the pre-grasp 10 cm above the grasp (camera z is down).
+        let grasp = Isometry3::translation(0.0, 0.0, 0.3);
+        let pre = Isometry3::translation(0.0, 0.0, 0.2);
+        let anchor = Point3::new(0.0, 0.0, 0.4);
+        let mut approach = PlannedApproach::default().with_pregrasp_give(0.065);
+        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp });
+        // The arm holds still at every step: the anchor stays where it is in the camera.
+        for _ in 0..10 {
+            let (action, phase) = approach.next(&anchor, &mut || None);
+            assert_eq!(phase, GraspPhase::Approach);
+            assert!(action.camera_delta().translation.vector.norm() > HELD_STILL_COMMAND_M);
+        }
+        let plan = approach.plan.as_ref().unwrap();
+        let rise = (plan.camera_from_grasp.translation.vector - plan.camera_from_pre.translation.vector).norm();
+        assert!((rise - 0.065).abs() < 1e-9, "{rise}");
+        // Where the arm follows, the pre-grasp stays as planned.
+        let mut approach = PlannedApproach::default().with_pregrasp_give(0.065);
+        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp });
+        let mut anchor = anchor;
+        for _ in 0..3 {
+            let (action, _) = approach.next(&anchor, &mut || None);
+            anchor = action.camera_delta().inverse() * anchor;
+        }
+        let plan = approach.plan.as_ref().unwrap();
+        let rise = (plan.camera_from_grasp.translation.vector - plan.camera_from_pre.translation.vector).norm();
+        assert!((rise - 0.1).abs() < 1e-9, "{rise}");
     }
 
     #[test]

@@ -16,13 +16,28 @@ use crate::perception::{PerceivedObject, PerceptionParams, perceive_object};
 use crate::policy::{ContactPolicy, PolicyInput};
 
 /// Depth-and-anchor Pick policy.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct GeometricPickPolicy {
     approach: PlannedApproach,
     params: PerceptionParams,
 }
 
+impl Default for GeometricPickPolicy {
+    fn default() -> Self {
+        Self { approach: Self::approach(), params: PerceptionParams::default() }
+    }
+}
+
+/// The nearest a pre-grasp may come down to the grasp when the arm cannot reach it, m: for an
+/// object grasped [`crate::grasp::PALM_CLEARANCE_M`] below its top, the pre-grasp's grasp point
+/// 2 cm above the top and the fingertips just over it.
+const NEAREST_PREGRASP_M: f64 = 0.065;
+
 impl GeometricPickPolicy {
+    fn approach() -> PlannedApproach {
+        PlannedApproach::default().with_pregrasp_give(NEAREST_PREGRASP_M)
+    }
+
     /// A policy with default perception parameters.
     pub fn new() -> Self {
         Self::default()
@@ -55,7 +70,7 @@ impl ContactPolicy for GeometricPickPolicy {
     }
 
     fn reset(&mut self) {
-        *self = Self { params: self.params, ..Self::default() };
+        *self = Self { approach: Self::approach(), params: self.params };
     }
 
     fn act(&mut self, input: &PolicyInput<'_>) -> Result<CapAction> {

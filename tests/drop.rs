@@ -87,7 +87,7 @@ fn the_opening_of_a_pointed_bin_is_found_from_depth() {
         let obs = robot.observe().unwrap();
         let pixel = OraclePointer::new(truth).point(&obs, "bin").unwrap();
         let bin = scene.bin.as_ref().unwrap();
-        let opening = container_opening(&obs, pixel, 0.25).unwrap();
+        let opening = container_opening(&obs, pixel, 0.25, place.top_height_m + 0.06).unwrap();
         let pointed = release_point(&obs, pixel, 0.1).unwrap();
         let centre = nalgebra::Vector2::new(bin.bottom_center_m.x, bin.bottom_center_m.y);
         let off = (opening.xy().coords - centre).norm();

@@ -117,12 +117,13 @@ fn a_door_swung_wider_than_its_arc_says_is_found_from_further_back_and_closed() 
 
 #[test]
 fn the_clear_table_mission_tries_every_object() {
-    let r = trial("clear_table", 1);
+    let r = trial("clear_table", 89);
     let picks = r.episode.calls.iter().filter(|c| c.tool == "pick").count();
     assert_eq!(picks, 5, "{:#?}", r.episode.calls);
-    // Pinned: four objects reach the bin in seed 1; one drop misses. The failure comes back
-    // typed and the episode goes on to the end. (Seeds 2 and 10, pinned before, now put all
-    // five in the bin: the hand's heading kept while carrying, the support seen level.)
+    // Pinned: four objects reach the bin in seed 89; one drop misses. The failure comes back
+    // typed and the episode goes on to the end. (Seeds 2 and 10, pinned before, put all five in
+    // the bin since the hand's heading was kept while carrying and the support seen level; seed
+    // 1 since stop 37's Pick and Drop changes.)
     let reached: Vec<bool> = r.stages.iter().map(|s| s.reached).collect();
     assert_eq!(reached, [true, true, true, true, false], "{:#?}", r.episode.calls);
     let failed: Vec<_> = r.episode.calls.iter().filter(|c| !c.success).collect();
@@ -142,6 +143,19 @@ fn a_bowl_pinched_at_its_rim_is_still_held() {
     assert!(r.episode.calls.iter().all(|c| c.reason != Some(ReasonCode::WrongHandState)), "{:#?}", r.episode.calls);
     let bowl = r.episode.calls.iter().position(|c| c.tool == "pick" && c.arguments["target"] == "orange bowl");
     let dropped = bowl.and_then(|k| r.episode.calls.get(k + 1));
+    assert!(dropped.is_some_and(|c| c.tool == "drop" && c.success), "{:#?}", r.episode.calls);
+}
+
+#[test]
+fn a_bin_hidden_behind_what_the_hand_holds_is_looked_at_again_before_the_release() {
+    // In clear_table seed 21 the green box, held lengthwise before the camera, hid all but a
+    // sliver of the bin's near rim from where the carry began, and the release point came out
+    // on that rim: the box landed beside the bin. Now too little rim sends the robot to the
+    // bin's own views and, where what it holds hides the rim from all of them (as here), to the
+    // opening where the map has it.
+    let r = trial("clear_table", 21);
+    let box_at = r.episode.calls.iter().position(|c| c.tool == "pick" && c.arguments["target"] == "green box");
+    let dropped = box_at.and_then(|k| r.episode.calls.get(k + 1));
     assert!(dropped.is_some_and(|c| c.tool == "drop" && c.success), "{:#?}", r.episode.calls);
 }
 

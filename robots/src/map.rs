@@ -308,6 +308,15 @@ pub struct Obstacle2d {
     pub max_xy_m: [f64; 2],
 }
 
+impl Obstacle2d {
+    /// How far a floor point (world x and y) lies outside the rectangle, m: 0 inside it.
+    pub fn distance_m(&self, point: &Point2<f64>) -> f64 {
+        let dx = (self.min_xy_m[0] - point.x).max(point.x - self.max_xy_m[0]).max(0.0);
+        let dy = (self.min_xy_m[1] - point.y).max(point.y - self.max_xy_m[1]).max(0.0);
+        dx.hypot(dy)
+    }
+}
+
 /// A base's outline in its own frame (x forward, y left), as a rectangle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BaseFootprint {
@@ -425,6 +434,15 @@ mod tests {
         wrong.start_place = "attic".into();
         assert!(wrong.validate().unwrap_err().to_string().contains("attic"));
         assert!(Map::parse("name = 3", true).is_err());
+    }
+
+    #[test]
+    fn a_point_is_as_far_off_a_rectangle_as_its_nearest_edge_or_corner() {
+        let o = Obstacle2d { name: "table".into(), min_xy_m: [-0.5, -0.3], max_xy_m: [0.5, 0.3] };
+        assert_eq!(o.distance_m(&Point2::new(0.2, -0.1)), 0.0);
+        assert!((o.distance_m(&Point2::new(0.9, 0.0)) - 0.4).abs() < 1e-12);
+        assert!((o.distance_m(&Point2::new(0.0, -0.5)) - 0.2).abs() < 1e-12);
+        assert!((o.distance_m(&Point2::new(0.8, 0.7)) - 0.5).abs() < 1e-12);
     }
 
     #[test]

@@ -96,17 +96,33 @@ fn place_points(observation: &Observation) -> impl Iterator<Item = Point3<f64>> 
 /// the highest surface within `search_radius_m` of the point (the rim), and move to the centre
 /// of the rim points found, a few times over, so that the whole ring comes into the search and
 /// its centre is the opening's. Surfaces far above the pointed point (a table beside the bin) are
-/// left out, and so is depth within 0.3 m of the camera.
-pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_m: f64) -> Result<Point3<f64>> {
+/// left out, and so is depth within 0.3 m of the camera. Surfaces above `max_rim_z_m` (the
+/// map's height of the rim and a margin; infinite where it is not known) are not the rim either:
+/// a table beside a bin can stand less than 0.4 m above the point on the rim the pointer hit. A
+/// rim seen across less than [`MIN_RIM_SPAN_M`] is too little of it to place the opening:
+/// [`SkillError::BadContact`].
+pub fn container_opening(
+    observation: &Observation,
+    pixel: Pixel,
+    search_radius_m: f64,
+    max_rim_z_m: f64,
+) -> Result<Point3<f64>> {
     let pointed = pointed_world(observation, pixel)?;
     let points: Vec<Point3<f64>> =
-        place_points(observation).filter(|p| p.z < pointed.z + MAX_RIM_ABOVE_POINT_M).collect();
+        place_points(observation).filter(|p| p.z < pointed.z + MAX_RIM_ABOVE_POINT_M && p.z < max_rim_z_m).collect();
     let (mut centre, mut rim_z) = (pointed.xy(), pointed.z);
+    // The rim's extent along world x and y as last seen, m.
+    let mut rim_span_m = (0.0, 0.0);
     for _ in 0..6 {
         let near: Vec<&Point3<f64>> = points.iter().filter(|p| (p.xy() - centre).norm() < search_radius_m).collect();
         let Some(top) = near.iter().map(|p| p.z).reduce(f64::max) else { break };
         rim_z = top;
         let rim: Vec<&&Point3<f64>> = near.iter().filter(|p| p.z > top - RIM_BAND_M).collect();
+        let span = |f: &dyn Fn(&Point3<f64>) -> f64| {
+            let (lo, hi) = rim.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(f(p)), hi.max(f(p))));
+            hi - lo
+        };
+        rim_span_m = (span(&|p| p.x), span(&|p| p.y));
         #[allow(clippy::cast_precision_loss)]
         let n = rim.len() as f64;
         let next = rim.iter().fold(nalgebra::Vector2::zeros(), |acc, p| acc + p.xy().coords) / n;
@@ -116,8 +132,18 @@ pub fn container_opening(observation: &Observation, pixel: Pixel, search_radius_
             break;
         }
     }
+    let across_m = rim_span_m.0.min(rim_span_m.1);
+    if across_m < MIN_RIM_SPAN_M {
+        return Err(SkillError::BadContact(format!(
+            "saw {across_m:.2} m of the container's rim across, too little to tell where its opening is"
+        )));
+    }
     Ok(Point3::new(centre.x, centre.y, rim_z))
 }
+
+/// A container's rim seen across less than this (world x or y) is a sliver of it, and the
+/// centre of what was seen is not the opening's, m. A bin's opening is 0.24 m or more.
+const MIN_RIM_SPAN_M: f64 = 0.15;
 
 /// Depth closer than this is the gripper and what it holds, not the place, m (the fingertips are
 /// 0.19 m in front of the camera, a held object reaches a little further).
@@ -372,6 +398,76 @@ mod tests {
             0.0,
             0.0,
         )
+    }
+
+    /// The camera 1.2 m straight above a bin at the world origin (opening 0.26 m square, rim
+    /// 12 mm wide at 0.33 m), on a floor at 0, beside a table top at 0.72 m for x < -0.2 m. Pixels
+    /// for which `seen` is false show what the hand holds, 0.2 m away.
+    fn over_a_bin(seen: &dyn Fn(u32, u32) -> bool) -> Observation {
+        let (w, h) = (224u32, 224u32);
+        let k = CameraIntrinsics::iphone_resized(w, h);
+        // Each surface: its height and where it is (world x, y).
+        type Outline<'a> = &'a dyn Fn(f64, f64) -> bool;
+        let surfaces: [(f64, Outline<'_>); 3] = [
+            (0.72, &|x, _| x < -0.2),
+            (0.33, &|x: f64, y: f64| x.abs().max(y.abs()) > 0.13 && x.abs().max(y.abs()) < 0.142),
+            (0.0, &|_, _| true),
+        ];
+        let depth: Vec<f32> = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .map(|(u, v)| {
+                if !seen(u, v) {
+                    return 0.2;
+                }
+                let (xr, yr) = ((f64::from(u) + 0.5 - k.cx) / k.fx, (f64::from(v) + 0.5 - k.cy) / k.fy);
+                let (z, _) = surfaces
+                    .iter()
+                    .find(|(z, on)| on((1.2 - z) * xr, -(1.2 - z) * yr))
+                    .expect("the floor is everywhere");
+                #[allow(clippy::cast_possible_truncation)]
+                let d = (1.2 - z) as f32;
+                d
+            })
+            .collect();
+        let rgb = Image::from_vec(w, h, vec![0; (w * h * 3) as usize]).unwrap();
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        Observation::new(
+            rgb,
+            DepthImage { depth_m: Image::from_vec(w, h, depth).unwrap(), convention: DepthConvention::ZDepth },
+            k,
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.2), down),
+            0.0,
+            0.0,
+        )
+    }
+
+    /// The pixel that shows world point `p` in [`over_a_bin`]'s view.
+    fn pixel_of(p: Point3<f64>) -> Pixel {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        k.project(&Point3::new(p.x, -p.y, 1.2 - p.z)).unwrap()
+    }
+
+    #[test]
+    fn a_bins_opening_is_the_middle_of_its_rim_below_the_maps_height_and_a_sliver_is_not_enough() {
+        let everything = over_a_bin(&|_, _| true);
+        // Pointed at the floor inside, near the far wall: the opening is the rim's middle.
+        let opening = container_opening(&everything, pixel_of(Point3::new(0.02, 0.1, 0.0)), 0.25, 0.39).unwrap();
+        assert!(opening.xy().coords.norm() < 0.01 && (opening.z - 0.33).abs() < 0.005, "{opening}");
+        // Pointed at the rim by the table, the table top (0.39 m above the rim) is not the rim,
+        // as the map's height of the rim says ...
+        let on_rim = pixel_of(Point3::new(-0.136, 0.0, 0.33));
+        let opening = container_opening(&everything, on_rim, 0.25, 0.39).unwrap();
+        assert!(opening.xy().coords.norm() < 0.01 && (opening.z - 0.33).abs() < 0.005, "{opening}");
+        // ... where without it the table's edge is taken for the rim, and the rim is not found.
+        let unbounded = container_opening(&everything, on_rim, 0.25, f64::INFINITY);
+        assert!(unbounded.as_ref().map_or(true, |p| (p.z - 0.33).abs() > 0.1), "{unbounded:?}");
+        // What the hand holds hides all but the rim's right side: too little to find the middle.
+        let right_side = pixel_of(Point3::new(0.136, 0.0, 0.33));
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let from_u = right_side.u as u32 - 3;
+        let sliver = over_a_bin(&|u, _| u >= from_u);
+        let err = container_opening(&sliver, right_side, 0.25, 0.39).unwrap_err();
+        assert!(matches!(err, SkillError::BadContact(_)), "{err}");
     }
 
     #[test]

@@ -29,6 +29,11 @@ pub(super) const MIN_CAMERA_REACH_M: f64 = 0.3;
 /// How far around the pointed point a container's rim is looked for, m (bins are up to 0.4 m
 /// across).
 pub(super) const CONTAINER_SEARCH_M: f64 = 0.25;
+/// Something seen further than this outside a table's or counter's footprint is not on it, m.
+pub(super) const MAX_OFF_PLACE_M: f64 = 0.5;
+/// How far above the map's height of a container's rim its rim may be seen, m: the map's error
+/// and more.
+pub(super) const RIM_ABOVE_MAP_M: f64 = 0.06;
 /// How far from a container's centre the grasp point may let go when it cannot get lower, m
 /// (openings are at least 0.24 m across).
 pub(super) const OVER_OPENING_M: f64 = 0.06;
@@ -455,6 +460,17 @@ impl Executor {
         let (obs, px) = self.look_for(place, &self.look_point(place).0, target, gripper)?;
         // Stand where the arm works best for what was found, and look again from there.
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
+        // Knocked off a table and rolled away (clear_table seed 1027: a bottle 3.8 m off across
+        // the floor), it is not at the table any more, and the station for it would be far out
+        // along the front, where no view of the table is in the arm's reach. (A cabinet's open
+        // door or drawer stands out of its footprint by design.)
+        let off_m = place.obstacle().distance_m(&p.xy());
+        if place.kind == PlaceKind::Surface && off_m > MAX_OFF_PLACE_M {
+            return Err((
+                ReasonCode::NotVisible,
+                format!("the {target} was seen {off_m:.2} m off the {}: it is no longer there", place.name),
+            ));
+        }
         let (a, b) = work_span(place.along_m(&p));
         let mid = (a + b) / 2.0;
         let station = place.work_station(mid, standoff_m);
@@ -498,7 +514,6 @@ impl Executor {
         target: &str,
         gripper: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
-        let mut last_error = String::new();
         // Holding something, point from where the camera already is if the target is in view:
         // every arm motion with an object held by friction risks it.
         if self.holding.is_some() {
@@ -507,6 +522,21 @@ impl Executor {
                 return Ok((obs, px));
             }
         }
+        self.look_from_views(place, look_at_world, target, gripper, &|_, _| Ok(()))
+    }
+
+    /// Looks for `target` from `place`'s views in turn (see [`Self::views`]), with the gripper
+    /// at `gripper`, until the pointer finds it in a frame that `usable` accepts (it says why
+    /// not otherwise).
+    pub(super) fn look_from_views(
+        &mut self,
+        place: &MapPlace,
+        look_at_world: &Point3<f64>,
+        target: &str,
+        gripper: f64,
+        usable: &dyn Fn(&capstan_robots::Observation, Pixel) -> std::result::Result<(), String>,
+    ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
+        let mut last_error = String::new();
         let base_out_m = self.world.robot().world_from_base().map_or(place.standoff_m, |b| {
             place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
         });
@@ -550,9 +580,9 @@ impl Executor {
                 let _ = self.world.robot().home();
             }
             let obs = self.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
-            match self.point(&obs, target) {
+            match self.point(&obs, target).map_err(|e| e.to_string()).and_then(|px| usable(&obs, px).map(|()| px)) {
                 Ok(px) => return Ok((obs, px)),
-                Err(e) => last_error = e.to_string(),
+                Err(e) => last_error = e,
             }
         }
         Err((ReasonCode::NotVisible, format!("could not see the {target} at the {}: {last_error}", place.name)))
@@ -748,12 +778,32 @@ impl Executor {
             let station = place.work_station(place.along_m(&Point3::from(here.translation.vector)), standoff_m);
             self.drive_to(place, &station)?;
         }
-        let (obs, px) = self.find(place, &place.name, 0.0, &|a| (a, a), standoff_m)?;
-        let found = if place.kind == PlaceKind::Container {
-            container_opening(&obs, px, CONTAINER_SEARCH_M)
-        } else {
-            release_point(&obs, px, 0.1)
+        let (mut obs, px) = self.find(place, &place.name, 0.0, &|a| (a, a), standoff_m)?;
+        let opening = |obs: &capstan_robots::Observation, px: Pixel| {
+            container_opening(obs, px, CONTAINER_SEARCH_M, place.top_height_m + RIM_ABOVE_MAP_M)
         };
+        let mut found =
+            if place.kind == PlaceKind::Container { opening(&obs, px) } else { release_point(&obs, px, 0.1) };
+        if found.is_err() && place.kind == PlaceKind::Container {
+            // Pointed at from where the carry left the camera, a bin can show a sliver of its rim
+            // and no more (clear_table seed 21: the release point came out on its near rim):
+            // look again from the bin's own views until one shows enough of it. What the hand
+            // holds can hide most of it from all of them (a long box hanging before the camera):
+            // then the opening is where the map has it.
+            let usable =
+                |obs: &capstan_robots::Observation, px: Pixel| opening(obs, px).map(|_| ()).map_err(|e| e.to_string());
+            match self.look_from_views(place, &place.look_at_world(), &place.name, 0.0, &usable) {
+                Ok((again, px)) => {
+                    found = opening(&again, px);
+                    obs = again;
+                }
+                Err((ReasonCode::NotVisible, _)) => {
+                    found = Ok(place.look_at_world());
+                    obs = self.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
+                }
+                Err(e) => return Err(e),
+            }
+        }
         let point =
             found.map(|pt| Self::within_reach(place, pt)).map_err(|e| (ReasonCode::NotVisible, e.to_string()))?;
         Ok((point, obs))

@@ -388,13 +388,20 @@ mod tests {
                 _ => 0.45,
             })
             .collect();
+        straight_down(depth, 0.45)
+    }
+
+    /// A 224 x 224 observation with `depth` (row by row) from a camera `height_m` straight
+    /// above the world origin, camera x along world x.
+    fn straight_down(depth: Vec<f32>, height_m: f64) -> Observation {
+        let (w, h) = (224u32, 224u32);
         let rgb = Image::from_vec(w, h, vec![0; (w * h * 3) as usize]).unwrap();
         let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
         Observation::new(
             rgb,
             DepthImage { depth_m: Image::from_vec(w, h, depth).unwrap(), convention: DepthConvention::ZDepth },
             CameraIntrinsics::iphone_resized(w, h),
-            Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.45), down),
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, height_m), down),
             0.0,
             0.0,
         )
@@ -429,16 +436,7 @@ mod tests {
                 d
             })
             .collect();
-        let rgb = Image::from_vec(w, h, vec![0; (w * h * 3) as usize]).unwrap();
-        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-        Observation::new(
-            rgb,
-            DepthImage { depth_m: Image::from_vec(w, h, depth).unwrap(), convention: DepthConvention::ZDepth },
-            k,
-            Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.2), down),
-            0.0,
-            0.0,
-        )
+        straight_down(depth, 1.2)
     }
 
     /// The pixel that shows world point `p` in [`over_a_bin`]'s view.

@@ -64,7 +64,7 @@ impl Observation {
                 let depth_m = self.depth.valid_at(u, v)?;
                 let pixel = Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5);
                 let camera_m = k.deproject(pixel, depth_m, self.depth.convention);
-                Some(DepthPoint { depth_m, camera_m, world_m: self.world_from_camera * camera_m })
+                Some(DepthPoint { pixel: (u, v), depth_m, camera_m, world_m: self.world_from_camera * camera_m })
             })
         })
     }
@@ -73,6 +73,8 @@ impl Observation {
 /// One pixel's depth as a point.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DepthPoint {
+    /// The pixel it was seen at: column and row.
+    pub pixel: (u32, u32),
     /// The depth value, m, as the image's convention measures it.
     pub depth_m: f64,
     /// The point in the camera frame, m.

@@ -202,16 +202,13 @@ const MAX_CENTRING_SHIFT_M: f64 = 0.15;
 /// within [`HELD_RANGE_M`] of the camera, off the fingers, and above `surface_z_m`. `None` when
 /// too little of it shows.
 fn held_centre_seen(observation: &Observation, surface_z_m: f64) -> Option<Point3<f64>> {
-    let k = &observation.intrinsics;
-    let is_self = crate::approach::self_mask(k, observation.gripper_aperture);
+    let is_self = crate::approach::self_mask(&observation.intrinsics, observation.gripper_aperture);
     let (mut sum, mut count) = (Vector3::zeros(), 0usize);
     for p in observation.depth_points(2) {
         if p.depth_m >= HELD_RANGE_M || p.world_m.z < surface_z_m + HELD_ABOVE_SURFACE_M {
             continue;
         }
-        let Ok(px) = k.project(&p.camera_m) else { continue };
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        if is_self(px.u as u32, px.v as u32, p.depth_m) {
+        if is_self(p.pixel.0, p.pixel.1, p.depth_m) {
             continue;
         }
         sum += p.world_m.coords;

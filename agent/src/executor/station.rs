@@ -522,20 +522,20 @@ impl Executor {
                 return Ok((obs, px));
             }
         }
-        self.look_from_views(place, look_at_world, target, gripper, &|_, _| Ok(()))
+        self.look_from_views(place, look_at_world, target, gripper, &|_, _| Ok(())).map(|(obs, px, ())| (obs, px))
     }
 
     /// Looks for `target` from `place`'s views in turn (see [`Self::views`]), with the gripper
-    /// at `gripper`, until the pointer finds it in a frame that `usable` accepts (it says why
-    /// not otherwise).
-    pub(super) fn look_from_views(
+    /// at `gripper`, until the pointer finds it in a frame that `usable` makes something of (it
+    /// says why not otherwise); returns the frame, the pixel and what `usable` made.
+    pub(super) fn look_from_views<T>(
         &mut self,
         place: &MapPlace,
         look_at_world: &Point3<f64>,
         target: &str,
         gripper: f64,
-        usable: &dyn Fn(&capstan_robots::Observation, Pixel) -> std::result::Result<(), String>,
-    ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
+        usable: &dyn Fn(&capstan_robots::Observation, Pixel) -> std::result::Result<T, String>,
+    ) -> std::result::Result<(capstan_robots::Observation, Pixel, T), (ReasonCode, String)> {
         let mut last_error = String::new();
         let base_out_m = self.world.robot().world_from_base().map_or(place.standoff_m, |b| {
             place.out_m(&Point3::from(b.translation.vector)) - place.out_m(look_at_world)
@@ -580,8 +580,8 @@ impl Executor {
                 let _ = self.world.robot().home();
             }
             let obs = self.observe().map_err(|e| (ReasonCode::RobotError, e.to_string()))?;
-            match self.point(&obs, target).map_err(|e| e.to_string()).and_then(|px| usable(&obs, px).map(|()| px)) {
-                Ok(px) => return Ok((obs, px)),
+            match self.point(&obs, target).map_err(|e| e.to_string()).and_then(|px| usable(&obs, px).map(|t| (px, t))) {
+                Ok((px, t)) => return Ok((obs, px, t)),
                 Err(e) => last_error = e,
             }
         }
@@ -790,11 +790,10 @@ impl Executor {
             // look again from the bin's own views until one shows enough of it. What the hand
             // holds can hide most of it from all of them (a long box hanging before the camera):
             // then the opening is where the map has it.
-            let usable =
-                |obs: &capstan_robots::Observation, px: Pixel| opening(obs, px).map(|_| ()).map_err(|e| e.to_string());
+            let usable = |obs: &capstan_robots::Observation, px: Pixel| opening(obs, px).map_err(|e| e.to_string());
             match self.look_from_views(place, &place.look_at_world(), &place.name, 0.0, &usable) {
-                Ok((again, px)) => {
-                    found = opening(&again, px);
+                Ok((again, _, at)) => {
+                    found = Ok(at);
                     obs = again;
                 }
                 Err((ReasonCode::NotVisible, _)) => {

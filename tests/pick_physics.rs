@@ -176,3 +176,50 @@ fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
     let median = drifts_m[drifts_m.len() / 2];
     assert!(median < 0.01, "held objects slid {median} m in the hand (median)");
 }
+
+#[test]
+fn bottles_picked_below_the_shoulder_stay_in_the_hand_while_it_moves_and_turns() {
+    // The geometric policy from the oracle's point, on the first six seeds whose target is a
+    // bottle, then the same drive and turn as above: the body's grasp below the shoulder, the
+    // neck beside the palm, holds. (The shoulder's grasp it replaces held here too, tilting less,
+    // but lost a third of clear_counter's bottles on the drive to the bin; the body's loses a
+    // tenth, see the stop's note.) Measured on these seeds: tilts of 0.16 to 0.37 rad.
+    let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
+    let mut tried = 0;
+    let mut failures = Vec::new();
+    for seed in 0..200u64 {
+        if tried == 6 {
+            break;
+        }
+        let (scene, mut robot) = pick_task(seed, &config, SimParams::default()).unwrap();
+        if scene.target().model.family != capstan_sim::objects::ObjectFamily::Bottle {
+            continue;
+        }
+        tried += 1;
+        let id = scene.target().id;
+        let mut policy = capstan_skills::GeometricPickPolicy::new();
+        let picked = pick_pointed(&mut robot, &scene, &mut policy);
+        let bottle =
+            |robot: &capstan_sim::SimRobot| robot.world().object_states().into_iter().find(|o| o.id == id).unwrap();
+        if !(picked.is_ok() && bottle(&robot).in_finger_contact && bottle(&robot).lift_m > 0.03) {
+            failures.push(format!("seed {seed}: not picked ({:?})", picked.err()));
+            continue;
+        }
+        for k in 0..20 {
+            move_closed(&mut robot, Vector3::new(if (k / 10) % 2 == 0 { 0.03 } else { -0.03 }, 0.0, 0.0), 0.0);
+        }
+        for k in 0..20 {
+            move_closed(&mut robot, Vector3::zeros(), if (k / 10) % 2 == 0 { 0.1 } else { -0.1 });
+        }
+        let o = bottle(&robot);
+        let tilt_rad = (o.world_from_object.rotation * Vector3::z()).angle(&Vector3::z());
+        if !(o.in_finger_contact && o.lift_m > 0.03 && tilt_rad < 0.5) {
+            failures.push(format!(
+                "seed {seed}: after the carry, in the fingers {}, {:.3} m up, tilted {tilt_rad:.2} rad",
+                o.in_finger_contact, o.lift_m
+            ));
+        }
+    }
+    assert_eq!(tried, 6, "fewer than six bottle seeds below 200");
+    assert!(failures.is_empty(), "{failures:?}");
+}

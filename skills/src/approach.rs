@@ -48,6 +48,12 @@ pub struct Plan {
     pub camera_from_pre: Isometry3<f64>,
     /// The grasp camera pose in the current camera frame.
     pub camera_from_grasp: Isometry3<f64>,
+    /// How near the grasp the pre-grasp may move, m, in steps of [`PREGRASP_GIVE_STEP_M`] each
+    /// time a commanded motion towards it left the camera where it was (a joint at its limit:
+    /// a tall object's pre-grasp above the lift's reach). `None`: it stays as planned. Without
+    /// the give the hand waits there until the step budget runs out and closes short of the
+    /// grasp, beside the object.
+    pub nearest_pre_m: Option<f64>,
 }
 
 impl Plan {
@@ -64,7 +70,17 @@ impl Plan {
             grasp.translation.y - back.y,
             grasp.translation.z - back.z,
         );
-        Self { camera_from_pre: pre, camera_from_grasp: grasp }
+        Self { camera_from_pre: pre, camera_from_grasp: grasp, nearest_pre_m: None }
+    }
+
+    /// Moves the plan's poses into the frame of a camera that moved by `camera_motion`, then
+    /// shifts them by `drift`.
+    fn carry(&mut self, camera_motion: &Isometry3<f64>, drift: &Vector3<f64>) {
+        let inv = camera_motion.inverse();
+        for pose in [&mut self.camera_from_pre, &mut self.camera_from_grasp] {
+            *pose = inv * *pose;
+            pose.translation.vector += drift;
+        }
     }
 }
 
@@ -79,9 +95,6 @@ pub struct PlannedApproach {
     sequence: GraspSequence,
     last_command: Option<Isometry3<f64>>,
     last_anchor_camera: Option<Point3<f64>>,
-    /// How near the grasp the pre-grasp may move when the arm cannot reach it, m (`None`: it
-    /// stays where it was planned).
-    nearest_pregrasp_m: Option<f64>,
 }
 
 impl PlannedApproach {
@@ -95,17 +108,6 @@ impl PlannedApproach {
     #[must_use]
     pub fn with_frozen_anchor(mut self) -> Self {
         self.frozen_anchor = true;
-        self
-    }
-
-    /// An approach whose pre-grasp moves towards the grasp, in steps of [`PREGRASP_GIVE_STEP_M`]
-    /// and to no nearer than `nearest_m`, each time a commanded motion towards it left the
-    /// camera where it was (a joint at its limit: a tall object's pre-grasp above the lift's
-    /// reach). Otherwise the hand waits there until the step budget runs out and closes short
-    /// of the grasp, beside the object.
-    #[must_use]
-    pub fn with_pregrasp_give(mut self, nearest_m: f64) -> Self {
-        self.nearest_pregrasp_m = Some(nearest_m);
         self
     }
 
@@ -135,18 +137,16 @@ impl PlannedApproach {
         // the anchor, which is tracked with the robot's true camera motion.
         if let (Some(plan), Some(cmd), Some(last_anchor)) = (&mut self.plan, self.last_command, self.last_anchor_camera)
         {
-            let inv = cmd.inverse();
-            let drift = if self.frozen_anchor { nalgebra::Vector3::zeros() } else { anchor - inv * last_anchor };
-            for pose in [&mut plan.camera_from_pre, &mut plan.camera_from_grasp] {
-                *pose = inv * *pose;
-                pose.translation.vector += drift;
-            }
+            let drift = if self.frozen_anchor { Vector3::zeros() } else { anchor - cmd.inverse() * last_anchor };
+            plan.carry(&cmd, &drift);
         }
         if self.plan.is_none() {
             self.plan = Some(perceive().unwrap_or_else(|| Plan::at_point(anchor)));
         }
         let held_still = self.sequence.phase() == GraspPhase::Approach && self.last_arm_held_still(anchor);
-        if let (Some(plan), Some(nearest_m), true) = (&mut self.plan, self.nearest_pregrasp_m, held_still) {
+        if let Some(plan) = &mut self.plan
+            && let (Some(nearest_m), true) = (plan.nearest_pre_m, held_still)
+        {
             let to_pre = plan.camera_from_pre.translation.vector - plan.camera_from_grasp.translation.vector;
             let give = (to_pre.norm() - nearest_m).clamp(0.0, PREGRASP_GIVE_STEP_M);
             if let Some(dir) = to_pre.try_normalize(1e-9) {
@@ -208,8 +208,8 @@ mod tests {
         let grasp = Isometry3::translation(0.0, 0.0, 0.3);
         let pre = Isometry3::translation(0.0, 0.0, 0.2);
         let anchor = Point3::new(0.0, 0.0, 0.4);
-        let mut approach = PlannedApproach::default().with_pregrasp_give(0.065);
-        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp });
+        let mut approach = PlannedApproach::default();
+        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp, nearest_pre_m: Some(0.065) });
         // The arm holds still at every step: the anchor stays where it is in the camera.
         for _ in 0..10 {
             let (action, phase) = approach.next(&anchor, &mut || None);
@@ -220,8 +220,8 @@ mod tests {
         let rise = (plan.camera_from_grasp.translation.vector - plan.camera_from_pre.translation.vector).norm();
         assert!((rise - 0.065).abs() < 1e-9, "{rise}");
         // Where the arm follows, the pre-grasp stays as planned.
-        let mut approach = PlannedApproach::default().with_pregrasp_give(0.065);
-        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp });
+        let mut approach = PlannedApproach::default();
+        approach.set_plan(Plan { camera_from_pre: pre, camera_from_grasp: grasp, nearest_pre_m: Some(0.065) });
         let mut anchor = anchor;
         for _ in 0..3 {
             let (action, _) = approach.next(&anchor, &mut || None);

@@ -134,7 +134,7 @@ impl FrontPolicy {
         let camera_x = Vector3::x();
         let grasp = top_down_camera_pose(&h.grip_center, &up, &h.closing_axis, &camera_x);
         let pre = top_down_camera_pose(&(h.grip_center + up * 0.08), &up, &h.closing_axis, &camera_x);
-        Some(Plan { camera_from_pre: pre, camera_from_grasp: grasp })
+        Some(Plan { camera_from_pre: pre, camera_from_grasp: grasp, nearest_pre_m: None })
     }
 
     fn stop() -> CapAction {

@@ -18,6 +18,9 @@ pub const TIP_CLEARANCE_M: f64 = 0.006;
 pub const PALM_CLEARANCE_M: f64 = 0.045;
 /// Height of the grasp point above the object's top at pre-grasp, m.
 pub const PREGRASP_ABOVE_TOP_M: f64 = 0.05;
+/// The grasp point this far over an object's top has the fingertips just clear of it: the
+/// lowest a pre-grasp may come down to when the arm cannot reach the planned one, m.
+pub const NEAREST_PREGRASP_ABOVE_TOP_M: f64 = TCP_TO_TIP_M + 0.005;
 /// Rise of the pre-grasp above the grasp, at least, m.
 pub const PREGRASP_RISE_M: f64 = 0.08;
 
@@ -29,6 +32,35 @@ pub fn grasp_heights(top_m: f64) -> (f64, f64) {
     let grasp = (0.5 * top_m).max(lowest).max(top_m - PALM_CLEARANCE_M).min((top_m - 0.005).max(TCP_TO_TIP_M));
     let pre = (grasp + PREGRASP_RISE_M).max(top_m + PREGRASP_ABOVE_TOP_M);
     (grasp, pre)
+}
+
+/// The palm's face nearest the line between the finger pads, camera y, m: a neck narrower than
+/// the gap between that face and the pads' centre line (1 cm) passes beside the palm.
+pub const PALM_NEAR_Y_M: f64 = 0.05;
+/// Clearance kept between a neck and the palm beside it, m.
+pub const PALM_NECK_CLEARANCE_M: f64 = 0.003;
+/// How far below the top of a bottle's body the grasp point goes, m: with the fingertips 1.5 cm
+/// further down, 3.5 cm of each pad holds the body.
+pub const BELOW_SHOULDER_M: f64 = 0.02;
+
+/// Heights above the support of the grasp point and of the pre-grasp point, for an object whose
+/// top is `top_m` above the support, whose neck ends `neck_bottom_m` above it and whose body
+/// (under the shoulder) ends `shoulder_bottom_m` above it: the pads on the body's top, the neck
+/// beside the palm (see [`PALM_NEAR_Y_M`]) and the palm no lower than [`PALM_CLEARANCE_M`] under
+/// the neck's end, over the shoulder. The pre-grasp is as for [`grasp_heights`].
+pub fn body_grasp_heights(top_m: f64, neck_bottom_m: f64, shoulder_bottom_m: f64) -> (f64, f64) {
+    let grasp = (shoulder_bottom_m - BELOW_SHOULDER_M)
+        .max(neck_bottom_m - PALM_CLEARANCE_M)
+        .max(TCP_TO_TIP_M + TIP_CLEARANCE_M)
+        .min(top_m - 0.005);
+    (grasp, (grasp + PREGRASP_RISE_M).max(top_m + PREGRASP_ABOVE_TOP_M))
+}
+
+/// How far along the camera's y axis the grasp point goes past a neck `neck_width_m` wide, so
+/// that the neck passes beside the palm rather than under it, m (0 for a neck that already
+/// does).
+pub fn palm_beside_neck_shift_m(neck_width_m: f64) -> f64 {
+    (neck_width_m / 2.0 + PALM_NECK_CLEARANCE_M - (PALM_NEAR_Y_M - TCP_CAMERA[1])).max(0.0)
 }
 
 /// Like [`clamped_action`], but the step is limited and made straight for the grasp point
@@ -199,6 +231,23 @@ mod tests {
             assert!(g < top, "grasp above a {top} m object");
             assert!(pre >= top + PREGRASP_ABOVE_TOP_M && pre >= g + PREGRASP_RISE_M);
         }
+    }
+
+    #[test]
+    fn a_body_under_a_neck_is_held_below_its_shoulder_with_the_neck_beside_the_palm() {
+        // A bottle 16 cm tall whose body ends 10 cm up, under a 2.5 cm shoulder and a neck
+        // 2.4 cm wide.
+        let (g, pre) = body_grasp_heights(0.16, 0.125, 0.10);
+        assert!((g - 0.08).abs() < 1e-12);
+        assert!(pre >= 0.16 + PREGRASP_ABOVE_TOP_M);
+        // A longer shoulder keeps the palm over it: the grasp comes up.
+        let (g, _) = body_grasp_heights(0.16, 0.135, 0.07);
+        assert!((g - (0.135 - PALM_CLEARANCE_M)).abs() < 1e-12);
+        let shift = palm_beside_neck_shift_m(0.024);
+        let neck_y = TCP_CAMERA[1] - shift;
+        assert!(neck_y + 0.012 + PALM_NECK_CLEARANCE_M <= PALM_NEAR_Y_M + 1e-12);
+        assert!(neck_y >= TCP_CAMERA[1] - 0.011, "the neck's axis is off the pads");
+        assert_eq!(palm_beside_neck_shift_m(0.01), 0.0);
     }
 
     #[test]

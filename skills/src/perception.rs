@@ -47,7 +47,40 @@ pub struct PerceivedObject {
     pub major_extent_m: f64,
     /// Extent along the minor axis, m.
     pub minor_extent_m: f64,
+    /// A narrow, straight part at the top, like a bottle's neck, when the object has one.
+    pub neck: Option<Neck>,
 }
+
+/// A narrow top part of an object that widens below it: a bottle's neck over its shoulder. A
+/// grasp of the body below it must keep the neck beside the palm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Neck {
+    /// Height above the plane of the neck's lower end, where the object starts to widen, m.
+    pub bottom_height_m: f64,
+    /// Centre of the neck's footprint, on the plane, camera frame.
+    pub center: Point3<f64>,
+    /// The neck's width (its larger footprint extent), m.
+    pub width_m: f64,
+    /// Height above the plane where, below the neck, the object has reached nearly its full
+    /// width: the top of a bottle's body, under its shoulder, m.
+    pub shoulder_bottom_height_m: f64,
+}
+
+/// A neck is at most this fraction of the object's width.
+const NECK_MAX_WIDTH_FRACTION: f64 = 0.65;
+/// A neck is straight over at least this much of the object's top, m: a bottle's neck is 2.5 cm
+/// or more; a coffee bag's crimped seal, 1.6 cm, is no neck (the bag is grasped as a box).
+const NECK_MIN_LENGTH_M: f64 = 0.022;
+/// The top band whose width is the neck's, m.
+const NECK_TOP_BAND_M: f64 = 0.01;
+/// Wider than the neck by this much, the object has started to widen, m.
+const NECK_WIDENING_M: f64 = 0.004;
+/// Height step of the search for the widening, m.
+const NECK_SCAN_STEP_M: f64 = 0.002;
+/// Below its neck, the object's body starts where it is this fraction of its full width.
+const BODY_WIDTH_FRACTION: f64 = 0.9;
+/// Fewest points the neck's top band must show.
+const NECK_MIN_POINTS: usize = 8;
 
 /// Tuning of [`perceive_object`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -372,6 +405,7 @@ pub fn perceive_object(
     }
     let top = points.iter().map(|p| plane.height(p)).fold(f64::MIN, f64::max);
     let fp = Footprint::of(&points, &plane, &anchor_on_plane);
+    let neck = find_neck(&points, &plane, &fp, top);
     Ok(PerceivedObject {
         plane,
         pixels: points.len(),
@@ -381,7 +415,70 @@ pub fn perceive_object(
         minor_axis: fp.minor,
         major_extent_m: fp.major_extent_m,
         minor_extent_m: fp.minor_extent_m,
+        neck,
     })
+}
+
+/// The object's neck: from its top down, the object stays at most [`NECK_MAX_WIDTH_FRACTION`] of
+/// its width and no more than [`NECK_WIDENING_M`] wider than its top band for at least
+/// [`NECK_MIN_LENGTH_M`], and then widens. Widths are footprint extents of everything above a
+/// height, which a view from above (that does not see a neck's sides) measures as well as one
+/// from the side. A sphere or a convex blob narrows towards its top but not straight, a box or a
+/// can does not narrow: neither has a neck.
+fn find_neck(points: &[Point3<f64>], plane: &SupportPlane, fp: &Footprint, top_m: f64) -> Option<Neck> {
+    // (height, major coordinate, minor coordinate) of each point.
+    let flat: Vec<(f64, f64, f64)> = points
+        .iter()
+        .map(|p| {
+            let q = plane.project(p) - fp.center;
+            (plane.height(p), q.dot(&fp.major), q.dot(&fp.minor))
+        })
+        .collect();
+    // The footprint box (major lo, hi, minor lo, hi) of the points above `h`.
+    let box_above = |h: f64| {
+        let mut n = 0usize;
+        let mut b = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(z, s, t) in &flat {
+            if z >= h {
+                n += 1;
+                b = (b.0.min(s), b.1.max(s), b.2.min(t), b.3.max(t));
+            }
+        }
+        (n >= NECK_MIN_POINTS).then_some(b)
+    };
+    let width = |b: (f64, f64, f64, f64)| (b.1 - b.0).max(b.3 - b.2);
+    let band = box_above(top_m - NECK_TOP_BAND_M)?;
+    let neck_width = width(band);
+    if neck_width > NECK_MAX_WIDTH_FRACTION * fp.major_extent_m.max(fp.minor_extent_m) {
+        return None;
+    }
+    let mut bottom = top_m - NECK_TOP_BAND_M;
+    let mut neck_box = band;
+    loop {
+        let below = bottom - NECK_SCAN_STEP_M;
+        if below <= 0.0 {
+            // Narrow down to the support: a post, not a neck.
+            return None;
+        }
+        let b = box_above(below)?;
+        if width(b) > neck_width + NECK_WIDENING_M {
+            break;
+        }
+        (bottom, neck_box) = (below, b);
+    }
+    if top_m - bottom < NECK_MIN_LENGTH_M {
+        return None;
+    }
+    let full_width = fp.major_extent_m.max(fp.minor_extent_m);
+    let mut shoulder_bottom = bottom;
+    while shoulder_bottom > NECK_SCAN_STEP_M
+        && box_above(shoulder_bottom).is_none_or(|b| width(b) < BODY_WIDTH_FRACTION * full_width)
+    {
+        shoulder_bottom -= NECK_SCAN_STEP_M;
+    }
+    let center =
+        fp.center + fp.major * ((neck_box.0 + neck_box.1) / 2.0) + fp.minor * ((neck_box.2 + neck_box.3) / 2.0);
+    Some(Neck { bottom_height_m: bottom, center, width_m: width(neck_box), shoulder_bottom_height_m: shoulder_bottom })
 }
 
 /// A handle found in depth: the front it stands on and its grip.
@@ -587,6 +684,71 @@ mod tests {
                 obj.plane.height(&centre)
             );
             assert!((obj.top_height_m - 0.1).abs() < 0.01, "pointed at {pointed:?}: top {}", obj.top_height_m);
+        }
+    }
+
+    /// A bottle-like stack of boxes (body, shoulder, neck) and two look-alikes without a neck, on
+    /// a floor, each seen from above and from the side: (name, boxes, whether it has a neck).
+    #[allow(clippy::type_complexity)]
+    fn necked_and_unnecked() -> Vec<(&'static str, Vec<([f64; 3], [f64; 3])>, bool)> {
+        let floor = ([-0.4, -0.4, -0.02], [0.4, 0.4, 0.0]);
+        vec![
+            (
+                "bottle",
+                vec![
+                    floor,
+                    ([-0.028, -0.028, 0.0], [0.028, 0.028, 0.10]),
+                    ([-0.019, -0.019, 0.10], [0.019, 0.019, 0.125]),
+                    ([-0.012, -0.012, 0.125], [0.012, 0.012, 0.155]),
+                ],
+                true,
+            ),
+            ("tall box", vec![floor, ([-0.028, -0.028, 0.0], [0.028, 0.028, 0.155])], false),
+            (
+                "bag with its seal",
+                vec![
+                    floor,
+                    ([-0.03, -0.06, 0.0], [0.03, 0.06, 0.144]),
+                    ([-0.015, -0.057, 0.144], [0.015, 0.057, 0.16]),
+                ],
+                false,
+            ),
+        ]
+    }
+
+    #[test]
+    fn a_bottles_neck_is_found_above_its_shoulder_and_a_box_or_a_bags_seal_is_no_neck() {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        for (name, boxes, necked) in necked_and_unnecked() {
+            // From the pre-grasp (the camera 4 cm beside the grasp point, 22 cm over the top)
+            // and from a station in front.
+            for eye in [Point3::new(0.0, -0.04, 0.38), Point3::new(0.0, -0.3, 0.45)] {
+                let (depth, world_from_camera) = render_boxes(&k, eye, Point3::new(0.0, 0.0, 0.08), &boxes);
+                let camera_from_world = world_from_camera.inverse();
+                let up = camera_from_world.rotation * Vector3::z();
+                let anchor = camera_from_world * Point3::new(0.0, 0.0, 0.08);
+                let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &|_, _, _| false)
+                    .unwrap_or_else(|e| panic!("{name} from {eye:?}: {e}"));
+                match (obj.neck, necked) {
+                    (Some(neck), true) => {
+                        assert!(
+                            (neck.bottom_height_m - 0.125).abs() < 0.004,
+                            "{name} from {eye:?}: neck ends at {}",
+                            neck.bottom_height_m
+                        );
+                        let centre = world_from_camera * neck.center;
+                        assert!(centre.x.abs() < 0.004 && centre.y.abs() < 0.004, "{name} from {eye:?}: {centre:?}");
+                        assert!((neck.width_m - 0.024).abs() < 0.005, "{name} from {eye:?}: {}", neck.width_m);
+                        assert!(
+                            (neck.shoulder_bottom_height_m - 0.10).abs() < 0.004,
+                            "{name} from {eye:?}: body from {}",
+                            neck.shoulder_bottom_height_m
+                        );
+                    }
+                    (None, false) => {}
+                    (neck, _) => panic!("{name} from {eye:?}: neck {neck:?}"),
+                }
+            }
         }
     }
 

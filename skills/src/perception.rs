@@ -447,9 +447,10 @@ fn find_neck(points: &[Point3<f64>], plane: &SupportPlane, fp: &Footprint, top_m
         (n >= NECK_MIN_POINTS).then_some(b)
     };
     let width = |b: (f64, f64, f64, f64)| (b.1 - b.0).max(b.3 - b.2);
+    let full_width = fp.major_extent_m.max(fp.minor_extent_m);
     let band = box_above(top_m - NECK_TOP_BAND_M)?;
     let neck_width = width(band);
-    if neck_width > NECK_MAX_WIDTH_FRACTION * fp.major_extent_m.max(fp.minor_extent_m) {
+    if neck_width > NECK_MAX_WIDTH_FRACTION * full_width {
         return None;
     }
     let mut bottom = top_m - NECK_TOP_BAND_M;
@@ -469,7 +470,6 @@ fn find_neck(points: &[Point3<f64>], plane: &SupportPlane, fp: &Footprint, top_m
     if top_m - bottom < NECK_MIN_LENGTH_M {
         return None;
     }
-    let full_width = fp.major_extent_m.max(fp.minor_extent_m);
     let mut shoulder_bottom = bottom;
     while shoulder_bottom > NECK_SCAN_STEP_M
         && box_above(shoulder_bottom).is_none_or(|b| width(b) < BODY_WIDTH_FRACTION * full_width)

@@ -182,8 +182,8 @@ fn bottles_picked_below_the_shoulder_stay_in_the_hand_while_it_moves_and_turns()
     // The geometric policy from the oracle's point, on the first six seeds whose target is a
     // bottle, then the same drive and turn as above: the body's grasp below the shoulder, the
     // neck beside the palm, holds. (The shoulder's grasp it replaces held here too, tilting less,
-    // but lost a third of clear_counter's bottles on the drive to the bin; the body's loses a
-    // tenth, see the stop's note.) Measured on these seeds: tilts of 0.16 to 0.37 rad.
+    // but lost a third of clear_counter's bottles on the drive to the bin; the body's lost 2 of 63
+    // on seeds 1000-1099.) Measured on these seeds: tilts of 0.16 to 0.37 rad.
     let config = PickSceneConfig { distractors_max: 0, ..PickSceneConfig::default() };
     let mut tried = 0;
     let mut failures = Vec::new();

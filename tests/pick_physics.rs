@@ -132,6 +132,17 @@ fn move_closed(robot: &mut capstan_sim::SimRobot, translation: Vector3<f64>, tur
         .unwrap();
 }
 
+/// Sideways at 0.11 m/s, reversing every 10 steps, then turning 0.1 rad per step back and forth,
+/// gripper closed: what a carried object must survive.
+fn shake_and_turn(robot: &mut capstan_sim::SimRobot) {
+    for k in 0..20 {
+        move_closed(robot, Vector3::new(if (k / 10) % 2 == 0 { 0.03 } else { -0.03 }, 0.0, 0.0), 0.0);
+    }
+    for k in 0..20 {
+        move_closed(robot, Vector3::zeros(), if (k / 10) % 2 == 0 { 0.1 } else { -0.1 });
+    }
+}
+
 #[test]
 fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
     // A carried object must survive a drive and a turn: sideways at 0.11 m/s, reversing every
@@ -158,12 +169,7 @@ fn grasped_objects_stay_in_the_hand_while_it_moves_and_turns() {
             continue;
         }
         grasped += 1;
-        for k in 0..20 {
-            move_closed(&mut robot, Vector3::new(if (k / 10) % 2 == 0 { 0.03 } else { -0.03 }, 0.0, 0.0), 0.0);
-        }
-        for k in 0..20 {
-            move_closed(&mut robot, Vector3::zeros(), if (k / 10) % 2 == 0 { 0.1 } else { -0.1 });
-        }
+        shake_and_turn(&mut robot);
         let (held, after) = in_hand(&robot);
         if held {
             kept += 1;
@@ -205,12 +211,7 @@ fn bottles_picked_below_the_shoulder_stay_in_the_hand_while_it_moves_and_turns()
             failures.push(format!("seed {seed}: not picked ({:?})", picked.err()));
             continue;
         }
-        for k in 0..20 {
-            move_closed(&mut robot, Vector3::new(if (k / 10) % 2 == 0 { 0.03 } else { -0.03 }, 0.0, 0.0), 0.0);
-        }
-        for k in 0..20 {
-            move_closed(&mut robot, Vector3::zeros(), if (k / 10) % 2 == 0 { 0.1 } else { -0.1 });
-        }
+        shake_and_turn(&mut robot);
         let o = bottle(&robot);
         let tilt_rad = (o.world_from_object.rotation * Vector3::z()).angle(&Vector3::z());
         if !(o.in_finger_contact && o.lift_m > 0.03 && tilt_rad < 0.5) {

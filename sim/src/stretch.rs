@@ -77,6 +77,9 @@ struct OdometryErrors {
 /// Largest joint motion per homing step: 5 cm on prismatic joints and 0.3 rad on the wrist.
 const HOME_STEP_M: f64 = 0.05;
 const HOME_STEP_RAD: f64 = 0.3;
+/// How far a contact may have pushed the hand off the pose its joints hold for a command to go
+/// from the joints' pose instead when the hand's own is out of reach, m.
+const PUSHED_PAST_LIMIT_M: f64 = 0.02;
 
 /// A Stretch 3 driving the simulated CAP gripper.
 #[derive(Debug)]
@@ -210,9 +213,22 @@ impl EndEffector for StretchSimRobot {
             return Err(RobotError::Stopped);
         }
         // CAP's delta is relative to where the camera is; IK from the current joints.
-        let goal_world = self.world.world_from_camera() * command.camera_from_target_camera;
-        let goal_base = self.world_from_base.inverse() * goal_world;
-        match self.embodiment.solve_camera(&goal_base, &self.q) {
+        let now_base = self.world_from_base.inverse() * self.world.world_from_camera();
+        let goal_base = now_base * command.camera_from_target_camera;
+        let solved = self.embodiment.solve_camera(&goal_base, &self.q).or_else(|e| {
+            // A contact can push the hand (its servo's force gives) a little past a joint's
+            // limit, to a pose no joints reach: at its hard stop a real arm makes the motion
+            // asked for from where its joints are. Without this a hand pushed out at full reach
+            // refused even to hold still, and a grasp closed there was never lifted.
+            let held_base = self.embodiment.base_from_camera(&self.q)?;
+            if (held_base.translation.vector - now_base.translation.vector).norm() <= PUSHED_PAST_LIMIT_M {
+                let motion_base = goal_base * now_base.inverse();
+                self.embodiment.solve_camera(&(motion_base * held_base), &self.q)
+            } else {
+                Err(e)
+            }
+        });
+        match solved {
             Ok(q) => self.servo_to_joints(q, command.gripper),
             Err(e) => {
                 self.refused += 1;
@@ -355,6 +371,41 @@ mod tests {
         assert!(matches!(robot.command_end_effector(&far), Err(RobotError::Unreachable { .. })));
         assert_eq!(robot.joints(), &joints[..]);
         assert_eq!(robot.refused_commands(), 1);
+    }
+
+    #[test]
+    fn a_hand_pushed_past_full_reach_still_holds_and_lifts() {
+        let mut robot = stretch();
+        // Out along the optical axis (the arm's direction at home) until the arm is within a
+        // millimetre of its limit.
+        let out = |m: f64| EndEffectorCommand {
+            camera_from_target_camera: Isometry3::translation(0.0, 0.0, m),
+            gripper: 1.0,
+        };
+        for step_m in [0.05, 0.01, 0.001] {
+            let mut refused = false;
+            for _ in 0..30 {
+                if robot.command_end_effector(&out(step_m)).is_err() {
+                    refused = true;
+                    break;
+                }
+            }
+            assert!(refused, "the arm never reached its limit");
+        }
+        // A contact pushes the hand 3 mm further out than its joints hold it, and rolls it a little.
+        let pushed =
+            robot.world.world_from_camera() * Isometry3::new(Vector3::new(0.0, 0.0, 0.003), Vector3::z() * 0.04);
+        robot.world.step_to(&pushed, 1.0);
+        let before = robot.world().world_from_camera();
+        robot.command_end_effector(&EndEffectorCommand::hold(0.0)).unwrap();
+        // Image "up" is world up at home.
+        let lift =
+            EndEffectorCommand { camera_from_target_camera: Isometry3::translation(0.0, -0.04, 0.0), gripper: 0.0 };
+        robot.command_end_effector(&lift).unwrap();
+        let after = robot.world().world_from_camera();
+        assert!((after.translation.z - before.translation.z - 0.04).abs() < 0.01, "{before} -> {after}");
+        // Further out is still refused.
+        assert!(robot.command_end_effector(&out(0.01)).is_err());
     }
 
     #[test]

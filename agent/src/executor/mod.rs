@@ -252,6 +252,8 @@ struct Attempted {
     error: Option<String>,
     /// The pointer did not see the target from the start: it moved or left the view.
     unseen: bool,
+    /// The skill ran (the pointer found the target).
+    ran: bool,
 }
 
 /// What a run of CAP attempts does.
@@ -519,6 +521,9 @@ impl Executor {
                 r.message = format!("{} {}: done in {attempt} attempt(s)", spec.task.name(), spec.check_target);
                 return r;
             }
+            if spec.task == CapTask::Pick && attempted.ran {
+                self.let_go_upwards();
+            }
             if attempted.unseen && spec.stop_when_unseen && attempt < last_attempt {
                 return r.failed(ReasonCode::NotVisible, last_error);
             }
@@ -604,7 +609,7 @@ impl Executor {
         };
         let judgement = judged.map_err(|e| (ReasonCode::VerifierFailed, e.to_string()))?;
         let unseen = matches!(pointed, Err(capstan_vlm::VlmError::NotVisible { .. }));
-        Ok(Attempted { judgement, error, unseen })
+        Ok(Attempted { judgement, error, unseen, ran: pointed.is_ok() })
     }
 }
 

@@ -60,6 +60,9 @@ pub(super) const CABINET_EXIT_STANDOFF_M: f64 = 1.0;
 /// How far above a place's working height the camera carries an object there, m: the object
 /// hangs up to 0.27 m below the camera with the wrist pitched down.
 pub(super) const CARRY_ABOVE_PLACE_M: f64 = 0.32;
+/// How far the open hand rises after a failed grasp before going to the next start, m: the
+/// fingertips end 8.5 cm over the grasp point, above the top of what they reached round.
+pub(super) const FAILED_GRASP_RISE_M: f64 = 0.1;
 /// How far the open hand draws back towards the base after a release, m.
 pub(super) const RELEASE_WITHDRAW_M: f64 = 0.12;
 /// How much lower than planned a view may be taken from, m, in order of preference.
@@ -422,6 +425,18 @@ impl Executor {
             self.move_camera(&over, gripper, 24);
         }
         self.move_camera(goal, gripper, 24);
+    }
+
+    /// After a failed grasp, opens the hand where it is and rises straight up out of what it
+    /// reached round: the way to the next start, taken low with the fingers still round the
+    /// object, dragged it along (balls pulled off the counter's edge).
+    pub(super) fn let_go_upwards(&mut self) {
+        for _ in 0..3 {
+            let _ = self.world.robot().command_gripper(1.0);
+        }
+        let mut up = self.world.proprioception().world_from_camera;
+        up.translation.vector.z += FAILED_GRASP_RISE_M;
+        let _ = move_camera_to(self.world.robot(), &up, 1.0, 8, &self.cancel);
     }
 
     /// Lets go of a handle and backs away from the front it was on, along the optical axis and

@@ -228,3 +228,39 @@ fn ctrl_c_ends_the_episode_after_the_call_in_progress_and_budgets_end_it_too() {
     assert_eq!(r.episode.calls.len(), 2);
     assert!(r.episode.summary.contains('2'), "{}", r.episode.summary);
 }
+
+#[test]
+fn what_is_carried_to_the_bin_passes_over_what_stays_on_the_counter() {
+    // The bin stands beside the counter: the arm once carried each object there straight along
+    // the front, out over the counter, and swept what stood between it and the bin along (in
+    // clear_counter seed 7 the pink capsule pushed the yellow can 39 cm and the green ball 5 cm).
+    // Now it rises and pulls back behind the front edge before the base drives.
+    let scene = MissionFile::builtin("clear_counter").unwrap().scene_file().unwrap();
+    let (mut ex, truth) = trial_executor(&scene, 7, &TrialConfig::default()).unwrap();
+    let names: Vec<String> =
+        truth.scene().unwrap().objects.iter().filter(|o| o.on_counter).map(|o| o.name.clone()).collect();
+    let mut carried = Vec::new();
+    for name in &names {
+        if !ex.execute_raw("pick", &serde_json::json!({ "target": name })).success {
+            continue;
+        }
+        let before = truth.scene().unwrap();
+        let dropped = ex.execute_raw("drop", &serde_json::json!({ "place": "bin" }));
+        assert!(dropped.success, "{dropped:?}");
+        let after = truth.scene().unwrap();
+        let moved_m = |o: &capstan_sim::truth::ObjectTruth| {
+            (after.object(&o.name).unwrap().world_from_object.translation.vector
+                - o.world_from_object.translation.vector)
+                .norm()
+        };
+        let others: Vec<_> = before.objects.iter().filter(|o| o.on_counter && o.name != *name).collect();
+        carried.push((name.clone(), others.iter().map(|o| moved_m(o)).fold(0.0, f64::max)));
+    }
+    assert_eq!(carried.len(), names.len(), "{carried:?}");
+    let capsule = carried.iter().find(|(n, _)| n == "pink capsule").unwrap();
+    assert!(capsule.1 < 0.01, "{carried:?}");
+    // Pinned, and not yet right: the pink bottle, held by its body with the lift at its top,
+    // hangs lower than the can in front of it is tall, and pulling back nudges the can 9 cm.
+    let bottle = carried.iter().find(|(n, _)| n == "pink bottle").unwrap();
+    assert!(bottle.1 < 0.15, "{carried:?}");
+}

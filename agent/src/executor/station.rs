@@ -4,13 +4,11 @@
 //! finds and closes a door it opened; with the tuning constants of all of it. The generic loop (go there, look, point, run,
 //! verify, retry) is in the parent module; a robot of another shape would replace this one.
 
-use std::f64::consts::PI;
-
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::map::{MapPart, MapPlace, PlaceKind};
 use capstan_robots::{Pixel, look_at};
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
-use capstan_skills::move_base::{KeepHandHeading, MoveBaseConfig, MoveBaseOutcome, plan_turning, run_move_base};
+use capstan_skills::move_base::{KeepHandHeading, MoveBaseConfig, MoveBaseOutcome, run_move_base};
 use capstan_skills::runner::CapTask;
 use capstan_skills::{DropConfig, container_opening, release_point, run_drop};
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -49,8 +47,6 @@ pub(super) const MAX_PICK_LOOKS: usize = 3;
 pub(super) const BLOCKED_STATION_SHIFTS_M: [f64; 2] = [0.25, -0.25];
 /// Holding something, the base does not re-station for a drop when it is this close already, m.
 pub(super) const HOLDING_STATION_TOLERANCE_M: f64 = 0.25;
-/// A drive that turns less than this in all counts as straight: the arm need not tuck, rad.
-pub(super) const STRAIGHT_DRIVE_RAD: f64 = 0.3;
 /// The camera's least distance from the base towards the arm's side with the arm retracted,
 /// with 2 cm of margin, m.
 pub(super) const SHORTEST_CAMERA_REACH_M: f64 = 0.26;
@@ -167,16 +163,12 @@ impl Executor {
             return Ok(());
         }
         let gripper = self.world.proprioception().commanded_gripper;
-        // Before turning, tuck the arm in (a held object rides close to the base) and rise out
-        // of whatever it reached into. Driving straight along an open front (from a table to the
-        // bin beside it) the arm stays as it is: every arm motion with an object held by
-        // friction risks it. Out of a cabinet it always pulls back first.
-        let turning_rad = self.world.robot().world_from_base().map_or(PI, |here| plan_turning(&here, goal).1);
+        // Tuck the arm in and rise before driving, even straight along an open front (from a
+        // counter to the bin beside it): a held object carried out over the counter swept the
+        // bottles standing between it and the bin off the edge.
         let reached_into =
             self.at_place.as_deref().and_then(|p| self.map.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
-        if !(self.holding.is_some() && turning_rad < STRAIGHT_DRIVE_RAD && !reached_into) {
-            self.stow_for_driving(place, reached_into, gripper)?;
-        }
+        self.stow_for_driving(place, reached_into, gripper)?;
         self.run_base(goal).inspect_err(|_| self.at_place = None)?;
         self.at_place = Some(place.name.clone());
         Ok(())
@@ -184,35 +176,23 @@ impl Executor {
 
     /// Gets the arm ready to drive to `place`: tucked in and raised (with something held, high
     /// enough to arrive over the place's top), and out of a cabinet, backed away from its front.
+    /// Out of a cabinet the arm pulls back before it rises (a shelf is above it); over an open
+    /// top it rises first, so that what it holds passes over what stands between it and the
+    /// front, and with something held pulls back all the way, out past the front edge.
     pub(super) fn stow_for_driving(
         &mut self,
         place: &MapPlace,
         reached_into: bool,
         gripper: f64,
     ) -> std::result::Result<(), (ReasonCode, String)> {
-        let here = self.world.proprioception().world_from_camera;
-        if let Ok(base) = self.world.robot().world_from_base() {
-            let arm_out = base.rotation * -Vector3::y();
-            let reach_m = (here.translation.vector - base.translation.vector).dot(&arm_out);
-            // Out of a cabinet all the way in, so that what is held clears the front.
-            let keep_m = if reached_into && self.holding.is_some() {
-                SHORTEST_CAMERA_REACH_M
-            } else {
-                MIN_CAMERA_REACH_M + 0.05
-            };
-            let tuck_m = (reach_m - keep_m).max(0.0);
-            let mut carry = here;
-            carry.translation.vector -= arm_out * tuck_m;
-            self.move_camera(&carry, gripper, 20);
+        let keep_m = if self.holding.is_some() { SHORTEST_CAMERA_REACH_M } else { MIN_CAMERA_REACH_M + 0.05 };
+        if reached_into {
+            self.tuck_arm(keep_m, gripper);
+            self.raise_for_driving(place, gripper);
+        } else {
+            self.raise_for_driving(place, gripper);
+            self.tuck_arm(keep_m, gripper);
         }
-        let mut raised = self.world.proprioception().world_from_camera;
-        raised.translation.vector.z += 0.1;
-        if self.holding.is_some() && place.kind != PlaceKind::Cabinet {
-            // Carry high enough that the object arrives over the top it goes onto, not under its
-            // edge.
-            raised.translation.vector.z = raised.translation.z.max(place.look_at_world().z + CARRY_ABOVE_PLACE_M);
-        }
-        self.move_camera(&raised, gripper, 16);
         // Holding something at a cabinet, back away from its front before going anywhere: a
         // drive along the front would carry the object into the open door.
         if reached_into
@@ -228,6 +208,29 @@ impl Executor {
             }
         }
         Ok(())
+    }
+
+    /// Pulls the arm in until the camera is `keep_m` from the base towards the arm's side.
+    fn tuck_arm(&mut self, keep_m: f64, gripper: f64) {
+        let here = self.world.proprioception().world_from_camera;
+        if let Ok(base) = self.world.robot().world_from_base() {
+            let arm_out = base.rotation * -Vector3::y();
+            let reach_m = (here.translation.vector - base.translation.vector).dot(&arm_out);
+            let mut carry = here;
+            carry.translation.vector -= arm_out * (reach_m - keep_m).max(0.0);
+            self.move_camera(&carry, gripper, 20);
+        }
+    }
+
+    /// Raises the camera 10 cm, and with something held going to an open top, high enough that
+    /// the object arrives over it, not under its edge.
+    fn raise_for_driving(&mut self, place: &MapPlace, gripper: f64) {
+        let mut raised = self.world.proprioception().world_from_camera;
+        raised.translation.vector.z += 0.1;
+        if self.holding.is_some() && place.kind != PlaceKind::Cabinet {
+            raised.translation.vector.z = raised.translation.z.max(place.look_at_world().z + CARRY_ABOVE_PLACE_M);
+        }
+        self.move_camera(&raised, gripper, 16);
     }
 
     /// Drives the base to `goal` with MoveBase (slower when holding something). In front of a

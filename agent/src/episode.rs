@@ -68,7 +68,10 @@ pub trait Planner {
 ///
 /// It does not replan otherwise. When a call fails it skips what depended on it: after a
 /// failed `pick` the `drop` that would have placed the object; after a failed `open`, the
-/// `pick` from behind it and what follows from it, up to the next independent step.
+/// `pick` from behind it and what follows from it, up to the next independent step. A `pick`
+/// of something on an open surface that failed because no view showed it (others in front of
+/// it) comes back once, with its `drop`, after the rest of the plan: by then what hid it may be
+/// gone.
 #[derive(Debug, Clone)]
 pub struct OfflinePlanner {
     calls: Vec<ToolCall>,
@@ -77,6 +80,12 @@ pub struct OfflinePlanner {
     pending: Option<(String, SceneVocabulary)>,
     /// Why the plan made after a `look` could not be made.
     refusal: Option<PlanError>,
+    /// Unseen picks (with their drops) to try again at the end of the plan.
+    deferred: Vec<ToolCall>,
+    /// Where in `calls` the picks tried again start, once they are put back in.
+    retries_from: Option<usize>,
+    /// Failures made good by a pick tried again.
+    recovered: usize,
 }
 
 impl OfflinePlanner {
@@ -84,16 +93,23 @@ impl OfflinePlanner {
     /// knows of when a target is unknown). An unknown name is looked for first.
     pub fn new(request: &str, vocabulary: &SceneVocabulary) -> Result<Self, PlanError> {
         match plan_request(request, vocabulary) {
-            Ok(p) if !p.waits_on_look => Ok(Self { calls: p.calls, next: 0, pending: None, refusal: None }),
+            Ok(p) if !p.waits_on_look => Ok(Self::with_calls(p.calls, None)),
             // The look the plan waits on, or one for a name the map does not list.
-            Ok(_) | Err(PlanError::UnknownTarget { .. }) => Ok(Self {
-                calls: vec![ToolCall::Look(capstan_tools_schema::LookArgs {})],
-                next: 0,
-                pending: Some((request.to_string(), vocabulary.clone())),
-                refusal: None,
-            }),
+            Ok(_) | Err(PlanError::UnknownTarget { .. }) => Ok(Self::with_calls(
+                vec![ToolCall::Look(capstan_tools_schema::LookArgs {})],
+                Some((request.to_string(), vocabulary.clone())),
+            )),
             Err(e) => Err(e),
         }
+    }
+
+    fn with_calls(calls: Vec<ToolCall>, pending: Option<(String, SceneVocabulary)>) -> Self {
+        Self { calls, next: 0, pending, refusal: None, deferred: Vec::new(), retries_from: None, recovered: 0 }
+    }
+
+    /// Whether the call at `index` is a pick tried again.
+    fn is_retry(&self, index: usize) -> bool {
+        self.retries_from.is_some_and(|from| index >= from)
     }
 
     /// The plan it starts with.
@@ -148,24 +164,46 @@ impl Planner for OfflinePlanner {
             return finished;
         }
         if let Some(last) = history.last()
-            && !last.success
             && self.next > 0
         {
-            // Skip the calls that only make sense after the failed one.
-            let failed = &self.calls[self.next - 1];
-            while let Some(call) = self.calls.get(self.next) {
-                let depends = matches!(
-                    (failed, call),
-                    (ToolCall::Pick(_) | ToolCall::MoveBase(_), ToolCall::Drop(_))
-                        | (ToolCall::Open(_), ToolCall::Pick(_) | ToolCall::Drop(_))
-                );
-                if !depends {
-                    break;
+            let index = self.next - 1;
+            if last.success && self.is_retry(index) && matches!(self.calls[index], ToolCall::Pick(_)) {
+                self.recovered += 1;
+            }
+            if !last.success {
+                // Unseen on an open surface (no `open` before it): try again at the end.
+                let failed = self.calls[index].clone();
+                let defer = matches!(failed, ToolCall::Pick(_))
+                    && last.reason == Some(ReasonCode::NotVisible)
+                    && !self.is_retry(index)
+                    && !(index > 0 && matches!(self.calls[index - 1], ToolCall::Open(_)));
+                if defer {
+                    self.deferred.push(failed.clone());
                 }
-                self.next += 1;
+                // Skip the calls that only make sense after the failed one.
+                while let Some(call) = self.calls.get(self.next) {
+                    let depends = matches!(
+                        (&failed, call),
+                        (ToolCall::Pick(_) | ToolCall::MoveBase(_), ToolCall::Drop(_))
+                            | (ToolCall::Open(_), ToolCall::Pick(_) | ToolCall::Drop(_))
+                    );
+                    if !depends {
+                        break;
+                    }
+                    if defer {
+                        self.deferred.push(call.clone());
+                    }
+                    self.next += 1;
+                }
             }
         }
-        let failures = history.iter().filter(|r| !r.success).count();
+        // The picks put off go in before the plan ends.
+        if !self.deferred.is_empty() && matches!(self.calls.get(self.next), None | Some(ToolCall::Done(_))) {
+            self.retries_from = Some(self.next);
+            let deferred = std::mem::take(&mut self.deferred);
+            self.calls.splice(self.next..self.next, deferred);
+        }
+        let failures = history.iter().filter(|r| !r.success).count().saturating_sub(self.recovered);
         match self.calls.get(self.next) {
             Some(call) => {
                 self.next += 1;
@@ -381,6 +419,41 @@ mod tests {
             PlannerStep::Finished { success, .. } => assert!(!success, "one call failed"),
             PlannerStep::Call(c) => panic!("unexpected {c:?}"),
         }
+    }
+
+    #[test]
+    fn an_unseen_pick_comes_back_once_after_the_rest_of_the_plan() {
+        let mut p = OfflinePlanner::new("put all the objects on the table into the bin", &vocabulary()).unwrap();
+        let mut unseen = result("pick", false);
+        unseen.reason = Some(ReasonCode::NotVisible);
+        let mut history = Vec::new();
+        let PlannerStep::Call(first) = p.next_step(&history) else { panic!("expected a call") };
+        history.push(unseen.clone());
+        // The other object first, then the unseen one again with its drop.
+        let mut calls = Vec::new();
+        for r in [result("pick", true), result("drop", true)] {
+            let PlannerStep::Call(c) = p.next_step(&history) else { panic!("expected a call") };
+            calls.push(c);
+            history.push(r);
+        }
+        assert_ne!(calls[0].arguments, first.arguments);
+        let PlannerStep::Call(again) = p.next_step(&history) else { panic!("expected the pick again") };
+        assert_eq!(again, first);
+        history.push(result("pick", true));
+        let PlannerStep::Call(drop) = p.next_step(&history) else { panic!("expected its drop") };
+        assert_eq!(drop.tool, "drop");
+        history.push(result("drop", true));
+        // Made good: the plan counts as done.
+        assert!(matches!(p.next_step(&history), PlannerStep::Finished { success: true, .. }));
+        // Unseen a second time, it is not tried a third.
+        let mut p = OfflinePlanner::new("put the red mug in the bin", &vocabulary()).unwrap();
+        let mut history = Vec::new();
+        for _ in 0..2 {
+            let PlannerStep::Call(c) = p.next_step(&history) else { panic!("expected a call") };
+            assert_eq!(c.tool, "pick");
+            history.push(unseen.clone());
+        }
+        assert!(matches!(p.next_step(&history), PlannerStep::Finished { success: false, .. }));
     }
 
     #[test]

@@ -264,3 +264,13 @@ fn what_is_carried_to_the_bin_passes_over_what_stays_on_the_counter() {
     let bottle = carried.iter().find(|(n, _)| n == "pink bottle").unwrap();
     assert!(bottle.1 < 0.15, "{carried:?}");
 }
+
+#[test]
+fn an_object_at_the_back_of_the_table_is_reached_from_a_closer_station() {
+    // In clear_table seed 42 the grey capsule lies at the back of the table: from the table's
+    // station the arm stopped 2 cm short of it and 7 cm above it, every step down refused, and
+    // closed on nothing ten times. Now the base stands closer by what the reach lacks.
+    let r = trial("clear_table", 42);
+    let capsule = r.episode.calls.iter().find(|c| c.tool == "pick" && c.arguments["target"] == "grey capsule");
+    assert!(capsule.is_some_and(|c| c.success && c.attempts <= 2), "{capsule:?}");
+}

@@ -7,6 +7,7 @@
 use capstan_robots::map::BaseFootprint;
 use capstan_robots::map::{MapPart, MapPlace, PlaceKind};
 use capstan_robots::{Pixel, look_at};
+use capstan_skills::grasp::top_down_camera_pose;
 use capstan_skills::motion::{ArmSpeed, move_camera_at, move_camera_to};
 use capstan_skills::move_base::{KeepHandHeading, MoveBaseConfig, MoveBaseOutcome, run_move_base};
 use capstan_skills::runner::CapTask;
@@ -56,6 +57,17 @@ pub(super) const CABINET_EXIT_STANDOFF_M: f64 = 1.0;
 /// How far above a place's working height the camera carries an object there, m: the object
 /// hangs up to 0.27 m below the camera with the wrist pitched down.
 pub(super) const CARRY_ABOVE_PLACE_M: f64 = 0.32;
+/// Closest the base stands to a surface's front to reach a target at its back, m: its side
+/// (0.17 m from its centre) stays 7 cm off the front.
+pub(super) const MIN_REACHING_STANDOFF_M: f64 = 0.24;
+/// Step and count of the search for how far short of a target the arm's reach ends, m.
+const REACH_PROBE_STEP_M: f64 = 0.01;
+const REACH_PROBES: usize = 15;
+/// How far behind the point seen on an object's top its grasp may lie, m (half the depth of
+/// the largest objects).
+const GRASP_BEHIND_POINT_M: f64 = 0.04;
+/// Reach kept in hand when the base stands closer for a target, m.
+const REACH_MARGIN_M: f64 = 0.02;
 /// How far the open hand rises after a failed grasp before going to the next start, m: the
 /// fingertips end 8.5 cm over the grasp point, above the top of what they reached round.
 pub(super) const FAILED_GRASP_RISE_M: f64 = 0.1;
@@ -491,6 +503,11 @@ impl Executor {
         }
         let (a, b) = work_span(place.along_m(&p));
         let mid = (a + b) / 2.0;
+        let standoff_m = if place.kind == PlaceKind::Surface && self.holding.is_none() {
+            self.standoff_reaching(place, &p, standoff_m)
+        } else {
+            standoff_m
+        };
         let station = place.work_station(mid, standoff_m);
         if self.holding.is_some()
             && let Ok(here) = self.world.robot().world_from_base()
@@ -523,6 +540,34 @@ impl Executor {
             Err((ReasonCode::NotVisible, _)) => Ok((obs, px)),
             other => other,
         }
+    }
+
+    /// The standoff from which a top-down grasp at `p` (a point on a surface) is in the arm's
+    /// reach: `standoff_m`, or closer by as much as the reach falls short of it from where the
+    /// base stands now, and a margin. At the back of a table the hand stopped 2 cm short of the
+    /// object and 7 cm above it, the descent refused, and closed on nothing ten times.
+    fn standoff_reaching(&mut self, place: &MapPlace, p: &Point3<f64>, standoff_m: f64) -> f64 {
+        let Ok(base) = self.world.robot().world_from_base() else { return standoff_m };
+        let (along, towards) = (place.along(), place.towards_robot());
+        // Every way the wrist may turn to close across the object.
+        let reaches_all = |this: &mut Self, q: Point3<f64>| {
+            // The grasp goes to the middle of the object, behind the point seen on its top.
+            let q = q - towards * GRASP_BEHIND_POINT_M;
+            let grasp = Point3::new(q.x, q.y, (q.z - 0.02).max(place.top_height_m + 0.03));
+            [along, -along, towards, -towards]
+                .iter()
+                .all(|closing| this.reachable(&top_down_camera_pose(&grasp, &Vector3::z(), closing, closing)))
+        };
+        if reaches_all(self, *p) {
+            return standoff_m;
+        }
+        #[allow(clippy::cast_precision_loss)]
+        let short_m =
+            (1..=REACH_PROBES).map(|k| k as f64 * REACH_PROBE_STEP_M).find(|d| reaches_all(self, p + towards * *d));
+        // Out of reach for another reason (too high): standing closer does not help.
+        let Some(short_m) = short_m else { return standoff_m };
+        let base_out_m = place.out_m(&Point3::from(base.translation.vector));
+        standoff_m.min(base_out_m - short_m - REACH_MARGIN_M).max(MIN_REACHING_STANDOFF_M)
     }
 
     pub(super) fn look_for(

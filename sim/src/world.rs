@@ -91,10 +91,6 @@ const FINGER_DAMPING: f32 = 60.0;
 /// Fraction of the fingers' asymmetry the linkage removes per substep.
 const FINGER_LINKAGE_GAIN: f64 = 0.3;
 
-/// Fewest physics substeps the objects settle for at the start (0.13 s at the default rate).
-const SETTLE_MIN_SUBSTEPS: usize = 60;
-/// Most physics substeps they settle for (2.2 s at the default rate).
-const SETTLE_MAX_SUBSTEPS: usize = 1000;
 const USER_TABLE: u128 = 1;
 const USER_FINGER_LEFT: u128 = 2;
 const USER_FINGER_RIGHT: u128 = 3;
@@ -387,14 +383,6 @@ impl SimWorld {
         world
     }
 
-    /// Whether every loose object is still (below 5 mm/s and 0.05 rad/s).
-    fn objects_at_rest(&self) -> bool {
-        self.objects.iter().all(|o| {
-            let body = &self.physics.bodies[o.body];
-            body.linvel().length() < 0.005 && body.angvel().length() < 0.05
-        })
-    }
-
     fn build_gripper(
         physics: &mut PhysicsWorld,
         world_from_camera: &Isometry3<f64>,
@@ -455,15 +443,10 @@ impl SimWorld {
         }
     }
 
-    /// Lets the objects come to rest before anything starts: a rock set down on a point rolls
-    /// over for up to a second, and a start taken before that counted it as moved by the robot.
     fn settle(&mut self) {
         let hold = self.world_from_camera();
-        for i in 0..SETTLE_MAX_SUBSTEPS {
+        for _ in 0..60 {
             self.substep(&hold);
-            if i + 1 >= SETTLE_MIN_SUBSTEPS && (i + 1) % 10 == 0 && self.objects_at_rest() {
-                break;
-            }
         }
         for o in &mut self.objects {
             o.settled_z = f64::from(self.physics.bodies[o.body].center_of_mass().z);

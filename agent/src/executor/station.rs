@@ -60,8 +60,9 @@ pub(super) const CARRY_ABOVE_PLACE_M: f64 = 0.32;
 /// Closest the base stands to a surface's front to reach a target at its back, m: its side
 /// (0.17 m from its centre) stays 7 cm off the front.
 pub(super) const MIN_REACHING_STANDOFF_M: f64 = 0.24;
-/// Step and count of the search for how far short of a target the arm's reach ends, m.
+/// Step of the search for how far short of a target the arm's reach ends, m.
 const REACH_PROBE_STEP_M: f64 = 0.01;
+/// Steps of that search: standing up to 15 cm closer is tried.
 const REACH_PROBES: usize = 15;
 /// How far behind the point seen on an object's top its grasp may lie, m (half the depth of
 /// the largest objects).
@@ -175,9 +176,9 @@ impl Executor {
             return Ok(());
         }
         let gripper = self.world.proprioception().commanded_gripper;
-        // Tuck the arm in and rise before driving, even straight along an open front (from a
-        // counter to the bin beside it): a held object carried out over the counter swept the
-        // bottles standing between it and the bin off the edge.
+        // Stow the arm (risen and tucked in) before every drive, even straight along an open
+        // front (from a counter to the bin beside it): a held object carried out over the
+        // counter swept the bottles standing between it and the bin off the edge.
         let reached_into =
             self.at_place.as_deref().and_then(|p| self.map.place(p)).is_none_or(|p| p.kind == PlaceKind::Cabinet);
         self.stow_for_driving(place, reached_into, gripper)?;

@@ -443,13 +443,19 @@ impl Executor {
         self.move_camera(goal, gripper, 24);
     }
 
+    /// Opens the hand where it is, for `steps` action steps (best effort: a robot that fails
+    /// shows it at the next motion).
+    fn open_hand(&mut self, steps: usize) {
+        for _ in 0..steps {
+            let _ = self.world.robot().command_gripper(1.0);
+        }
+    }
+
     /// After a failed grasp, opens the hand where it is and rises straight up out of what it
     /// reached round: the way to the next start, taken low with the fingers still round the
     /// object, dragged it along (balls pulled off the counter's edge).
     pub(super) fn let_go_upwards(&mut self) {
-        for _ in 0..3 {
-            let _ = self.world.robot().command_gripper(1.0);
-        }
+        self.open_hand(3);
         let mut up = self.world.proprioception().world_from_camera;
         up.translation.vector.z += FAILED_GRASP_RISE_M;
         let _ = move_camera_to(self.world.robot(), &up, 1.0, 8, &self.cancel);
@@ -459,9 +465,7 @@ impl Executor {
     /// then towards the robot as far as the arm goes, so that the next motion does not sweep the
     /// door or drawer back.
     pub(super) fn back_off(&mut self, place: &MapPlace) {
-        for _ in 0..3 {
-            let _ = self.world.robot().command_gripper(1.0);
-        }
+        self.open_hand(3);
         let back = self.world.proprioception().world_from_camera * Isometry3::translation(0.0, 0.0, -0.15);
         let _ = move_camera_to(self.world.robot(), &back, 1.0, 10, &self.cancel);
         let mut away = self.world.proprioception().world_from_camera;
@@ -929,9 +933,7 @@ impl Executor {
                 Err(e) => return Err((ReasonCode::RobotError, format!("drop failed: {e}"))),
             }
         }
-        for _ in 0..4 {
-            let _ = self.world.robot().command_gripper(1.0);
-        }
+        self.open_hand(4);
         if let Ok(base) = self.world.robot().world_from_base() {
             let mut back = self.world.proprioception().world_from_camera;
             back.translation.vector -= base.rotation * -Vector3::y() * RELEASE_WITHDRAW_M;

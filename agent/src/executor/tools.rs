@@ -144,9 +144,12 @@ impl Executor {
 
     /// A Pick's start for an object seen at `p`, like the Pick evaluation's: behind and above
     /// it, looking at it. Closer to the base than the arm's shortest reach, the start moves up
-    /// instead of back.
+    /// instead of back. In an open drawer the object is below the hand, as on a surface: the
+    /// shelf's start (level with it, in front) would put the fingertips, 19 cm down the line of
+    /// sight, on it.
     fn pick_start(&mut self, place: &MapPlace, p: &Point3<f64>) -> Isometry3<f64> {
-        let (back, up) = if place.kind == PlaceKind::Cabinet { (0.3, 0.14) } else { (0.28, 0.27) };
+        let on_a_shelf = place.kind == PlaceKind::Cabinet && !self.look_point(place).1;
+        let (back, up) = if on_a_shelf { (0.3, 0.14) } else { (0.28, 0.27) };
         let base_out_m = self
             .world
             .robot()

@@ -85,6 +85,19 @@ fn the_mug_comes_out_of_the_drawer_onto_the_counter_and_the_drawer_closes() {
 }
 
 #[test]
+fn a_mug_under_the_edge_of_the_carcass_is_grasped_where_the_fingers_are_free() {
+    // In seed 7 the open drawer leaves the mug 5 cm in front of the carcass top, with the
+    // handle to the side. Pick started level with the mug, its fingertips (19 cm down the line
+    // of sight) already at it; and closing across the mug's narrow side put the back finger
+    // under the carcass top, which caught it and twisted the hand round, ten times. It now starts
+    // above the drawer and closes the way depth shows both fingers free.
+    let r = trial("mug_drawer", 7);
+    let pick = r.episode.calls.iter().find(|c| c.tool == "pick").expect("a pick call");
+    assert!(pick.success && pick.attempts == 1, "{pick:#?}");
+    assert!(r.success, "{:#?}", r.episode.calls);
+}
+
+#[test]
 fn an_open_drawer_is_closed_from_a_start_the_arm_reaches() {
     // In seed 13 the drawer the mug came out of stands out so far that the usual start, 0.37 m
     // in front of its handle, is nearer the base than the arm retracts: every start was out of

@@ -9,10 +9,10 @@ use crate::grasp::{GraspPhase, GraspSequence, TCP_CAMERA};
 
 /// The CAP gripper's fingers in the camera frame: pad inner faces at `±gap/2`, each pad this
 /// thick, spanning these y and z ranges (m).
-const FINGER_THICKNESS_M: f64 = 0.012;
-const FINGER_Y_M: (f64, f64) = (0.029, 0.051);
+pub(crate) const FINGER_THICKNESS_M: f64 = 0.012;
+pub(crate) const FINGER_Y_M: (f64, f64) = (0.029, 0.051);
 const FINGER_Z_M: (f64, f64) = (0.12, 0.19);
-const MAX_GAP_M: f64 = 0.10;
+pub(crate) const MAX_GAP_M: f64 = 0.10;
 
 /// A predicate for the pixels that show the robot's own fingers at a given aperture: inside the
 /// fingers' projected rectangles (dilated by 3 px) and no farther than the fingertips.

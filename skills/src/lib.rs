@@ -29,7 +29,8 @@ pub use error::{Result, SkillError};
 pub use geometric::GeometricPickPolicy;
 pub use geometric_articulated::GeometricArticulatedPolicy;
 pub use perception::{
-    Neck, PerceivedHandle, PerceivedObject, SupportPlane, perceive_front, perceive_handle, perceive_object,
+    Neck, PerceivedHandle, PerceivedObject, SupportPlane, Surroundings, perceive_front, perceive_handle,
+    perceive_object,
 };
 pub use policy::{CLOSE_PUSH_COMMAND, ContactPolicy, OPEN_HOLD_COMMAND, PolicyFrame, PolicyInput};
 pub use runner::{

@@ -419,6 +419,74 @@ pub fn perceive_object(
     })
 }
 
+/// What stands around an object, seen in depth: the points a descending finger could land on.
+/// Each is kept as its offset from the object's centre, projected onto the support, and its
+/// height above the support. Only what the camera sees is known: what an overhang hides reads as
+/// free, but the overhang itself is seen and stands over it.
+#[derive(Debug, Clone, Default)]
+pub struct Surroundings {
+    points: Vec<(Vector3<f64>, f64)>,
+}
+
+/// Every this many pixels along each image axis the surroundings are sampled (at 0.3 m a pixel
+/// is about 2 mm).
+const SURROUNDINGS_STRIDE_PX: usize = 2;
+
+impl Surroundings {
+    /// The points of `depth` within `radius_m` of `center` (on `plane`) along the plane, higher
+    /// than `min_height_m` above it, leaving out the robot's own gripper (`is_self`).
+    pub fn around(
+        depth: &DepthImage,
+        k: &CameraIntrinsics,
+        plane: &SupportPlane,
+        center: &Point3<f64>,
+        radius_m: f64,
+        min_height_m: f64,
+        is_self: &dyn Fn(u32, u32, f64) -> bool,
+    ) -> Self {
+        let mut points = Vec::new();
+        for v in (0..k.height).step_by(SURROUNDINGS_STRIDE_PX) {
+            for u in (0..k.width).step_by(SURROUNDINGS_STRIDE_PX) {
+                let Some(d) = depth.valid_at(u, v) else { continue };
+                if is_self(u, v, d) {
+                    continue;
+                }
+                let p = k.deproject(Pixel::new(f64::from(u) + 0.5, f64::from(v) + 0.5), d, depth.convention);
+                let h = plane.height(&p);
+                let offset = plane.project(&p) - center;
+                if h > min_height_m && offset.norm() < radius_m {
+                    points.push((offset, h));
+                }
+            }
+        }
+        Self { points }
+    }
+
+    /// How far the nearest point higher than `above_m` stands from the rectangle on the support
+    /// centred `offset` from the object's centre, `half_along_m` either way along the unit
+    /// `along` and `half_across_m` either way across it (in the plane): 0 when one stands inside
+    /// it, infinite when none is seen.
+    pub fn clearance_m(
+        &self,
+        offset: &Vector3<f64>,
+        along: &Vector3<f64>,
+        across: &Vector3<f64>,
+        (half_along_m, half_across_m): (f64, f64),
+        above_m: f64,
+    ) -> f64 {
+        self.points
+            .iter()
+            .filter(|(_, h)| *h > above_m)
+            .map(|(p, _)| {
+                let d = p - offset;
+                let out_along = (d.dot(along).abs() - half_along_m).max(0.0);
+                let out_across = (d.dot(across).abs() - half_across_m).max(0.0);
+                out_along.hypot(out_across)
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
 /// The object's neck: from its top down, the object stays at most [`NECK_MAX_WIDTH_FRACTION`] of
 /// its width and no more than [`NECK_WIDENING_M`] wider than its top band for at least
 /// [`NECK_MIN_LENGTH_M`], and then widens. Widths are footprint extents of everything above a
@@ -571,7 +639,7 @@ pub fn perceive_front(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use capstan_robots::{DepthConvention, Image};
 
@@ -612,7 +680,7 @@ mod tests {
 
     /// World boxes (min and max corners) a camera at `eye` looking at `target` sees: z-depth,
     /// and the camera's pose.
-    fn render_boxes(
+    pub(crate) fn render_boxes(
         k: &CameraIntrinsics,
         eye: Point3<f64>,
         target: Point3<f64>,

@@ -59,7 +59,7 @@ fn clear_closing(obj: &PerceivedObject, around: &Surroundings, grasp_h: f64) -> 
     let pad_center_m = MAX_GAP_M / 2.0 + FINGER_THICKNESS_M / 2.0;
     let clearance_m = |c: &Closing| {
         let across = up.cross(&c.direction);
-        let shift = c.center - obj.footprint_center;
+        let shift = c.center - obj.bulk_center;
         [-1.0, 1.0]
             .into_iter()
             .map(|side| {
@@ -68,7 +68,7 @@ fn clear_closing(obj: &PerceivedObject, around: &Surroundings, grasp_h: f64) -> 
             })
             .fold(f64::INFINITY, f64::min)
     };
-    let narrow = Closing { direction: obj.minor_axis, center: obj.footprint_center };
+    let narrow = Closing { direction: obj.minor_axis, center: obj.bulk_center };
     if clearance_m(&narrow) >= FINGER_MARGIN_M {
         return narrow;
     }
@@ -76,7 +76,7 @@ fn clear_closing(obj: &PerceivedObject, around: &Surroundings, grasp_h: f64) -> 
     for turn in CLOSING_TURNS_RAD {
         let direction = obj.minor_axis * turn.cos() + up.cross(&obj.minor_axis) * turn.sin();
         for shift in CLOSING_SHIFTS_M {
-            let c = Closing { direction, center: obj.footprint_center + direction * shift };
+            let c = Closing { direction, center: obj.bulk_center + direction * shift };
             let m = clearance_m(&c);
             if m > best.0 {
                 best = (m, c);
@@ -150,7 +150,7 @@ impl GeometricPickPolicy {
             &frame.depth,
             &frame.intrinsics,
             &obj.plane,
-            &obj.footprint_center,
+            &obj.bulk_center,
             SURROUNDINGS_RADIUS_M,
             LOWEST_OBSTACLE_M,
             &is_self,
@@ -200,7 +200,7 @@ mod tests {
             &depth,
             &k,
             &obj.plane,
-            &obj.footprint_center,
+            &obj.bulk_center,
             SURROUNDINGS_RADIUS_M,
             LOWEST_OBSTACLE_M,
             &no_self,

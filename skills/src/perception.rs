@@ -39,6 +39,11 @@ pub struct PerceivedObject {
     pub top_height_m: f64,
     /// Centre of the visible footprint, on the plane, camera frame.
     pub footprint_center: Point3<f64>,
+    /// The footprint's centre moved along the major axis to the mean of the visible points:
+    /// where a grasp across the narrow side holds the object's bulk rather than halfway along
+    /// what sticks out of it (a mug's handle puts the footprint's centre 1 cm off the body's
+    /// axis, and fingers closing there pinch a chord and let the mug swing).
+    pub bulk_center: Point3<f64>,
     /// Footprint direction of largest extent (unit, in the plane).
     pub major_axis: Vector3<f64>,
     /// Footprint direction of smallest extent (unit, in the plane).
@@ -406,11 +411,16 @@ pub fn perceive_object(
     let top = points.iter().map(|p| plane.height(p)).fold(f64::MIN, f64::max);
     let fp = Footprint::of(&points, &plane, &anchor_on_plane);
     let neck = find_neck(&points, &plane, &fp, top);
+    #[allow(clippy::cast_precision_loss)]
+    let along_major_m =
+        points.iter().map(|p| (plane.project(p) - fp.center).dot(&fp.major)).sum::<f64>() / points.len() as f64;
+    let bulk_center = fp.center + fp.major * along_major_m;
     Ok(PerceivedObject {
         plane,
         pixels: points.len(),
         top_height_m: top,
         footprint_center: fp.center,
+        bulk_center,
         major_axis: fp.major,
         minor_axis: fp.minor,
         major_extent_m: fp.major_extent_m,
@@ -718,6 +728,27 @@ pub(crate) mod tests {
             }
         }
         (DepthImage { depth_m: img, convention: DepthConvention::ZDepth }, world_from_camera)
+    }
+
+    #[test]
+    fn a_mugs_bulk_is_its_body_not_halfway_along_its_handle() {
+        // A 6 cm body with a 2.2 cm handle along x: the footprint's centre lies towards the
+        // handle (as much as the view shows of it), the bulk's near the body's axis.
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let boxes = [
+            ([-0.3, -0.3, -0.02], [0.3, 0.3, 0.0]),
+            ([-0.03, -0.03, 0.0], [0.03, 0.03, 0.09]),
+            ([0.03, -0.004, 0.03], [0.052, 0.004, 0.085]),
+        ];
+        let (depth, world_from_camera) =
+            render_boxes(&k, Point3::new(0.0, -0.2, 0.42), Point3::new(0.0, 0.0, 0.04), &boxes);
+        let camera_from_world = world_from_camera.inverse();
+        let up = camera_from_world.rotation * Vector3::z();
+        let anchor = camera_from_world * Point3::new(0.0, 0.0, 0.07);
+        let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &|_, _, _| false).unwrap();
+        let (footprint, bulk) = (world_from_camera * obj.footprint_center, world_from_camera * obj.bulk_center);
+        assert!(footprint.x > 0.004, "footprint centre {footprint:?}");
+        assert!(bulk.x.abs() < footprint.x / 4.0, "bulk centre {bulk:?}, footprint centre {footprint:?}");
     }
 
     #[test]

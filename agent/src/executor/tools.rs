@@ -118,11 +118,22 @@ impl Executor {
             let Some(p) = Self::point_world(&obs, px) else {
                 return r.failed(ReasonCode::NotVisible, format!("no depth where the {target} was pointed at"));
             };
+            let mut start = self.pick_start(&place, &p);
+            // What came out with its drawer can stand nearer the base than the arm retracts, with
+            // no start above it in reach: stand back by as much as it came out, as for the
+            // drawer's handle.
+            if self.look_point(&place).1 && !self.reachable(&start) {
+                let station = place.work_station(place.along_m(&p), standoff + place.out_m(&p).max(0.0));
+                if let Err((code, msg)) = self.drive_to(&place, &station) {
+                    return r.failed(code, msg);
+                }
+                start = self.pick_start(&place, &p);
+            }
             let spec = AttemptSpec {
                 task: CapTask::Pick,
                 pointing_target: target,
                 check_target: target,
-                start: self.pick_start(&place, &p),
+                start,
                 back_off_from: None,
                 stop_when_unseen: looks < MAX_PICK_LOOKS,
             };

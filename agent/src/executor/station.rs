@@ -190,8 +190,9 @@ impl Executor {
     /// Gets the arm ready to drive to `place`: tucked in and raised (with something held, high
     /// enough to arrive over the place's top), and out of a cabinet, backed away from its front.
     /// Out of a cabinet the arm pulls back before it rises (a shelf is above it); over an open
-    /// top it rises first, so that what it holds passes over what stands between it and the
-    /// front, and with something held pulls back all the way, out past the front edge.
+    /// top or an open drawer it rises first, so that what it holds passes over what stands
+    /// between it and the front (a drawer's own front stands higher than its floor), and with
+    /// something held pulls back all the way, out past the front edge.
     pub(super) fn stow_for_driving(
         &mut self,
         place: &MapPlace,
@@ -199,7 +200,9 @@ impl Executor {
         gripper: f64,
     ) -> std::result::Result<(), (ReasonCode, String)> {
         let keep_m = if self.holding.is_some() { SHORTEST_CAMERA_REACH_M } else { MIN_CAMERA_REACH_M + 0.05 };
-        if reached_into {
+        let over_open_drawer =
+            self.at_place.as_deref().and_then(|p| self.map.place(p)).is_some_and(|p| self.look_point(p).1);
+        if reached_into && !over_open_drawer {
             self.tuck_arm(keep_m, gripper);
             self.raise_for_driving(place, gripper);
         } else {

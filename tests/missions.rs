@@ -90,8 +90,8 @@ fn a_mug_under_the_edge_of_the_carcass_is_grasped_where_the_fingers_are_free() {
     // handle to the side. Pick started level with the mug, its fingertips (19 cm down the line
     // of sight) already at it; and closing across the mug's narrow side put the back finger
     // under the carcass top, which caught it and twisted the hand round, ten times. It now starts
-    // above the drawer and closes the way depth shows both fingers free (in 6 attempts at stop 40:
-    // the grasp at the mug's bulk, nearer the carcass than its footprint's centre, misses five times).
+    // above the drawer and closes the way depth shows both fingers free (in one attempt with the
+    // grasp at the footprint's centre, in six with the grasp at the mug's bulk: not traced).
     let r = trial("mug_drawer", 7);
     let pick = r.episode.calls.iter().find(|c| c.tool == "pick").expect("a pick call");
     assert!(pick.success, "{pick:#?}");

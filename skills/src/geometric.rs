@@ -31,8 +31,8 @@ const CLOSING_TURNS_RAD: [f64; 6] = [
 /// Shifts of the grasp point along the closing direction, m, for each direction, first to last
 /// (closing, the nearer pad pushes the object the rest of the way to the middle).
 const CLOSING_SHIFTS_M: [f64; 5] = [0.0, 0.01, -0.01, 0.02, -0.02];
-/// A grasp across the narrow side at the centre is kept when its fingers come down at least
-/// this far from anything seen beside them, m.
+/// A grasp across the narrow side at the object's bulk is kept when its fingers come down at
+/// least this far from anything seen beside them, m.
 const FINGER_MARGIN_M: f64 = 0.004;
 /// How far round the object the depth is searched for what the fingers could land on, m.
 const SURROUNDINGS_RADIUS_M: f64 = 0.15;
@@ -48,7 +48,7 @@ struct Closing {
 }
 
 /// Where the open fingers come down for a grasp at `grasp_h`: across the object's narrow side
-/// at its centre when both fingers stay [`FINGER_MARGIN_M`] clear of everything seen in depth
+/// at its bulk when both fingers stay [`FINGER_MARGIN_M`] clear of everything seen in depth
 /// (the object itself, a neighbour, a drawer's wall, the carcass over the back of a drawer);
 /// else the direction of [`CLOSING_TURNS_RAD`] and shift of [`CLOSING_SHIFTS_M`] whose fingers
 /// stay farthest from it, the first of equals.
@@ -69,10 +69,11 @@ fn clear_closing(obj: &PerceivedObject, around: &Surroundings, grasp_h: f64) -> 
             .fold(f64::INFINITY, f64::min)
     };
     let narrow = Closing { direction: obj.minor_axis, center: obj.bulk_center };
-    if clearance_m(&narrow) >= FINGER_MARGIN_M {
+    let narrow_m = clearance_m(&narrow);
+    if narrow_m >= FINGER_MARGIN_M {
         return narrow;
     }
-    let mut best = (clearance_m(&narrow), narrow);
+    let mut best = (narrow_m, narrow);
     for turn in CLOSING_TURNS_RAD {
         let direction = obj.minor_axis * turn.cos() + up.cross(&obj.minor_axis) * turn.sin();
         for shift in CLOSING_SHIFTS_M {

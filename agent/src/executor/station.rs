@@ -201,7 +201,7 @@ impl Executor {
     ) -> std::result::Result<(), (ReasonCode, String)> {
         let keep_m = if self.holding.is_some() { SHORTEST_CAMERA_REACH_M } else { MIN_CAMERA_REACH_M + 0.05 };
         let over_open_drawer =
-            self.at_place.as_deref().and_then(|p| self.map.place(p)).is_some_and(|p| self.look_point(p).1);
+            self.at_place.as_deref().and_then(|p| self.map.place(p)).is_some_and(|p| self.has_open_drawer(p));
         if reached_into && !over_open_drawer {
             self.tuck_arm(keep_m, gripper);
             self.raise_for_driving(place, gripper);
@@ -369,16 +369,28 @@ impl Executor {
         })
     }
 
+    /// The drawer at `place` this executor opened last and has not closed, with where its handle
+    /// was seen closed.
+    fn open_drawer<'s>(&'s self, place: &'s MapPlace) -> Option<(&'s MapPart, &'s Point3<f64>)> {
+        self.opened_at(place).rev().find(|(part, _)| !part.is_door())
+    }
+
+    /// Whether a drawer this executor opened at `place` still stands open: what is stored there
+    /// lies in it, below the hand, as on a surface.
+    pub(super) fn has_open_drawer(&self, place: &MapPlace) -> bool {
+        self.open_drawer(place).is_some()
+    }
+
     /// Where in the world to look for what is stored at `place`: inside the drawer this executor
     /// opened there and has not closed (out from the front and low in it), else the map's point.
-    pub(super) fn look_point(&self, place: &MapPlace) -> (Point3<f64>, bool) {
-        match self.opened_at(place).rev().find(|(part, _)| !part.is_door()) {
+    pub(super) fn look_point(&self, place: &MapPlace) -> Point3<f64> {
+        match self.open_drawer(place) {
             Some((part, handle)) => {
                 let mut p = handle + place.towards_robot() * DRAWER_LOOK_OUT_M;
                 p.z = part.bottom_height_m + DRAWER_LOOK_UP_M;
-                (p, true)
+                p
             }
-            None => (place.look_at_world(), false),
+            None => place.look_at_world(),
         }
     }
 
@@ -495,7 +507,7 @@ impl Executor {
         standoff_m: f64,
     ) -> std::result::Result<(capstan_robots::Observation, Pixel), (ReasonCode, String)> {
         self.go_to(place)?;
-        let (obs, px) = self.look_for(place, &self.look_point(place).0, target, gripper)?;
+        let (obs, px) = self.look_for(place, &self.look_point(place), target, gripper)?;
         // Stand where the arm works best for what was found, and look again from there.
         let Some(p) = Self::point_world(&obs, px) else { return Ok((obs, px)) };
         // Knocked off a table and rolled away (clear_table seed 1027: a bottle 3.8 m off across
@@ -617,7 +629,7 @@ impl Executor {
         let lowest_z = (self.holding.is_some() && place.kind == PlaceKind::Container)
             .then(|| self.world.proprioception().world_from_camera.translation.z);
         let free_side = self.open_door_free_side(place);
-        let into_drawer = self.look_point(place).1;
+        let into_drawer = self.has_open_drawer(place);
         for view in Self::views(place, look_at_world, self.first_view_shift_m(place), base_out_m, into_drawer) {
             // A view on the hinge side of a door left open is behind it, and the way there
             // sweeps the door shut.

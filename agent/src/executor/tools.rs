@@ -122,7 +122,7 @@ impl Executor {
             // What came out with its drawer can stand nearer the base than the arm retracts, with
             // no start above it in reach: stand back by as much as it came out, as for the
             // drawer's handle.
-            if self.look_point(&place).1 && !self.reachable(&start) {
+            if self.has_open_drawer(&place) && !self.reachable(&start) {
                 let station = place.work_station(place.along_m(&p), standoff + place.out_m(&p).max(0.0));
                 if let Err((code, msg)) = self.drive_to(&place, &station) {
                     return r.failed(code, msg);
@@ -159,7 +159,7 @@ impl Executor {
     /// shelf's start (level with it, in front) would put the fingertips, 19 cm down the line of
     /// sight, on it.
     fn pick_start(&mut self, place: &MapPlace, p: &Point3<f64>) -> Isometry3<f64> {
-        let on_a_shelf = place.kind == PlaceKind::Cabinet && !self.look_point(place).1;
+        let on_a_shelf = place.kind == PlaceKind::Cabinet && !self.has_open_drawer(place);
         let (back, up) = if on_a_shelf { (0.3, 0.14) } else { (0.28, 0.27) };
         let base_out_m = self
             .world

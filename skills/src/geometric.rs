@@ -181,30 +181,28 @@ impl ContactPolicy for GeometricPickPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::perception::tests::render_boxes;
+    use crate::perception::tests::perceive_seen;
     use capstan_robots::CameraIntrinsics;
 
     /// The grasp chosen for a 8 x 6 x 8 cm box (narrow along y) on a floor, seen from in front
     /// and above, with `more` boxes round it.
     fn closing_with(more: &[([f64; 3], [f64; 3])]) -> Vector3<f64> {
-        let k = CameraIntrinsics::iphone_resized(224, 224);
         let mut boxes = vec![([-0.3, -0.3, -0.02], [0.3, 0.3, 0.0]), ([-0.04, -0.03, 0.0], [0.04, 0.03, 0.08])];
         boxes.extend_from_slice(more);
-        let (depth, world_from_camera) =
-            render_boxes(&k, Point3::new(0.0, -0.15, 0.42), Point3::new(0.0, 0.0, 0.04), &boxes);
-        let camera_from_world = world_from_camera.inverse();
-        let up = camera_from_world.rotation * Vector3::z();
-        let anchor = camera_from_world * Point3::new(0.0, 0.0, 0.06);
-        let no_self = |_: u32, _: u32, _: f64| false;
-        let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &no_self).unwrap();
+        let (obj, depth, world_from_camera) = perceive_seen(
+            &boxes,
+            Point3::new(0.0, -0.15, 0.42),
+            Point3::new(0.0, 0.0, 0.04),
+            Point3::new(0.0, 0.0, 0.06),
+        );
         let around = Surroundings::around(
             &depth,
-            &k,
+            &CameraIntrinsics::iphone_resized(224, 224),
             &obj.plane,
             &obj.bulk_center,
             SURROUNDINGS_RADIUS_M,
             LOWEST_OBSTACLE_M,
-            &no_self,
+            &|_, _, _| false,
         );
         let closing = clear_closing(&obj, &around, grasp_heights(obj.top_height_m).0);
         world_from_camera.rotation * closing.direction

@@ -751,34 +751,58 @@ pub(crate) mod tests {
         (DepthImage { depth_m: img, convention: DepthConvention::ZDepth }, world_from_camera)
     }
 
+    /// What [`perceive_object`] finds among `boxes` (as for [`render_boxes`]) seen from `eye`
+    /// looking at `target`, anchored at the world point `anchor`: the object, the depth image and
+    /// the camera's pose.
+    pub(crate) fn perceive_seen(
+        boxes: &[([f64; 3], [f64; 3])],
+        eye: Point3<f64>,
+        target: Point3<f64>,
+        anchor: Point3<f64>,
+    ) -> (PerceivedObject, DepthImage, nalgebra::Isometry3<f64>) {
+        let k = CameraIntrinsics::iphone_resized(224, 224);
+        let (depth, world_from_camera) = render_boxes(&k, eye, target, boxes);
+        let camera_from_world = world_from_camera.inverse();
+        let up = camera_from_world.rotation * Vector3::z();
+        let obj = perceive_object(
+            &depth,
+            &k,
+            &(camera_from_world * anchor),
+            &up,
+            &PerceptionParams::default(),
+            &|_, _, _| false,
+        )
+        .unwrap();
+        (obj, depth, world_from_camera)
+    }
+
     #[test]
     fn the_bulk_is_a_mugs_body_not_its_handle_nor_a_bags_front_face() {
         // A 6 cm body with a 2.2 cm handle along x: the footprint's centre lies towards the
         // handle (as much as the view shows of it), the bulk's near the body's axis.
-        let k = CameraIntrinsics::iphone_resized(224, 224);
         let boxes = [
             ([-0.3, -0.3, -0.02], [0.3, 0.3, 0.0]),
             ([-0.03, -0.03, 0.0], [0.03, 0.03, 0.09]),
             ([0.03, -0.004, 0.03], [0.052, 0.004, 0.085]),
         ];
-        let (depth, world_from_camera) =
-            render_boxes(&k, Point3::new(0.0, -0.2, 0.42), Point3::new(0.0, 0.0, 0.04), &boxes);
-        let camera_from_world = world_from_camera.inverse();
-        let up = camera_from_world.rotation * Vector3::z();
-        let anchor = camera_from_world * Point3::new(0.0, 0.0, 0.07);
-        let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &|_, _, _| false).unwrap();
+        let (obj, _, world_from_camera) = perceive_seen(
+            &boxes,
+            Point3::new(0.0, -0.2, 0.42),
+            Point3::new(0.0, 0.0, 0.04),
+            Point3::new(0.0, 0.0, 0.07),
+        );
         let (footprint, bulk) = (world_from_camera * obj.footprint_center, world_from_camera * obj.bulk_center);
         assert!(footprint.x > 0.004, "footprint centre {footprint:?}");
         assert!(bulk.x.abs() < 0.6 * footprint.x, "bulk centre {bulk:?}, footprint centre {footprint:?}");
         // A bag-like box 12 cm deep seen from in front, nearly level: its front face shows many
         // pixels over a thin strip of the floor, and the bulk stays at the box's centre.
         let boxes = [([-0.3, -0.3, -0.02], [0.3, 0.3, 0.0]), ([-0.04, -0.06, 0.0], [0.04, 0.06, 0.12])];
-        let (depth, world_from_camera) =
-            render_boxes(&k, Point3::new(0.0, -0.4, 0.25), Point3::new(0.0, 0.0, 0.08), &boxes);
-        let camera_from_world = world_from_camera.inverse();
-        let up = camera_from_world.rotation * Vector3::z();
-        let anchor = camera_from_world * Point3::new(0.0, -0.03, 0.08);
-        let obj = perceive_object(&depth, &k, &anchor, &up, &PerceptionParams::default(), &|_, _, _| false).unwrap();
+        let (obj, _, world_from_camera) = perceive_seen(
+            &boxes,
+            Point3::new(0.0, -0.4, 0.25),
+            Point3::new(0.0, 0.0, 0.08),
+            Point3::new(0.0, -0.03, 0.08),
+        );
         let bulk = world_from_camera * obj.bulk_center;
         assert!(bulk.y.abs() < 0.01, "bag's bulk centre {bulk:?}");
     }
